@@ -1,0 +1,50 @@
+# Paper-like drive: a 750 W PMSM servo on the sun gear, a steel flywheel on the ring gear, an
+# eddy-current (viscous) clutch-brake between ring and carrier: the paper's law T_c = c(i) * s.
+# SI units throughout. Where a number comes from is said next to it.
+name: paper-viscous
+
+gear:
+  z_sun: 24          # compact planetary stage, module 1: a = 24/96 = 0.25, b = 0.75
+  z_ring: 72         # planet teeth (72 - 24)/2 = 24
+  efficiency: 0.97   # one well-lubricated planetary mesh (paper: industrial medium accuracy class)
+
+inertia:             # kg m^2
+  motor: 1.5e-4      # rotor 1.3e-4 (750 W, 3000 rpm servo class, 1.3 kg cm^2) + sun gear 0.2e-4
+  flywheel: 1.5e-2   # steel disc 200 mm x 12 mm (2.9 kg) + ring gear: 100 x the rotor (paper: J_f >> J_m)
+  output: 5.0e-3     # carrier, output shaft and reflected load
+
+friction:
+  viscous:           # N m s/rad: bearing and seal drag, paper scale 1e-4 .. 1e-3
+    motor: 2.0e-5
+    flywheel: 1.0e-4
+    output: 5.0e-4
+  coulomb:           # N m: seals and bearings
+    motor: 0.005
+    flywheel: 0.01
+    output: 0.03
+  smooth_speed: 0.1  # rad/s (1 rpm): below the 1.5 rad/s speed quantum of a 4096-count encoder at 1 kHz
+
+motor:
+  torque_max: 7.2        # N m, peak torque of the 750 W class (3 x rated 2.4 N m)
+  power_max: 1500.0      # W, short-time power of drive + motor (2 x rated)
+  speed_max: 524.0       # rad/s, 5000 rpm maximum speed
+  torque_constant: 0.55  # N m / A (230 V servo of this class)
+  current_loop_tau: 2.0e-4  # s, current loop bandwidth about 800 Hz
+  encoder_cpr: 4096      # counts per revolution (12-bit absolute)
+
+clutch:
+  type: viscous
+  current_max: 3.0       # A, coil rating
+  coil_tau: 0.005        # s, coil L/R with the driver's current regulator (24 V boost)
+  coil_slew: 200.0       # A/s, supply 24 V over coil inductance 0.12 H
+  coupling_min: 0.02     # N m s/rad: residual drag at 0 A (the table's first value)
+  coupling_max: 2.0      # N m s/rad at current_max
+  coupling_table:        # [A, N m s/rad]: eddy-current coupling, saturating with the iron
+    - [0.0, 0.02]
+    - [0.5, 0.25]
+    - [1.0, 0.70]
+    - [1.5, 1.20]
+    - [2.0, 1.60]
+    - [2.5, 1.85]
+    - [3.0, 2.00]
+  safe_state: release

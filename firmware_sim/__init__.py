@@ -1,0 +1,1 @@
+"""Virtual hardware: motor driver, clutch driver and encoders on CAN, stepping hil.model."""

@@ -1,0 +1,3 @@
+"""Controller side of the flywheel drive HIL: config, model, control, CAN protocol, service, analysis."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,129 @@
+"""Telemetry -> metrics (paper, section 5), per the metrics contract. Works on simulated, bench and
+real-service telemetry alike; only the balance checks need the simulator's energy integrals.
+
+Definitions (SI units):
+
+* rms_error, max_abs_error: of e = w_ref - w_o over the run (rad/s).
+* settling_time: the first t from which |e| stays within the band max(2 % of max |w_ref|, 0.5 rad/s)
+  to the end of the run (s); None if the last sample is outside.
+* peak_tau_cmd, peak_tau_m: max |tau_cmd|, max |tau_m| (N m); peak_motor_power: max |tau_m w_m| (W).
+* violation_indicator: fraction of time |tau_cmd| > torque_max.
+* energy_motor: integral of max(P_motor, 0) (J, motor input); energy_regenerated: of max(-P_motor, 0);
+  energy_clutch_heat, energy_load: integrals of P_clutch, P_load (trapezoid over the samples).
+* energy_balance_error: max over t of |E(t) - E(0) - integral of the power terms| divided by the
+  integral of |P_motor| + |P_load|.
+* power_balance_error: over each telemetry interval, the finite-difference dE/dt against the interval's
+  mean net power (from the integrator's own energy integrals), max |difference| / max |P_motor|.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+import numpy as np
+
+CONTRACT_METRICS = ("rms_error", "max_abs_error", "settling_time", "peak_tau_cmd", "peak_tau_m",
+                    "peak_motor_power", "violation_indicator", "energy_motor", "energy_clutch_heat",
+                    "energy_load", "energy_balance_error", "power_balance_error")
+
+_W_TERMS = ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry")
+
+
+def _trapz(y: np.ndarray, t: np.ndarray) -> float:
+    if len(t) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def net_work(tel: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    """Cumulative net work of the power terms (J), from the integrator's own integrals when present."""
+    if all(k in tel for k in _W_TERMS):
+        W = {k: np.asarray(tel[k]) for k in _W_TERMS}
+        net = W["W_motor"] - W["W_mesh"] - W["W_load"] - W["W_clutch"] - W["W_visc"] - W["W_dry"]
+        return net - net[0]
+    return None
+
+
+def energy_balance_error(tel: Mapping[str, np.ndarray]) -> float:
+    net = net_work(tel)
+    if net is None:
+        return math.nan
+    t, E = tel["t"], tel["E"]
+    scale = _trapz(np.abs(tel["P_motor"]) + np.abs(tel["P_load"]), t)
+    if scale <= 0:
+        scale = max(float(np.max(np.abs(E))), 1e-12)
+    return float(np.max(np.abs(E - E[0] - net)) / scale)
+
+
+def power_balance_error(tel: Mapping[str, np.ndarray]) -> float:
+    net = net_work(tel)
+    if net is None or len(tel["t"]) < 2:
+        return math.nan
+    dt = np.diff(tel["t"])
+    dE = np.diff(tel["E"]) / dt
+    p_net = np.diff(net) / dt
+    scale = float(np.max(np.abs(tel["P_motor"])))
+    if scale <= 0:
+        scale = max(float(np.max(np.abs(dE))), 1e-12)
+    return float(np.max(np.abs(dE - p_net)) / scale)
+
+
+def settling_time(t: np.ndarray, e: np.ndarray, w_ref: np.ndarray) -> float | None:
+    band = max(0.02 * float(np.max(np.abs(w_ref))) if len(w_ref) else 0.0, 0.5)
+    outside = np.nonzero(np.abs(e) > band)[0]
+    if len(outside) == 0:
+        return float(t[0])
+    last = outside[-1]
+    if last == len(t) - 1:
+        return None
+    return float(t[last + 1])
+
+
+def moving_rms(t: np.ndarray, e: np.ndarray, window: float) -> np.ndarray:
+    """RMS of e over the trailing window (s), at every sample (shorter at the start)."""
+    c = np.concatenate([[0.0], np.cumsum(np.asarray(e) ** 2)])
+    start = np.searchsorted(t, t - window, side="left")
+    n = np.arange(1, len(t) + 1) - start
+    return np.sqrt((c[1:] - c[start]) / np.maximum(n, 1))
+
+
+def compute_metrics(tel: Mapping[str, np.ndarray], torque_max: float) -> dict[str, float | None]:
+    t = np.asarray(tel["t"])
+    e = np.asarray(tel["w_ref"]) - np.asarray(tel["w_o"])
+    P_motor = np.asarray(tel["P_motor"])
+    over = np.abs(np.asarray(tel["tau_cmd"])) > torque_max
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    if duration > 0:
+        # time-weighted: each sample stands for the interval that follows it
+        violation = float(np.sum(over[:-1] * np.diff(t)) / duration)
+    else:
+        violation = float(np.mean(over)) if len(over) else 0.0
+    m: dict[str, float | None] = {
+        "rms_error": float(np.sqrt(np.mean(e ** 2))),
+        "max_abs_error": float(np.max(np.abs(e))),
+        "settling_time": settling_time(t, e, np.asarray(tel["w_ref"])),
+        "peak_tau_cmd": float(np.max(np.abs(tel["tau_cmd"]))),
+        "peak_tau_m": float(np.max(np.abs(tel["tau_m"]))),
+        "peak_motor_power": float(np.max(np.abs(tel["tau_m"] * np.asarray(tel["w_m"])))),
+        "violation_indicator": violation,
+        "energy_motor": _trapz(np.maximum(P_motor, 0.0), t),
+        "energy_regenerated": _trapz(np.maximum(-P_motor, 0.0), t),
+        "energy_clutch_heat": _trapz(np.asarray(tel["P_clutch"]), t),
+        "energy_load": _trapz(np.asarray(tel["P_load"]), t),
+        "energy_balance_error": energy_balance_error(tel),
+        "power_balance_error": power_balance_error(tel),
+        "peak_clutch_torque": float(np.max(np.abs(tel["T_c"]))),
+        "peak_flywheel_power": float(np.max(np.abs(tel["P_fw"]))),
+        "duration": duration,
+    }
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in m.items()}
+
+
+def format_table(metrics: Mapping[str, float | None], names=CONTRACT_METRICS) -> str:
+    lines = []
+    width = max(len(n) for n in names)
+    for n in names:
+        v = metrics.get(n)
+        lines.append(f"{n:<{width}}  {'-' if v is None else f'{v:.6g}'}")
+    return "\n".join(lines)

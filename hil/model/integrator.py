@@ -1,0 +1,362 @@
+"""Fixed-step integrator of the drive model, built as one CasADi function from ``equations.py``.
+
+One *substep* of length h advances the state
+
+    x = (w_m, w_f, th_m, th_f, tau_m, i, mode, W_motor, W_mesh, W_load, W_clutch, W_visc, W_dry)
+
+(speeds rad/s, angles rad, delivered motor torque N m, coil current A, friction-clutch mode, and the
+integrals of the six power terms of model.md in J). Inputs are sampled at the substep's start, middle
+and end: the motor torque command, the clutch current setpoint and the load torque.
+
+How it stays stable and accurate:
+
+* Mechanics and energy integrals: classical RK4, the power terms integrated at the same stages as the
+  speeds, so ``E(t) - E(0) - integral of the power terms`` measures the integrator alone.
+* Stiffness: the viscous clutch's slip mode, the MR smoothing (T_y / s_eps acts as a coupling), the
+  smooth-sign Coulomb and mesh terms near zero speed (T_d / w_eps) are bounded together:
+  ``stiffness_rate`` is the largest eigenvalue of M^-1 K over their worst-case damping matrix K, and
+  the substep is chosen so that rate * h <= 1 for the always-active modes (clutch coupling, viscous
+  friction: RK4 is accurate to about 1 % per step on a mode that fast, which has decayed by then) and
+  rate * h <= 2.5 with the smooth-sign terms included (RK4 is stable to 2.78 on the real axis; those
+  modes exist only while a speed is inside the smoothing band, where their exact shape is a modelling
+  device of its own).
+* Actuators: the current loop (tau_i) and the coil (tau_coil, slew limit, [0, i_max]) are first-order
+  lags solved exactly for a command held over the stage (exponential weight), so a fast actuator adds
+  no stiffness and tau = 0 gives the ideal actuator with the command taken at every RK4 stage.
+* Friction clutch stick-slip (Karnopp-style, event-located): in mode 0 (stuck) the gear moves as one
+  rigid body (w_m = w_f = w_o exactly, the clutch carries T_stick, zero slip so zero heat); at the end of
+  each substep it breaks away when |T_stick| exceeds the capacity T_cap(i), in the direction of
+  T_stick. In a slipping mode (+1/-1) T_c = mode * T_cap(i); when the slip reaches zero inside a
+  substep, the crossing time is located by linear interpolation, the step is redone up to it, the
+  state is projected onto s = 0 with the inertia-weighted (momentum-conserving) projection, whose small
+  energy loss is booked as clutch heat, the mode is decided there, and the rest of the substep is
+  integrated in the new mode. The clutch therefore never produces energy.
+
+The substep is generated as C and compiled with the system compiler when one is present (cached under
+``$XDG_CACHE_HOME/flywheel-hil``, keyed by the generated code); otherwise CasADi evaluates it in process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hil.model import equations as eq
+from hil.model.params import Params
+
+STATE = ("w_m", "w_f", "th_m", "th_f", "tau_m", "i_clutch", "mode",
+         "W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry")
+IX = {n: k for k, n in enumerate(STATE)}
+NX = len(STATE)
+AUX = ("tau_m", "i_clutch", "T_c", "dw_m", "dw_f")
+RATE_CLUTCH = 1.0  # bound on rate * h for the always-active modes (clutch coupling, viscous friction)
+RATE_ALL = 2.5  # bound on rate * h with the near-zero-speed smooth-sign terms (RK4 is stable to 2.78)
+CHUNK = 1000  # substeps per call of the compiled run kernel
+
+
+def stiffness_rate(p: Params, smooth_sign: bool = True) -> float:
+    """Largest eigenvalue (1/s) of M^-1 K, K the worst-case damping of every smooth term
+    (without the smooth-sign Coulomb and mesh terms when smooth_sign is False)."""
+    a, b = p.a, p.b
+    S = np.array([[a, b]])
+    G = np.array([[a], [-a]])
+    k = 1.0 / p.w_eps if smooth_sign else 0.0
+    K = np.diag([p.b_m + (p.T_dm + (1 - p.eta) * p.tau_max) * k, p.b_f + p.T_df * k])
+    K = K + (p.b_o + p.T_do * k) * (S.T @ S)
+    y_max = max(p.table_y)
+    if p.clutch == "viscous":
+        K = K + y_max * (G @ G.T)  # T_c = c s enters Q as G T_c with s = -G^T x
+    elif p.clutch == "mr":
+        K = K + (y_max / p.s_eps + p.c_v) * (G @ G.T)
+    M = p.mass_matrix()
+    return float(max(abs(np.linalg.eigvals(np.linalg.solve(M, K)))))
+
+
+def choose_substeps(p: Params, dt: float) -> int:
+    n_clutch = dt * stiffness_rate(p, smooth_sign=False) / RATE_CLUTCH
+    n_all = dt * stiffness_rate(p) / RATE_ALL
+    return max(1, int(math.ceil(max(n_clutch, n_all) - 1e-9)))
+
+
+# --- the symbolic substep --------------------------------------------------------------------------
+def _lag_weight(ops, tau_s, t):
+    """exp(-t / tau) of a first-order lag; 0 for an ideal actuator (tau = 0)."""
+    return ops.if_else(tau_s > 0, ops.exp(-t / ops.fmax(tau_s, 1e-12)), 0.0)
+
+
+def _build_substep(p, ops, x, u, h):
+    """Symbolic substep. u = 9 samples: (tau_cmd, i_sp, T_L) at substep start, middle and end."""
+    import casadi as ca
+
+    def inputs(frac):
+        # piecewise linear through the start, middle and end samples; frac in [0, 1]
+        if isinstance(frac, float):
+            j = int(round(2 * frac))
+            if abs(2 * frac - j) < 1e-12:
+                return [u[3 * j + k] for k in range(3)]
+        lo = [u[3 * 0 + k] + (u[3 * 1 + k] - u[3 * 0 + k]) * 2 * frac for k in range(3)]
+        hi = [u[3 * 1 + k] + (u[3 * 2 + k] - u[3 * 1 + k]) * (2 * frac - 1) for k in range(3)]
+        return [ops.if_else(frac <= 0.5, lo[k], hi[k]) for k in range(3)]
+
+    def actuators(tau0, i0, w_m0, w_m, f0, frac, dtime):
+        cmd0, isp0, _ = inputs(f0)
+        cmd, isp, T_L = inputs(frac)
+        c0 = eq.limit_torque(p, ops, cmd0, w_m0)
+        c = eq.limit_torque(p, ops, cmd, w_m)
+        tau = eq.limit_torque(p, ops, c + (tau0 - c0) * _lag_weight(ops, p.tau_i, dtime), w_m)
+        s0 = ops.fmin(ops.fmax(isp0, 0.0), p.i_max)
+        s1 = ops.fmin(ops.fmax(isp, 0.0), p.i_max)
+        i = s1 + (i0 - s0) * _lag_weight(ops, p.tau_coil, dtime)
+        slew_band = p.slew * dtime
+        i = ops.if_else(p.slew > 0, i0 + ops.fmin(ops.fmax(i - i0, -slew_band), slew_band), i)
+        i = ops.fmin(ops.fmax(i, 0.0), p.i_max)
+        return tau, i, T_L
+
+    def clutch_and_accel(w_m, w_f, tau, i, T_L, mode):
+        if p.clutch != "friction":
+            T_c = eq.clutch_torque_smooth(p, ops, i, eq.slip(p, w_m, w_f))
+            dw_m, dw_f = eq.derivatives(p, ops, w_m, w_f, tau, T_c, T_L)
+            return T_c, dw_m, dw_f
+        alpha, T_stick = eq.locked(p, ops, w_m, w_f, tau, T_L)
+        T_slip = mode * eq.clutch_capacity(p, ops, i)
+        dm, df = eq.derivatives(p, ops, w_m, w_f, tau, T_slip, T_L)
+        stuck = mode == 0
+        return ops.if_else(stuck, T_stick, T_slip), ops.if_else(stuck, alpha, dm), ops.if_else(stuck, alpha, df)
+
+    def f(state, tau0, i0, w_m0, mode, f0, frac, dtime):
+        w_m, w_f = state[0], state[1]
+        tau, i, T_L = actuators(tau0, i0, w_m0, w_m, f0, frac, dtime)
+        T_c, dw_m, dw_f = clutch_and_accel(w_m, w_f, tau, i, T_L, mode)
+        pw = eq.powers(p, ops, w_m, w_f, tau, T_c, T_L)
+        return ca.vertcat(dw_m, dw_f, w_m, w_f, *[pw[n] for n in eq.POWER_TERMS]), tau, i
+
+    def segment(xs, mode, f0, length):
+        """RK4 over [f0 h, f0 h + length] in a fixed clutch mode; returns the full state."""
+        y = ca.vertcat(xs[0], xs[1], xs[2], xs[3], *[xs[k] for k in range(7, NX)])
+        tau0, i0, w_m0 = xs[4], xs[5], xs[0]
+        fm, fe = f0 + 0.5 * length / h, f0 + length / h
+        k1, _, _ = f(y, tau0, i0, w_m0, mode, f0, f0, 0.0)
+        k2, _, _ = f(y + 0.5 * length * k1, tau0, i0, w_m0, mode, f0, fm, 0.5 * length)
+        k3, _, _ = f(y + 0.5 * length * k2, tau0, i0, w_m0, mode, f0, fm, 0.5 * length)
+        y4 = y + length * k3
+        k4, _, _ = f(y4, tau0, i0, w_m0, mode, f0, fe, length)
+        y1 = y + length / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        tau1, i1, _ = actuators(tau0, i0, w_m0, y1[0], f0, fe, length)
+        return ca.vertcat(y1[0], y1[1], y1[2], y1[3], tau1, i1, mode, y1[4:])
+
+    def settle(xs, mode, frac):
+        """Mode after a stuck stretch: break away when the needed torque exceeds the capacity."""
+        if p.clutch != "friction":
+            return mode
+        _, _, T_L = inputs(frac)
+        _, T_stick = eq.locked(p, ops, xs[0], xs[1], xs[4], T_L)
+        cap = eq.clutch_capacity(p, ops, xs[5])
+        return ops.if_else(mode == 0, ops.if_else(ops.fabs(T_stick) > cap, ops.sign(T_stick), 0.0), mode)
+
+    mode = x[6]
+    x1 = segment(x, mode, 0.0, h)
+    if p.clutch != "friction":
+        return x1
+    x1[6] = settle(x1, mode, 1.0)
+    # a slipping clutch whose slip reached zero inside the substep: locate, project, decide, go on
+    s0 = eq.slip(p, x[0], x[1])
+    s1 = eq.slip(p, x1[0], x1[1])
+    crossed = ca.logic_and(mode != 0, mode * s1 <= 0)
+    denom = s0 - s1
+    theta = ops.fmin(ops.fmax(ops.if_else(ops.fabs(denom) > 0, s0 / ops.if_else(ops.fabs(denom) > 0, denom, 1.0),
+                                          0.0), 0.0), 1.0)
+    xc = segment(x, mode, 0.0, theta * h)
+    J_tot = p.J_m + p.J_f + p.J_o
+    w_lock = ((p.J_m + p.a * p.J_o) * xc[0] + (p.J_f + p.b * p.J_o) * xc[1]) / J_tot
+    loss = eq.kinetic_energy(p, xc[0], xc[1]) - eq.kinetic_energy(p, w_lock, w_lock)
+    xp = ca.vertcat(w_lock, w_lock, xc[2:IX["W_clutch"]], xc[IX["W_clutch"]] + loss, xc[IX["W_clutch"] + 1:])
+    mode_p = settle(xp, 0.0, theta)
+    x2 = segment(xp, mode_p, theta, (1.0 - theta) * h)
+    x2[6] = settle(x2, mode_p, 1.0)
+    return ca.if_else(crossed, x2, x1)
+
+
+def sample_aux(p, ops, x, T_L):
+    """(tau_m, i_clutch, T_c, dw_m, dw_f) at states x (columns of STATE; floats or numpy arrays)."""
+    w_m, w_f, tau, i, mode = x[0], x[1], x[4], x[5], x[6]
+    if p.clutch != "friction":
+        T_c = eq.clutch_torque_smooth(p, ops, i, eq.slip(p, w_m, w_f))
+        dw_m, dw_f = eq.derivatives(p, ops, w_m, w_f, tau, T_c, T_L)
+    else:
+        alpha, T_stick = eq.locked(p, ops, w_m, w_f, tau, T_L)
+        T_slip = mode * eq.clutch_capacity(p, ops, i)
+        dm, df = eq.derivatives(p, ops, w_m, w_f, tau, T_slip, T_L)
+        stuck = mode == 0
+        T_c = ops.if_else(stuck, T_stick, T_slip)
+        dw_m, dw_f = ops.if_else(stuck, alpha, dm), ops.if_else(stuck, alpha, df)
+    return tau, i, T_c, dw_m, dw_f
+
+
+# --- compilation and caching -----------------------------------------------------------------------
+def cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "flywheel-hil"
+
+
+def compile_function(fun, compile: bool | None = None):
+    """Return fun as a compiled external when a C compiler is present (cached), else fun itself.
+
+    compile: None = when possible (env HIL_NO_COMPILE=1 disables), True = required, False = never.
+    """
+    import casadi as ca
+
+    if compile is None:
+        compile = os.environ.get("HIL_NO_COMPILE", "") not in ("1", "true", "yes")
+        required = False
+    else:
+        required = compile
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if not compile or cc is None:
+        if required:
+            raise RuntimeError("no C compiler found to compile the model step")
+        return fun
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
+        cg.add(fun)
+        src_path = Path(cg.generate(tmp + os.sep))
+        source = src_path.read_bytes()
+    key = hashlib.sha256(source + ca.__version__.encode()).hexdigest()[:16]
+    out = cache_dir() / f"{fun.name()}_{key}.so"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            c_file = Path(tmp) / f"{fun.name()}.c"
+            c_file.write_bytes(source)
+            so_tmp = Path(tmp) / "out.so"
+            res = subprocess.run([cc, "-O3", "-fPIC", "-shared", str(c_file), "-o", str(so_tmp), "-lm"],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                if required:
+                    raise RuntimeError(f"compiling {fun.name()} failed: {res.stderr.strip()[:500]}")
+                return fun
+            tmp_target = out.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(so_tmp, tmp_target)
+            os.replace(tmp_target, out)  # atomic: parallel runs never load a half-written library
+    return ca.external(fun.name(), str(out))
+
+
+_KERNELS: dict[tuple, tuple] = {}
+
+
+def kernels(p: Params, compile: bool | None = None):
+    """(substep, run chunk) CasADi functions for this clutch type and table length (built once per process)."""
+    import casadi as ca
+
+    key = (p.clutch, p.n_table, compile)
+    if key not in _KERNELS:
+        view, pv = Params.symbolic(p.n_table, p.clutch)
+        ops = eq.casadi_ops()
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", 9)
+        h = ca.SX.sym("h")
+        tag = f"{p.clutch}{p.n_table}"
+        sub = ca.Function(f"hil_substep_{tag}", [x, pv, u, h], [_build_substep(view, ops, x, u, h)], {"cse": True})
+        chunk = sub.mapaccum(f"hil_run_{tag}", CHUNK)
+        _KERNELS[key] = (sub, compile_function(chunk, compile))
+    return _KERNELS[key]
+
+
+def period_kernel(p: Params, substeps: int, compile: bool | None = None):
+    """One control period of `substeps` substeps as one (compiled) function."""
+    key = (p.clutch, p.n_table, compile, "period", substeps)
+    if key not in _KERNELS:
+        sub = kernels(p, compile)[0]
+        _KERNELS[key] = compile_function(sub.mapaccum(f"hil_period{substeps}_{p.clutch}{p.n_table}", substeps), compile)
+    return _KERNELS[key]
+
+
+@dataclass
+class RunResult:
+    """States and aux values at every period boundary t_k = k dt, k = 0..N."""
+
+    t: np.ndarray
+    x: np.ndarray  # (N+1, NX)
+    aux: np.ndarray  # (N+1, len(AUX))
+
+
+class Integrator:
+    """Advances the model by periods of dt, each made of ``substeps`` RK4 substeps."""
+
+    def __init__(self, params: Params, dt: float, substeps: int = 0, compile: bool | None = None):
+        self.p = params
+        self.dt = float(dt)
+        self.substeps = int(substeps) if substeps else choose_substeps(params, dt)
+        self.h = self.dt / self.substeps
+        self._pvec = params.vector()
+        self._sub, self._chunk = kernels(params, compile)
+        self._compile = compile
+        self._period = None
+
+    def initial_state(self, w_m: float = 0.0, w_f: float = 0.0, tau_m: float = 0.0, i_clutch: float = 0.0,
+                      T_L: float = 0.0) -> np.ndarray:
+        x = np.zeros(NX)
+        x[IX["w_m"]], x[IX["w_f"]], x[IX["tau_m"]], x[IX["i_clutch"]] = w_m, w_f, tau_m, i_clutch
+        if self.p.clutch == "friction":
+            s = eq.slip(self.p, w_m, w_f)
+            if s != 0.0:
+                x[IX["mode"]] = math.copysign(1.0, s)
+            else:
+                _, T_stick = eq.locked(self.p, eq.FLOAT, w_m, w_f, tau_m, T_L)
+                cap = eq.clutch_capacity(self.p, eq.FLOAT, i_clutch)
+                x[IX["mode"]] = math.copysign(1.0, T_stick) if abs(T_stick) > cap else 0.0
+        return x
+
+    def substep_inputs(self, cmd: np.ndarray, isp: np.ndarray, load: np.ndarray) -> np.ndarray:
+        """(9, K) substep input matrix from samples at every half substep (length 2K+1 each)."""
+        k = (len(cmd) - 1) // 2
+        u = np.empty((9, k))
+        for j, sig in enumerate((cmd, isp, load)):
+            u[j] = sig[0:2 * k:2]
+            u[3 + j] = sig[1:2 * k + 1:2]
+            u[6 + j] = sig[2:2 * k + 2:2]
+        return u
+
+    def run(self, x0: np.ndarray, cmd: np.ndarray, isp: np.ndarray, load: np.ndarray) -> RunResult:
+        """Open-loop run; cmd, isp, load sampled at every half substep: N*substeps*2 + 1 samples."""
+        n = self.substeps
+        k = (len(cmd) - 1) // 2
+        if k % n:
+            raise ValueError("input samples must cover whole periods")
+        N = k // n
+        U = self.substep_inputs(cmd, isp, load)
+        X = np.empty((NX, k))
+        x = x0
+        for start in range(0, k, CHUNK):
+            stop = min(start + CHUNK, k)
+            Uc = U[:, start:stop]
+            if stop - start < CHUNK:  # pad the last chunk with its last input; the extra is dropped
+                Uc = np.hstack([Uc, np.repeat(Uc[:, -1:], CHUNK - (stop - start), axis=1)])
+            Xc = np.asarray(self._chunk(x, self._pvec, Uc, self.h))
+            X[:, start:stop] = Xc[:, : stop - start]
+            x = X[:, stop - 1]
+        xs = np.vstack([x0, X[:, n - 1::n].T])
+        aux = np.column_stack(sample_aux(self.p, eq.NUMPY, xs.T, load[::2 * n]))
+        return RunResult(t=np.arange(N + 1) * self.dt, x=xs, aux=aux)
+
+    def step(self, x: np.ndarray, tau_cmd: float, i_sp: float, T_L0: float, T_L1: float | None = None) -> np.ndarray:
+        """One period of dt with commands held (zero-order hold); the load goes linearly T_L0 -> T_L1."""
+        n = self.substeps
+        if self._period is None:
+            self._period = period_kernel(self.p, n, self._compile)
+        T_L1 = T_L0 if T_L1 is None else T_L1
+        load = np.linspace(T_L0, T_L1, 2 * n + 1)
+        U = self.substep_inputs(np.full(2 * n + 1, tau_cmd), np.full(2 * n + 1, i_sp), load)
+        X = np.asarray(self._period(x, self._pvec, U, self.h))
+        return X[:, -1].copy()
+
+    def aux(self, x: np.ndarray, T_L: float) -> np.ndarray:
+        """(tau_m, i_clutch, T_c, dw_m, dw_f) at a state."""
+        return np.array(sample_aux(self.p, eq.FLOAT, [float(v) for v in x], float(T_L)))

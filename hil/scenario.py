@@ -1,0 +1,243 @@
+"""Scenarios (a bench or simulation run) and their SIGNALs, per the scenario contract.
+
+A SIGNAL is a number (constant) or one of
+
+    {steps: [[t, v], ...]}        piecewise constant, v from t on, 0 before the first
+    {table: [[t, v], ...]}        piecewise linear, held outside
+    {sine: {amplitude, frequency_hz, offset, phase}}      phase in rad
+    {quasi_periodic: {amplitude: SIGNAL, frequency_hz: SIGNAL, offset}}
+                                  offset + A(t) sin(2 pi integral_0^t f) (smooth under frequency modulation)
+    {noise: {std, cutoff_hz, seed}}  band-limited: a seeded random-phase multisine below cutoff_hz,
+                                  defined at every t (the same value whatever the sampling)
+    {sum: [SIGNAL, ...]}
+
+Signals are pure functions of time: ``signal(t)`` takes a float or a numpy array of times in s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil.errors import ScenarioError
+from hil.schema import Problems, Section, load_yaml
+
+
+class Signal:
+    def __call__(self, t):
+        arr = np.asarray(t, dtype=float)
+        out = self.values(np.atleast_1d(arr))
+        return float(out[0]) if arr.ndim == 0 else out
+
+    def values(self, t: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def integral(self, t: np.ndarray) -> np.ndarray:
+        """integral_0^t of the signal; numeric on a fine grid unless a subclass knows it exactly."""
+        t = np.asarray(t, dtype=float)
+        t_end = float(np.max(t)) if t.size else 0.0
+        grid = np.linspace(0.0, max(t_end, 1e-9), max(2, int(t_end / 1e-4) + 2))
+        v = self.values(grid)
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(grid))])
+        return np.interp(t, grid, cum)
+
+
+@dataclass(frozen=True)
+class Constant(Signal):
+    value: float
+
+    def values(self, t):
+        return np.full(t.shape, self.value)
+
+    def integral(self, t):
+        return self.value * np.asarray(t, dtype=float)
+
+
+@dataclass(frozen=True)
+class Steps(Signal):
+    points: tuple[tuple[float, float], ...]
+
+    def values(self, t):
+        ts = np.array([p[0] for p in self.points])
+        vs = np.concatenate([[0.0], [p[1] for p in self.points]])
+        return vs[np.searchsorted(ts, t, side="right")]
+
+
+@dataclass(frozen=True)
+class Table(Signal):
+    points: tuple[tuple[float, float], ...]
+
+    def values(self, t):
+        return np.interp(t, [p[0] for p in self.points], [p[1] for p in self.points])
+
+
+@dataclass(frozen=True)
+class Sine(Signal):
+    amplitude: float
+    frequency_hz: float
+    offset: float = 0.0
+    phase: float = 0.0
+
+    def values(self, t):
+        return self.offset + self.amplitude * np.sin(2 * np.pi * self.frequency_hz * t + self.phase)
+
+
+@dataclass(frozen=True)
+class QuasiPeriodic(Signal):
+    amplitude: Signal
+    frequency_hz: Signal
+    offset: float = 0.0
+
+    def values(self, t):
+        phase = 2 * np.pi * self.frequency_hz.integral(t)
+        return self.offset + self.amplitude.values(t) * np.sin(phase)
+
+
+@dataclass(frozen=True)
+class Noise(Signal):
+    std: float
+    cutoff_hz: float
+    seed: int = 0
+    components: int = 64
+    _f: np.ndarray = field(init=False, repr=False, compare=False)
+    _phi: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        rng = np.random.default_rng(self.seed)
+        object.__setattr__(self, "_f", rng.uniform(0.0, self.cutoff_hz, self.components))
+        object.__setattr__(self, "_phi", rng.uniform(0.0, 2 * np.pi, self.components))
+
+    def values(self, t):
+        amp = self.std * math.sqrt(2.0 / self.components)  # each cosine has variance amp^2 / 2
+        return amp * np.cos(2 * np.pi * np.outer(t, self._f) + self._phi).sum(axis=1)
+
+
+@dataclass(frozen=True)
+class Sum(Signal):
+    terms: tuple[Signal, ...]
+
+    def values(self, t):
+        out = np.zeros(t.shape)
+        for s in self.terms:
+            out = out + s.values(t)
+        return out
+
+    def integral(self, t):
+        return sum((s.integral(t) for s in self.terms), np.zeros(np.shape(t)))
+
+
+SIGNAL_KINDS = ("steps", "table", "sine", "quasi_periodic", "noise", "sum")
+
+
+def parse_signal(value: Any, key: str, problems: Problems) -> Signal:
+    """A SIGNAL from YAML; problems recorded with the key path, a zero signal returned on error."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            problems.add(key, value, "must be finite")
+            return Constant(0.0)
+        return Constant(float(value))
+    if not isinstance(value, dict) or len(value) != 1:
+        problems.add(key, value, "a SIGNAL is a number or a mapping with one of " + ", ".join(SIGNAL_KINDS))
+        return Constant(0.0)
+    (kind, body), = value.items()
+    sub = f"{key}.{kind}"
+    if kind in ("steps", "table"):
+        sec = Section({kind: body}, key, problems)
+        pts = sec.table(kind)
+        if pts is None:
+            return Constant(0.0)
+        return Steps(pts) if kind == "steps" else Table(pts)
+    if kind == "sine":
+        sec = Section(body, sub, problems)
+        sig = Sine(sec.number("amplitude"), sec.number("frequency_hz", nonneg=True),
+                   sec.number("offset", 0.0), sec.number("phase", 0.0))
+        sec.finish()
+        return sig
+    if kind == "quasi_periodic":
+        sec = Section(body, sub, problems)
+        amp = parse_signal(sec.raw("amplitude"), sec.key("amplitude"), problems)
+        freq = parse_signal(sec.raw("frequency_hz"), sec.key("frequency_hz"), problems)
+        sig = QuasiPeriodic(amp, freq, sec.number("offset", 0.0))
+        sec.finish()
+        return sig
+    if kind == "noise":
+        sec = Section(body, sub, problems)
+        sig = Noise(sec.number("std", nonneg=True), sec.number("cutoff_hz", positive=True),
+                    sec.number("seed", 0, integer=True, nonneg=True, fallback=0))
+        sec.finish()
+        return sig
+    if kind == "sum":
+        if not isinstance(body, list) or not body:
+            problems.add(sub, body, "must be a non-empty list of SIGNALs")
+            return Constant(0.0)
+        return Sum(tuple(parse_signal(v, f"{sub}[{k}]", problems) for k, v in enumerate(body)))
+    problems.add(key, value, f"unknown SIGNAL kind {kind!r}: use a number or one of " + ", ".join(SIGNAL_KINDS))
+    return Constant(0.0)
+
+
+@dataclass(frozen=True)
+class OpenLoop:
+    motor_torque: Signal  # N m, the torque command
+    coupling: Signal | None = None  # N m s/rad, c(t) (viscous clutch)
+    clutch_current: Signal | None = None  # A, the coil current setpoint
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration: float  # s
+    reference: Signal  # w_ref(t), rad/s
+    load: Signal  # T_L(t), N m
+    open_loop: OpenLoop | None = None
+    strategy: str | None = None  # closed loop: which strategy (None = the config's)
+    initial: tuple[float, float] = (0.0, 0.0)  # (w_m, w_f) at t = 0, rad/s
+    faults: tuple[dict, ...] = ()  # fault injections, validated by the virtual hardware that applies them
+    source: str = ""
+
+
+def parse_scenario(data: Any, source: str = "") -> Scenario:
+    problems = Problems(source, ScenarioError)
+    top = Section(data, "", problems)
+    name = top.string("name", source or "scenario")
+    duration = top.number("duration", positive=True, hi=1e6)
+    reference = parse_signal(top.raw("reference", 0.0), "reference", problems)
+    load = parse_signal(top.raw("load", 0.0), "load", problems)
+    open_loop = None
+    if top.has("open_loop"):
+        ol = top.section("open_loop")
+        tau = parse_signal(ol.raw("motor_torque"), ol.key("motor_torque"), problems)
+        coupling = clutch_current = None
+        if ol.has("coupling") and ol.has("clutch_current"):
+            ol.raw("coupling"), ol.raw("clutch_current")
+            problems.add(ol.key("coupling"), ol.data["coupling"], "give coupling or clutch_current, not both")
+        elif ol.has("coupling"):
+            coupling = parse_signal(ol.raw("coupling"), ol.key("coupling"), problems)
+        elif ol.has("clutch_current"):
+            clutch_current = parse_signal(ol.raw("clutch_current"), ol.key("clutch_current"), problems)
+        else:
+            problems.add(ol.key("coupling"), None, "open_loop needs coupling (N m s/rad) or clutch_current (A)")
+        ol.finish()
+        open_loop = OpenLoop(tau, coupling, clutch_current)
+    strategy = top.raw("strategy", None)
+    if strategy is not None:
+        from hil.control.settings import STRATEGIES
+
+        if strategy not in STRATEGIES:
+            problems.add("strategy", strategy, "must be one of " + ", ".join(STRATEGIES))
+    init = top.section("initial", required=False)
+    initial = (init.number("w_m", 0.0), init.number("w_f", 0.0))
+    init.finish()
+    faults = top.raw("faults", [])
+    if not isinstance(faults, list) or not all(isinstance(f, dict) for f in faults):
+        problems.add("faults", faults, "must be a list of mappings")
+        faults = []
+    top.finish()
+    problems.raise_if_any()
+    return Scenario(name, duration, reference, load, open_loop, strategy, initial, tuple(faults), source=source)
+
+
+def load_scenario(path: str) -> Scenario:
+    return parse_scenario(load_yaml(path, "scenario file"), source=str(path))

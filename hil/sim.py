@@ -1,0 +1,90 @@
+"""Offline simulator: a scenario run on the model alone, no CAN, as fast as the CPU allows.
+
+Open-loop scenarios drive the motor torque command and the clutch (coupling c(t) or coil current)
+directly; closed-loop scenarios run a strategy of ``hil.control`` once per period of
+``simulation.dt`` on the model's own speeds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.analysis.metrics import compute_metrics
+from hil.config import Config
+from hil.errors import HilError
+from hil.model import Integrator, Params, RunResult, equations as eq
+from hil.model.clutch import current_for_value
+from hil.model.integrator import IX
+from hil.scenario import Scenario
+
+
+@dataclass
+class SimResult:
+    telemetry: dict[str, np.ndarray]
+    metrics: dict[str, float | None]
+
+
+def telemetry_from_run(p: Params, run: RunResult, w_ref: np.ndarray, tau_cmd: np.ndarray, c_cmd: np.ndarray,
+                       i_cmd: np.ndarray, T_L: np.ndarray) -> dict[str, np.ndarray]:
+    """The telemetry contract's columns (and the simulator's extras) from states at the period boundaries."""
+    x = run.x
+    w_m, w_f = x[:, IX["w_m"]], x[:, IX["w_f"]]
+    tau_m, i_cl, T_c, dw_m, dw_f = (run.aux[:, k] for k in range(5))
+    w_o = eq.output_speed(p, w_m, w_f)
+    pw = eq.powers(p, eq.NUMPY, w_m, w_f, tau_m, T_c, T_L)
+    tel = {
+        "t": run.t, "w_ref": w_ref, "w_m": w_m, "w_f": w_f, "w_o": w_o,
+        "tau_cmd": tau_cmd, "tau_m": tau_m, "c_cmd": c_cmd, "i_cmd": i_cmd, "i_clutch": i_cl,
+        "T_c": T_c, "T_L": T_L, "E": eq.kinetic_energy(p, w_m, w_f),
+        "P_motor": pw["P_motor"], "P_load": pw["P_load"], "P_clutch": pw["P_clutch"],
+        "P_fw": -p.J_f * w_f * dw_f,
+        "e": w_ref - w_o, "slip": w_f - w_o,
+        "P_mesh": pw["P_mesh"], "P_visc": pw["P_visc"], "P_dry": pw["P_dry"],
+    }
+    for name in ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry"):
+        tel[name] = x[:, IX[name]]
+    tel["lambda"] = eq.internal_reaction(p, eq.NUMPY, w_m, w_f, tau_m, T_c, T_L, dw_m, dw_f)
+    tel["clutch_mode"] = x[:, IX["mode"]]
+    return tel
+
+
+def _open_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int):
+    p, n, ol = integ.p, integ.substeps, scn.open_loop
+    th = np.arange(2 * N * n + 1) * (integ.h / 2)  # every half substep: the RK4 stage times
+    cmd = ol.motor_torque(th)
+    if ol.coupling is not None:
+        if cfg.clutch.type != "viscous":
+            raise HilError(f"{scn.source}: open_loop.coupling: drives the viscous law T_c = c s, but the config's "
+                           f"clutch.type is {cfg.clutch.type}: give open_loop.clutch_current (A) instead")
+        c = ol.coupling(th)
+        isp = current_for_value(p, c)  # the clutch driver's table inverse; c outside the table saturates
+        c_cmd = c[:: 2 * n]
+    else:
+        isp = ol.clutch_current(th)
+        c_cmd = np.full(N + 1, np.nan)
+    load = scn.load(th)
+    x0 = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=float(load[0]))
+    run = integ.run(x0, cmd, isp, load)
+    k = slice(None, None, 2 * n)
+    return telemetry_from_run(p, run, scn.reference(run.t), cmd[k], c_cmd, isp[k], load[k])
+
+
+def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: bool | None = None) -> SimResult:
+    p = Params.from_config(cfg)
+    dt = cfg.simulation.dt
+    N = int(round(scn.duration / dt))
+    if N < 1:
+        raise HilError(f"{scn.source}: duration = {scn.duration}: must be at least one period ({dt} s)")
+    integ = Integrator(p, dt, cfg.simulation.substeps, compile)
+    if scn.open_loop is not None and strategy is None:
+        tel = _open_loop(cfg, scn, integ, N)
+    else:
+        from hil import control
+
+        if not hasattr(control, "closed_loop"):
+            raise HilError(f"{scn.source}: a closed-loop scenario (no open_loop section) needs the controllers of "
+                           "hil.control, which are not built yet")
+        tel = control.closed_loop(cfg, scn, integ, N, strategy)
+    return SimResult(tel, compute_metrics(tel, cfg.motor.torque_max))
