@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from hil.errors import ScenarioError
-from hil.schema import Problems, Section, load_yaml
+from hil.schema import _MISSING, Problems, Section, load_yaml
 
 
 class Signal:
@@ -134,6 +134,8 @@ SIGNAL_KINDS = ("steps", "table", "sine", "quasi_periodic", "noise", "sum")
 
 def parse_signal(value: Any, key: str, problems: Problems) -> Signal:
     """A SIGNAL from YAML; problems recorded with the key path, a zero signal returned on error."""
+    if value is _MISSING:  # already recorded as required
+        return Constant(0.0)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         if not math.isfinite(value):
             problems.add(key, value, "must be finite")

@@ -83,7 +83,7 @@ class Section:
             return self.data[name]
         if default is _MISSING:
             self.problems.add(self.key(name), _MISSING, "is required")
-            return None
+            return _MISSING
         return default
 
     def section(self, name: str, required: bool = True) -> "Section":
@@ -108,7 +108,7 @@ class Section:
         fallback: float = 1.0,
     ) -> float:
         value = self.raw(name, default)
-        if value is None and default is _MISSING:
+        if value is _MISSING:
             return fallback
         key = self.key(name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -137,7 +137,7 @@ class Section:
     def choice(self, name: str, options: Iterable[str], default: Any = _MISSING) -> str:
         options = tuple(options)
         value = self.raw(name, default)
-        if value is None and default is _MISSING:
+        if value is _MISSING:
             return options[0]
         if value not in options:
             self.problems.add(self.key(name), value, "must be one of " + ", ".join(options))
@@ -146,7 +146,7 @@ class Section:
 
     def string(self, name: str, default: Any = _MISSING) -> str:
         value = self.raw(name, default)
-        if value is None and default is _MISSING:
+        if value is _MISSING:
             return ""
         if not isinstance(value, str):
             self.problems.add(self.key(name), value, "must be a string")
@@ -155,7 +155,7 @@ class Section:
 
     def boolean(self, name: str, default: Any = _MISSING) -> bool:
         value = self.raw(name, default)
-        if value is None and default is _MISSING:
+        if value is _MISSING:
             return False
         if not isinstance(value, bool):
             self.problems.add(self.key(name), value, "must be true or false")
@@ -166,7 +166,7 @@ class Section:
         """A list of [x, y] pairs of numbers with x strictly increasing."""
         value = self.raw(name, default)
         key = self.key(name)
-        if value is None:
+        if value is _MISSING or value is None and default is None:
             return None
         if not isinstance(value, list) or len(value) < 2:
             self.problems.add(key, value, "must be a list of at least two [x, y] pairs")

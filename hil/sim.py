@@ -51,24 +51,24 @@ def telemetry_from_run(p: Params, run: RunResult, w_ref: np.ndarray, tau_cmd: np
 
 
 def _open_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int):
-    p, n, ol = integ.p, integ.substeps, scn.open_loop
-    th = np.arange(2 * N * n + 1) * (integ.h / 2)  # every half substep: the RK4 stage times
-    cmd = ol.motor_torque(th)
-    if ol.coupling is not None:
-        if cfg.clutch.type != "viscous":
-            raise HilError(f"{scn.source}: open_loop.coupling: drives the viscous law T_c = c s, but the config's "
-                           f"clutch.type is {cfg.clutch.type}: give open_loop.clutch_current (A) instead")
-        c = ol.coupling(th)
-        isp = current_for_value(p, c)  # the clutch driver's table inverse; c outside the table saturates
-        c_cmd = c[:: 2 * n]
-    else:
-        isp = ol.clutch_current(th)
-        c_cmd = np.full(N + 1, np.nan)
-    load = scn.load(th)
-    x0 = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=float(load[0]))
-    run = integ.run(x0, cmd, isp, load)
-    k = slice(None, None, 2 * n)
-    return telemetry_from_run(p, run, scn.reference(run.t), cmd[k], c_cmd, isp[k], load[k])
+    p, ol = integ.p, scn.open_loop
+    if ol.coupling is not None and cfg.clutch.type != "viscous":
+        raise HilError(f"{scn.source}: open_loop.coupling: drives the viscous law T_c = c s, but the config's "
+                       f"clutch.type is {cfg.clutch.type}: give open_loop.clutch_current (A) instead")
+
+    def inputs(t):
+        if ol.coupling is not None:
+            isp = current_for_value(p, ol.coupling(t))  # the clutch driver's table inverse; saturates
+        else:
+            isp = ol.clutch_current(t)
+        return ol.motor_torque(t), isp, scn.load(t)
+
+    U = integ.pack_inputs(*(inputs(t) for t in integ.substep_times(N)))
+    x0 = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=scn.load(0.0))
+    run = integ.run(x0, U)
+    tau_cmd, i_cmd, T_L = inputs(run.t)
+    c_cmd = ol.coupling(run.t) if ol.coupling is not None else np.full(N + 1, np.nan)
+    return telemetry_from_run(p, run, scn.reference(run.t), tau_cmd, c_cmd, i_cmd, T_L)
 
 
 def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: bool | None = None) -> SimResult:

@@ -87,28 +87,33 @@ def choose_substeps(p: Params, dt: float) -> int:
 
 
 # --- the symbolic substep --------------------------------------------------------------------------
-def _lag_weight(ops, tau_s, t):
+def _lag_weight(ops, tau_s, t):  # noqa: D401
     """exp(-t / tau) of a first-order lag; 0 for an ideal actuator (tau = 0)."""
     return ops.if_else(tau_s > 0, ops.exp(-t / ops.fmax(tau_s, 1e-12)), 0.0)
 
 
-def _build_substep(p, ops, x, u, h):
-    """Symbolic substep. u = 9 samples: (tau_cmd, i_sp, T_L) at substep start, middle and end."""
-    import casadi as ca
+class _Stepper:
+    """The pieces of one symbolic substep. u = 9 samples: (tau_cmd, i_sp, T_L) at substep start, middle
+    and end; h the substep length."""
 
-    def inputs(frac):
+    def __init__(self, p, ops, u, h):
+        self.p, self.ops, self.u, self.h = p, ops, u, h
+
+    def inputs(self, frac):
         # piecewise linear through the start, middle and end samples; frac in [0, 1]
+        u, ops = self.u, self.ops
         if isinstance(frac, float):
             j = int(round(2 * frac))
             if abs(2 * frac - j) < 1e-12:
                 return [u[3 * j + k] for k in range(3)]
-        lo = [u[3 * 0 + k] + (u[3 * 1 + k] - u[3 * 0 + k]) * 2 * frac for k in range(3)]
-        hi = [u[3 * 1 + k] + (u[3 * 2 + k] - u[3 * 1 + k]) * (2 * frac - 1) for k in range(3)]
+        lo = [u[k] + (u[3 + k] - u[k]) * 2 * frac for k in range(3)]
+        hi = [u[3 + k] + (u[6 + k] - u[3 + k]) * (2 * frac - 1) for k in range(3)]
         return [ops.if_else(frac <= 0.5, lo[k], hi[k]) for k in range(3)]
 
-    def actuators(tau0, i0, w_m0, w_m, f0, frac, dtime):
-        cmd0, isp0, _ = inputs(f0)
-        cmd, isp, T_L = inputs(frac)
+    def actuators(self, tau0, i0, w_m0, w_m, f0, frac, dtime):
+        p, ops = self.p, self.ops
+        cmd0, isp0, _ = self.inputs(f0)
+        cmd, isp, T_L = self.inputs(frac)
         c0 = eq.limit_torque(p, ops, cmd0, w_m0)
         c = eq.limit_torque(p, ops, cmd, w_m)
         tau = eq.limit_torque(p, ops, c + (tau0 - c0) * _lag_weight(ops, p.tau_i, dtime), w_m)
@@ -120,7 +125,8 @@ def _build_substep(p, ops, x, u, h):
         i = ops.fmin(ops.fmax(i, 0.0), p.i_max)
         return tau, i, T_L
 
-    def clutch_and_accel(w_m, w_f, tau, i, T_L, mode):
+    def clutch_and_accel(self, w_m, w_f, tau, i, T_L, mode):
+        p, ops = self.p, self.ops
         if p.clutch != "friction":
             T_c = eq.clutch_torque_smooth(p, ops, i, eq.slip(p, w_m, w_f))
             dw_m, dw_f = eq.derivatives(p, ops, w_m, w_f, tau, T_c, T_L)
@@ -131,57 +137,77 @@ def _build_substep(p, ops, x, u, h):
         stuck = mode == 0
         return ops.if_else(stuck, T_stick, T_slip), ops.if_else(stuck, alpha, dm), ops.if_else(stuck, alpha, df)
 
-    def f(state, tau0, i0, w_m0, mode, f0, frac, dtime):
-        w_m, w_f = state[0], state[1]
-        tau, i, T_L = actuators(tau0, i0, w_m0, w_m, f0, frac, dtime)
-        T_c, dw_m, dw_f = clutch_and_accel(w_m, w_f, tau, i, T_L, mode)
-        pw = eq.powers(p, ops, w_m, w_f, tau, T_c, T_L)
-        return ca.vertcat(dw_m, dw_f, w_m, w_f, *[pw[n] for n in eq.POWER_TERMS]), tau, i
+    def f(self, y, tau0, i0, w_m0, mode, f0, frac, dtime):
+        import casadi as ca
 
-    def segment(xs, mode, f0, length):
+        w_m, w_f = y[0], y[1]
+        tau, i, T_L = self.actuators(tau0, i0, w_m0, w_m, f0, frac, dtime)
+        T_c, dw_m, dw_f = self.clutch_and_accel(w_m, w_f, tau, i, T_L, mode)
+        pw = eq.powers(self.p, self.ops, w_m, w_f, tau, T_c, T_L)
+        return ca.vertcat(dw_m, dw_f, w_m, w_f, *[pw[n] for n in eq.POWER_TERMS])
+
+    def segment(self, xs, mode, f0, length):
         """RK4 over [f0 h, f0 h + length] in a fixed clutch mode; returns the full state."""
+        import casadi as ca
+
+        h = self.h
         y = ca.vertcat(xs[0], xs[1], xs[2], xs[3], *[xs[k] for k in range(7, NX)])
         tau0, i0, w_m0 = xs[4], xs[5], xs[0]
         fm, fe = f0 + 0.5 * length / h, f0 + length / h
-        k1, _, _ = f(y, tau0, i0, w_m0, mode, f0, f0, 0.0)
-        k2, _, _ = f(y + 0.5 * length * k1, tau0, i0, w_m0, mode, f0, fm, 0.5 * length)
-        k3, _, _ = f(y + 0.5 * length * k2, tau0, i0, w_m0, mode, f0, fm, 0.5 * length)
-        y4 = y + length * k3
-        k4, _, _ = f(y4, tau0, i0, w_m0, mode, f0, fe, length)
+        k1 = self.f(y, tau0, i0, w_m0, mode, f0, f0, 0.0)
+        k2 = self.f(y + 0.5 * length * k1, tau0, i0, w_m0, mode, f0, fm, 0.5 * length)
+        k3 = self.f(y + 0.5 * length * k2, tau0, i0, w_m0, mode, f0, fm, 0.5 * length)
+        k4 = self.f(y + length * k3, tau0, i0, w_m0, mode, f0, fe, length)
         y1 = y + length / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        tau1, i1, _ = actuators(tau0, i0, w_m0, y1[0], f0, fe, length)
+        tau1, i1, _ = self.actuators(tau0, i0, w_m0, y1[0], f0, fe, length)
         return ca.vertcat(y1[0], y1[1], y1[2], y1[3], tau1, i1, mode, y1[4:])
 
-    def settle(xs, mode, frac):
+    def settle(self, xs, mode, frac):
         """Mode after a stuck stretch: break away when the needed torque exceeds the capacity."""
-        if p.clutch != "friction":
-            return mode
-        _, _, T_L = inputs(frac)
+        p, ops = self.p, self.ops
+        _, _, T_L = self.inputs(frac)
         _, T_stick = eq.locked(p, ops, xs[0], xs[1], xs[4], T_L)
         cap = eq.clutch_capacity(p, ops, xs[5])
         return ops.if_else(mode == 0, ops.if_else(ops.fabs(T_stick) > cap, ops.sign(T_stick), 0.0), mode)
 
+
+def _build_substep(p, ops, x, u, h):
+    """Symbolic substep -> (next state, crossed). crossed (friction only, else 0): a slipping clutch's
+    slip reached zero inside the substep, and `_build_crossing` must redo the substep."""
+    import casadi as ca
+
+    st = _Stepper(p, ops, u, h)
     mode = x[6]
-    x1 = segment(x, mode, 0.0, h)
+    x1 = st.segment(x, mode, 0.0, h)
     if p.clutch != "friction":
-        return x1
-    x1[6] = settle(x1, mode, 1.0)
-    # a slipping clutch whose slip reached zero inside the substep: locate, project, decide, go on
+        return x1, ca.SX(0)
+    x1[6] = st.settle(x1, mode, 1.0)
+    crossed = ca.logic_and(mode != 0, mode * eq.slip(p, x1[0], x1[1]) <= 0)
+    return x1, crossed
+
+
+def _build_crossing(p, ops, x, x1, u, h):
+    """The substep of a friction clutch whose slip reached zero: locate the crossing by linear
+    interpolation, integrate up to it, project onto s = 0 (inertia-weighted, the loss booked as clutch
+    heat), decide the mode there and integrate the rest of the substep in it."""
+    import casadi as ca
+
+    st = _Stepper(p, ops, u, h)
+    mode = x[6]
     s0 = eq.slip(p, x[0], x[1])
     s1 = eq.slip(p, x1[0], x1[1])
-    crossed = ca.logic_and(mode != 0, mode * s1 <= 0)
     denom = s0 - s1
-    theta = ops.fmin(ops.fmax(ops.if_else(ops.fabs(denom) > 0, s0 / ops.if_else(ops.fabs(denom) > 0, denom, 1.0),
-                                          0.0), 0.0), 1.0)
-    xc = segment(x, mode, 0.0, theta * h)
+    nonzero = ops.fabs(denom) > 0
+    theta = ops.fmin(ops.fmax(ops.if_else(nonzero, s0 / ops.if_else(nonzero, denom, 1.0), 0.0), 0.0), 1.0)
+    xc = st.segment(x, mode, 0.0, theta * h)
     J_tot = p.J_m + p.J_f + p.J_o
     w_lock = ((p.J_m + p.a * p.J_o) * xc[0] + (p.J_f + p.b * p.J_o) * xc[1]) / J_tot
     loss = eq.kinetic_energy(p, xc[0], xc[1]) - eq.kinetic_energy(p, w_lock, w_lock)
     xp = ca.vertcat(w_lock, w_lock, xc[2:IX["W_clutch"]], xc[IX["W_clutch"]] + loss, xc[IX["W_clutch"] + 1:])
-    mode_p = settle(xp, 0.0, theta)
-    x2 = segment(xp, mode_p, theta, (1.0 - theta) * h)
-    x2[6] = settle(x2, mode_p, 1.0)
-    return ca.if_else(crossed, x2, x1)
+    mode_p = st.settle(xp, 0.0, theta)
+    x2 = st.segment(xp, mode_p, theta, (1.0 - theta) * h)
+    x2[6] = st.settle(x2, mode_p, 1.0)
+    return x2
 
 
 def sample_aux(p, ops, x, T_L):
@@ -263,7 +289,19 @@ def kernels(p: Params, compile: bool | None = None):
         u = ca.SX.sym("u", 9)
         h = ca.SX.sym("h")
         tag = f"{p.clutch}{p.n_table}"
-        sub = ca.Function(f"hil_substep_{tag}", [x, pv, u, h], [_build_substep(view, ops, x, u, h)], {"cse": True})
+        x1, crossed = _build_substep(view, ops, x, u, h)
+        if p.clutch != "friction":
+            sub = ca.Function(f"hil_substep_{tag}", [x, pv, u, h], [x1], {"cse": True})
+        else:
+            # the crossing branch is rare and costs twice the plain substep: evaluate it only when taken
+            main = ca.Function(f"hil_main_{tag}", [x, pv, u, h], [x1, crossed], {"cse": True})
+            x1s = ca.SX.sym("x1", NX)
+            fix = ca.Function(f"hil_cross_{tag}", [x, x1s, pv, u, h], [_build_crossing(view, ops, x, x1s, u, h)],
+                              {"cse": True})
+            X, P, U_, H = ca.MX.sym("x", NX), ca.MX.sym("p", pv.numel()), ca.MX.sym("u", 9), ca.MX.sym("h")
+            mx1, mcross = main(X, P, U_, H)
+            out = ca.if_else(mcross, fix(X, mx1, P, U_, H), mx1, True)
+            sub = ca.Function(f"hil_substep_{tag}", [X, P, U_, H], [out])
         chunk = sub.mapaccum(f"hil_run_{tag}", CHUNK)
         _KERNELS[key] = (sub, compile_function(chunk, compile))
     return _KERNELS[key]
@@ -314,48 +352,85 @@ class Integrator:
                 x[IX["mode"]] = math.copysign(1.0, T_stick) if abs(T_stick) > cap else 0.0
         return x
 
-    def substep_inputs(self, cmd: np.ndarray, isp: np.ndarray, load: np.ndarray) -> np.ndarray:
-        """(9, K) substep input matrix from samples at every half substep (length 2K+1 each)."""
-        k = (len(cmd) - 1) // 2
-        u = np.empty((9, k))
-        for j, sig in enumerate((cmd, isp, load)):
-            u[j] = sig[0:2 * k:2]
-            u[3 + j] = sig[1:2 * k + 1:2]
-            u[6 + j] = sig[2:2 * k + 2:2]
-        return u
+    def substep_times(self, periods: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample times (start, middle, end) of every substep of `periods` periods. The end is taken just
+        before the substep's end, so an input step at a period boundary acts from that boundary on and
+        not already at the last stage of the substep before it (a first-order error otherwise)."""
+        k = np.arange(periods * self.substeps)
+        # rounded to 1e-12 s so that a boundary k*dt is the same float as a time written in a scenario
+        start = np.round(k * self.h, 12)
+        end = np.round((k + 1) * self.h, 12)
+        return start, np.round((k + 0.5) * self.h, 12), end - 1e-9 * self.h
 
-    def run(self, x0: np.ndarray, cmd: np.ndarray, isp: np.ndarray, load: np.ndarray) -> RunResult:
-        """Open-loop run; cmd, isp, load sampled at every half substep: N*substeps*2 + 1 samples."""
+    @staticmethod
+    def pack_inputs(start: tuple, mid: tuple, end: tuple) -> np.ndarray:
+        """(9, K) substep input matrix from (tau_cmd, i_sp, T_L) sampled at the substep times."""
+        return np.vstack([np.vstack(start), np.vstack(mid), np.vstack(end)])
+
+    def run(self, x0: np.ndarray, U: np.ndarray) -> RunResult:
+        """Open-loop run from x0 over U (9, K) substep inputs (pack_inputs); K a multiple of substeps.
+        The returned aux uses the load at each period start (U's start samples)."""
         n = self.substeps
-        k = (len(cmd) - 1) // 2
+        k = U.shape[1]
         if k % n:
             raise ValueError("input samples must cover whole periods")
         N = k // n
-        U = self.substep_inputs(cmd, isp, load)
-        X = np.empty((NX, k))
-        x = x0
+        # column-major buffers passed straight to the kernel (no CasADi DM conversions)
+        Ucols = np.zeros((k + CHUNK, 9))
+        Ucols[:k] = U.T
+        Ucols[k:] = U[:, -1]  # padding of the last chunk; its results are dropped
+        Xcols = np.empty((k + CHUNK, NX))
+        x = np.array(x0, dtype=float)
+        # mapaccum maps every input but the state: parameters and substep length come per substep
+        pbuf = np.ascontiguousarray(np.tile(self._pvec, (CHUNK, 1)))
+        hbuf = np.full(CHUNK, self.h)
+        buf, trigger = self._chunk.buffer()
+        buf.set_arg(1, memoryview(pbuf))
+        buf.set_arg(3, memoryview(hbuf))
         for start in range(0, k, CHUNK):
-            stop = min(start + CHUNK, k)
-            Uc = U[:, start:stop]
-            if stop - start < CHUNK:  # pad the last chunk with its last input; the extra is dropped
-                Uc = np.hstack([Uc, np.repeat(Uc[:, -1:], CHUNK - (stop - start), axis=1)])
-            Xc = np.asarray(self._chunk(x, self._pvec, Uc, self.h))
-            X[:, start:stop] = Xc[:, : stop - start]
-            x = X[:, stop - 1]
+            uc = Ucols[start:start + CHUNK]
+            xc = Xcols[start:start + CHUNK]
+            buf.set_arg(0, memoryview(x))
+            buf.set_arg(2, memoryview(uc))
+            buf.set_res(0, memoryview(xc))
+            trigger()
+            x = Xcols[min(start + CHUNK, k) - 1].copy()
+        X = Xcols[:k].T
         xs = np.vstack([x0, X[:, n - 1::n].T])
-        aux = np.column_stack(sample_aux(self.p, eq.NUMPY, xs.T, load[::2 * n]))
-        return RunResult(t=np.arange(N + 1) * self.dt, x=xs, aux=aux)
+        load = np.concatenate([U[2, ::n], U[8, -1:]])
+        aux = np.column_stack(sample_aux(self.p, eq.NUMPY, xs.T, load))
+        return RunResult(t=np.round(np.arange(N + 1) * self.dt, 12), x=xs, aux=aux)
 
     def step(self, x: np.ndarray, tau_cmd: float, i_sp: float, T_L0: float, T_L1: float | None = None) -> np.ndarray:
-        """One period of dt with commands held (zero-order hold); the load goes linearly T_L0 -> T_L1."""
+        """One period of dt with commands held (zero-order hold); the load goes linearly T_L0 -> T_L1.
+        Returns a new state array."""
         n = self.substeps
         if self._period is None:
-            self._period = period_kernel(self.p, n, self._compile)
+            fun = period_kernel(self.p, n, self._compile)
+            self._pbuf = np.ascontiguousarray(np.tile(self._pvec, (n, 1)))
+            self._hbuf = np.full(n, self.h)
+            self._ubuf = np.empty((n, 9))
+            self._xin = np.empty(NX)
+            self._xout = np.empty((n, NX))
+            self._frac = np.arange(n + 1) / n
+            buf, trig = fun.buffer()
+            buf.set_arg(0, memoryview(self._xin))
+            buf.set_arg(1, memoryview(self._pbuf))
+            buf.set_arg(2, memoryview(self._ubuf))
+            buf.set_arg(3, memoryview(self._hbuf))
+            buf.set_res(0, memoryview(self._xout))
+            self._period = (buf, trig)
         T_L1 = T_L0 if T_L1 is None else T_L1
-        load = np.linspace(T_L0, T_L1, 2 * n + 1)
-        U = self.substep_inputs(np.full(2 * n + 1, tau_cmd), np.full(2 * n + 1, i_sp), load)
-        X = np.asarray(self._period(x, self._pvec, U, self.h))
-        return X[:, -1].copy()
+        u = self._ubuf
+        u[:, 0::3] = tau_cmd
+        u[:, 1::3] = i_sp
+        f = self._frac
+        u[:, 2] = T_L0 + (T_L1 - T_L0) * f[:-1]
+        u[:, 5] = T_L0 + (T_L1 - T_L0) * (f[:-1] + 0.5 / n)
+        u[:, 8] = T_L0 + (T_L1 - T_L0) * f[1:]
+        self._xin[:] = x
+        self._period[1]()
+        return self._xout[-1].copy()
 
     def aux(self, x: np.ndarray, T_L: float) -> np.ndarray:
         """(tau_m, i_clutch, T_c, dw_m, dw_f) at a state."""
