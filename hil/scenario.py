@@ -148,7 +148,7 @@ def parse_signal(value: Any, key: str, problems: Problems) -> Signal:
     sub = f"{key}.{kind}"
     if kind in ("steps", "table"):
         sec = Section({kind: body}, key, problems)
-        pts = sec.table(kind)
+        pts = sec.table(kind, min_rows=1)
         if pts is None:
             return Constant(0.0)
         return Steps(pts) if kind == "steps" else Table(pts)

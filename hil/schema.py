@@ -162,14 +162,15 @@ class Section:
             return bool(value)
         return value
 
-    def table(self, name: str, default: Any = _MISSING) -> tuple[tuple[float, float], ...] | None:
+    def table(self, name: str, default: Any = _MISSING, min_rows: int = 2) -> tuple[tuple[float, float], ...] | None:
         """A list of [x, y] pairs of numbers with x strictly increasing."""
         value = self.raw(name, default)
         key = self.key(name)
         if value is _MISSING or value is None and default is None:
             return None
-        if not isinstance(value, list) or len(value) < 2:
-            self.problems.add(key, value, "must be a list of at least two [x, y] pairs")
+        if not isinstance(value, list) or len(value) < min_rows:
+            what = "one [t, v] pair" if min_rows == 1 else "two [x, y] pairs"
+            self.problems.add(key, value, f"must be a list of at least {what}")
             return None
         rows = []
         for k, row in enumerate(value):
