@@ -1,0 +1,218 @@
+"""The codec: typed SI payloads <-> frames of dbc/drive.dbc, with E2E checks on receive."""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import fields
+
+import can
+import pytest
+
+from hil.protocol import messages as M
+from hil.protocol.codec import Codec, get_codec
+from hil.protocol.errors import FrameError, ProtocolError
+
+
+@pytest.fixture(scope="module")
+def codec() -> Codec:
+    return get_codec()
+
+
+def sample_values(sig, rng: random.Random) -> list:
+    """Values covering a signal's full range: both ends, zero, random raws, SNA (nan)."""
+    if sig.enum is not None:
+        return list(sig.enum)
+    raws = {sig.raw_min, sig.raw_max, min(max(0, sig.raw_min), sig.raw_max)}
+    raws |= {rng.randint(sig.raw_min, sig.raw_max) for _ in range(40)}
+    vals = [r * sig.scale + sig.offset for r in sorted(raws)]
+    if sig.sna is not None:
+        vals.append(math.nan)
+    return vals
+
+
+def payloads_over_range(spec, rng: random.Random):
+    """Payloads in which every signal takes every sample value at least once."""
+    samples = {s.name: sample_values(s, rng) for s in spec.signals}
+    n = max(len(v) for v in samples.values())
+    for k in range(n):
+        yield spec.payload(**{name: vals[k % len(vals)] for name, vals in samples.items()})
+
+
+def same(a: float, b: float, tol: float) -> bool:
+    if isinstance(a, float) and math.isnan(a):
+        return isinstance(b, float) and math.isnan(b)
+    return abs(a - b) <= tol
+
+
+def test_every_message_round_trips_over_its_full_range(codec):
+    """Fact: for every message, every signal from raw min to raw max (and SNA) decodes to what was encoded,
+    through this codec and identically through cantools' own strict decoder."""
+    rng = random.Random(1)
+    for spec in codec.messages.values():
+        tx = codec.sender()
+        rx = codec.receiver()
+        n = 0
+        for payload in payloads_over_range(spec, rng):
+            frame = tx.encode(payload)
+            assert frame.arbitration_id == spec.frame_id and frame.dlc == spec.length and not frame.is_extended_id
+            back = rx.check(frame)
+            assert back is not None, (spec.name, payload, rx.last_failure)
+            assert type(back) is spec.payload
+            ref = codec.db.decode_message(spec.frame_id, bytes(frame.data), decode_choices=False)
+            for sig in spec.signals:
+                sent, got = getattr(payload, sig.name), getattr(back, sig.name)
+                tol = abs(sig.scale) * 1e-6
+                assert same(sent, got, tol), (spec.name, sig.name, sent, got)
+                if sig.enum is not None:
+                    assert isinstance(got, sig.enum) and ref[sig.name] == int(sent)
+                elif not math.isnan(sent):
+                    assert same(float(ref[sig.name]), sent, tol), (spec.name, sig.name)
+                else:
+                    assert ref[sig.name] == sig.sna * sig.scale + sig.offset
+            n += 1
+        assert n >= 5 and rx.stats(spec.name).ok == n
+
+
+def test_values_between_steps_round_to_the_nearest_step(codec):
+    """Fact: physical values are quantised to the DBC resolution (round to nearest), e.g. 0.02 rad/s for w_m."""
+    tx, rx = codec.sender(), codec.receiver()
+    back = rx.check(tx.encode(M.MotorFb(M.DriverState.ENABLED, 100.011, -1.0004, M.MotorFault.NONE)))
+    assert back.w_m == pytest.approx(100.02) and back.tau_m == pytest.approx(-1.0)
+
+
+def test_payload_classes_match_the_dbc_signal_for_signal(codec):
+    """Fact: each payload dataclass has exactly the DBC's non-E2E signals, in DBC order."""
+    for spec in codec.messages.values():
+        dbc_names = [s.name for s in spec.message.signals if s.name not in (spec.crc_signal, spec.counter_signal)]
+        assert [f.name for f in fields(spec.payload)] == dbc_names
+
+
+def test_decoded_values_are_typed(codec):
+    """Fact: enum signals decode to their IntEnum, scaled signals to float, the cycle counter to int."""
+    tx, rx = codec.sender(), codec.receiver()
+    fb = rx.check(tx.encode(M.MotorFb(M.DriverState.FAULT, 1.0, 2.0, M.MotorFault.OVERSPEED)))
+    assert fb.motor_state is M.DriverState.FAULT and fb.motor_fault is M.MotorFault.OVERSPEED
+    assert isinstance(fb.w_m, float) and isinstance(fb.tau_m, float)
+    sync = rx.check(tx.encode(M.Sync((1 << 20) - 1)))
+    assert sync.cycle == (1 << 20) - 1 and type(sync.cycle) is int
+
+
+@pytest.mark.parametrize(
+    "payload, where, words",
+    [
+        (M.DriveCmd(M.MotorMode.TORQUE, M.ClutchMode.CURRENT, 40.0, 0.5), "DriveCmd.tau_m_cmd", "outside"),
+        (M.DriveCmd(M.MotorMode.TORQUE, M.ClutchMode.CURRENT, 1.0, -0.1), "DriveCmd.i_clutch_cmd", "outside"),
+        (M.DriveCmd(M.MotorMode.TORQUE, M.ClutchMode.CURRENT, math.inf, 0.1), "DriveCmd.tau_m_cmd", "outside"),
+        (M.DriveCmd(5, M.ClutchMode.CURRENT, 1.0, 0.1), "DriveCmd.motor_mode", "not a MotorMode"),
+        (M.DriveCmd(M.MotorMode.TORQUE, M.ClutchMode.CURRENT, "1.0", 0.1), "DriveCmd.tau_m_cmd", "not a number"),
+        (M.Sync(1 << 20), "Sync.cycle", "outside"),
+        (M.Sync(math.nan), "Sync.cycle", "no SNA"),
+    ],
+)
+def test_encode_refuses_values_outside_the_dbc_naming_frame_and_signal(codec, payload, where, words):
+    """Fact: the encoder range-checks every value; its error is one line naming frame.signal and the rule."""
+    with pytest.raises(FrameError) as err:
+        codec.sender().encode(payload)
+    assert str(err.value).startswith(where + ":") and words in str(err.value)
+    assert err.value.kind == "encode"
+
+
+def test_nodes_send_and_receive_only_their_messages(codec):
+    """Fact: a node's view follows the DBC's senders/receivers: the controller cannot send MotorFb, and a
+    driver ignores (without counting a failure) frames addressed to other nodes."""
+    ctrl, motor = codec.endpoint("Controller"), codec.endpoint("MotorDriver")
+    with pytest.raises(ProtocolError, match="Controller does not send MotorFb"):
+        ctrl.encode(M.MotorFb())
+    enc = codec.endpoint("Encoder")
+    assert motor.check(enc.encode(M.EncoderFb())) is None
+    assert motor.receiver.ignored == 1 and sum(motor.receiver.totals().values()) == 0
+    assert set(ctrl.rx_ids) == {0x080, 0x180, 0x190, 0x1A0, 0x200}
+    assert set(motor.rx_ids) == {0x040, 0x080, 0x100, 0x700}
+    assert motor.check(ctrl.encode(M.DriveCmd(M.MotorMode.TORQUE, M.ClutchMode.HOLD, 2.0, 1.0))).tau_m_cmd == 2.0
+
+
+def test_counter_wraps_from_15_to_0_in_sequence(codec):
+    """Fact: the alive counter runs 0..15 and wraps to 0; 40 frames in a row are all in sequence."""
+    tx, rx = codec.sender("MotorDriver"), codec.receiver("Controller")
+    seen = []
+    for k in range(40):
+        frame = tx.encode(M.MotorFb(M.DriverState.ENABLED, float(k), 0.0, M.MotorFault.NONE))
+        seen.append(frame.data[1] & 0x0F)
+        assert rx.check(frame) is not None
+    assert seen == [k % 16 for k in range(40)]
+    st = rx.stats("MotorFb")
+    assert (st.ok, st.failures, st.lost) == (40, 0, 0)
+
+
+def test_counter_repeat_and_jump_across_the_wrap(codec):
+    """Fact: 14 -> 15 -> 0 is in sequence; a repeated 15 is counter_repeat; 15 -> 2 (step 3) is counter_jump
+    and refused, and the receiver resynchronises on it (2 -> 3 is accepted again)."""
+    tx, rx = codec.sender("Encoder"), codec.receiver("Controller")
+    p = M.EncoderFb(M.EncoderStatus.OK, 1.0, 2.0)
+    results = [rx.check(tx.encode(p, counter=c)) is not None for c in (14, 15, 15, 0, 1, 1, 15, 2, 3)]
+    # 14 ok, 15 ok, 15 repeat, 0 ok (wrap), 1 ok, 1 repeat, 15 jump (step 14), 2 jump (step 3), 3 ok
+    assert results == [True, True, False, True, True, False, False, False, True]
+    st = rx.stats("EncoderFb")
+    assert (st.counter_repeat, st.counter_jump, st.ok) == (2, 2, 5)
+
+
+def test_counter_steps_up_to_max_delta_count_lost_frames(codec):
+    """Fact: with max_delta_counter = 3 (AUTOSAR MaxDeltaCounter), 14 -> 1 (step 3, across the wrap) is
+    accepted and counts 2 lost frames; step 4 is a counter_jump."""
+    tx, rx = codec.sender("Encoder"), codec.receiver("Controller", max_delta_counter=3)
+    p = M.EncoderFb()
+    assert [rx.check(tx.encode(p, counter=c)) is not None for c in (14, 1, 5)] == [True, True, False]
+    st = rx.stats("EncoderFb")
+    assert (st.lost, st.counter_jump) == (2, 1)
+
+
+def test_each_failure_kind_is_counted_separately_and_the_frame_is_dropped(codec):
+    """Fact: crc, counter_repeat, counter_jump, wrong_length, unknown_id and out_of_range each have their own
+    count; none of those frames yields a payload; consecutive bad frames raise the E2E fault flag."""
+    tx = codec.sender("MotorDriver")
+    rx = codec.receiver("Controller", fault_threshold=3)
+    good = tx.encode(M.MotorFb(M.DriverState.ENABLED, 1.0, 1.0, M.MotorFault.NONE), counter=0)
+    assert rx.check(good) is not None
+    bad_crc = tx.encode(M.MotorFb(), counter=1)
+    bad_crc.data[0] ^= 0x01
+    short = can.Message(arbitration_id=0x180, is_extended_id=False, data=bytes(good.data[:6]))
+    unknown = can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8))
+    extended = can.Message(arbitration_id=0x180, is_extended_id=True, data=bytes(good.data))
+    repeat = tx.encode(M.MotorFb(), counter=0)
+    jump = tx.encode(M.MotorFb(), counter=7)
+    # out of range: motor_state raw 9 is not in its VAL_ table; fix the CRC so only the range is wrong
+    from hil.protocol.e2e import protect
+
+    spec = codec.spec("MotorFb")
+    raw = bytearray(tx.encode(M.MotorFb(), counter=8).data)
+    raw[1] = (raw[1] & 0x0F) | (9 << 4)
+    out_of_range = can.Message(arbitration_id=0x180, is_extended_id=False, data=protect(raw, 8, spec.data_ids))
+    for frame in (bad_crc, short, unknown, extended, repeat, jump, out_of_range):
+        assert rx.check(frame) is None
+    assert rx.totals() == {"crc": 1, "counter_repeat": 1, "counter_jump": 1, "wrong_length": 1,
+                           "unknown_id": 2, "out_of_range": 1}
+    assert rx.last_failure.kind == "out_of_range" and rx.last_failure.signal == "motor_state"
+    assert rx.e2e_faulted("MotorFb") and rx.faulted() == ("MotorFb",)
+    assert rx.latest("MotorFb").w_m == 1.0  # the last good payload, untouched by the bad ones
+    assert rx.check(tx.encode(M.MotorFb(), counter=9)) is not None
+    assert not rx.e2e_faulted("MotorFb")
+
+
+def test_sna_travels_as_nan(codec):
+    """Fact: a sender reports 'not available' as nan; it travels as the DBC's SNA raw value and decodes to nan."""
+    tx, rx = codec.sender("Encoder"), codec.receiver("Controller")
+    frame = tx.encode(M.EncoderFb(M.EncoderStatus.FAULT, math.nan, 3.0))
+    assert int.from_bytes(frame.data[2:4], "little", signed=True) == -32768
+    fb = rx.check(frame)
+    assert math.isnan(fb.w_f) and fb.w_o == 3.0 and fb.encoder_status is M.EncoderStatus.FAULT
+
+
+def test_stateless_decode_raises_frame_error_naming_the_frame(codec):
+    """Fact: Codec.decode (for tools) raises FrameError with the kind and the frame name."""
+    frame = codec.encode(M.ClutchFb(M.DriverState.READY, 1.25, M.ClutchFault.NONE), counter=3)
+    assert codec.decode(frame).i_clutch == pytest.approx(1.25)
+    frame.data[3] ^= 0x40
+    with pytest.raises(FrameError) as err:
+        codec.decode(frame)
+    assert err.value.kind == "crc" and err.value.frame == "ClutchFb"
