@@ -1,10 +1,44 @@
-"""The `can:` section of a config: which python-can bus, and how (python-can's own terms)."""
+"""The `can:` section of a config: which python-can bus, how frames are checked, when they are stale.
+
+Every key has a default, so a config without a `can:` section runs on the in-process virtual bus::
+
+    can:
+      interface: virtual        # any python-can interface: virtual | remote | socketcand | socketcan | pcan | ...
+      channel: hil0             # virtual: a name; remote: ws://127.0.0.1:PORT/; socketcand: the server's
+                                #   CAN interface (can0); socketcan: vcan0 / can0
+      bitrate: 1000000          # bit/s, classic CAN (<= 1 Mbit/s); also the bus-load reference
+      config_context: ""        # a section of python-can's can.conf: the bus comes from there (and the
+                                #   CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE environment), keys written
+                                #   here override it
+      receive_own_messages: false
+      fd: false                 # must stay false: drive.dbc defines classic CAN frames
+      host: 127.0.0.1           # socketcand server address (loopback only)
+      port: 29536               # socketcand server port
+      dbc: ""                   # DBC file (relative: to the config file); "" = the project's dbc/drive.dbc
+      e2e_max_delta_counter: 1  # counter steps accepted as in sequence (AUTOSAR MaxDeltaCounter), 1..14
+      e2e_fault_threshold: 3    # bad frames of one message in a row that make an E2E fault
+      timeout_cycles: 3         # a message is stale after this many of its periods without a good frame
+      timeouts: {}              # per-message override in seconds, e.g. {MotorFb: 0.005}
+
+The remote (python-can-remote) and socketcand transports are for processes on one machine here:
+their addresses must be loopback (127.0.0.1, ::1, localhost). ``udp_multicast`` is refused (it joins a
+multicast group on the default network interface).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import ipaddress
+import os
+from dataclasses import dataclass, field
+from typing import Any
+from urllib.parse import urlsplit
 
 from hil.schema import Section
+
+UNSAFE_INTERFACES = {"udp_multicast": "joins a multicast group on the default network interface; "
+                                      "use remote or socketcand on 127.0.0.1"}
+LOOPBACK_NAMES = ("localhost",)
+MAX_CLASSIC_BITRATE = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -13,14 +47,115 @@ class CanConfig:
     channel: str = "hil0"
     bitrate: int = 1_000_000  # bit/s
     config_context: str = ""  # a section of can.conf to take the bus from (python-can's config_context)
+    receive_own_messages: bool = False
+    fd: bool = False
+    host: str = "127.0.0.1"  # socketcand
+    port: int = 29536  # socketcand
+    dbc: str = ""  # resolved path of the DBC, "" = the project's
+    e2e_max_delta_counter: int = 1
+    e2e_fault_threshold: int = 3
+    timeout_cycles: int = 3
+    timeouts: tuple[tuple[str, float], ...] = ()  # (message name, seconds)
+    explicit: frozenset[str] = field(default=frozenset(), compare=False)  # keys written in the file
+
+    def timeout(self, spec: Any, control_period: float) -> float:
+        """Seconds without a good frame of ``spec`` (a MessageSpec) after which it is stale."""
+        for name, seconds in self.timeouts:
+            if name == spec.name:
+                return seconds
+        period = spec.period(control_period) or control_period
+        return self.timeout_cycles * period
+
+
+def is_loopback(host: str) -> bool:
+    h = host.strip("[]")
+    if h.lower() in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
+
+
+def _resolve_dbc(path: str, source: str) -> str:
+    if not path:
+        return ""
+    if os.path.isabs(path) or not source:
+        return path
+    return os.path.join(os.path.dirname(os.path.abspath(source)), path)
 
 
 def load_can(sec: Section) -> CanConfig:
+    import can
+
+    explicit = frozenset(k for k in sec.data if isinstance(k, str))
+    interface = sec.string("interface", "virtual")
+    if interface in UNSAFE_INTERFACES:
+        sec.check(False, "interface", interface, UNSAFE_INTERFACES[interface])
+    else:
+        sec.check(interface in can.VALID_INTERFACES, "interface", interface,
+                  "must be a python-can interface: " + ", ".join(sorted(can.VALID_INTERFACES - set(UNSAFE_INTERFACES))))
+    channel_value = sec.raw("channel", "hil0")
+    if isinstance(channel_value, bool) or not isinstance(channel_value, (str, int)):
+        sec.check(False, "channel", channel_value, "must be a string or an integer")
+        channel_value = "hil0"
+    channel = str(channel_value)
+    if interface == "remote":
+        url = urlsplit(channel if "://" in channel else "ws://" + channel)
+        if sec.check(url.scheme in ("ws", "wss") and url.hostname and url.port, "channel", channel,
+                     "for interface remote must be ws://127.0.0.1:PORT/ (python-can-remote server)"):
+            sec.check(is_loopback(url.hostname or ""), "channel", channel,
+                      "the remote server must be on a loopback address (127.0.0.1, ::1)")
+    bitrate = sec.number("bitrate", 1_000_000, integer=True, lo=10_000, hi=MAX_CLASSIC_BITRATE, fallback=1_000_000)
+    fd = sec.boolean("fd", False)
+    sec.check(not fd, "fd", fd, "CAN FD is not supported: drive.dbc defines classic CAN frames")
+    host = sec.string("host", "127.0.0.1")
+    if interface == "socketcand" or sec.has("host"):
+        sec.check(is_loopback(host), "host", host, "must be a loopback address (127.0.0.1, ::1, localhost)")
+    port = sec.number("port", 29536, integer=True, lo=1, hi=65535, fallback=29536)
+    dbc = _resolve_dbc(sec.string("dbc", ""), sec.problems.source)
+    if dbc:
+        sec.check(os.path.isfile(dbc), "dbc", dbc, "no such DBC file")
+    timeouts = _timeouts(sec, dbc)
     cfg = CanConfig(
-        interface=sec.string("interface", "virtual"),
-        channel=str(sec.raw("channel", "hil0")),
-        bitrate=sec.number("bitrate", 1_000_000, integer=True, positive=True, fallback=1_000_000),
+        interface=interface,
+        channel=channel,
+        bitrate=int(bitrate),
         config_context=sec.string("config_context", ""),
+        receive_own_messages=sec.boolean("receive_own_messages", False),
+        fd=False,
+        host=host,
+        port=int(port),
+        dbc=dbc,
+        e2e_max_delta_counter=int(sec.number("e2e_max_delta_counter", 1, integer=True, lo=1, hi=14, fallback=1)),
+        e2e_fault_threshold=int(sec.number("e2e_fault_threshold", 3, integer=True, lo=1, hi=1000, fallback=3)),
+        timeout_cycles=int(sec.number("timeout_cycles", 3, integer=True, lo=1, hi=1000, fallback=3)),
+        timeouts=timeouts,
+        explicit=explicit,
     )
     sec.finish()
     return cfg
+
+
+def _timeouts(sec: Section, dbc: str) -> tuple[tuple[str, float], ...]:
+    table = sec.section("timeouts", required=False)
+    if not table.data:
+        table.finish()
+        return ()
+    names: set[str] | None = None
+    if not dbc or os.path.isfile(dbc):
+        try:
+            from hil.protocol.dbc import load_database
+
+            names = {m.name for m in load_database(dbc or None).messages}
+        except Exception as exc:  # the DBC itself is broken: one problem line, then go on
+            sec.check(False, "dbc", dbc or "(default)", str(exc))
+    out = []
+    for name in list(table.data):
+        seconds = table.number(str(name), positive=True, hi=60.0)
+        if names is not None and name not in names:
+            table.check(False, str(name), table.data[name], "not a message of the DBC: " + ", ".join(sorted(names)))
+            continue
+        out.append((str(name), float(seconds)))
+    table.finish()
+    return tuple(out)

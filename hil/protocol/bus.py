@@ -1,0 +1,174 @@
+"""The bus factory: a python-can bus from the `can:` config, with receive filters from the DBC.
+
+    with open_bus(cfg.can, receive_ids=endpoint.rx_ids) as bus:   # BusABC is a context manager
+        ...                                                      # shutdown() on every exit path
+
+Transports (python-can picks the backend from ``interface``):
+
+- ``virtual``: in-process, fastest; every bus on the same channel name shares the frames.
+- ``remote`` (python-can-remote): across processes without SocketCAN. ``RemoteBridge`` hosts the
+  server on 127.0.0.1 inside one process (the plant) and shares that process's virtual channel with
+  every client: ``channel: ws://127.0.0.1:PORT/`` in the clients' config.
+- ``socketcand``: python-can's client of a socketcand daemon (IPv4, ``host``/``port``).
+- ``socketcan``: vcan0 / can0 where the kernel has it (``socketcan_available``).
+
+Receive filters are set with ``BusABC.set_filters`` (in the kernel or the adapter where the backend
+can, else in python-can's ``recv``); frames filtered out never reach the receiver's counters.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from typing import Any, Iterable
+
+import can
+
+from hil.protocol.errors import BusError, ProtocolError
+from hil.protocol.settings import CanConfig, is_loopback
+
+STANDARD_MASK = 0x7FF
+
+
+def filters_for(ids: Iterable[int]) -> list[dict[str, Any]]:
+    """python-can filters passing exactly these standard (11-bit) ids."""
+    return [{"can_id": i, "can_mask": STANDARD_MASK, "extended": False} for i in sorted(set(ids))]
+
+
+def bus_kwargs(cfg: CanConfig) -> dict[str, Any]:
+    """The arguments of ``can.Bus`` for a CanConfig.
+
+    Without ``config_context`` only the YAML values are used (``ignore_config=True``: nothing from
+    can.conf or the environment leaks in, so a run is reproducible). With it, python-can loads that
+    section of can.conf (and the CAN_* environment) and the keys written in the YAML override it.
+    """
+    kwargs: dict[str, Any] = {
+        "interface": cfg.interface,
+        "channel": cfg.channel,
+        "bitrate": cfg.bitrate,
+        "receive_own_messages": cfg.receive_own_messages,
+    }
+    if cfg.interface == "socketcand":
+        kwargs.update(host=cfg.host, port=cfg.port)
+    if cfg.interface in ("socketcan", "socketcand"):
+        kwargs.pop("bitrate")  # set with `ip link` / on the daemon's side, not by the client
+    if cfg.config_context:
+        written = {"bitrate", "receive_own_messages", "host", "port", "interface", "channel"} & cfg.explicit
+        kwargs = {k: v for k, v in kwargs.items() if k in written}
+        kwargs["config_context"] = cfg.config_context
+    else:
+        kwargs["ignore_config"] = True
+    return kwargs
+
+
+def open_bus(cfg: CanConfig, receive_ids: Iterable[int] | None = None, **overrides: Any) -> can.BusABC:
+    """A python-can bus for ``cfg``; with ``receive_ids`` only those standard ids are received.
+
+    Any failure to open the bus is a BusError naming interface and channel (one line, no traceback).
+    """
+    kwargs = bus_kwargs(cfg)
+    kwargs.update(overrides)
+    interface = kwargs.get("interface", "(from can.conf)")
+    channel = kwargs.get("channel", "(from can.conf)")
+    if interface == "udp_multicast":
+        raise BusError("interface udp_multicast is refused: it joins a multicast group on the network")
+    try:
+        bus = can.Bus(**kwargs)
+    except Exception as exc:  # CanInterfaceNotImplementedError, CanInitializationError, OSError, ValueError, ...
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise BusError(f"can bus {interface}:{channel}: cannot open ({detail})") from None
+    if receive_ids is not None:
+        try:
+            bus.set_filters(filters_for(receive_ids))
+        except Exception as exc:
+            bus.shutdown()
+            raise BusError(f"can bus {interface}:{channel}: cannot set receive filters ({exc})") from None
+    return bus
+
+
+def drain(bus: can.BusABC, limit: int = 10_000) -> list[can.Message]:
+    """Every frame waiting in the RX queue, without blocking (``recv(timeout=0)``)."""
+    out = []
+    recv = bus.recv
+    for _ in range(limit):
+        msg = recv(0)
+        if msg is None:
+            break
+        out.append(msg)
+    return out
+
+
+class RemoteBridge:
+    """A python-can-remote server on a loopback address, served from a background thread.
+
+    Every client (``can.Bus(interface="remote", channel=bridge.url)``) gets a bus of
+    ``interface``/``channel`` inside this process; with the default ``virtual`` they all share the
+    frames of the in-process virtual channel, so the process hosting the bridge can also use that
+    channel directly (``can.Bus(interface="virtual", channel=...)``) at in-process speed.
+    Port 0 picks a free port (see ``url``).
+    """
+
+    def __init__(self, channel: str = "hil0", interface: str = "virtual", host: str = "127.0.0.1", port: int = 0):
+        if not is_loopback(host):
+            raise ProtocolError(f"RemoteBridge host {host!r}: must be a loopback address (127.0.0.1, ::1)")
+        try:
+            from can_remote import RemoteServer
+        except ImportError:
+            raise BusError("the remote transport needs python-can-remote (pip install python-can-remote)") from None
+        try:
+            self._server = RemoteServer(host=host, port=port, interface=interface, channel=channel)
+        except OSError as exc:
+            raise BusError(f"RemoteBridge on {host}:{port}: {exc.strerror or exc}") from None
+        self.host = host
+        self.port = int(self._server.server_port)
+        self.channel = channel
+        self._thread = threading.Thread(target=self._server.serve_forever, name="can-remote-bridge", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"ws://{host}:{self.port}/"
+
+    def config(self, base: CanConfig | None = None) -> CanConfig:
+        """A CanConfig for a client of this bridge (interface remote, channel = url)."""
+        from dataclasses import replace
+
+        return replace(base or CanConfig(), interface="remote", channel=self.url)
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+        for client in list(self._server.clients):
+            try:
+                client.terminate(None)
+            except Exception:  # pragma: no cover - best effort on a closing socket
+                pass
+        self._thread.join(timeout=2.0)
+
+    def __enter__(self) -> "RemoteBridge":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def socketcan_available(channel: str = "vcan0") -> bool:
+    """True if this kernel has SocketCAN and ``channel`` exists (no broadcast, no detection scan)."""
+    if not hasattr(socket, "AF_CAN") or not hasattr(socket, "CAN_RAW"):
+        return False
+    try:
+        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+            s.bind((channel,))
+        return True
+    except OSError:
+        return False
+
+
+def tcp_listening(host: str, port: int, timeout: float = 0.2) -> bool:
+    """True if something accepts TCP connections at host:port (e.g. a socketcand daemon)."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
