@@ -1,0 +1,65 @@
+"""Does a motor/clutch config fit the DBC? Ranges and resolutions against the config's limits.
+
+The DBC is one contract for every motor/clutch pair, so its scales are fixed; this check tells when
+a config (a bigger motor, a faster encoder, a higher control rate) needs a new DBC version:
+
+- torque: torque_max within tau_m_cmd and tau_m, resolution <= 1 % of torque_max;
+- speed: OVERSPEED_MARGIN x speed_max within w_m (an overspeed must still be measurable), resolution
+  finer than the encoder's speed quantum at the control rate, 2 pi / (encoder_cpr x period);
+- clutch: current_max within i_clutch_cmd and i_clutch, resolution <= 1 % of current_max;
+- bus: worst-case load at the configured bitrate and control rate <= 50 %.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from hil.protocol.busload import BUS_LOAD_LIMIT, BusLoad, bus_load
+from hil.protocol.codec import Codec
+
+OVERSPEED_MARGIN = 1.2
+RESOLUTION_FRACTION = 0.01
+
+
+def control_rate(cfg: Any) -> float:
+    service = getattr(cfg, "service", None)
+    return float(getattr(service, "rate_hz", 1000.0) or 1000.0)
+
+
+def config_problems(cfg: Any, codec: Codec, load: BusLoad | None = None) -> list[str]:
+    """One line per way ``cfg`` (a hil.config.Config) does not fit the DBC; empty if it fits."""
+    out: list[str] = []
+    rate = control_rate(cfg)
+    motor, clutch = cfg.motor, cfg.clutch
+
+    def within(key: str, value: float, frame: str, signal: str) -> None:
+        sig = codec.spec(frame).signal(signal)
+        if not sig.minimum <= value <= sig.maximum:
+            out.append(f"{key} = {value:g}: outside {frame}.{signal} [{sig.minimum:g}, {sig.maximum:g}] {sig.unit}")
+
+    def fine(key: str, value: float, frame: str, signal: str, limit: float, why: str) -> None:
+        sig = codec.spec(frame).signal(signal)
+        if not sig.resolution <= limit:
+            out.append(f"{key} = {value:g}: {frame}.{signal} resolution {sig.resolution:g} {sig.unit} "
+                       f"is coarser than {why} ({limit:g})")
+
+    for frame, signal in (("DriveCmd", "tau_m_cmd"), ("MotorFb", "tau_m")):
+        within("motor.torque_max", motor.torque_max, frame, signal)
+        within("motor.torque_max", -motor.torque_max, frame, signal)
+        fine("motor.torque_max", motor.torque_max, frame, signal, RESOLUTION_FRACTION * motor.torque_max,
+             "1 % of torque_max")
+    within("motor.speed_max", OVERSPEED_MARGIN * motor.speed_max, "MotorFb", "w_m")
+    quantum = 2 * math.pi * rate / motor.encoder_cpr
+    for frame, signal in (("MotorFb", "w_m"), ("EncoderFb", "w_f"), ("EncoderFb", "w_o")):
+        fine("motor.encoder_cpr", motor.encoder_cpr, frame, signal, quantum,
+             "the encoder's speed quantum at the control rate")
+    for frame, signal in (("DriveCmd", "i_clutch_cmd"), ("ClutchFb", "i_clutch")):
+        within("clutch.current_max", clutch.current_max, frame, signal)
+        fine("clutch.current_max", clutch.current_max, frame, signal, RESOLUTION_FRACTION * clutch.current_max,
+             "1 % of current_max")
+    load = load or bus_load(codec, cfg.can.bitrate if cfg.can else 1_000_000, rate)
+    if not load.ok:
+        out.append(f"service.rate_hz = {rate:g}: worst-case bus load {100 * load.fraction:.1f} % of "
+                   f"{load.bitrate / 1000:g} kbit/s exceeds {100 * BUS_LOAD_LIMIT:.0f} %")
+    return out
