@@ -216,3 +216,39 @@ def test_stateless_decode_raises_frame_error_naming_the_frame(codec):
     with pytest.raises(FrameError) as err:
         codec.decode(frame)
     assert err.value.kind == "crc" and err.value.frame == "ClutchFb"
+
+
+def test_sync_cycle_wraps_at_2_20_and_unwraps(codec):
+    """Fact: Sync.cycle is the cycle number modulo 2^20; unwrap_cycle restores the full count across the wrap."""
+    tx, rx = codec.sender("TimeMaster"), codec.receiver("Controller")
+    full = M.SYNC_CYCLE_MODULO - 2
+    seen = full
+    for k in range(5):
+        sync = rx.check(tx.encode(M.Sync((full + k) % M.SYNC_CYCLE_MODULO)))
+        seen = M.unwrap_cycle(seen, sync.cycle)
+        assert seen == full + k
+    assert sync.cycle == 2 and M.unwrap_cycle(10, 8) == 8
+
+
+def test_ok_count_tells_whether_a_fresh_frame_arrived(codec):
+    """Fact: ok_count(name) grows only with good frames, so a cycle can see that nothing fresh came."""
+    tx, rx = codec.sender("MotorDriver"), codec.receiver("Controller")
+    before = rx.ok_count("MotorFb")
+    rx.check(tx.encode(M.MotorFb()))
+    bad = tx.encode(M.MotorFb())
+    bad.data[0] ^= 0xFF
+    rx.check(bad)
+    assert rx.ok_count("MotorFb") == before + 1
+
+
+def test_remote_fd_and_error_frames_are_never_decoded(codec):
+    """Fact: a remote frame or a CAN FD frame with a DBC id counts as wrong_length (not a classic data frame of
+    the layout); an error frame is counted apart and is no frame of any message."""
+    rx = codec.receiver("Controller")
+    good = codec.sender("MotorDriver").encode(M.MotorFb())
+    remote = can.Message(arbitration_id=0x180, is_extended_id=False, is_remote_frame=True, dlc=7)
+    fd = can.Message(arbitration_id=0x180, is_extended_id=False, is_fd=True, data=bytes(good.data))
+    error = can.Message(is_error_frame=True)
+    assert [rx.check(m) for m in (remote, fd, error)] == [None, None, None]
+    assert rx.stats("MotorFb").wrong_length == 2 and rx.error_frames == 1
+    assert rx.check(good) is not None

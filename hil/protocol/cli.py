@@ -37,16 +37,18 @@ def _listing(codec: Codec, can_cfg: CanConfig, rate: float, source: str) -> list
     load = bus_load(codec, can_cfg.bitrate, rate)
     lines = [f"{source}: {len(codec.messages)} messages; nodes: {', '.join(codec.nodes)}",
              "E2E: AUTOSAR profile 2 on every frame (byte 0 CRC8-H2F, byte 1 bits 0-3 counter)", ""]
-    head = f"{'id':>6s}  {'message':14s} {'len':>3s}  {'cycle':>9s}  {'send':14s} {'senders -> receivers':52s} " \
-           f"{'bits':>4s} {'load':>7s}"
-    lines.append(head)
+    rows = [("id", "message", "len", "cycle", "send", "senders -> receivers", "bits", "load")]
     for f in load.frames:
         spec = codec.spec(f.name)
-        period = spec.period(1.0 / rate)
-        cycle = _fmt_ms(period) + (" *" if spec.control_cycle else "")
+        cycle = _fmt_ms(spec.period(1.0 / rate)) + (" *" if spec.control_cycle else "")
         route = f"{'|'.join(f.senders)} -> {','.join(f.receivers)}"
-        lines.append(f"0x{f.frame_id:03x}  {f.name:14s} {f.length:3d}  {cycle:>9s}  {spec.send_type:14s} {route:52s} "
-                     f"{f.bits:4d} {100 * f.fraction:6.2f}%")
+        rows.append((f"0x{f.frame_id:03x}", f.name, str(f.length), cycle, spec.send_type, route, str(f.bits),
+                     f"{100 * f.fraction:.2f}%"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    right = {2, 3, 6, 7}
+    for r in rows:
+        lines.append("  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+                     .rstrip())
     lines.append("")
     lines.append(f"* once per control cycle (service.rate_hz = {rate:g} Hz; GenMsgCycleTime is the 1 kHz default)")
     lines.append(f"bus load, worst-case bit stuffing, at {can_cfg.bitrate / 1000:g} kbit/s: "

@@ -35,7 +35,7 @@ import can
 from hil.protocol import e2e
 from hil.protocol.dbc import attribute, load_database
 from hil.protocol.errors import FrameError, ProtocolError
-from hil.protocol.messages import ENUMS, PAYLOADS
+from hil.protocol.messages import ENUMS, PAYLOADS, Payload
 
 NAN = math.nan
 MAX_CLASSIC_LENGTH = 8
@@ -300,6 +300,7 @@ class Codec:
         if missing:
             raise ProtocolError(f"messages {sorted(missing)} of hil.protocol.messages are not in the DBC")
         self.nodes: tuple[str, ...] = tuple(n.name for n in self.db.nodes)
+        self._tools: tuple[Sender, Receiver] | None = None
         for s in specs:
             for n in s.senders + s.receivers:
                 if n not in self.nodes:
@@ -360,17 +361,23 @@ class Codec:
 
     # --- stateless helpers (tools, tests) --------------------------------------------------------
 
-    def encode(self, payload: Any, counter: int = 0) -> can.Message:
+    def encode(self, payload: Payload, counter: int = 0) -> can.Message:
         """One frame with an explicit counter, no sender state (tools and tests)."""
-        return Sender((self.spec(type(payload)),), label="codec").encode(payload, counter=counter)
+        if self._tools is None:
+            self._tools = (self.sender(), self.receiver())
+        return self._tools[0].encode(payload, counter=counter)
 
-    def decode(self, msg: can.Message) -> Any:
+    def decode(self, msg: can.Message) -> Payload:
         """Check (length, CRC, ranges; no counter history) and decode one frame; FrameError if bad."""
-        rx = Receiver(tuple(self.messages.values()), set(self.by_id), label="codec")
+        if self._tools is None:
+            self._tools = (self.sender(), self.receiver())
+        rx = self._tools[1]
+        rx.reset()
+        rx.last_failure = None
         payload = rx.check(msg)
         if payload is None:
-            assert rx.last_failure is not None
-            raise rx.last_failure.error()
+            failure = rx.last_failure or Failure("unknown_id", f"0x{msg.arbitration_id:x}", "", "not decoded")
+            raise failure.error()
         return payload
 
 
@@ -389,8 +396,11 @@ class Sender:
                 return tx.counter
         raise ProtocolError(f"{self.label} does not send {name}")
 
-    def encode(self, payload: Any, counter: int | None = None) -> can.Message:
-        """A frame of ``payload``; the message's counter advances unless ``counter`` is given."""
+    def encode(self, payload: Payload, counter: int | None = None) -> can.Message:
+        """A frame of ``payload``; the message's counter advances unless ``counter`` is given.
+
+        Not thread-safe (it reuses one raw-value dict per message): one Sender per thread.
+        """
         tx = self._tx.get(payload.__class__)
         if tx is None:
             raise ProtocolError(f"{self.label} does not send {type(payload).__name__} "
@@ -474,7 +484,7 @@ class Receiver:
 
     # --- the hot path ----------------------------------------------------------------------------
 
-    def check(self, msg: can.Message) -> Any:
+    def check(self, msg: can.Message) -> Payload | None:
         """The typed payload of a good frame, else None (the failure counted, ``last_failure`` set)."""
         rx = self._rx.get(msg.arbitration_id)
         if rx is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
@@ -546,9 +556,13 @@ class Receiver:
 
     # --- state -----------------------------------------------------------------------------------
 
-    def latest(self, name: str) -> Any:
+    def latest(self, name: str) -> Payload | None:
         """The last good payload of a message (None before the first)."""
         return self._state(name).latest
+
+    def ok_count(self, name: str) -> int:
+        """Good frames of ``name`` so far: unchanged between two cycles means nothing fresh arrived."""
+        return self._state(name).ok
 
     def stats(self, name: str) -> RxStats:
         """A snapshot of the counts of one message."""

@@ -189,6 +189,17 @@ class CtrlHeartbeat:
 
 Payload = StateRequest | Sync | DriveCmd | MotorFb | EncoderFb | ClutchFb | SupervisorRef | CtrlHeartbeat
 
+SYNC_CYCLE_MODULO = 1 << 20  # Sync.cycle wraps here (17.5 min at 1 kHz)
+
+
+def unwrap_cycle(previous: int, cycle: int) -> int:
+    """The full cycle number of a received Sync.cycle, given the previous full number (nearest match)."""
+    step = (cycle - previous) % SYNC_CYCLE_MODULO
+    if step >= SYNC_CYCLE_MODULO // 2:
+        step -= SYNC_CYCLE_MODULO
+    return previous + step
+
+
 # message name -> payload class (the codec pairs each DBC message with its class by name)
 PAYLOADS: dict[str, type] = {
     cls.__name__: cls
