@@ -96,7 +96,7 @@ def _variant(tmp_path, old: str, new: str) -> str:
          "MotorFb.motor_state: VAL_ table"),
         (" SG_ MotorFb_counter : 8|4@1+", " SG_ MotorFb_counter : 8|3@1+", "MotorFb.MotorFb_counter"),
         (" SG_ tau_m : 32|16@1- | 384 tau_m ", " SG_ tau_x : 32|16@1- | 384 tau_x ", "MotorFb: payload class fields"),
-        ('BA_ "E2EDataID" BO_ 400 80;', 'BA_ "E2EDataID" BO_ 400 64;', "share a data id"),
+        ('BA_ "E2EDataID" BO_ 400 80;', 'BA_ "E2EDataID" BO_ 400 64;', "shares data id"),
         ("VAL_ 384 w_m -32768 \"SNA\" ;", "VAL_ 384 w_m 0 \"SNA\" ;", "MotorFb.w_m: SNA raw value 0"),
     ],
 )

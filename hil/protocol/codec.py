@@ -271,7 +271,8 @@ class _Rx(RxStats):
         self.spec = spec
         self.name = spec.name
         self.length = spec.length
-        self.decode = spec.message.decode
+        # decode_simple: Message.decode without the container dispatch (cantools >= 37), else decode
+        self.decode = getattr(spec.message, "decode_simple", spec.message.decode)
         self.table = tuple(
             (s.name, s.scale, s.offset, s.raw_min, s.raw_max, s.sna, _enum_out(s.enum) if s.enum else None)
             for s in spec.signals
@@ -293,9 +294,13 @@ class Codec:
         self.messages: dict[str, MessageSpec] = {s.name: s for s in specs}
         self.by_id: dict[int, MessageSpec] = {s.frame_id: s for s in specs}
         self.by_payload: dict[type, MessageSpec] = {s.payload: s for s in specs}
-        bases = [s.data_ids[0] for s in specs]
-        if len(set(bases)) != len(bases):
-            raise ProtocolError("E2EDataID: two messages share a data id list")
+        owner: dict[int, str] = {}
+        for s in specs:
+            for d in s.data_ids:
+                if d in owner:
+                    raise ProtocolError(f"{s.name}: E2EDataID list shares data id {d} with {owner[d]} "
+                                        "(bases must be 16 apart)")
+                owner[d] = s.name
         missing = set(PAYLOADS) - set(self.messages)
         if missing:
             raise ProtocolError(f"messages {sorted(missing)} of hil.protocol.messages are not in the DBC")
@@ -427,7 +432,10 @@ class Sender:
         else:
             counter &= 0x0F
         raw[tx.counter_name] = counter
-        data = bytearray(tx.encode(raw, scaling=False, strict=False))
+        try:
+            data = bytearray(tx.encode(raw, scaling=False, strict=False))
+        except Exception as exc:  # not expected after the range check; never a bare cantools error
+            raise FrameError(tx.spec.name, "", "encode", f"cantools: {exc}") from None
         data[0] = e2e.profile2_crc(data, tx.data_ids[counter])
         return can.Message(arbitration_id=tx.frame_id, is_extended_id=False, dlc=tx.length, data=data,
                            check=False)
@@ -508,7 +516,10 @@ class Receiver:
             if delta > 1:
                 rx.lost += delta - 1
         rx.last_counter = counter
-        raw = rx.decode(data, decode_choices=False, scaling=False)
+        try:
+            raw = rx.decode(data, decode_choices=False, scaling=False)
+        except Exception as exc:  # cantools' only decode error is the data size, checked above
+            return self._fail(rx, "wrong_length", "", f"cantools: {exc}")
         values = []
         for name, scale, offset, lo, hi, sna, enum_out in rx.table:
             r = raw[name]
