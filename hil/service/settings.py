@@ -1,18 +1,103 @@
-"""The `service:` section of a config: the fixed-rate controller service."""
+"""The `service:` section of a config: the fixed-rate controller service (`hil run`).
+
+    service:
+      rate_hz: 1000              # control cycle rate
+      clock: wall                # wall (the service is the time master) | lockstep (one cycle per Sync frame)
+      enable: auto               # auto: READY -> RUNNING by itself; command: only on a CAN/CLI run request
+      realtime:
+        priority: 0              # SCHED_FIFO priority 1..99; 0 = normal scheduling
+        cpu: -1                  # CPU to pin the loop to; -1 = any
+        lock_memory: false       # mlockall(MCL_CURRENT | MCL_FUTURE)
+        timer_slack_ns: 1        # prctl(PR_SET_TIMERSLACK)
+      watchdog:
+        stale_cycles: 3          # a feedback message older than this many control periods (or 1.5 of its
+                                 # own DBC cycle time, whichever is longer) is stale -> fault
+        e2e_errors: 5            # E2E failures within e2e_window cycles -> fault
+        e2e_window: 100
+        overspeed: 1.05          # trip at this fraction of motor.speed_max (w_m) ...
+        willis_tolerance: 5.0    # rad/s: |w_o - (a w_m + b w_f)| beyond this (+ 2 % of |w_o|) ...
+        willis_cycles: 5         # ... for this many consecutive cycles -> fault
+        ready_timeout: 2.0       # s to hear from every driver before INIT gives up
+        lockstep_timeout: 0.5    # s without a Sync frame in lockstep -> fault (the time master is gone)
+      safe_stop:
+        torque_ramp: 0.002       # s: torque command ramped to zero within this time
+      log_every: 1.0             # s between timing-statistics log lines
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hil.schema import Section
 
 
 @dataclass(frozen=True)
+class RealtimeConfig:
+    priority: int = 0
+    cpu: int = -1
+    lock_memory: bool = False
+    timer_slack_ns: int = 1
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    stale_cycles: int = 3
+    e2e_errors: int = 5
+    e2e_window: int = 100
+    overspeed: float = 1.05
+    willis_tolerance: float = 5.0
+    willis_cycles: int = 5
+    ready_timeout: float = 2.0
+    lockstep_timeout: float = 0.5
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
-    rate_hz: float = 1000.0  # control cycle rate
+    rate_hz: float = 1000.0
+    clock: str = "wall"
+    enable: str = "auto"
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    torque_ramp: float = 0.002
+    log_every: float = 1.0
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
 
 
 def load_service(sec: Section) -> ServiceConfig:
-    cfg = ServiceConfig(rate_hz=sec.number("rate_hz", 1000.0, positive=True, hi=20000.0))
+    rt = sec.section("realtime", required=False)
+    realtime = RealtimeConfig(
+        priority=rt.number("priority", 0, integer=True, nonneg=True, hi=99, fallback=0),
+        cpu=rt.number("cpu", -1, integer=True, lo=-1, fallback=-1),
+        lock_memory=rt.boolean("lock_memory", False),
+        timer_slack_ns=rt.number("timer_slack_ns", 1, integer=True, positive=True, fallback=1),
+    )
+    rt.finish()
+    wd = sec.section("watchdog", required=False)
+    watchdog = WatchdogConfig(
+        stale_cycles=wd.number("stale_cycles", 3, integer=True, positive=True, hi=10000, fallback=3),
+        e2e_errors=wd.number("e2e_errors", 5, integer=True, positive=True, fallback=5),
+        e2e_window=wd.number("e2e_window", 100, integer=True, positive=True, fallback=100),
+        overspeed=wd.number("overspeed", 1.05, lo=0.5, hi=2.0),
+        willis_tolerance=wd.number("willis_tolerance", 5.0, positive=True),
+        willis_cycles=wd.number("willis_cycles", 5, integer=True, positive=True, fallback=5),
+        ready_timeout=wd.number("ready_timeout", 2.0, positive=True),
+        lockstep_timeout=wd.number("lockstep_timeout", 0.5, positive=True),
+    )
+    wd.finish()
+    ss = sec.section("safe_stop", required=False)
+    torque_ramp = ss.number("torque_ramp", 0.002, nonneg=True, hi=10.0)
+    ss.finish()
+    cfg = ServiceConfig(
+        rate_hz=sec.number("rate_hz", 1000.0, positive=True, hi=20000.0),
+        clock=sec.choice("clock", ("wall", "lockstep"), "wall"),
+        enable=sec.choice("enable", ("auto", "command"), "auto"),
+        realtime=realtime,
+        watchdog=watchdog,
+        torque_ramp=torque_ramp,
+        log_every=sec.number("log_every", 1.0, positive=True),
+    )
     sec.finish()
     return cfg

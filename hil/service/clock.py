@@ -1,0 +1,117 @@
+"""Clocks of the service and the real-time set-up of its process.
+
+WallClock: the service is the time master. Absolute deadlines on CLOCK_MONOTONIC (time.sleep to a
+deadline is clock_nanosleep(TIMER_ABSTIME) on CPython >= 3.11); a wake-up at least one period late counts
+ceil(late / period) overruns (ros2_control's count) and skips that many deadlines ahead to the next future deadline
+instead of bursting to catch up.
+
+Lockstep is not a clock here: the cycle runs once per Sync frame of the time master (see runtime).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+import time
+from dataclasses import dataclass
+
+log = logging.getLogger("hil.service")
+
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class Tick:
+    """One wake-up: the cycle index, its scheduled time (s since start), lateness (s), overruns so far."""
+
+    cycle: int
+    t: float
+    late: float
+    overruns: int
+
+
+class WallClock:
+    def __init__(self, period: float, now=time.monotonic_ns, sleep=time.sleep):
+        self.period_ns = int(round(period * 1e9))
+        self._now = now
+        self._sleep = sleep
+        self.cycle = 0
+        self.overruns = 0
+        self._t0 = None
+
+    def start(self) -> None:
+        self._t0 = self._now()
+        self.cycle = 0
+
+    def wait(self) -> Tick:
+        """Sleep until the next deadline; return the tick (with its lateness)."""
+        deadline = self._t0 + self.cycle * self.period_ns
+        now = self._now()
+        if deadline > now:
+            self._sleep((deadline - now) / 1e9)
+            now = self._now()
+        late = now - deadline
+        tick = Tick(self.cycle, self.cycle * self.period_ns / 1e9, late / 1e9, self.overruns)
+        if late >= self.period_ns:
+            # ros2_control's count: ceil(late / period) overruns, and that many deadlines skipped
+            missed = -(-late // self.period_ns)
+            self.overruns += missed
+            self.cycle += missed  # skip ahead: the missed deadlines are not run in a burst
+            tick.overruns = self.overruns
+        self.cycle += 1
+        return tick
+
+
+def _libc():
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def setup_realtime(priority: int = 0, cpu: int = -1, lock_memory: bool = False, timer_slack_ns: int = 1) -> list[str]:
+    """Apply what the process may: returns one line per setting that could not be applied (never raises:
+    the service still runs, with a warning, as an unprivileged user)."""
+    problems = []
+    try:
+        if _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(timer_slack_ns), 0, 0, 0) != 0:
+            problems.append(f"timer slack {timer_slack_ns} ns: prctl failed (errno {ctypes.get_errno()})")
+    except (OSError, AttributeError) as exc:
+        problems.append(f"timer slack: {exc}")
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, ValueError) as exc:
+            problems.append(f"realtime.cpu = {cpu}: {exc}")
+    if lock_memory:
+        try:
+            if _libc().mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                problems.append(f"realtime.lock_memory: mlockall failed (errno {ctypes.get_errno()}): "
+                                "needs CAP_IPC_LOCK or LimitMEMLOCK=infinity")
+        except (OSError, AttributeError) as exc:
+            problems.append(f"realtime.lock_memory: {exc}")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            problems.append(f"realtime.priority = {priority}: SCHED_FIFO refused ({exc}): needs CAP_SYS_NICE "
+                            "or LimitRTPRIO")
+    return problems
+
+
+class GcPause:
+    """gc frozen and disabled inside the loop (no collector pauses mid-cycle); restored on exit."""
+
+    def __enter__(self):
+        gc.collect()
+        gc.freeze()
+        self._was = gc.isenabled()
+        gc.disable()
+        return self
+
+    def __exit__(self, *exc):
+        if self._was:
+            gc.enable()
+        gc.unfreeze()
+        return False
