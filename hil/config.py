@@ -100,6 +100,9 @@ class Config:
     control: Any = None  # hil.control.settings.ControlConfig
     can: Any = None  # hil.protocol.settings.CanConfig
     service: Any = None  # hil.service.settings.ServiceConfig
+    # The `drivers:` section belongs to the virtual hardware (firmware_sim.settings validates it); the
+    # controller side only passes it through, so one file still configures both.
+    drivers: Any = None
     source: str = field(default="", compare=False)
 
 
@@ -220,10 +223,13 @@ def parse_config(data: Any, source: str = "") -> Config:
     control = load_control(top.section("control", required=False))
     can = load_can(top.section("can", required=False))
     service = load_service(top.section("service", required=False))
+    drivers = top.raw("drivers", None)
+    if drivers is not None and not isinstance(drivers, dict):
+        problems.add("drivers", drivers, "must be a mapping")
     top.finish()
     problems.raise_if_any()
     return Config(name or source, gear, inertia, friction, motor, clutch, simulation, control, can, service,
-                  source=source)
+                  drivers=drivers, source=source)
 
 
 def load_config(path: str) -> Config:
