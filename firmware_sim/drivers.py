@@ -1,0 +1,493 @@
+"""Firmware of the motor driver, the clutch driver and the encoder node: pure state machines, SI units.
+
+No I/O and no clock: the virtual hardware hands each node the frames it received (already E2E-checked
+by the codec) with the simulated time, asks it for its setpoint before a plant period, gives it its
+measurements after the period, and asks it for its feedback payload.
+
+State machine of both drivers (CiA 402-like, requests from the StateRequest frame)::
+
+    DISABLED --READY--> READY --ENABLE--> ENABLED          (ENABLE from DISABLED is refused)
+    READY/ENABLED --DISABLE--> DISABLED,  ENABLED --READY--> READY
+    any --fault--> FAULT (latched; no torque / the configured clutch reaction)
+    FAULT --FAULT_RESET edge, every cause gone--> DISABLED  (else stays FAULT, the reset is refused)
+
+The command watchdog is armed in ENABLED: no valid DriveCmd for ``watchdog_timeout`` (counted from the
+last one, or from the enable) latches CMD_TIMEOUT. Frames addressed to the drivers that fail their
+E2E check count against ``e2e_errors`` within ``e2e_window`` (E2E fault). What "cause gone" means per
+fault: CMD_TIMEOUT: a valid DriveCmd within the timeout; E2E: no bad frame within the window;
+OVERSPEED: speed estimate back under the trip; OVERCURRENT: current under the trip; OVERTEMP: coil
+temperature below limit - hysteresis; ENCODER: signal back; OPEN_COIL: coil connected again (the
+driver's resistance test); injected faults: the injection window over.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from enum import IntEnum
+
+from firmware_sim.encoder import Encoder
+from firmware_sim.settings import ClutchDriverConfig, MotorDriverConfig
+from hil.config import ClutchConfig, MotorConfig
+from hil.protocol.messages import (
+    ClutchFault,
+    ClutchFb,
+    ClutchMode,
+    DriveCmd,
+    DriverRequest,
+    DriverState,
+    EncoderFb,
+    EncoderStatus,
+    MotorFault,
+    MotorFb,
+    MotorMode,
+)
+
+EPS_T = 1e-9  # s, tolerance of time comparisons (times are k * period)
+NAN = math.nan
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One state change of a node (or a refused request: old == new), with its reason."""
+
+    t: float
+    node: str
+    old: str
+    new: str
+    reason: str
+    fault: str = "NONE"
+
+    def line(self) -> str:
+        change = f"{self.old} -> {self.new}" if self.old != self.new else f"stays {self.new}"
+        return f"t={self.t:.4f} s {self.node}: {change} ({self.reason})"
+
+
+Listener = Callable[[Transition], None]
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    if math.isnan(v):
+        return v
+    return lo if v < lo else min(v, hi)
+
+
+class DriverCore:
+    """State machine, command watchdog, E2E failure window and fault latching shared by both drivers."""
+
+    node = "Driver"
+    faults: type[IntEnum] = MotorFault
+    COMM_FAULTS: tuple[int, ...] = ()
+
+    def __init__(self, period: float, watchdog_timeout: float, e2e_errors: int, e2e_window: float,
+                 listener: Listener | None = None):
+        self.period = period
+        self.watchdog_timeout = watchdog_timeout
+        self.e2e_errors = e2e_errors
+        self.e2e_window = e2e_window
+        self.listener = listener
+        self.transitions: list[Transition] = []
+        self._boot_state()
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+    def _boot_state(self) -> None:
+        self.state = DriverState.DISABLED
+        self.fault = self.faults.NONE
+        self.powered = True
+        self.cmd: DriveCmd | None = None
+        self.t_cmd = -math.inf  # time of the last valid DriveCmd
+        self.t_enabled = -math.inf
+        self.last_request = DriverRequest.NONE
+        self._bad: deque[float] = deque()
+
+    def power_off(self, t: float) -> None:
+        """The node loses power: no output, frames ignored, until ``boot``."""
+        if self.powered:
+            self._emit(t, self.state.name, "OFF", "power lost")
+        self.powered = False
+
+    def boot(self, t: float) -> None:
+        """Power-up: DISABLED, no fault, no history."""
+        self._boot_state()
+        self._emit(t, "OFF", self.state.name, "boot")
+
+    # --- inputs (frames already E2E-checked) -------------------------------------------------------
+    def on_request(self, request: DriverRequest, t: float) -> None:
+        if not self.powered:
+            return
+        previous, self.last_request = self.last_request, request
+        s = self.state
+        if request == DriverRequest.FAULT_RESET:
+            if previous != DriverRequest.FAULT_RESET and s == DriverState.FAULT:
+                self._try_reset(t)
+            return
+        if s == DriverState.FAULT or request == DriverRequest.NONE:
+            return
+        if request == DriverRequest.DISABLE:
+            if s != DriverState.DISABLED:
+                self._set(DriverState.DISABLED, t, "request DISABLE")
+        elif request == DriverRequest.READY:
+            if s != DriverState.READY:
+                self._set(DriverState.READY, t, "request READY")
+        elif request == DriverRequest.ENABLE:
+            if s == DriverState.READY:
+                why = self._enable_refusal()
+                if why:
+                    self._emit(t, s.name, s.name, f"request ENABLE refused: {why}")
+                else:
+                    self.t_enabled = t
+                    self._set(DriverState.ENABLED, t, "request ENABLE")
+            elif s == DriverState.DISABLED:
+                self._emit(t, s.name, s.name, "request ENABLE refused: request READY first")
+
+    def on_command(self, cmd: DriveCmd, t: float) -> None:
+        if self.powered:
+            self.cmd = cmd
+            self.t_cmd = t
+
+    def on_bad_frame(self, t: float) -> None:
+        """A frame addressed to this driver failed its E2E check (CRC, counter, length, range)."""
+        if self.powered:
+            self._bad.append(t)
+
+    # --- checks ------------------------------------------------------------------------------------
+    def _enable_refusal(self) -> str:
+        return ""
+
+    def _hw_causes(self, t: float, clearing: bool) -> list[tuple[int, str]]:
+        """Hardware fault conditions now; ``clearing``: the (hysteresis) criteria of a latched fault."""
+        return []
+
+    def _bad_count(self, t: float) -> int:
+        bad = self._bad
+        if not bad:
+            return 0
+        while bad and bad[0] <= t - self.e2e_window + EPS_T:
+            bad.popleft()
+        return len(bad)
+
+    def check(self, t: float) -> None:
+        """Once per period after the measurements: latch the first fault condition."""
+        if not self.powered or self.state == DriverState.FAULT:
+            return
+        causes = self._hw_causes(t, False)
+        n_bad = self._bad_count(t)
+        if n_bad >= self.e2e_errors:
+            causes.append((self.faults.E2E, f"{n_bad} bad frames within {self.e2e_window:g} s"))
+        if self.state == DriverState.ENABLED:
+            since = t - max(self.t_cmd, self.t_enabled)
+            if since >= self.watchdog_timeout - EPS_T:
+                causes.append((self.faults.CMD_TIMEOUT,
+                               f"no valid DriveCmd for {since * 1e3:.1f} ms (timeout {self.watchdog_timeout * 1e3:g} ms)"))
+        if causes:
+            self._trip(causes[0][0], causes[0][1], t)
+
+    def _trip(self, code: int, reason: str, t: float) -> None:
+        self.fault = self.faults(code)
+        self._set(DriverState.FAULT, t, f"fault {self.fault.name}: {reason}")
+
+    def _still_present(self, t: float) -> list[tuple[int, str]]:
+        """The causes that block a reset: the latched fault's own (strict 'gone' criteria) and any
+        other fault condition present now."""
+        out = []
+        f = self.fault
+        if f == self.faults.CMD_TIMEOUT and t - self.t_cmd >= self.watchdog_timeout - EPS_T:
+            out.append((f, "still no valid DriveCmd"))
+        n_bad = self._bad_count(t)
+        if (f == self.faults.E2E and n_bad > 0) or n_bad >= self.e2e_errors:
+            out.append((self.faults.E2E, f"{n_bad} bad frames within {self.e2e_window:g} s"))
+        for code, why in self._hw_causes(t, True):
+            if code == f or code not in (c for c, _ in out):
+                out.append((code, why))
+        return out
+
+    def _try_reset(self, t: float) -> None:
+        present = self._still_present(t)
+        if present:
+            code, why = present[0]
+            self.fault = self.faults(code)
+            self._emit(t, "FAULT", "FAULT", f"FAULT_RESET refused: {self.fault.name}: {why}")
+            return
+        old = self.fault
+        self.fault = self.faults.NONE
+        self._set(DriverState.DISABLED, t, f"FAULT_RESET, {old.name} cleared")
+
+    # --- transitions -------------------------------------------------------------------------------
+    def _set(self, new: DriverState, t: float, reason: str) -> None:
+        old = self.state
+        self.state = new
+        self._emit(t, old.name, new.name, reason)
+
+    def _emit(self, t: float, old: str, new: str, reason: str) -> None:
+        tr = Transition(t, self.node, old, new, reason, self.fault.name)
+        self.transitions.append(tr)
+        if self.listener is not None:
+            self.listener(tr)
+
+
+class MotorDriver(DriverCore):
+    """Torque-mode inverter: the setpoint goes to the plant's current loop (hil.model models its lag and
+    the torque/power limits); the driver adds the speed limit, the watchdog and the protections."""
+
+    node = "MotorDriver"
+    faults = MotorFault
+
+    def __init__(self, motor: MotorConfig, drv: MotorDriverConfig, period: float, listener: Listener | None = None,
+                 w_range: float = math.inf, tau_range: float = math.inf):
+        self.motor = motor
+        self.drv = drv
+        self.encoder = Encoder(motor.encoder_cpr, period, drv.speed_window)
+        self.w = NAN  # speed estimate, rad/s
+        self.tau = 0.0  # delivered torque, N m
+        self.injected: tuple[int, ...] = ()
+        self.encoder_lost = False
+        self.w_trip = drv.overspeed * motor.speed_max
+        self.tau_trip = drv.overcurrent * motor.torque_max  # = overcurrent * (torque_max / K_t) A, times K_t
+        self.band = drv.speed_limit_band * motor.speed_max
+        self.w_range, self.tau_range = w_range, tau_range
+        super().__init__(period, drv.watchdog_timeout, drv.e2e_errors, drv.e2e_window, listener)
+
+    def boot(self, t: float) -> None:
+        super().boot(t)
+        self.encoder.clear()
+        self.w = NAN
+        self.tau = 0.0
+
+    def _enable_refusal(self) -> str:
+        return "" if self.encoder.valid else "encoder not ready"
+
+    @property
+    def current(self) -> float:
+        """Motor phase current (torque-producing), A."""
+        return self.tau / self.motor.torque_constant
+
+    def torque_setpoint(self) -> float:
+        """The torque demand passed to the current loop for the next period."""
+        cmd = self.cmd
+        if not self.powered or self.state != DriverState.ENABLED or cmd is None or cmd.motor_mode != MotorMode.TORQUE:
+            return 0.0
+        tau = cmd.tau_m_cmd
+        if math.isnan(tau):
+            return 0.0
+        tau_max = self.motor.torque_max
+        tau = -tau_max if tau < -tau_max else min(tau, tau_max)
+        w = self.w
+        if tau * w > 0.0:  # driving the rotor faster: fold back to 0 at speed_max
+            room = (self.motor.speed_max - abs(w)) / self.band
+            tau *= 0.0 if room <= 0.0 else min(1.0, room)
+        return tau
+
+    def measure(self, t: float, theta: float, tau: float, *, stuck: bool = False, lost: bool = False,
+                injected: tuple[int, ...] = ()) -> None:
+        """Read the encoder and the current sensor at the end of a period, then check the protections."""
+        if not self.powered:
+            return
+        enc = self.encoder
+        enc.stuck = stuck
+        w = enc.sample(theta)
+        self.encoder_lost = lost
+        self.w = NAN if lost else w
+        self.tau = tau
+        self.injected = injected
+        self.check(t)
+
+    def _hw_causes(self, t: float, clearing: bool) -> list[tuple[int, str]]:
+        if not (self.injected or self.encoder_lost or abs(self.w) > self.w_trip or abs(self.tau) > self.tau_trip):
+            return []  # the hot path: nothing wrong
+        out = []
+        for code in self.injected:
+            out.append((code, "injected"))
+        if self.encoder_lost:
+            out.append((MotorFault.ENCODER, "encoder signal lost"))
+        w = self.w
+        if not math.isnan(w) and abs(w) > self.w_trip:
+            out.append((MotorFault.OVERSPEED, f"|w_m| = {abs(w):.1f} rad/s > {self.w_trip:.1f}"))
+        if abs(self.tau) > self.tau_trip:
+            i_trip = self.tau_trip / self.motor.torque_constant
+            out.append((MotorFault.OVERCURRENT, f"|i| = {abs(self.current):.2f} A > {i_trip:.2f} A"))
+        return out
+
+    def feedback(self) -> MotorFb:
+        fault = self.fault if self.state == DriverState.FAULT else MotorFault.NONE
+        return MotorFb(self.state, _clip(self.w, -self.w_range, self.w_range),
+                       _clip(self.tau, -self.tau_range, self.tau_range), fault)
+
+
+class ClutchDriver(DriverCore):
+    """Coil current driver: the setpoint goes to the plant's coil (hil.model models lag, slew and
+    [0, current_max]); the driver adds the modes, the watchdog, the safe reaction and the protections.
+
+    Safe reaction (drivers.clutch.safe_reaction) applies to the communication faults (CMD_TIMEOUT, E2E):
+    release = current 0, hold = keep the current measured at the trip. Hardware faults (open coil,
+    over-temperature, overcurrent, internal) always release."""
+
+    node = "ClutchDriver"
+    faults = ClutchFault
+    COMM_FAULTS = (ClutchFault.CMD_TIMEOUT, ClutchFault.E2E)
+
+    def __init__(self, clutch: ClutchConfig, drv: ClutchDriverConfig, period: float,
+                 listener: Listener | None = None, i_range: float = math.inf):
+        self.clutch = clutch
+        self.drv = drv
+        self.i_meas = 0.0
+        self.i_hold = 0.0
+        self.setpoint = 0.0
+        self.temperature = drv.thermal.ambient
+        self.coil_open = False
+        self.injected: tuple[int, ...] = ()
+        self._open_timer = 0.0
+        th = drv.thermal
+        self._heat_w = 1.0 - math.exp(-period / th.time_constant)
+        self.i_trip = drv.overcurrent * clutch.current_max
+        self.i_range = i_range
+        super().__init__(period, drv.watchdog_timeout, drv.e2e_errors, drv.e2e_window, listener)
+
+    def boot(self, t: float) -> None:
+        super().boot(t)
+        self.setpoint = 0.0
+        self.i_hold = 0.0
+        self._open_timer = 0.0
+
+    def on_command(self, cmd: DriveCmd, t: float) -> None:
+        if not self.powered:
+            return
+        prev = self.cmd
+        if cmd.clutch_mode == ClutchMode.HOLD and (prev is None or prev.clutch_mode != ClutchMode.HOLD):
+            self.i_hold = self.i_meas
+        super().on_command(cmd, t)
+
+    def _trip(self, code: int, reason: str, t: float) -> None:
+        self.i_hold = self.i_meas
+        super()._trip(code, reason, t)
+
+    def current_setpoint(self) -> float:
+        """The coil current setpoint for the next period, A."""
+        sp = 0.0
+        if self.powered:
+            s, cmd = self.state, self.cmd
+            if s == DriverState.ENABLED and cmd is not None:
+                mode = cmd.clutch_mode
+                if mode == ClutchMode.CURRENT:
+                    i = cmd.i_clutch_cmd
+                    i_max = self.clutch.current_max
+                    sp = 0.0 if math.isnan(i) or i <= 0.0 else min(i, i_max)
+                elif mode == ClutchMode.HOLD:
+                    sp = self.i_hold
+            elif s == DriverState.FAULT and self.drv.safe_reaction == "hold" and self.fault in self.COMM_FAULTS:
+                sp = self.i_hold
+        self.setpoint = sp
+        return sp
+
+    def measure(self, t: float, i_meas: float, *, coil_open: bool = False, injected: tuple[int, ...] = ()) -> None:
+        """Current sensor at the end of a period; coil heating; protections."""
+        if not self.powered:
+            return
+        self.i_meas = i_meas
+        self.coil_open = coil_open
+        self.injected = injected
+        th = self.drv.thermal
+        ratio = i_meas / self.clutch.current_max
+        target = th.ambient + th.rise_rated * ratio * ratio
+        self.temperature += (target - self.temperature) * self._heat_w
+        sp = self.setpoint
+        d = self.drv
+        if sp >= d.open_coil_min and i_meas < d.open_coil_fraction * sp:
+            self._open_timer += self.period
+        else:
+            self._open_timer = 0.0
+        self.check(t)
+
+    def _hw_causes(self, t: float, clearing: bool) -> list[tuple[int, str]]:
+        out = []
+        for code in self.injected:
+            out.append((code, "injected"))
+        d = self.drv
+        if clearing:
+            if self.coil_open:
+                out.append((ClutchFault.OPEN_COIL, "coil resistance test: open"))
+        elif self._open_timer >= d.open_coil_time - EPS_T:
+            why = (f"current {self.i_meas:.3f} A below {d.open_coil_fraction:g} x setpoint {self.setpoint:.3f} A "
+                   f"for {self._open_timer * 1e3:.0f} ms")
+            out.append((ClutchFault.OPEN_COIL, why))
+        limit = d.thermal.limit - (d.thermal.hysteresis if clearing else 0.0)
+        if self.temperature > limit:
+            out.append((ClutchFault.OVERTEMP, f"coil {self.temperature:.1f} C > {limit:g} C"))
+        if self.i_meas > self.i_trip:
+            out.append((ClutchFault.OVERCURRENT, f"i = {self.i_meas:.3f} A > {self.i_trip:.3f} A"))
+        return out
+
+    def feedback(self) -> ClutchFb:
+        fault = self.fault if self.state == DriverState.FAULT else ClutchFault.NONE
+        return ClutchFb(self.state, _clip(self.i_meas, 0.0, self.i_range), fault)
+
+
+class EncoderNode:
+    """The encoder node of the flywheel (ring, w_f) and the output (carrier, w_o)."""
+
+    node = "Encoder"
+
+    def __init__(self, cpr: int, period: float, window: int, listener: Listener | None = None,
+                 w_range: float = math.inf):
+        self.enc_f = Encoder(cpr, period, window)
+        self.enc_o = Encoder(cpr, period, window)
+        self.listener = listener
+        self.transitions: list[Transition] = []
+        self.w_range = w_range
+        self.powered = True
+        self.status = EncoderStatus.INIT
+        self.w_f = NAN
+        self.w_o = NAN
+
+    def seed(self, t: float, th_f: float, w_f: float, th_o: float, w_o: float) -> None:
+        self.enc_f.seed(th_f, w_f)
+        self.enc_o.seed(th_o, w_o)
+        self.w_f, self.w_o = self.enc_f.speed, self.enc_o.speed
+        self._status(t, EncoderStatus.OK, "running")
+
+    def power_off(self, t: float) -> None:
+        if self.powered:
+            self._emit(t, self.status.name, "OFF", "power lost")
+        self.powered = False
+
+    def boot(self, t: float) -> None:
+        self.powered = True
+        self.enc_f.clear()
+        self.enc_o.clear()
+        self.w_f = self.w_o = NAN
+        self._emit(t, "OFF", EncoderStatus.INIT.name, "boot")
+        self.status = EncoderStatus.INIT
+
+    def measure(self, t: float, th_f: float, th_o: float, *, stuck: Iterable[str] = (),
+                lost: Iterable[str] = ()) -> None:
+        if not self.powered:
+            return
+        self.enc_f.stuck = "w_f" in stuck
+        self.enc_o.stuck = "w_o" in stuck
+        w_f = self.enc_f.sample(th_f)
+        w_o = self.enc_o.sample(th_o)
+        lost = tuple(lost)
+        self.w_f = NAN if "w_f" in lost else w_f
+        self.w_o = NAN if "w_o" in lost else w_o
+        if lost:
+            self._status(t, EncoderStatus.FAULT, "signal lost: " + ", ".join(lost))
+        elif not (self.enc_f.valid and self.enc_o.valid):
+            self._status(t, EncoderStatus.INIT, "no speed history yet")
+        else:
+            self._status(t, EncoderStatus.OK, "signals good")
+
+    def _status(self, t: float, new: EncoderStatus, reason: str) -> None:
+        if new != self.status:
+            old, self.status = self.status, new
+            self._emit(t, old.name, new.name, reason)
+
+    def _emit(self, t: float, old: str, new: str, reason: str) -> None:
+        tr = Transition(t, self.node, old, new, reason)
+        self.transitions.append(tr)
+        if self.listener is not None:
+            self.listener(tr)
+
+    def feedback(self) -> EncoderFb:
+        r = self.w_range
+        return EncoderFb(self.status, _clip(self.w_f, -r, r), _clip(self.w_o, -r, r))

@@ -1,0 +1,83 @@
+"""Incremental encoder with CPR quantisation and the speed estimate a drive computes from it.
+
+The count is floor(theta * cpr / 2 pi) of the true shaft angle. The speed estimate is the count
+difference over the last ``window`` control periods (M-method):
+
+    w_est(t_k) = (n_k - n_{k-window}) * 2 pi / cpr / (window * dt)
+
+i.e. the mean speed over the window, quantised to 2 pi / (cpr * window * dt) (1.53 rad/s for 4096
+counts at 1 kHz and window 1). A stuck encoder stops counting; when it recovers it counts on from the
+frozen value (the counts of the window are lost, as on an incremental encoder), so no speed spike.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+TWO_PI = 2.0 * math.pi
+
+
+class Encoder:
+    """Counts and speed estimate of one shaft; deterministic, no I/O."""
+
+    __slots__ = ("_history", "_last_raw", "_offset", "_scale", "cpr", "period", "speed", "stuck", "window")
+
+    def __init__(self, cpr: int, period: float, window: int = 1):
+        if cpr < 1 or window < 1 or period <= 0:
+            raise ValueError("encoder: cpr, window and period must be positive")
+        self.cpr = int(cpr)
+        self.period = float(period)
+        self.window = int(window)
+        self._scale = TWO_PI / (self.cpr * self.window * self.period)  # rad/s per count of difference
+        self._history: deque[int] = deque(maxlen=self.window + 1)
+        self._offset = 0  # counts lost while stuck
+        self._last_raw = 0
+        self.stuck = False
+        self.speed = math.nan  # nan until the window is full
+
+    @property
+    def quantum(self) -> float:
+        """Speed resolution of the estimate, rad/s."""
+        return self._scale
+
+    def raw_count(self, theta: float) -> int:
+        return math.floor(theta * self.cpr / TWO_PI + 0.5)  # zero mid-count: no toggling at rest
+
+    @property
+    def count(self) -> int:
+        return self._history[-1] if self._history else 0
+
+    @property
+    def valid(self) -> bool:
+        return len(self._history) > self.window
+
+    def seed(self, theta: float, speed: float) -> None:
+        """Start as if the shaft had turned at ``speed`` for the whole window before ``theta``."""
+        self._history.clear()
+        self._offset = 0
+        self._last_raw = self.raw_count(theta)
+        for j in range(self.window, 0, -1):
+            self._history.append(self.raw_count(theta - speed * j * self.period))
+        self._history.append(self._last_raw)
+        self._update_speed()
+
+    def clear(self) -> None:
+        """Power-up: no history (the estimate is nan until the window has filled)."""
+        self._history.clear()
+        self._offset = 0
+        self.speed = math.nan
+
+    def sample(self, theta: float) -> float:
+        """Read the shaft at the end of a period; returns the speed estimate (nan until valid)."""
+        raw = self.raw_count(theta)
+        if self.stuck and self._history:
+            self._offset += raw - self._last_raw
+        self._last_raw = raw
+        self._history.append(raw - self._offset)
+        self._update_speed()
+        return self.speed
+
+    def _update_speed(self) -> None:
+        h = self._history
+        self.speed = (h[-1] - h[0]) * self._scale if len(h) > self.window else math.nan

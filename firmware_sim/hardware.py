@@ -1,0 +1,401 @@
+"""The virtual hardware: motor driver, clutch driver, encoder node and plant on one python-can bus.
+
+Lockstep (the virtual hardware is the time master)::
+
+    hw = VirtualHardware(cfg, bus, scenario)    # any python-can bus (virtual, remote, socketcan, ...)
+    hw.start()          # cycle 0: MotorFb, EncoderFb, ClutchFb, then Sync(cycle=0)
+    while ...:
+        ...             # the controller reads the feedback and the Sync, answers with its commands
+        hw.poll()       # drain the bus: StateRequest / DriveCmd go to the drivers (E2E-checked)
+        hw.advance()    # step the plant one period with the drivers' setpoints, then feedback + Sync
+
+``poll`` and ``advance`` never block and start no thread, so a bench alternates controller and
+hardware in one process on a ``virtual`` bus, deterministically, as fast as the CPU allows. Commands
+consumed by ``poll`` before ``advance`` act over the period that ``advance`` steps (zero-order hold).
+The same object runs in real time (``runtime.run_realtime``: frames at their DBC cycle times, no Sync)
+and across processes (``runtime.run_lockstep``: waits for the controller's DriveCmd after each Sync).
+
+Without a bus (``bus=None``) frames go nowhere but are returned by ``advance``/``start`` and fed in
+with ``receive``: the pure core, for tests.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
+from firmware_sim.faults import Fault, FaultSchedule, parse_faults
+from firmware_sim.plant import Plant, Truth
+from firmware_sim.settings import DriversConfig, drivers_of
+from hil.config import Config
+from hil.protocol import e2e
+from hil.protocol.codec import Codec, get_codec
+from hil.protocol.messages import CtrlHeartbeat, DriveCmd, StateRequest, Sync
+
+log = logging.getLogger("firmware_sim")
+
+SYNC_MODULO = 1 << 20
+COMMAND_MESSAGES = ("DriveCmd", "StateRequest")
+
+
+@dataclass
+class HardwareStats:
+    cycles: int
+    t: float
+    sent: dict[str, int]  # frames put on the bus, per message
+    received: int  # frames taken from the bus
+    commands: int  # valid DriveCmd frames consumed
+    rx_failures: dict[str, int]  # the receiver's failure counts by kind
+    dropped: int  # frames dropped by fault injection
+    send_errors: int  # bus.send raised
+
+
+class VirtualHardware:
+    """The drivers, the encoder node and the plant of one drive, speaking drive.dbc on a bus."""
+
+    def __init__(self, cfg: Config, bus: can.BusABC | None = None, scenario: Any = None, *,
+                 drivers: DriversConfig | None = None, faults: Iterable[Fault] | None = None,
+                 lockstep: bool = True, period: float | None = None, codec: Codec | None = None,
+                 load: Callable[[float], float] | None = None, initial: tuple[float, float] | None = None,
+                 compile: bool | None = None, listener: Callable[[Transition], None] | None = None,
+                 record: bool = False):
+        self.cfg = cfg
+        self.bus = bus
+        self.lockstep = lockstep
+        self.drivers = drivers if drivers is not None else drivers_of(cfg)
+        self.period = float(period) if period else 1.0 / float(getattr(cfg.service, "rate_hz", 1000.0))
+        if faults is None:
+            faults = parse_faults(getattr(scenario, "faults", ()) or (), getattr(scenario, "source", ""))
+        self.schedule = FaultSchedule(faults, self.period)
+        if load is None and scenario is not None:
+            load = scenario.load
+        if initial is None:
+            initial = tuple(getattr(scenario, "initial", (0.0, 0.0)))
+        dbc = getattr(getattr(cfg, "can", None), "dbc", "") or None
+        self.codec = codec if codec is not None else get_codec(dbc)
+        self.listener = listener
+        self.transitions: list[Transition] = []
+        self.record = record
+        self.frames: list[can.Message] = []  # every frame sent (record=True)
+        self.tap: Callable[[can.Message, bool], None] | None = None  # sees every frame: (msg, received)
+
+        mfb, efb, cfb = (self.codec.spec(n) for n in ("MotorFb", "EncoderFb", "ClutchFb"))
+        self.plant = Plant(cfg, self.period, load, initial, compile)
+        d = self.drivers
+        self.motor = MotorDriver(cfg.motor, d.motor, self.period, self._on_transition,
+                                 w_range=mfb.signal("w_m").maximum, tau_range=mfb.signal("tau_m").maximum)
+        self.clutch = ClutchDriver(cfg.clutch, d.clutch, self.period, self._on_transition,
+                                   i_range=cfb.signal("i_clutch").maximum)
+        self.encoder = EncoderNode(d.encoder.cpr, self.period, d.encoder.speed_window, self._on_transition,
+                                   w_range=efb.signal("w_f").maximum)
+        self._nodes = {"MotorDriver": self.motor, "ClutchDriver": self.clutch, "Encoder": self.encoder}
+        self._new_senders()
+        can_cfg = getattr(cfg, "can", None)
+        self.rx = self.codec.receiver("MotorDriver", "ClutchDriver", "Encoder",
+                                      max_delta_counter=int(getattr(can_cfg, "e2e_max_delta_counter", 1)),
+                                      fault_threshold=int(getattr(can_cfg, "e2e_fault_threshold", 3)))
+        self._cmd_ids = {self.codec.spec(n).frame_id for n in COMMAND_MESSAGES}
+        self._name_of = {s.frame_id: s.name for s in self.codec.messages.values()}
+        self._data_ids = {s.name: s.data_ids for s in self.codec.messages.values()}
+        self._every = {n: max(1, round((self.codec.spec(n).period(self.period) or self.period) / self.period))
+                       for n in ("MotorFb", "EncoderFb", "ClutchFb", "Sync")}
+        self._msg_faults = {n: self.schedule.for_message(n) for n in self.codec.messages if self.schedule.for_message(n)}
+        self._pending_tx: list[tuple[int, can.Message]] = []
+        self._pending_rx: list[tuple[int, can.Message]] = []
+        self._off: dict[str, Fault] = {}  # nodes powered off by a silence/restart fault
+        self.cycle = 0
+        self.started = False
+        self.commands = 0
+        self.commands_since_sync = 0
+        self.received = 0
+        self.dropped = 0
+        self.send_errors = 0
+        self.sent: Counter[str] = Counter()
+        self.controller_heartbeat: CtrlHeartbeat | None = None
+        self.controller_sync: int | None = None
+
+    # --- time ----------------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulated time of the present period boundary, s."""
+        return self.plant.t
+
+    def _new_senders(self, *nodes: str) -> None:
+        for node in nodes or ("MotorDriver", "ClutchDriver", "Encoder", "TimeMaster"):
+            setattr(self, "_tx_" + node, self.codec.sender(node))
+
+    # --- the lockstep cycle --------------------------------------------------------------------------
+    def start(self) -> list[can.Message]:
+        """Cycle 0: sensors seeded as if running, faults at t = 0 applied, cycle-0 frames (+ Sync) sent."""
+        if self.started:
+            return []
+        self.started = True
+        t = self.t
+        p = self.plant
+        self._power_events(t)
+        self.motor.encoder.seed(p.th_m, p.w_m)
+        self.motor.w = self.motor.encoder.speed
+        self.encoder.seed(t, p.th_f, p.w_f, p.th_o, p.w_o)
+        self.motor.tau = p.tau_m
+        self._apply_fault_state(t)
+        self.motor.check(t)
+        self.clutch.check(t)
+        return self._emit_cycle()
+
+    def poll(self) -> int:
+        """Consume every frame waiting on the bus (non-blocking); returns how many."""
+        bus = self.bus
+        if bus is None:
+            return 0
+        n = 0
+        recv = bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return n
+            n += 1
+            self.receive(msg)
+
+    def advance(self, emit: bool = True) -> list[can.Message]:
+        """Step the plant one period with the drivers' setpoints, measure, check, and (``emit``) send
+        the feedback frames due in the new cycle and, in lockstep, the Sync that starts it."""
+        if not self.started:
+            self.start()
+        if self._pending_rx:
+            self._deliver_due()
+        motor, clutch, plant = self.motor, self.clutch, self.plant
+        tau_sp = motor.torque_setpoint()
+        i_sp = clutch.current_setpoint()
+        if self.schedule:
+            plant.coil_open = self.schedule.active("open_coil", self.t) is not None
+        plant.step(tau_sp, i_sp)
+        self.cycle = plant.cycle
+        t = plant.t
+        if self.schedule:
+            self._power_events(t)
+            self._measure_with_faults(t)
+        else:
+            motor.measure(t, plant.th_m, plant.tau_m)
+            clutch.measure(t, plant.i_clutch)
+            self.encoder.measure(t, plant.th_f, plant.th_o)
+        return self._emit_cycle() if emit else []
+
+    def step(self) -> list[can.Message]:
+        """``poll`` then ``advance``."""
+        self.poll()
+        return self.advance()
+
+    def run(self, cycles: int) -> None:
+        """Advance ``cycles`` periods consuming whatever arrives (no controller waited for)."""
+        self.start()
+        for _ in range(cycles):
+            self.poll()
+            self.advance()
+
+    # --- received frames -----------------------------------------------------------------------------
+    def receive(self, msg: can.Message) -> None:
+        """One frame from the bus: fault injection of its message, then E2E check and the drivers."""
+        self.received += 1
+        if self.tap is not None:
+            self.tap(msg, True)
+        if self._msg_faults and msg.arbitration_id in self._cmd_ids:
+            msg = self._inject_rx(msg)
+            if msg is None:
+                return
+        self._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        rx = self.rx
+        before = rx.last_failure
+        payload = rx.check(msg)
+        t = self.plant.t
+        if payload is None:
+            if rx.last_failure is not before and msg.arbitration_id in self._cmd_ids:
+                self.motor.on_bad_frame(t)
+                self.clutch.on_bad_frame(t)
+            return
+        cls = payload.__class__
+        if cls is DriveCmd:
+            self.motor.on_command(payload, t)
+            self.clutch.on_command(payload, t)
+            self.commands += 1
+            self.commands_since_sync += 1
+        elif cls is StateRequest:
+            self.motor.on_request(payload.motor_request, t)
+            self.clutch.on_request(payload.clutch_request, t)
+        elif cls is CtrlHeartbeat:
+            self.controller_heartbeat = payload
+        elif cls is Sync:
+            self.controller_sync = payload.cycle
+
+    def _inject_rx(self, msg: can.Message) -> can.Message | None:
+        name = self._name_of[msg.arbitration_id]
+        t = self.plant.t
+        sch = self.schedule
+        for f in self._msg_faults.get(name, ()):
+            if not f.active(t):
+                continue
+            kind = f.kind
+            if kind == "drop":
+                if sch.hit(f):
+                    self.dropped += 1
+                    return None
+            elif kind == "corrupt_crc":
+                if sch.hit(f):
+                    msg = _with_data(msg, _corrupt(msg.data))
+            elif kind == "freeze_counter":
+                frozen = sch.frozen.setdefault(f.index, msg.data[1] & 0x0F)
+                data = bytearray(msg.data)
+                if len(data) >= 2:
+                    e2e.protect(data, frozen, self._data_ids[name])
+                msg = _with_data(msg, data)
+            elif kind == "delay":
+                self._pending_rx.append((self.cycle + sch.delay_cycles(f), msg))
+                return None
+        return msg
+
+    def _deliver_due(self) -> None:
+        due = [m for c, m in self._pending_rx if c <= self.cycle]
+        self._pending_rx = [(c, m) for c, m in self._pending_rx if c > self.cycle]
+        for msg in due:
+            self._deliver(msg)
+
+    # --- faults that act on the nodes and the plant --------------------------------------------------
+    def _power_events(self, t: float) -> None:
+        sch = self.schedule
+        if not sch:
+            return
+        for f in sch.faults:
+            if f.kind != "silence" or not f.restart or f.node not in self._nodes:
+                continue
+            node = self._nodes[f.node]
+            if f.active(t) and f.node not in self._off:
+                self._off[f.node] = f
+                node.power_off(t)
+            elif not f.active(t) and self._off.get(f.node) is f:
+                del self._off[f.node]
+                node.boot(t)
+                self._new_senders(f.node)
+
+    def _apply_fault_state(self, t: float) -> dict[str, Any]:
+        sch = self.schedule
+        stuck = {ch for ch in ("w_m", "w_f", "w_o") if sch.active("stick_encoder", t, channel=ch)}
+        lost = {ch for ch in ("w_m", "w_f", "w_o") if sch.active("lose_encoder", t, channel=ch)}
+        self.motor.injected = sch.active_codes("MotorDriver", t)
+        self.clutch.injected = sch.active_codes("ClutchDriver", t)
+        self.motor.encoder_lost = "w_m" in lost
+        return {"stuck": stuck, "lost": lost}
+
+    def _measure_with_faults(self, t: float) -> None:
+        plant = self.plant
+        st = self._apply_fault_state(t)
+        stuck, lost = st["stuck"], st["lost"]
+        self.motor.measure(t, plant.th_m, plant.tau_m, stuck="w_m" in stuck, lost="w_m" in lost,
+                           injected=self.motor.injected)
+        self.clutch.measure(t, plant.i_clutch, coil_open=plant.coil_open, injected=self.clutch.injected)
+        self.encoder.measure(t, plant.th_f, plant.th_o, stuck=stuck, lost=lost)
+
+    # --- sent frames ---------------------------------------------------------------------------------
+    def _emit_cycle(self) -> list[can.Message]:
+        out: list[can.Message] = []
+        c = self.cycle
+        if self._pending_tx:
+            due = [m for k, m in self._pending_tx if k <= c]
+            self._pending_tx = [(k, m) for k, m in self._pending_tx if k > c]
+            for m in due:
+                self._put(m, out)
+        silent = self._silenced(self.t) if self.schedule else ()
+        if self.motor.powered and "MotorDriver" not in silent:
+            self._send(self._tx_MotorDriver, "MotorFb", self.motor.feedback(), out)
+        if self.encoder.powered and "Encoder" not in silent:
+            self._send(self._tx_Encoder, "EncoderFb", self.encoder.feedback(), out)
+        if c % self._every["ClutchFb"] == 0 and self.clutch.powered and "ClutchDriver" not in silent:
+            self._send(self._tx_ClutchDriver, "ClutchFb", self.clutch.feedback(), out)
+        if self.lockstep and "TimeMaster" not in silent:
+            self._send(self._tx_TimeMaster, "Sync", Sync(c % SYNC_MODULO), out)
+        self.commands_since_sync = 0
+        return out
+
+    def _silenced(self, t: float) -> tuple[str, ...]:
+        return tuple(f.node for f in self.schedule.faults if f.kind == "silence" and f.active(t))
+
+    def _send(self, tx: Any, name: str, payload: Any, out: list) -> None:
+        faults = self._msg_faults.get(name)
+        if faults is None:
+            self._put(tx.encode(payload), out)
+            return
+        t = self.t
+        sch = self.schedule
+        counter = None
+        for f in faults:
+            if f.kind == "freeze_counter" and f.active(t):
+                counter = sch.frozen.setdefault(f.index, tx.counter(name))
+        msg = tx.encode(payload, counter=counter)
+        for f in faults:
+            if not f.active(t) or f.kind == "freeze_counter":
+                continue
+            if f.kind == "drop":
+                if sch.hit(f):
+                    self.dropped += 1
+                    return
+            elif f.kind == "corrupt_crc":
+                if sch.hit(f):
+                    msg = _with_data(msg, _corrupt(msg.data))
+            elif f.kind == "delay":
+                self._pending_tx.append((self.cycle + sch.delay_cycles(f), msg))
+                return
+        self._put(msg, out)
+
+    def _put(self, msg: can.Message, out: list) -> None:
+        out.append(msg)
+        self.sent[self._name_of.get(msg.arbitration_id, hex(msg.arbitration_id))] += 1
+        if self.record:
+            self.frames.append(msg)
+        if self.tap is not None:
+            self.tap(msg, False)
+        if self.bus is not None:
+            try:
+                self.bus.send(msg)
+            except can.CanError as exc:
+                self.send_errors += 1
+                if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                    log.warning("bus send failed (%d so far): %s", self.send_errors, exc)
+
+    # --- reporting -----------------------------------------------------------------------------------
+    def _on_transition(self, tr: Transition) -> None:
+        self.transitions.append(tr)
+        log.info(tr.line())
+        if self.listener is not None:
+            self.listener(tr)
+
+    def truth(self) -> Truth:
+        """The plant's true values now (for `_true` telemetry columns)."""
+        return self.plant.truth()
+
+    def stats(self) -> HardwareStats:
+        return HardwareStats(self.cycle, self.t, dict(self.sent), self.received, self.commands,
+                             self.rx.totals(), self.dropped, self.send_errors)
+
+    def close(self) -> None:
+        """Shut down the bus if this object owns one (it does not: the caller does); kept for symmetry."""
+
+
+def _corrupt(data: Any) -> bytearray:
+    d = bytearray(data)
+    if d:
+        d[0] ^= 0xFF  # any non-zero xor makes the CRC byte wrong
+    return d
+
+
+def _with_data(msg: can.Message, data: Any) -> can.Message:
+    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                       dlc=len(data), data=bytes(data), check=False)
+
+
+__all__ = ["HardwareStats", "VirtualHardware"]

@@ -1,0 +1,166 @@
+"""The plant: the mechanics of hil.model and a scenario's load profile, stepped one control period at a
+time by the torque and coil current setpoints the drivers deliver.
+
+The integrator owns all the physics (motor current loop and its torque/power limits, coil lag, slew and
+[0, i_max], the clutch law of the configured type, stick-slip); the plant only holds the state, the
+time and the load, and the one thing the model does not know: a disconnected (open) coil.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.config import Config
+from hil.model import Integrator, Params
+from hil.model import equations as eq
+from hil.model.integrator import IX
+
+TWO_PI = 2.0 * math.pi
+_W, _F, _TM, _TF, _TAU, _I = IX["w_m"], IX["w_f"], IX["th_m"], IX["th_f"], IX["tau_m"], IX["i_clutch"]
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The plant's true values at one period boundary (for telemetry `_true` columns and tests)."""
+
+    t: float
+    w_m: float
+    w_f: float
+    w_o: float
+    th_m: float
+    th_f: float
+    th_o: float
+    tau_m: float  # delivered motor torque, N m
+    i_clutch: float  # coil current, A
+    T_c: float  # clutch torque, N m
+    T_L: float  # load torque, N m
+    E: float  # kinetic energy, J
+    W_motor: float  # energy integrals of the power terms, J
+    W_mesh: float
+    W_load: float
+    W_clutch: float
+    W_visc: float
+    W_dry: float
+
+
+class Plant:
+    """Mechanics + load profile; ``step(tau_sp, i_sp)`` advances one period with the setpoints held."""
+
+    def __init__(self, cfg: Config, period: float, load: Callable[[float], float] | None = None,
+                 initial: tuple[float, float] = (0.0, 0.0), compile: bool | None = None):
+        self.cfg = cfg
+        self.p = Params.from_config(cfg)
+        self.period = float(period)
+        substeps = cfg.simulation.substeps if abs(cfg.simulation.dt - self.period) < 1e-15 else 0
+        self.integ = Integrator(self.p, self.period, substeps, compile)
+        self.load = load if load is not None else (lambda t: 0.0)
+        self.cycle = 0
+        self._t = 0.0
+        self.coil_open = False
+        self._block = -1
+        self._l0: list = []
+        self._l1: list = []
+        self._a, self._b = self.p.a, self.p.b
+        self.x = self.integ.initial_state(initial[0], initial[1], tau_m=0.0, i_clutch=0.0, T_L=self.load(0.0))
+        self._xl = self.x.tolist()
+
+    BLOCK = 1024  # periods of load samples evaluated at once (signals are pure functions of time)
+
+    def _loads(self, cycle: int) -> tuple[float, float]:
+        """(load at the period start, load just before its end) of period ``cycle``."""
+        b, k = divmod(cycle, self.BLOCK)
+        if b != self._block:
+            cycles = np.arange(b * self.BLOCK, (b + 1) * self.BLOCK)
+            t0 = np.round(cycles * self.period, 12)
+            t1 = np.round((cycles + 1) * self.period, 12) - 1e-9 * self.period
+            self._l0, self._l1 = self._sample(t0), self._sample(t1)
+            self._block = b
+        return float(self._l0[k]), float(self._l1[k])
+
+    def _sample(self, t: np.ndarray) -> list:
+        try:
+            v = np.asarray(self.load(t), dtype=float)
+            if v.shape == t.shape:
+                return v.tolist()
+        except (TypeError, ValueError):
+            pass
+        return [float(self.load(float(tk))) for tk in t]
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    def time_of(self, cycle: int) -> float:
+        return round(cycle * self.period, 12)
+
+    def step(self, tau_sp: float, i_sp: float) -> None:
+        """One period: motor torque and coil current setpoints held (zero-order hold, as a driver's
+        command register), the load linear between the period's start and (just before) its end, so a
+        load step on a period boundary acts from that boundary on (as hil simulate samples it)."""
+        T_L0, T_L1 = self._loads(self.cycle)
+        x = self.x
+        if self.coil_open:  # an open coil carries no current, whatever the driver commands
+            x[_I] = 0.0
+            i_sp = 0.0
+        x = self.integ.step(x, tau_sp, i_sp, T_L0, T_L1)
+        if self.coil_open:
+            x[_I] = 0.0
+        self.x = x
+        self._xl = x.tolist()
+        self.cycle += 1
+        self._t = round(self.cycle * self.period, 12)
+
+    # --- what the sensors see ---------------------------------------------------------------------
+    @property
+    def w_m(self) -> float:
+        return self._xl[_W]
+
+    @property
+    def w_f(self) -> float:
+        return self._xl[_F]
+
+    @property
+    def w_o(self) -> float:
+        xl = self._xl
+        return self._a * xl[_W] + self._b * xl[_F]
+
+    @property
+    def th_m(self) -> float:
+        return self._xl[_TM]
+
+    @property
+    def th_f(self) -> float:
+        return self._xl[_TF]
+
+    @property
+    def th_o(self) -> float:
+        """Carrier angle from the Willis relation (th_o = a th_m + b th_f, zero at t = 0)."""
+        xl = self._xl
+        return self._a * xl[_TM] + self._b * xl[_TF]
+
+    @property
+    def tau_m(self) -> float:
+        return self._xl[_TAU]
+
+    @property
+    def i_clutch(self) -> float:
+        return self._xl[_I]
+
+    def truth(self) -> Truth:
+        x = self.x
+        T_L = self.load(self.t)
+        _, _, T_c, _, _ = self.integ.aux(x, T_L)
+        w_m, w_f = float(x[_W]), float(x[_F])
+        return Truth(
+            t=self.t, w_m=w_m, w_f=w_f, w_o=self.w_o, th_m=self.th_m, th_f=self.th_f, th_o=self.th_o,
+            tau_m=self.tau_m, i_clutch=self.i_clutch, T_c=float(T_c), T_L=float(T_L),
+            E=float(eq.kinetic_energy(self.p, w_m, w_f)),
+            **{n: float(x[IX[n]]) for n in ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry")},
+        )
+
+    def state(self) -> np.ndarray:
+        return self.x.copy()
