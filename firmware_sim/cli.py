@@ -1,0 +1,178 @@
+"""`firmware-sim`: the virtual drive hardware as its own process, on a CAN bus.
+
+    firmware-sim --config configs/paper-viscous.yaml --serve-remote 54701
+        hosts a python-can-remote server on ws://127.0.0.1:54701/ sharing the simulator's in-process
+        virtual channel; the controller connects with interface remote, channel ws://127.0.0.1:54701/
+    firmware-sim --config C --scenario S --interface socketcan --channel vcan0 --clock realtime
+
+The scenario gives the load profile, the initial speeds and the `faults:` list (its open_loop and
+reference are the controller's business). Clock: lockstep (the simulator is the time master: Sync after
+each period's feedback, waits for the DriveCmd) or realtime (frames at their DBC cycle times); default
+from the config's service.clock (wall -> realtime), else lockstep. Every state transition of a driver
+or the encoder node is one log line on stderr; SIGINT and SIGTERM stop at the next cycle, flush the
+optional CAN log and print a summary. A line "firmware-sim: ready ..." on stdout says the bus is up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from typing import Any
+
+EXIT_USER_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_USER_ERROR)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="firmware-sim", description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True, help="YAML config of the motor/clutch pair (its drivers: section too)")
+    p.add_argument("--scenario", help="YAML scenario: load, initial speeds, faults")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), help="time mode (default: from service.clock)")
+    p.add_argument("--interface", help="python-can interface (default: the config's can.interface)")
+    p.add_argument("--channel", help="bus channel (default: the config's can.channel)")
+    p.add_argument("--serve-remote", type=int, metavar="PORT",
+                   help="host a python-can-remote server on 127.0.0.1:PORT (0: any free port) sharing the "
+                        "simulator's virtual channel")
+    p.add_argument("--duration", type=float, help="simulated seconds to run (default: the scenario's; none: "
+                                                  "until SIGINT/SIGTERM)")
+    p.add_argument("--forever", action="store_true", help="ignore the scenario's duration")
+    p.add_argument("--sync", action="store_true", help="realtime: send the Sync frame every period too")
+    p.add_argument("--command-timeout", type=float,
+                   help="lockstep: wall s to wait for a DriveCmd before stepping without (0: forever; default "
+                        "drivers.lockstep.command_timeout)")
+    p.add_argument("--can-log", metavar="FILE", help="record every frame sent and received (python-can Logger: "
+                                                     ".asc .blf .log .csv .trc .mf4)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings only (no transition lines)")
+    return p
+
+
+def _setup_logging(args: Any) -> None:
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s.%(msecs)03d firmware-sim: %(message)s", "%H:%M:%S"))
+    root = logging.getLogger("firmware_sim")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _setup_logging(args)
+    from hil.errors import HilError
+
+    try:
+        return _run(args)
+    except HilError as exc:
+        for line in getattr(exc, "problems", None) or [str(exc)]:
+            sys.stderr.write(f"firmware-sim: {line}\n")
+        return EXIT_USER_ERROR
+
+
+def _rx_ids() -> list[int]:
+    from hil.protocol.codec import get_codec
+
+    codec = get_codec()
+    return sorted(s.frame_id for s in codec.received_by("MotorDriver", "ClutchDriver", "Encoder"))
+
+
+def _run(args: Any) -> int:
+    import can
+
+    from firmware_sim import settings
+    from firmware_sim.faults import parse_faults
+    from firmware_sim.hardware import VirtualHardware
+    from firmware_sim.runtime import StopFlag, install_signal_handlers, run_lockstep, run_realtime
+    from firmware_sim.transport import RemoteBridge, bridge_clients, open_bus
+    from hil.errors import HilError
+    from hil.scenario import load_scenario
+
+    log = logging.getLogger("firmware_sim")
+    cfg, drivers = settings.load(args.config)
+    scn = load_scenario(args.scenario) if args.scenario else None
+    faults = parse_faults(scn.faults, scn.source) if scn is not None else ()
+    clock = args.clock or ("realtime" if getattr(cfg.service, "clock", "lockstep") == "wall" else "lockstep")
+    for name in ("duration", "command_timeout"):
+        value = getattr(args, name)
+        if value is not None and not value >= 0:
+            raise HilError(f"--{name.replace('_', '-')} = {value}: must be >= 0")
+    if args.serve_remote is not None and not 0 <= args.serve_remote <= 65535:
+        raise HilError(f"--serve-remote = {args.serve_remote}: must be a port 0..65535")
+
+    host = None
+    if args.serve_remote is not None:
+        if args.interface not in (None, "virtual"):
+            raise HilError(f"--serve-remote shares an in-process virtual channel: --interface {args.interface} "
+                           "cannot be used with it")
+        channel = args.channel or (cfg.can.channel if cfg.can.interface == "virtual" else "hil0")
+        bus = open_bus(cfg.can, interface="virtual", channel=channel, fast_virtual=True)
+        host = RemoteBridge(channel=channel, port=args.serve_remote)
+        where = host.url
+    else:
+        bus = open_bus(cfg.can, interface=args.interface, channel=args.channel, receive_ids=_rx_ids())
+        where = f"{args.interface or cfg.can.interface}:{args.channel or cfg.can.channel}"
+        if (args.interface or cfg.can.interface) == "virtual":
+            log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")
+
+    recorder = can.Logger(args.can_log) if args.can_log else None
+    hw = VirtualHardware(cfg, bus, scn, drivers=drivers, faults=faults, lockstep=(clock == "lockstep"))
+    if recorder is not None:
+        lockstep = clock == "lockstep"
+
+        def tap(msg: can.Message, rx: bool) -> None:
+            stamped = can.Message(timestamp=hw.t if lockstep else time.time(), arbitration_id=msg.arbitration_id,
+                                  is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data, is_rx=rx,
+                                  channel=msg.channel, check=False)
+            recorder.on_message_received(stamped)
+
+        hw.tap = tap
+    duration = args.duration
+    if duration is None and scn is not None and not args.forever:
+        duration = scn.duration
+    cycles = round(duration / hw.period) if duration is not None else None
+
+    stop = StopFlag()
+    restore = install_signal_handlers(stop)
+    print(f"firmware-sim: ready: {clock} on {where}, config {cfg.name}, {1.0 / hw.period:g} Hz"
+          + (f", scenario {scn.name}" if scn is not None else "")
+          + (f", {len(faults)} faults" if faults else ""), flush=True)
+    log.info("%s on %s, period %g ms%s", clock, where, hw.period * 1e3,
+             f", until t = {duration:g} s" if duration is not None else ", until SIGINT/SIGTERM")
+    stats = None
+    try:
+        if host is not None and clock == "lockstep":
+            # the first Sync must reach the controller: wait until one has connected
+            log.info("waiting for a client on %s", host.url)
+            while bridge_clients(host) == 0 and not stop:
+                stop.wait(0.01)
+        if clock == "lockstep":
+            stats = run_lockstep(hw, cycles=cycles, stop=stop, command_timeout=args.command_timeout)
+        else:
+            stats = run_realtime(hw, cycles=cycles, stop=stop, send_sync=args.sync)
+    finally:
+        restore()
+        if recorder is not None:
+            recorder.stop()  # flushes: nothing recorded is lost on SIGINT/SIGTERM
+        if host is not None:
+            host.close()
+        bus.shutdown()
+        if stats is not None:
+            why = f" ({stop.reason})" if stop else ""
+            log.info("stopped%s at t = %.3f s; %s", why, hw.t, stats.summary(hw.period))
+            st = hw.stats()
+            failures = {k: v for k, v in st.rx_failures.items() if v}
+            log.info("frames sent %s, received %d, commands %d, rx failures %s, injected drops %d",
+                     dict(st.sent), st.received, st.commands, failures or "none", st.dropped)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

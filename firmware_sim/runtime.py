@@ -1,0 +1,174 @@
+"""Loops that run a VirtualHardware on its bus: lockstep against a controller in another process or
+thread, and real time on the wall clock. Both stop at the next cycle once a StopFlag is set (by the
+SIGINT/SIGTERM handlers of ``install_signal_handlers``, or by the caller).
+
+* ``run_lockstep``: the hardware is the time master. After each Sync it waits (blocking recv, waking
+  every 50 ms to look at the stop flag) until the controller's DriveCmd for that cycle has arrived, then
+  steps. The controller should send its other frames (StateRequest, heartbeat) before the DriveCmd: the
+  DriveCmd closes its answer. ``command_timeout`` > 0: step without a DriveCmd after that many wall
+  seconds (the drivers' watchdogs then see the gap in simulated time); 0: wait forever.
+* ``run_realtime``: one period per control period of wall time, absolute deadlines
+  (``time.sleep`` to the deadline, timer slack 1 ns where prctl exists), frames at their DBC cycle
+  times, no Sync unless asked (in real time the controller is the time master). When the loop falls
+  behind it steps the plant for every missed period (physical time does not wait) but sends only the
+  newest frames, and counts the missed periods as overruns.
+
+For a single-process bench, skip these loops and alternate ``hw.poll()``/``hw.advance()`` with the
+controller's cycle yourself.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_sim.hardware import VirtualHardware
+
+log = logging.getLogger("firmware_sim")
+WAKE = 0.05  # s: the longest a blocking receive waits before looking at the stop flag again
+
+
+class StopFlag:
+    """Set once (by a signal handler or the caller); ``bool(flag)`` is whether it is set."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.reason = ""
+
+    def set(self, reason: str = "stop requested") -> None:
+        if not self._event.is_set():
+            self.reason = reason
+            self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout: float) -> bool:
+        return self._event.wait(timeout)
+
+
+def install_signal_handlers(stop: StopFlag) -> Callable[[], None]:
+    """SIGINT and SIGTERM set ``stop`` (the loop ends at its next cycle); returns a function that puts
+    the previous handlers back. Only from the main thread."""
+    previous = {}
+
+    def handler(signum: int, frame: Any) -> None:
+        stop.set(signal.Signals(signum).name)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+
+    def restore() -> None:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+    return restore
+
+
+def set_timer_slack(ns: int = 1) -> bool:
+    """prctl(PR_SET_TIMERSLACK, ns) for this thread (Linux); False where unavailable."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # 29 = PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
+@dataclass
+class RunStats:
+    mode: str
+    cycles: int = 0  # periods stepped
+    wall: float = 0.0  # s
+    waited_out: int = 0  # lockstep: periods stepped without a DriveCmd (command_timeout)
+    overruns: int = 0  # real time: periods stepped late without sending their frames
+    lateness: list[float] = field(default_factory=list, repr=False)  # real time: wake-up lateness, s
+
+    def summary(self, period: float) -> str:
+        speed = self.cycles * period / self.wall if self.wall > 0 else math.nan
+        text = f"{self.mode}: {self.cycles} cycles ({self.cycles * period:.3f} s simulated) in {self.wall:.3f} s wall " \
+               f"({speed:.2f}x real time)"
+        if self.mode == "lockstep":
+            text += f", {self.waited_out} stepped without a command"
+        else:
+            late = sorted(self.lateness)
+            if late:
+                med = late[len(late) // 2]
+                p99 = late[min(len(late) - 1, int(math.ceil(0.99 * len(late))) - 1)]
+                text += f", lateness median {med * 1e6:.0f} us p99 {p99 * 1e6:.0f} us max {late[-1] * 1e6:.0f} us"
+            text += f", {self.overruns} overruns"
+        return text
+
+
+def _done(hw: VirtualHardware, cycles: int | None, stop: StopFlag | None) -> bool:
+    return bool(stop) or (cycles is not None and hw.cycle >= cycles)
+
+
+def run_lockstep(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFlag | None = None,
+                 command_timeout: float | None = None) -> RunStats:
+    """Lockstep against a controller elsewhere on the bus (another process or thread)."""
+    if hw.bus is None:
+        raise ValueError("run_lockstep needs a bus")
+    timeout = hw.drivers.lockstep.command_timeout if command_timeout is None else command_timeout
+    stats = RunStats("lockstep")
+    bus = hw.bus
+    hw.lockstep = True
+    start = time.perf_counter()
+    hw.start()
+    while not _done(hw, cycles, stop):
+        deadline = time.perf_counter() + timeout if timeout > 0 else math.inf
+        while hw.commands_since_sync == 0 and not stop:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                stats.waited_out += 1
+                break
+            msg = bus.recv(min(remaining, WAKE))
+            if msg is not None:
+                hw.receive(msg)
+        if stop:
+            break
+        hw.poll()
+        hw.advance()
+        stats.cycles += 1
+    stats.wall = time.perf_counter() - start
+    return stats
+
+
+def run_realtime(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFlag | None = None,
+                 send_sync: bool = False, keep_lateness: bool = True) -> RunStats:
+    """Real time: one plant period per control period of wall time (absolute deadlines, skip-ahead of
+    the frames, catch-up of the physics)."""
+    hw.lockstep = send_sync
+    set_timer_slack(1)
+    stats = RunStats("realtime")
+    period = hw.period
+    clock = time.perf_counter
+    hw.start()
+    t0 = clock()
+    while not _done(hw, cycles, stop):
+        deadline = t0 + (hw.cycle + 1) * period
+        now = clock()
+        if deadline > now:
+            time.sleep(deadline - now)
+            now = clock()
+        if keep_lateness:
+            stats.lateness.append(now - deadline)
+        due = int((now - t0) / period)  # periods of wall time elapsed
+        if cycles is not None:
+            due = min(due, cycles)
+        hw.poll()
+        behind = due - hw.cycle - 1
+        for _ in range(max(0, behind)):
+            hw.advance(emit=False)
+            stats.overruns += 1
+            stats.cycles += 1
+        hw.advance()
+        stats.cycles += 1
+    stats.wall = clock() - t0
+    return stats
