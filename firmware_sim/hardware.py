@@ -108,6 +108,7 @@ class VirtualHardware:
         self._msg_faults = {n: self.schedule.for_message(n) for n in self.codec.messages if self.schedule.for_message(n)}
         self._pending_tx: list[tuple[int, can.Message]] = []
         self._pending_rx: list[tuple[int, can.Message]] = []
+        self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
         self._off: dict[str, Fault] = {}  # nodes powered off by a silence/restart fault
         self.cycle = 0
         self.started = False
@@ -249,15 +250,19 @@ class VirtualHardware:
             elif kind == "corrupt_crc":
                 if sch.hit(f):
                     msg = _with_data(msg, _corrupt(msg.data))
-            elif kind == "freeze_counter":
-                frozen = sch.frozen.setdefault(f.index, msg.data[1] & 0x0F)
-                data = bytearray(msg.data)
-                if len(data) >= 2:
-                    e2e.protect(data, frozen, self._data_ids[name])
-                msg = _with_data(msg, data)
+            elif kind == "freeze_counter" and len(msg.data) >= 2:
+                if f.index not in sch.frozen:
+                    sch.frozen[f.index] = msg.data[1] & 0x0F  # the window's first frame passes as sent
+                else:
+                    data = bytearray(msg.data)
+                    e2e.protect(data, sch.frozen[f.index], self._data_ids[name])
+                    msg = _with_data(msg, data)
             elif kind == "delay":
-                self._pending_rx.append((self.cycle + sch.delay_cycles(f), msg))
+                self._queue(self._pending_rx, self.cycle + sch.delay_cycles(f), msg)
                 return None
+        if self._pending_rx and self._queued(self._pending_rx, msg.arbitration_id):
+            self._queue(self._pending_rx, self.cycle, msg)  # FIFO behind the delayed ones
+            return None
         return msg
 
     def _deliver_due(self) -> None:
@@ -282,6 +287,8 @@ class VirtualHardware:
                 del self._off[f.node]
                 node.boot(t)
                 self._new_senders(f.node)
+                if f.node == "ClutchDriver":
+                    self._clutch_sent = -(10**9)  # its 10 ms schedule starts again at boot
 
     def _apply_fault_state(self, t: float) -> dict[str, Any]:
         sch = self.schedule
@@ -315,8 +322,10 @@ class VirtualHardware:
             self._send(self._tx_MotorDriver, "MotorFb", self.motor.feedback(), out)
         if self.encoder.powered and "Encoder" not in silent:
             self._send(self._tx_Encoder, "EncoderFb", self.encoder.feedback(), out)
-        if c % self._every["ClutchFb"] == 0 and self.clutch.powered and "ClutchDriver" not in silent:
-            self._send(self._tx_ClutchDriver, "ClutchFb", self.clutch.feedback(), out)
+        if c - self._clutch_sent >= self._every["ClutchFb"] and self.clutch.powered:
+            self._clutch_sent = c  # due every 10 ms (after a real-time overrun: the first cycle sent)
+            if "ClutchDriver" not in silent:
+                self._send(self._tx_ClutchDriver, "ClutchFb", self.clutch.feedback(), out)
         if self.lockstep and "TimeMaster" not in silent:
             self._send(self._tx_TimeMaster, "Sync", Sync(c % SYNC_MODULO), out)
         self.commands_since_sync = 0
@@ -335,7 +344,10 @@ class VirtualHardware:
         counter = None
         for f in faults:
             if f.kind == "freeze_counter" and f.active(t):
-                counter = sch.frozen.setdefault(f.index, tx.counter(name))
+                if f.index in sch.frozen:
+                    counter = sch.frozen[f.index]  # repeated; the sender's own counter does not move
+                else:
+                    sch.frozen[f.index] = tx.counter(name)  # the window's first frame, sent as usual
         msg = tx.encode(payload, counter=counter)
         for f in faults:
             if not f.active(t) or f.kind == "freeze_counter":
@@ -348,9 +360,22 @@ class VirtualHardware:
                 if sch.hit(f):
                     msg = _with_data(msg, _corrupt(msg.data))
             elif f.kind == "delay":
-                self._pending_tx.append((self.cycle + sch.delay_cycles(f), msg))
+                self._queue(self._pending_tx, self.cycle + sch.delay_cycles(f), msg)
                 return
+        if self._pending_tx and self._queued(self._pending_tx, msg.arbitration_id):
+            self._queue(self._pending_tx, self.cycle, msg)  # FIFO: no overtaking of delayed frames
+            return
         self._put(msg, out)
+
+    @staticmethod
+    def _queued(queue: list[tuple[int, can.Message]], frame_id: int) -> bool:
+        return any(m.arbitration_id == frame_id for _, m in queue)
+
+    @staticmethod
+    def _queue(queue: list[tuple[int, can.Message]], due: int, msg: can.Message) -> None:
+        """Queue a frame for cycle ``due``, behind every queued frame of the same id (order kept)."""
+        last = max((c for c, m in queue if m.arbitration_id == msg.arbitration_id), default=due)
+        queue.append((max(due, last), msg))
 
     def _put(self, msg: can.Message, out: list) -> None:
         out.append(msg)

@@ -124,7 +124,7 @@ def load_drivers(sec: Section, cfg: Config) -> DriversConfig:
         limit=th.number("limit", 130.0, lo=-60.0, hi=400.0),
         hysteresis=th.number("hysteresis", 10.0, nonneg=True, hi=200.0),
     )
-    th.check(thermal.limit > thermal.ambient, "limit", thermal.limit,
+    th.check(thermal.limit > thermal.ambient, "limit", th.data.get("limit", thermal.limit),
              f"must be above drivers.clutch.thermal.ambient ({thermal.ambient:g})")
     th.finish()
     clutch = ClutchDriverConfig(

@@ -75,15 +75,21 @@ class ScriptedClient:
             m = self.bus.recv(0)
             if m is None:
                 return out
-            msg = self.db.get_message_by_frame_id(m.arbitration_id)
-            counter = m.data[1] & 0x0F
-            if compute_profile2_crc(bytes(m.data), self.data_id(msg.name, counter)) != m.data[0]:
-                self.crc_failures.append((msg.name, counter))
-                continue
-            sig = msg.decode(m.data, decode_choices=True)
-            sig = {k: (str(v) if not isinstance(v, (int, float)) else v) for k, v in sig.items()}
-            self.frames.append((msg.name, sig, m))
-            out.append((msg.name, sig))
+            got = self.check(m)
+            if got is not None:
+                out.append(got)
+
+    def check(self, m: can.Message) -> tuple[str, dict] | None:
+        """(message name, signals) of one frame, None (counted) if its profile 2 CRC is wrong."""
+        msg = self.db.get_message_by_frame_id(m.arbitration_id)
+        counter = m.data[1] & 0x0F
+        if compute_profile2_crc(bytes(m.data), self.data_id(msg.name, counter)) != m.data[0]:
+            self.crc_failures.append((msg.name, counter))
+            return None
+        sig = msg.decode(m.data, decode_choices=True)
+        sig = {k: (str(v) if not isinstance(v, (int, float)) else v) for k, v in sig.items()}
+        self.frames.append((msg.name, sig, m))
+        return msg.name, sig
 
 
 def latest(frames: list[tuple[str, dict]], name: str) -> dict | None:
