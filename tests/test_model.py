@@ -8,7 +8,7 @@ from scipy.integrate import solve_ivp
 
 from conftest import PAIRS, config_path, edited, scenario_path
 from hil.config import load_config, parse_config
-from hil.model import Integrator, Params, equations as eq
+from hil.model import Params, equations as eq
 from hil.model.clutch import current_for_value
 from hil.scenario import load_scenario, parse_scenario
 from hil.sim import simulate
