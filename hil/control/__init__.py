@@ -1,1 +1,17 @@
-"""control"""
+"""Controllers behind one interface (see hil.control.types): baseline, energy_shaping, predictive.
+
+    from hil.control import make_strategy, Feedback, Reference
+    strat = make_strategy(cfg, dt=1e-3)            # the config's control.strategy
+    cmd = strat.update(Feedback(w_m, w_f, w_o, i_clutch), Reference(w_ref), t)
+    i_sp = clutch_map(cfg).current(cmd, slip)       # coupling (or torque) demand -> coil current
+
+``closed_loop`` is the closed-loop run of ``hil simulate`` (hil.sim calls it).
+"""
+
+from hil.control.clutch_map import ClutchMap
+from hil.control.loop import closed_loop, clutch_map, make_strategy
+from hil.control.settings import STRATEGIES, ControlConfig
+from hil.control.types import STATUSES, Command, Feedback, Reference, Strategy
+
+__all__ = ["closed_loop", "make_strategy", "clutch_map", "ClutchMap", "Feedback", "Reference", "Command",
+           "Strategy", "STRATEGIES", "STATUSES", "ControlConfig"]

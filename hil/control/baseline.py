@@ -1,0 +1,45 @@
+"""Strategy "baseline": the paper's classical drive. A speed PI on the motor torque with the clutch held at
+a fixed coupling (control.fixed_coupling, default coupling_max: a stiff gear).
+
+    tau_m = kp e + I,   e = w_ref - w_o,   I += ki e dt  unless the demand is beyond the motor's
+    limit torque_limit(w_m) and e pushes it further (conditional integration: no windup), |I| <= limit.
+
+Default gains place the closed-loop double pole of the stiff drive (one body of inertia J_total, the
+clutch keeping the slip small) at -bandwidth: kp = 2 bandwidth J_total, ki = bandwidth^2 J_total.
+The PI has an integrator and so does the drive: a ramp is tracked without steady error and a load
+step is rejected.
+"""
+
+from __future__ import annotations
+
+from hil.config import Config
+from hil.control.common import control_config, reference_parts, resolve_plant, torque_limit
+from hil.control.types import LAW, Command, Feedback, Reference, Strategy
+
+
+class Baseline(Strategy):
+    name = "baseline"
+
+    def __init__(self, cfg: Config, dt: float):
+        self.plant = resolve_plant(cfg, dt)
+        bc = control_config(cfg).baseline
+        J, w = self.plant.J_total, bc.bandwidth
+        self.kp = 2.0 * w * J if bc.kp is None else bc.kp
+        self.ki = w * w * J if bc.ki is None else bc.ki
+        self.c = self.plant.c_fixed
+        self.p = self.plant.p
+        self.dt = self.plant.dt
+        self.reset()
+
+    def reset(self) -> None:
+        self.I = 0.0
+
+    def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
+        w_ref = reference_parts(ref)[0]
+        e = w_ref - fb.w_o
+        lim = torque_limit(self.p, fb.w_m)
+        u = self.kp * e + self.I
+        if not ((u >= lim and e > 0.0) or (u <= -lim and e < 0.0)):
+            I = self.I + self.ki * e * self.dt
+            self.I = lim if I > lim else (-lim if I < -lim else I)
+        return Command(tau_m=u, coupling=self.c, e=e, status=LAW)
