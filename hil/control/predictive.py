@@ -1,0 +1,168 @@
+"""Strategy "predictive": receding-horizon optimal control of (tau_m, c) on the reduced two-state model,
+one warm-started real-time iteration per cycle (hil.control.rti), with the energy-shaping law as the
+fallback.
+
+Per cycle:
+
+1. the shared estimator (hil.control.common) takes the measurement: load estimate T_hat, friction;
+2. the energy-shaping law is evaluated (about 10 us): the fallback command;
+3. the QP parameters are filled in place: measured (w_m, w_f), T_hat, the quasi-stationary torque, the
+   applied (tau_m, c) of the last cycle, the coupling bounds, and the reference at the N stage ends:
+   the source's preview when it gives one (and ``preview`` is on), else the reference extrapolated at
+   its given rate (held when the source gives no rate);
+4. one real-time iteration (one QP); its result is checked before use: the KKT residual must be
+   finite and <= kkt_tol ("failed" otherwise), the trajectory finite and the first input inside its
+   bounds |tau| <= torque_limit(w_m), c within the coupling bounds ("rejected" otherwise), and, when a
+   clock is injected (the real-time service), the solve time within time_budget ("late"). A failed,
+   rejected or late solve applies the fallback command for this cycle and is counted; the next solve
+   is warm-started from the fallback command (a late but valid solution is kept as the warm start);
+5. the applied command goes to the estimator (the observer needs the torque that acts).
+
+Without an injected clock (simulation) no time is measured, so runs are bit-identical.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from hil.config import Config
+from hil.control.clutch_map import ClutchMap
+from hil.control.common import control_config, reference_parts, torque_limit
+from hil.control.energy_shaping import EnergyShaping
+from hil.control.rti import RtiSolver
+from hil.control.types import FAILED, LATE, OK, REJECTED, Command, Feedback, Reference, Strategy
+
+NAN = math.nan
+BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations up to 1e-6)
+
+
+class Predictive(Strategy):
+    name = "predictive"
+
+    def __init__(self, cfg: Config, dt: float, clock: Callable[[], float] | None = None,
+                 solver: RtiSolver | None = None):
+        cc = control_config(cfg)
+        self.fallback = EnergyShaping(cfg, dt)
+        self.plant = plant = self.fallback.plant
+        self.p = plant.p
+        self.pc = pc = cc.predictive
+        self.solver = solver if solver is not None else RtiSolver(plant, pc, cc.slip_floor)
+        lay = self.solver.layout
+        self.lag = lay.nx == 3
+        self.cmap = ClutchMap(self.p, cc.slip_floor)
+        self.N, self.m, self.stage = lay.N, pc.stage_periods, self.solver.stage
+        self.use_preview = pc.preview
+        self.kkt_tol = pc.kkt_tol
+        self.budget = pc.time_budget
+        self.clock = clock
+        self.dt = plant.dt
+        self.k_int, self.i_band, self.i_lim = pc.integral, pc.integral_band, pc.integral_limit
+        if plant.exchange:
+            self.c_lo, self.c_hi = plant.c_min, plant.c_max
+        else:
+            self.c_lo = self.c_hi = plant.c_fixed
+        self.c_ref = self.fallback.c0 if plant.exchange else plant.c_fixed
+        self.reset()
+
+    @property
+    def preview_periods(self) -> int:
+        return self.N * self.m if self.use_preview else 0
+
+    def reset(self) -> None:
+        self.fallback.reset()
+        self.counters = {"solves": 0, "ok": 0, "failed": 0, "rejected": 0, "late": 0, "fallbacks": 0}
+        self.tau_prev = 0.0
+        self.lim_prev = self.plant.tau_max
+        self.c_prev = self.c_ref
+        self.r_int = 0.0
+        self._warm = False
+
+    def stats(self) -> dict[str, int]:
+        return dict(self.counters)
+
+    def _warm_from(self, tau: float, c: float) -> None:
+        U = self.solver.U
+        U[0::2] = tau
+        U[1::2] = c
+
+    def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
+        w, dw, preview = reference_parts(ref)
+        fbk = self.fallback
+        est = fbk.est
+        w_m = fb.w_m
+        est.measure(w_m, fb.w_f, fb.w_o, w, dw)
+        tau_fb, c_fb = fbk.law(w_m)
+        sol = self.solver
+        if not self._warm:
+            self._warm_from(tau_fb, c_fb)
+            self._warm = True
+        P = sol.P
+        P[0] = est.T_hat
+        P[1] = est.feedforward(w_m, False)
+        P[2] = self.c_ref
+        P[3] = self.tau_prev
+        P[4] = self.c_prev
+        P[5] = self.c_lo
+        P[6] = self.c_hi
+        # integral action on the reference (offset-free despite model mismatch, e.g. a stuck friction
+        # clutch): integrate e only near the reference and while the torque is not at its limit
+        e = est.e
+        if abs(e) < self.i_band and abs(self.tau_prev) < self.lim_prev:
+            r = self.r_int + self.k_int * e * self.dt
+            self.r_int = self.i_lim if r > self.i_lim else (-self.i_lim if r < -self.i_lim else r)
+        r_int = self.r_int
+        N, m = self.N, self.m
+        if preview is not None and self.use_preview and len(preview) >= N * m:
+            P[7:] = preview[m - 1:N * m:m]
+            if r_int:
+                P[7:] += r_int
+        elif dw is not None:
+            for k in range(N):
+                P[7 + k] = w + r_int + dw * self.stage * (k + 1)
+        else:
+            P[7:] = w + r_int
+        x0 = sol.x0
+        x0[0] = w_m
+        x0[1] = fb.w_f
+        if self.lag:
+            x0[2] = self.cmap.coupling_of(fb.i_clutch, self.p.a * (fb.w_f - w_m))
+        sol.kkt[0] = NAN
+        clock = self.clock
+        if clock is not None:
+            t0 = clock()
+            sol.solve()
+            solve_time = clock() - t0
+        else:
+            sol.solve()
+            solve_time = NAN
+        self.counters["solves"] += 1
+        U = sol.U_new
+        tau, c = U[0], U[1]
+        lim = torque_limit(self.p, w_m)
+        kkt = sol.kkt[0]
+        if not kkt <= self.kkt_tol:  # NaN fails too
+            status = FAILED
+        elif not (math.isfinite(U.sum()) and abs(tau) <= lim * (1 + BOUND_TOL) + BOUND_TOL
+                  and self.c_lo - BOUND_TOL <= c <= self.c_hi + BOUND_TOL):
+            status = REJECTED
+        elif clock is not None and solve_time > self.budget:
+            status = LATE
+        else:
+            status = OK
+        if status == OK:
+            tau = float(lim if tau > lim else (-lim if tau < -lim else tau))
+            c = float(self.c_hi if c > self.c_hi else (self.c_lo if c < self.c_lo else c))
+            sol.U[:] = U
+            self.counters["ok"] += 1
+        else:
+            self.counters[status] += 1
+            self.counters["fallbacks"] += 1
+            if status == LATE:
+                sol.U[:] = U  # valid, only late: still the best warm start
+            else:
+                self._warm_from(tau_fb, c_fb)
+            tau, c = tau_fb, c_fb
+        est.applied(tau, w_m)
+        self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
+        return Command(tau_m=tau, coupling=c, e=est.e, T_hat=est.T_hat, status=status, solve_time=solve_time)

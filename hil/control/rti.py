@@ -1,0 +1,405 @@
+"""The predictive controller's step: one condensed Gauss-Newton real-time iteration as one CasADi Function.
+
+Prediction model: the reduced two-state model of model.md, x = (w_m, w_f), inputs u = (tau_m, c), the
+clutch as the paper's viscous law T_c = c s (the clutch map inverse makes the MR and friction clutches
+act like it), the load held at the observer's estimate T_hat; written with ``hil.model.equations``
+(``derivatives``, ``slip``, ``output_speed``) on CasADi symbols, no second copy of the formulas. The
+smooth sign of the friction and mesh terms uses max(friction.smooth_speed, sign_smoothing) so that the
+stage integration (RK4, ``substeps`` per stage) stays well inside its stability region.
+
+Problem over N stages of length h = stage_periods dt, inputs piecewise constant per stage, bounds
+|tau_k| <= min(torque_max, power_max / |w_m,k|) (the power limit taken at the predicted speed) and
+c_lo <= c_k <= c_hi (the coupling range, or the fixed coupling with exchange: off):
+
+    min  sum_k  q_k (w_ref,k+1 - w_o,k+1)^2                       tracking (q_N = terminal weight)
+              + r_tau (tau_k - tau_qs,k)^2 + r_c (c_k - c0)^2    inputs (tau_qs: quasi-stationary torque)
+              + r_dtau (tau_k - tau_k-1)^2 + r_dc (c_k - c_k-1)^2  input rates (k = 0: the applied ones)
+              + w_heat h c_k s_k+1^2                              clutch heat (c s^2 over the stage)
+
+The step linearises at the previous solution shifted by one control period (a fraction 1/stage_periods
+of a stage: warm start), condenses in O(N^2): stage Jacobians A_k, B_k by CasADi AD of one RK4 stage,
+sensitivities dx_n/du_i by recursion, the Gauss-Newton Hessian from the backward recursion
+W_n = Q_n + A_n^T W_n+1 A_n, the gradient from lambda_n = q_n + A_n^T lambda_n+1 (the clutch-heat term
+adds its cross terms), then solves the box-constrained QP in the input increments with ``daqp`` and
+returns the new input trajectory and a KKT residual of the QP (stationarity + complementarity, relative,
+plus primal infeasibility), which is the solve's status: the generated code cannot report daqp's own
+exit flag reliably, the residual can.
+
+Generated as C and compiled with the system compiler when present (cached under
+``hil.model.integrator.cache_dir()``, keyed by the generated source, the CasADi version and the flags),
+linked with the daqp library the CasADi wheel ships; otherwise CasADi evaluates it in process.
+Called through ``Function.buffer()`` (about 1 us of call overhead).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hil.control.common import Plant
+from hil.control.settings import PredictiveConfig
+from hil.errors import HilError
+from hil.model import Params, equations as eq
+from hil.model.integrator import cache_dir, stiffness_rate
+
+NPAR_FIXED = 7  # T_hat, tau_bias, c_ref, tau_prev, c_prev, c_lo, c_hi; then w_ref at the N stage ends
+RK4_RATE = 2.5  # bound on rate * h of one RK4 substep (stability to 2.78 on the real axis)
+CFLAGS = ("-O2", "-fPIC", "-shared")
+# the options that enter the step as numbers (after the model's Params.scalar_names())
+OPTION_NAMES = ("stage", "shift", "tracking", "terminal", "torque", "coupling", "torque_rate", "coupling_rate",
+                "clutch_heat", "terminal_energy", "overspeed", "speed_limit", "regularization", "stick_floor")
+
+
+@dataclass(frozen=True)
+class Layout:
+    N: int
+    substeps: int
+    nx: int  # 2 (w_m, w_f) or 3 with the coil lag (w_m, w_f, c acting)
+    nu: int  # 2 N decision variables, (tau_k, c_k) interleaved
+    npar: int
+    ntheta: int
+
+
+def prediction_params(plant: Plant, pc: PredictiveConfig):
+    p = plant.p
+    return p.replace(clutch="viscous", w_eps=max(p.w_eps, pc.sign_smoothing), table_x=(0.0, 1.0),
+                     table_y=(plant.c_min, plant.c_max))
+
+
+def stage_substeps(plant: Plant, pc: PredictiveConfig) -> int:
+    if pc.substeps:
+        return pc.substeps
+    rate = stiffness_rate(prediction_params(plant, pc), smooth_sign=True)
+    return max(1, int(math.ceil(rate * plant.dt * pc.stage_periods / RK4_RATE - 1e-9)))
+
+
+def uses_coil_lag(plant: Plant, pc: PredictiveConfig) -> bool:
+    return pc.coil_lag and plant.p.tau_coil > 0
+
+
+def theta_vector(plant: Plant, pc: PredictiveConfig, slip_floor: float) -> np.ndarray:
+    """The model and option numbers of the step (Params.scalar_names() then OPTION_NAMES)."""
+    pm = prediction_params(plant, pc)
+    w = pc.weights
+    opts = {"stage": plant.dt * pc.stage_periods, "shift": 1.0 / pc.stage_periods,
+            "regularization": pc.regularization,
+            "stick_floor": slip_floor if plant.p.clutch == "friction" else 0.0,
+            "speed_limit": plant.speed_limit}
+    opts.update({k: getattr(w, k) for k in OPTION_NAMES if hasattr(w, k)})
+    return np.array([float(getattr(pm, k)) for k in Params.scalar_names()] + [float(opts[k]) for k in OPTION_NAMES])
+
+
+class _View:
+    def __init__(self, values):
+        self.__dict__.update(values)
+
+
+def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
+    """CasADi Function lin(U, x0, P, theta) -> (H, g, lb, ub, U_lin): the condensed Gauss-Newton QP in the
+    input increments at the shifted warm start U_lin, and the Layout."""
+    import casadi as ca
+
+    names = Params.scalar_names()
+    theta = ca.SX.sym("theta", len(names) + len(OPTION_NAMES))
+    pm = _View({k: theta[i] for i, k in enumerate(names)})
+    pm.clutch = "viscous"
+    o = _View({k: theta[len(names) + i] for i, k in enumerate(OPTION_NAMES)})
+    ops = eq.casadi_ops()
+    n = 2 * N
+    nx = 3 if lag else 2
+    hs = o.stage
+
+    # one stage: RK4 substeps of the model with (tau, c) held, and its Jacobians
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", 2)
+    TL = ca.SX.sym("TL")
+
+    def f(xx, uu):
+        c_act = xx[2] if lag else uu[1]
+        dm, df = eq.derivatives(pm, ops, xx[0], xx[1], uu[0], c_act * eq.slip(pm, xx[0], xx[1]), TL)
+        return ca.vertcat(dm, df, (uu[1] - xx[2]) / pm.tau_coil) if lag else ca.vertcat(dm, df)
+
+    h = hs / nsub
+    xk = x
+    for _ in range(nsub):
+        k1 = f(xk, u)
+        k2 = f(xk + h / 2 * k1, u)
+        k3 = f(xk + h / 2 * k2, u)
+        k4 = f(xk + h * k3, u)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    F = ca.Function("stage", [x, u, TL, theta], [xk, ca.jacobian(xk, x), ca.jacobian(xk, u)], {"cse": True})
+
+    U = ca.SX.sym("U", n)
+    x0 = ca.SX.sym("x0", nx)
+    P = ca.SX.sym("P", NPAR_FIXED + N)
+    T_hat, tau_bias, c_ref, tau_prev, c_prev, c_lo, c_hi = (P[i] for i in range(NPAR_FIXED))
+    wref = [P[NPAR_FIXED + k] for k in range(N)]
+
+    # warm start: the previous trajectory shifted by one control period (a fraction `shift` of a stage)
+    phi = o.shift
+    Ul = []
+    for k in range(N):
+        k2_ = min(k + 1, N - 1)
+        Ul.append((1 - phi) * U[2 * k:2 * k + 2] + phi * U[2 * k2_:2 * k2_ + 2])
+    Ulin = ca.vertcat(*Ul)
+
+    pad = [0] * (nx - 2)
+    S = ca.horzcat(pm.a, pm.b, *pad)  # w_o = S x (output_speed)
+    dS = ca.horzcat(-pm.a, pm.a, *pad)  # ds/dx (slip)
+    e_c = ca.DM([[0.0, 0.0, 1.0]]) if lag else None
+    J_total = pm.J_m + pm.J_f + pm.J_o
+    acc_max = pm.tau_max / J_total
+
+    xs, As, Bs, lbs, ubs = [x0], [], [], [], []
+    for k in range(N):
+        uk = Ulin[2 * k:2 * k + 2]
+        lim = ops.fmin(pm.tau_max, pm.P_max / ops.fmax(ops.fabs(xs[k][0]), 1e-9))
+        lbs += [-lim - uk[0], c_lo - uk[1]]
+        ubs += [lim - uk[0], c_hi - uk[1]]
+        xn, A, B = F(xs[k], uk, T_hat, theta)
+        xs.append(xn)
+        As.append(A)
+        Bs.append(B)
+
+    Hd: dict[tuple[int, int], object] = {}
+    gv: list = [0] * n
+
+    def addH(r, c, v):
+        if r > c:
+            r, c = c, r
+        Hd[(r, c)] = Hd.get((r, c), 0) + v
+
+    Qs, qs, vs = [None] * (N + 1), [None] * (N + 1), [None] * N
+    s_t, s_T, s_h = ca.sqrt(o.tracking), ca.sqrt(o.terminal), ca.sqrt(o.clutch_heat * hs)
+    for k in range(N):
+        uk = Ulin[2 * k:2 * k + 2]
+        xn = xs[k + 1]
+        st = s_T if k == N - 1 else s_t
+        r_t = st * (eq.output_speed(pm, xn[0], xn[1]) - wref[k])
+        Jt = st * S
+        sn = eq.slip(pm, xn[0], xn[1])
+        it, ic = 2 * k, 2 * k + 1
+        # clutch heat c s^2 over the stage: residual sqrt(w h c) s, c the acting coupling
+        if lag:
+            sq = ca.sqrt(ops.fmax(xn[2], 1e-6))
+            r_h = s_h * sq * sn
+            Jh = s_h * (sq * dS + sn / (2 * sq) * e_c)
+        else:
+            sq = ca.sqrt(ops.fmax(uk[1], 1e-6))
+            r_h = s_h * sq * sn
+            Jh = s_h * sq * dS
+            Juh = s_h * sn / (2 * sq)  # the residual depends on the input c_k directly
+            vs[k] = Jh.T * Juh
+            addH(ic, ic, Juh * Juh)
+            gv[ic] += Juh * r_h
+        # overspeed: a soft bound |w_m| <= speed_limit (hinge residual, zero inside)
+        over = ops.fmax(xn[0] - o.speed_limit, 0.0) + ops.fmin(xn[0] + o.speed_limit, 0.0)
+        active = ops.if_else(ops.fabs(xn[0]) > o.speed_limit, 1.0, 0.0)
+        s_o = ca.sqrt(o.overspeed)
+        r_o = s_o * over
+        Jo = ca.horzcat(s_o * active, 0, *pad)
+        Qs[k + 1] = ca.mtimes(Jt.T, Jt) + ca.mtimes(Jh.T, Jh) + ca.mtimes(Jo.T, Jo)
+        qs[k + 1] = Jt.T * r_t + Jh.T * r_h + Jo.T * r_o
+        acc = (wref[k] - (wref[k - 1] if k > 0 else wref[0])) / hs
+        tref = tau_bias + J_total * ops.fmin(ops.fmax(acc, -acc_max), acc_max)
+        addH(it, it, o.torque)
+        gv[it] += o.torque * (uk[0] - tref)
+        addH(ic, ic, o.coupling)
+        gv[ic] += o.coupling * (uk[1] - c_ref)
+        if k == 0:
+            addH(it, it, o.torque_rate)
+            gv[it] += o.torque_rate * (uk[0] - tau_prev)
+            addH(ic, ic, o.coupling_rate)
+            gv[ic] += o.coupling_rate * (uk[1] - c_prev)
+        else:
+            up = Ulin[2 * k - 2:2 * k]
+            for a_, b_, wt, d in ((it, it - 2, o.torque_rate, uk[0] - up[0]),
+                                  (ic, ic - 2, o.coupling_rate, uk[1] - up[1])):
+                addH(a_, a_, wt)
+                addH(b_, b_, wt)
+                addH(a_, b_, -wt)
+                gv[a_] += wt * d
+                gv[b_] -= wt * d
+
+    # terminal cost: the energy function of energy shaping, w_V E(x_N - x*), about the steady state x* at
+    # the last reference value, the load estimate and the base coupling c0 (model.md's steady state with
+    # friction: T_c = (Q_f + b Q_o)|_{T_c=0} / a, s* = T_c / c0, x* = (w_ref - (b/a) s*, w_ref + s*));
+    # a friction clutch emulating c0 sticks (s* = 0) while c0 * slip_floor carries T_c.
+    wN = wref[N - 1]
+    _, q_f, q_o = eq.generalized_forces(pm, ops, wN, wN, 0.0, 0.0, T_hat)
+    T_ss = (q_f + pm.b * q_o) / pm.a
+    s_ss = T_ss / ops.fmax(c_ref, 1e-6)
+    s_ss = ops.if_else(ops.fabs(T_ss) <= c_ref * o.stick_floor, 0.0, s_ss)
+    x_ss = ca.vertcat(wN - pm.b / pm.a * s_ss, wN + s_ss)
+    M = ca.SX(nx, nx)
+    M[0, 0] = pm.J_m + pm.a * pm.a * pm.J_o
+    M[0, 1] = M[1, 0] = pm.a * pm.b * pm.J_o
+    M[1, 1] = pm.J_f + pm.b * pm.b * pm.J_o
+    dx = ca.vertcat(x_ss, *([xs[N][2]] if lag else [])) - xs[N]
+    Qs[N] = Qs[N] + o.terminal_energy * M
+    qs[N] = qs[N] - o.terminal_energy * ca.mtimes(M, dx)
+
+    # backward recursions of the condensing
+    W, lam = [None] * (N + 1), [None] * (N + 1)
+    W[N], lam[N] = Qs[N], qs[N]
+    for m in range(N - 1, 0, -1):
+        W[m] = Qs[m] + ca.mtimes([As[m].T, W[m + 1], As[m]])
+        lam[m] = qs[m] + ca.mtimes(As[m].T, lam[m + 1])
+    G = {}  # G[(m, i)] = dx_m / du_i, i < m
+    for i in range(N):
+        G[(i + 1, i)] = Bs[i]
+        for m in range(i + 2, N + 1):
+            G[(m, i)] = ca.mtimes(As[m - 1], G[(m - 1, i)])
+    for j in range(N):
+        V = ca.mtimes(W[j + 1], Bs[j])
+        gj = ca.mtimes(Bs[j].T, lam[j + 1])
+        gv[2 * j] += gj[0]
+        gv[2 * j + 1] += gj[1]
+        for i in range(j + 1):
+            blk = ca.mtimes(G[(j + 1, i)].T, V)  # Hessian block (i, j), i <= j
+            for a_ in range(2):
+                for b_ in range(2):
+                    if i == j and a_ > b_:
+                        continue
+                    addH(2 * i + a_, 2 * j + b_, blk[a_, b_])
+            if vs[j] is not None:  # heat cross terms into column c_j
+                col = ca.mtimes(G[(j + 1, i)].T, vs[j])
+                for a_ in range(2):
+                    r = 2 * i + a_
+                    addH(r, 2 * j + 1, col[a_] * (2 if r == 2 * j + 1 else 1))
+    H = ca.SX(n, n)
+    for (r, c), v in Hd.items():
+        H[r, c] = v + (o.regularization if r == c else 0)
+        if r != c:
+            H[c, r] = v
+    g = ca.vertcat(*gv)
+    lb = ca.vertcat(*lbs)
+    ub = ca.vertcat(*ubs)
+    lin = ca.Function(f"{name}_lin", [U, x0, P, theta], [H, g, lb, ub, Ulin], {"cse": True})
+    return lin, Layout(N=N, substeps=nsub, nx=nx, nu=n, npar=NPAR_FIXED + N, ntheta=theta.numel())
+
+
+def build_step(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
+    """CasADi Function step(U[2N], x0[nx], P[7+N], theta) -> (U_new[2N], kkt) and its Layout.
+
+    Only the structure (horizon, substeps per stage, coil-lag state) is fixed here; the model's parameters
+    and every weight are the input theta (``theta_vector``), so one compiled step serves every config of
+    that structure (the robustness sweeps of the bench need no recompilation)."""
+    import casadi as ca
+
+    lin, lay = build_linearisation(N, nsub, lag, name)
+    n, nx, npar = lay.nu, lay.nx, lay.npar
+    H = lin.sparsity_out(0)
+    qp = ca.conic(f"{name}_qp", "daqp", {"h": H}, {"error_on_fail": False})
+    Um, xm = ca.MX.sym("U", n), ca.MX.sym("x0", nx)
+    Pm, Tm = ca.MX.sym("P", npar), ca.MX.sym("theta", lay.ntheta)
+    Hm, gm, lbm, ubm, Ulm = lin(Um, xm, Pm, Tm)
+    sol = qp(h=Hm, g=gm, lbx=lbm, ubx=ubm)
+    dU, lamx = sol["x"], sol["lam_x"]
+    # sums (not max) so that a NaN anywhere propagates into the residual
+    stat = ca.sum1(ca.fabs(ca.mtimes(Hm, dU) + gm + lamx))
+    comp = ca.sum1(ca.fmax(lamx, 0) * ca.fabs(ubm - dU) + ca.fmax(-lamx, 0) * ca.fabs(dU - lbm))
+    prim = ca.sum1(ca.fmax(lbm - dU, 0) + ca.fmax(dU - ubm, 0))
+    kkt = (stat + comp) / (1 + ca.sum1(ca.fabs(gm))) + prim
+    step = ca.Function(name, [Um, xm, Pm, Tm], [Ulm + dU, kkt])
+    return step, lay
+
+
+# --- compilation --------------------------------------------------------------------------------------
+def _casadi_paths():
+    import casadi as ca
+
+    root = Path(ca.__file__).parent
+    return root / "include", root / "libdaqpstat.a", root
+
+
+def compile_step(fun, mode: str = "auto"):
+    """(function, compiled: bool, note). mode: auto (compile when gcc and the daqp library are there;
+    env HIL_NO_COMPILE=1 disables), on (required: HilError otherwise), off (in-process evaluation)."""
+    import casadi as ca
+
+    if mode == "off":
+        return fun, False, "compile: off"
+    if mode == "auto" and os.environ.get("HIL_NO_COMPILE", "") in ("1", "true", "yes"):
+        return fun, False, "HIL_NO_COMPILE set"
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    inc, lib, root = _casadi_paths()
+
+    def give_up(why: str):
+        if mode == "on":
+            raise HilError(f"control.predictive.compile = on: {why}")
+        return fun, False, why
+
+    if cc is None:
+        return give_up("no C compiler (gcc/cc) found")
+    link = [str(lib)] if lib.exists() else [f"-L{root}", "-ldaqp", f"-Wl,-rpath,{root}"]
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
+        cg.add(fun)
+        source = Path(cg.generate(tmp + os.sep)).read_bytes()
+    key = hashlib.sha256(source + ca.__version__.encode() + " ".join(CFLAGS + tuple(link)).encode()).hexdigest()[:16]
+    out = cache_dir() / f"{fun.name()}_{key}.so"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            c_file = Path(tmp) / f"{fun.name()}.c"
+            c_file.write_bytes(source)
+            so_tmp = Path(tmp) / "out.so"
+            res = subprocess.run([cc, *CFLAGS, str(c_file), f"-I{inc}", "-o", str(so_tmp), *link, "-lm"],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                return give_up(f"compiling {fun.name()} failed: {res.stderr.strip()[:300]}")
+            tmp_target = out.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(so_tmp, tmp_target)
+            os.replace(tmp_target, out)  # atomic: parallel runs never load a half-written library
+    return ca.external(fun.name(), str(out)), True, str(out)
+
+
+_CACHE: dict[tuple, tuple] = {}
+
+
+def solver_function(N: int, nsub: int, lag: bool, compile: str = "auto"):
+    """(function, layout, compiled, note), built (and compiled) once per process per structure."""
+    key = (N, nsub, lag, compile)
+    if key not in _CACHE:
+        step, layout = build_step(N, nsub, lag, name=f"hil_rti_n{N}s{nsub}{'l' if lag else ''}")
+        fun, compiled, note = compile_step(step, compile)
+        _CACHE[key] = (fun, layout, compiled, note)
+    return _CACHE[key]
+
+
+class RtiSolver:
+    """Buffers bound once to the step function; ``solve()`` runs one real-time iteration in place.
+
+    Inputs: ``U`` (warm start, 2N), ``x0`` (nx), ``P`` (per-cycle parameters, see NPAR_FIXED), ``theta``
+    (model and weights, set once); outputs ``U_new`` and ``kkt`` (1).
+    """
+
+    def __init__(self, plant: Plant, pc: PredictiveConfig, slip_floor: float = 1.0):
+        fun, layout, compiled, note = solver_function(pc.horizon, stage_substeps(plant, pc),
+                                                      uses_coil_lag(plant, pc), pc.compile)
+        self.fun, self.layout, self.compiled, self.note = fun, layout, compiled, note
+        self.stage = plant.dt * pc.stage_periods
+        self.U = np.zeros(layout.nu)
+        self.x0 = np.zeros(layout.nx)
+        self.P = np.zeros(layout.npar)
+        self.theta = theta_vector(plant, pc, slip_floor)
+        self.U_new = np.zeros(layout.nu)
+        self.kkt = np.zeros(1)
+        buf, trigger = fun.buffer()
+        buf.set_arg(0, memoryview(self.U))
+        buf.set_arg(1, memoryview(self.x0))
+        buf.set_arg(2, memoryview(self.P))
+        buf.set_arg(3, memoryview(self.theta))
+        buf.set_res(0, memoryview(self.U_new))
+        buf.set_res(1, memoryview(self.kkt))
+        self._buf = buf  # keep alive
+        self.solve = trigger

@@ -1,0 +1,454 @@
+"""The strategies in closed loop on the model (hil simulate's closed loop), each test stating the physics
+fact it checks. Short scenarios (configs/scenarios/step, ramp, load-step, limit-step: <= 1.5 s)."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from conftest import PAIRS, config_path, edited, scenario_path
+from hil.analysis.metrics import CONTRACT_METRICS
+from hil.analysis.telemetry import CONTRACT_COLUMNS
+from hil.config import load_config, parse_config
+from hil.control import STATUSES, Feedback, Reference, make_strategy
+from hil.control.common import torque_limit
+from hil.control.energy_shaping import EnergyShaping, energy_rate_form, error_energy, passivity_coupling
+from hil.control.predictive import Predictive
+from hil.errors import ConfigError
+from hil.model import Params, equations as eq
+from hil.scenario import load_scenario, parse_scenario
+from hil.sim import simulate
+
+STRATS = ("baseline", "energy_shaping", "predictive")
+STEP = 30.0  # rad/s, configs/scenarios/step.yaml (from t = 0.05 s)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache = {}
+
+    def get(name, scenario, strategy):
+        key = (name, scenario, strategy)
+        if key not in cache:
+            cache[key] = simulate(load_config(config_path(name)), load_scenario(scenario_path(scenario)), strategy)
+        return cache[key]
+
+    return get
+
+
+def _ideal(**control):
+    """No friction, efficiency 1, ideal actuators, viscous clutch: the energy claim's assumptions."""
+    zero = {"motor": 0.0, "flywheel": 0.0, "output": 0.0}
+    data = edited("paper-viscous", gear={"efficiency": 1.0}, friction={"viscous": zero, "coulomb": zero},
+                  motor={"current_loop_tau": 0.0}, clutch={"coil_tau": 0.0, "coil_slew": 0.0}, control=control)
+    return parse_config(data, "ideal")
+
+
+# --- tracking and rejection -------------------------------------------------------------------------
+@pytest.mark.parametrize("strategy", STRATS)
+@pytest.mark.parametrize("name", PAIRS)
+def test_tracks_a_step(runs, name, strategy):
+    """A 0 -> 30 rad/s step from rest: within 2 % (0.6 rad/s) from 0.45 s after the step on, overshoot
+    <= 15 %, error <= 0.05 rad/s at the end (1 s). The drive is an integrator with a damped internal slip
+    mode; every strategy has integral action (the PI, or the load observer's estimate)."""
+    tel = runs(name, "step", strategy).telemetry
+    t, e, w_o = tel["t"], tel["e"], tel["w_o"]
+    assert np.all(np.abs(e[t >= 0.5]) <= 0.02 * STEP)
+    assert w_o.max() <= 1.15 * STEP
+    assert abs(e[-1]) <= 0.05
+
+
+@pytest.mark.parametrize("strategy", STRATS)
+@pytest.mark.parametrize("name", PAIRS)
+def test_tracks_a_ramp(runs, name, strategy):
+    """A 60 rad/s^2 ramp (0 -> 60 rad/s over 1 s, 0.2 N m load): |e| <= 0.5 rad/s on the ramp once past
+    its start (0.3 .. 1.1 s), |e| <= 2.5 rad/s anywhere (the corners: the slip must change to carry the
+    flywheel's acceleration torque), <= 0.05 rad/s 0.4 s after the ramp. A PI on an integrating drive,
+    or a J_total dw_ref feedforward, tracks a ramp without steady error."""
+    tel = runs(name, "ramp", strategy).telemetry
+    t, e = tel["t"], tel["e"]
+    assert np.all(np.abs(e[(t >= 0.3) & (t <= 1.1)]) <= 0.5)
+    assert np.all(np.abs(e) <= 2.5)
+    assert abs(e[-1]) <= 0.05
+
+
+@pytest.mark.parametrize("strategy", STRATS)
+@pytest.mark.parametrize("name", PAIRS)
+def test_rejects_a_load_step(runs, name, strategy):
+    """A 1 N m load step at 0.2 s while holding 30 rad/s: speed dip <= 1 rad/s (the flywheel's inertia,
+    coupled through the clutch, buffers it) and back within 0.05 rad/s 0.4 s later; the motor ends up
+    carrying the load (steady state tau_m = T_L + friction, model.md)."""
+    r = runs(name, "load-step", strategy)
+    tel = r.telemetry
+    t, e = tel["t"], tel["e"]
+    assert np.all(np.abs(e[t >= 0.2]) <= 1.0)
+    assert np.all(np.abs(e[t >= 0.6]) <= 0.05)
+    assert tel["tau_m"][-1] == pytest.approx(1.0, abs=0.15)
+
+
+@pytest.mark.parametrize("name", PAIRS)
+def test_observer_estimates_the_load(runs, name):
+    """The momentum observer: the total angular momentum J_m w_m + J_f w_f + J_o w_o changes only by the
+    external torques (the clutch is internal), so T_hat finds the load for every clutch type, stuck or
+    slipping: within 2 % 0.1 s after the step, within 0.5 % at the end."""
+    tel = runs(name, "load-step", "energy_shaping").telemetry
+    t, T_hat = tel["t"], tel["T_hat"]
+    assert np.all(np.abs(T_hat[t >= 0.3] - 1.0) <= 0.02)
+    assert abs(T_hat[-1] - 1.0) <= 0.005
+    assert np.all(np.abs(T_hat[t < 0.2]) <= 0.02)
+
+
+# --- predictive: bounds, status, fallback -------------------------------------------------------------
+@pytest.mark.parametrize("name", PAIRS)
+@pytest.mark.parametrize("scenario", ("limit-step", "step"))
+def test_predictive_demand_within_bounds_at_every_step(runs, name, scenario):
+    """Every applied predictive command respects |tau_m| <= min(torque_max, power_max / |w_m|) and
+    coupling_min <= c <= coupling_max, also in the limit regime (a 120 rad/s step that reaches the power
+    limit, then a 3 N m load), so its violation indicator is 0; the motor speed stays near the soft
+    limit (0.9 speed_max) where the law strategies' demand is far beyond torque_max."""
+    cfg = load_config(config_path(name))
+    p = Params.from_config(cfg)
+    r = runs(name, scenario, "predictive")
+    tel = r.telemetry
+    lim = np.array([torque_limit(p, w) for w in tel["w_m"]])
+    assert np.all(np.abs(tel["tau_cmd"]) <= lim * (1 + 1e-12))
+    assert np.all(tel["c_cmd"] >= cfg.clutch.coupling_min)
+    assert np.all(tel["c_cmd"] <= cfg.clutch.coupling_max)
+    assert np.all(tel["status"] == STATUSES.index("ok"))
+    assert r.metrics["violation_indicator"] == 0.0
+    assert tel["w_m"].max() <= cfg.motor.speed_max
+    if scenario == "limit-step":
+        assert runs(name, scenario, "baseline").metrics["violation_indicator"] > 0.1
+
+
+class _FailingSolver:
+    """Wraps the real solver and corrupts its result the way a test asks."""
+
+    def __init__(self, real, mode):
+        self.real, self.mode = real, mode
+        for k in ("layout", "stage", "U", "x0", "P", "theta", "U_new", "kkt", "compiled", "note"):
+            setattr(self, k, getattr(real, k))
+
+    def solve(self):
+        self.real.solve()
+        if self.mode == "status":
+            self.kkt[0] = 1.0  # a QP that did not converge
+        elif self.mode == "nan":
+            self.U_new[3] = math.nan
+        elif self.mode == "bounds":
+            self.U_new[0] = 50.0  # far beyond torque_max
+
+
+@pytest.mark.parametrize("mode,status", (("status", "failed"), ("nan", "rejected"), ("bounds", "rejected")))
+def test_fallback_to_energy_shaping_when_the_solver_fails(mode, status):
+    """A failed QP (KKT residual), a non-finite or an out-of-bounds result is never applied: that cycle
+    applies the energy-shaping law's command and the failure is counted; the loop still tracks."""
+    cfg = load_config(config_path("paper-viscous"))
+    good = Predictive(cfg, 1e-3)
+    bad = Predictive(cfg, 1e-3, solver=_FailingSolver(good.solver, mode))
+    shadow = EnergyShaping(cfg, 1e-3)
+    scn = load_scenario(scenario_path("step"))
+    res = simulate(cfg, scn, bad)
+    tel = res.telemetry
+    assert np.all(tel["status"] == STATUSES.index(status))
+    st = bad.stats()
+    assert st["solves"] == st["fallbacks"] == st[status] == len(tel["t"])
+    assert st["ok"] == 0
+    # what was applied is exactly the energy-shaping law on the same measurements
+    ref = simulate(cfg, scn, shadow).telemetry
+    assert np.array_equal(tel["tau_cmd"], ref["tau_cmd"])
+    assert np.array_equal(tel["c_cmd"], ref["c_cmd"])
+    assert abs(tel["e"][-1]) <= 0.05
+
+
+def test_late_solve_falls_back_and_is_counted_only_with_a_clock():
+    """With an injected clock (the real-time service) a solve slower than time_budget is late: fallback
+    command, counted. Without a clock (simulation) no time is measured: no lateness, deterministic."""
+    cfg = load_config(config_path("paper-viscous"))
+    ticks = iter(range(10 ** 9))
+    slow = Predictive(cfg, 1e-3, clock=lambda: next(ticks) * 1e-3)  # every solve "takes" 1 ms
+    fb, ref = Feedback(10.0, 10.0, 10.0, 1.0), Reference(12.0, 0.0)
+    cmds = [slow.update(fb, ref, k * 1e-3) for k in range(5)]
+    assert [c.status for c in cmds] == ["late"] * 5
+    assert slow.stats()["late"] == slow.stats()["fallbacks"] == 5
+    assert all(c.solve_time == pytest.approx(1e-3) for c in cmds)
+    free = Predictive(cfg, 1e-3)
+    assert all(free.update(fb, ref, k * 1e-3).status == "ok" for k in range(5))
+    assert math.isnan(free.update(fb, ref, 0.005).solve_time)
+
+
+@pytest.mark.parametrize("strategy", STRATS)
+def test_results_are_bit_identical_run_to_run(runs, strategy):
+    """Same config, scenario and strategy: the same telemetry to the last bit (fresh strategy objects,
+    pure float arithmetic and a deterministic compiled QP step, no wall clock)."""
+    cfg = load_config(config_path("mr-servo"))
+    scn = load_scenario(scenario_path("load-step"))
+    a = simulate(cfg, scn, strategy).telemetry
+    b = simulate(cfg, scn, strategy).telemetry
+    for col in a:
+        assert a[col].tobytes() == b[col].tobytes(), col
+
+
+@pytest.mark.parametrize("strategy", STRATS)
+def test_exchange_off_holds_the_coupling(strategy):
+    """exchange: off (the paper's "energy exchange disabled"): every strategy keeps c at fixed_coupling."""
+    cfg = parse_config(edited("paper-viscous", control={"exchange": "off", "fixed_coupling": 0.8}), "off")
+    tel = simulate(cfg, load_scenario(scenario_path("load-step")), strategy).telemetry
+    assert np.all(tel["c_cmd"] == 0.8)
+    assert np.all(np.abs(tel["e"][tel["t"] >= 0.6]) <= 0.05)
+
+
+# --- the energy function of energy shaping ------------------------------------------------------------
+def test_energy_rate_identity():
+    """Under the claim's assumptions dV/dt, computed from the model's own derivatives, equals
+    -z^T P(c) z - (b/a) T_L s with z = (e_m, s), at random states, couplings and loads."""
+    cfg = _ideal()
+    p = Params.from_config(cfg)
+    k_w = 0.5
+    rng = np.random.default_rng(7)
+    M = p.mass_matrix()
+    for _ in range(200):
+        w_ref = rng.uniform(-50, 50)
+        w_m, w_f = rng.uniform(-80, 80, 2)
+        c, T_L = rng.uniform(0, 2), rng.uniform(-2, 2)
+        e = w_ref - eq.output_speed(p, w_m, w_f)
+        s = eq.slip(p, w_m, w_f)
+        tau = T_L + k_w * e  # the law with an exact load estimate
+        dx = np.array(eq.derivatives(p, eq.FLOAT, w_m, w_f, tau, c * s, T_L))
+        x_err = np.array([w_ref - w_m, w_ref - w_f])
+        dV = -x_err @ M @ dx
+        z = np.array([w_ref - w_m, s])
+        formula = -z @ energy_rate_form(p, k_w, c) @ z - (p.b / p.a) * T_L * s
+        assert dV == pytest.approx(formula, rel=1e-9, abs=1e-9)
+
+
+def test_energy_function_never_increases_above_the_passivity_coupling():
+    """Claim: with c(t) >= c_pass = k_w b^2 / (4 a^2) (the default c0), V = E(x~) never increases
+    without load and decays (the output reaches the reference, the slip vanishes). Checked along a
+    sampled closed-loop run from a state with both tracking error and slip."""
+    cfg = _ideal()
+    p = Params.from_config(cfg)
+    strat = make_strategy(cfg, 1e-3, "energy_shaping")
+    assert strat.passive and strat.c0 == pytest.approx(passivity_coupling(p, strat.k_w))
+    scn = parse_scenario({"name": "reg", "duration": 0.5, "reference": 30.0, "load": 0.0,
+                          "initial": {"w_m": 50.0, "w_f": 20.0}})
+    tel = simulate(cfg, scn, strat).telemetry
+    V = error_energy(p, tel["w_ref"], tel["w_m"], tel["w_f"])
+    assert np.all(np.diff(V) <= 0.0)
+    assert V[-1] <= 1e-4 * V[0]
+    assert np.all(tel["c_cmd"] >= strat.c_pass)
+
+
+def test_energy_function_can_grow_below_the_passivity_coupling():
+    """The bound is sharp: with c below c_pass the form P(c) is indefinite, and from a state along its
+    negative direction V grows at first; the same state with c just above c_pass decays."""
+    cfg0 = _ideal()
+    p = Params.from_config(cfg0)
+    k_w = 25.0 * (p.J_m + p.J_f + p.J_o)
+    c_pass = passivity_coupling(p, k_w)
+    ev, vec = np.linalg.eigh(energy_rate_form(p, k_w, 0.5 * c_pass))
+    assert ev[0] < 0
+    e_m, s = vec[:, 0] * 10.0 / abs(vec[0, 0])
+    e_f = e_m - s / p.a
+    init = {"w_m": float(30.0 - e_m), "w_f": float(30.0 - e_f)}
+    scn = parse_scenario({"name": "reg", "duration": 0.01, "reference": 30.0, "load": 0.0, "initial": init})
+    for c0, grows in ((0.5 * c_pass, True), (1.01 * c_pass, False)):
+        cfg = _ideal(energy_shaping={"c0": c0, "k1": 0.0, "k2": 0.0})
+        tel = simulate(cfg, scn, "energy_shaping").telemetry
+        V = error_energy(p, tel["w_ref"], tel["w_m"], tel["w_f"])
+        assert (V[3] > V[0]) == grows
+
+
+# --- the closed loop of hil simulate -------------------------------------------------------------------
+def test_closed_loop_fills_the_telemetry_and_metrics_contracts(runs):
+    """Closed-loop telemetry has every contract column (tau_cmd the demand before any limit, tau_m the
+    delivered torque) and the metrics every contract name; the energy balance closes as in open loop."""
+    r = runs("paper-viscous", "limit-step", "energy_shaping")
+    for col in CONTRACT_COLUMNS:
+        assert col in r.telemetry and len(r.telemetry[col]) == len(r.telemetry["t"])
+    for name in CONTRACT_METRICS:
+        assert name in r.metrics
+    assert r.metrics["peak_tau_cmd"] > r.metrics["peak_tau_m"]  # the demand beyond the limit is recorded
+    assert r.metrics["energy_balance_error"] <= 1e-5
+
+
+def test_simulate_cli_strategy_override(tmp_path):
+    """hil simulate --strategy runs the closed loop and writes the contract files."""
+    from hil.cli import main
+
+    out = tmp_path / "o"
+    rc = main(["simulate", "--config", config_path("paper-viscous"), "--scenario", scenario_path("load-step"),
+               "--out", str(out), "--strategy", "baseline"])
+    assert rc == 0
+    assert (out / "telemetry.csv").exists() and (out / "metrics.json").exists()
+
+
+def test_scenario_strategy_key_picks_the_strategy():
+    """A scenario's strategy: key wins over the config's control.strategy."""
+    cfg = load_config(config_path("paper-viscous"))
+    scn = parse_scenario({"name": "s", "duration": 0.05, "reference": 5.0, "strategy": "baseline"})
+    tel = simulate(cfg, scn).telemetry
+    assert np.all(tel["status"] == STATUSES.index("law"))
+    assert np.all(tel["c_cmd"] == cfg.clutch.coupling_max)  # baseline holds fixed_coupling
+
+
+# --- settings --------------------------------------------------------------------------------------
+def test_control_settings_defaults_and_errors():
+    """Every key has a default; bad values and unknown keys are one line each, naming key, value, rule."""
+    cfg = load_config(config_path("paper-viscous"))
+    assert cfg.control.strategy == "energy_shaping" and cfg.control.predictive.horizon == 20
+    bad = edited("paper-viscous", control={"predictive": {"horizon": 0, "compile": "maybe", "weights": {"x": 1}},
+                                           "energy_shaping": {"k1": -1}, "observer": {"bandwidth": 0}, "nope": 1})
+    with pytest.raises(ConfigError) as err:
+        parse_config(bad, "bad.yaml")
+    text = "\n".join(err.value.problems)
+    for key in ("control.predictive.horizon = 0", "control.predictive.compile = 'maybe'",
+                "control.predictive.weights.x: unknown key", "control.energy_shaping.k1 = -1",
+                "control.observer.bandwidth = 0", "control.nope: unknown key"):
+        assert key in text
+    off = parse_config(edited("paper-viscous", control={"fixed_coupling": 5.0}), "c.yaml")
+    with pytest.raises(ConfigError, match=r"control.fixed_coupling = 5: must be within"):
+        make_strategy(off, 1e-3, "baseline")
+
+
+def test_settings_docstring_matches_the_defaults():
+    """The documented defaults (hil/control/settings.py docstring) are the defaults the code uses."""
+    import yaml
+
+    from hil.control import settings
+
+    doc = settings.__doc__
+    block = doc[doc.index("    control:"):]
+    data = yaml.safe_load("\n".join(line[4:] for line in block.splitlines()))
+    from hil.schema import Problems, Section
+
+    probs = Problems("doc")
+    parsed = settings.load_control(Section(data["control"], "control", probs))
+    assert probs.lines == []
+    assert parsed == settings.ControlConfig()
+
+
+# --- the predictive step itself ---------------------------------------------------------------------
+@pytest.mark.parametrize("lag", (False, True))
+def test_condensed_gauss_newton_matches_autodiff(lag):
+    """The O(N^2) condensing (stage Jacobians, backward recursions) gives exactly J^T J and J^T r of
+    CasADi's own Jacobian of the stacked residuals of the cost (the same Gauss-Newton QP)."""
+    from hil.control.common import resolve_plant
+    from hil.control.rti import NPAR_FIXED, build_linearisation, theta_vector
+    from hil.control.settings import PredictiveConfig
+
+    cfg = load_config(config_path("mr-servo"))
+    plant = resolve_plant(cfg, 1e-3)
+    pc = PredictiveConfig(horizon=6)
+    lin, lay = build_linearisation(6, 2, lag, name="t_rti")
+    theta = theta_vector(plant, pc, 1.0)
+    rng = np.random.default_rng(3)
+    N = 6
+    U = np.empty(2 * N)
+    U[0::2] = rng.uniform(-3, 3, N)
+    U[1::2] = rng.uniform(0.1, 1.9, N)
+    x0 = np.array([40.0, 25.0, 0.7])[:lay.nx]
+    P = np.zeros(NPAR_FIXED + N)
+    P[:NPAR_FIXED] = [0.4, 0.6, 1.1, 0.5, 0.9, 0.02, 2.0]
+    P[NPAR_FIXED:] = 30.0 + rng.uniform(0, 3, N)
+    H, g, lb, ub, Ul = (np.array(v) for v in lin(U, x0, P, theta))
+    Hn, gn = _naive_gn(plant, pc, lay, Ul.ravel(), x0, P, lag)
+    assert np.allclose(H, Hn, rtol=1e-9, atol=1e-9 * np.abs(Hn).max())
+    assert np.allclose(g.ravel(), gn, rtol=1e-9, atol=1e-9 * np.abs(gn).max())
+
+
+def _naive_gn(plant, pc, lay, Ul, x0, P, lag):
+    """J^T J + reg I and J^T r from CasADi AD of the stacked residual vector (written out independently)."""
+    import casadi as ca
+
+    from hil.control.rti import NPAR_FIXED, prediction_params
+
+    pm = prediction_params(plant, pc)
+    w = pc.weights
+    ops = eq.casadi_ops()
+    N, nsub, hs = lay.N, lay.substeps, plant.dt * pc.stage_periods
+    Uz = ca.SX.sym("U", 2 * N)
+    T_hat, tau_bias, c_ref, tau_prev, c_prev = (float(v) for v in P[:5])
+    wref = P[NPAR_FIXED:]
+
+    def f(x, u):
+        c = x[2] if lag else u[1]
+        dm, df = eq.derivatives(pm, ops, x[0], x[1], u[0], c * eq.slip(pm, x[0], x[1]), T_hat)
+        return ca.vertcat(dm, df, (u[1] - x[2]) / pm.tau_coil) if lag else ca.vertcat(dm, df)
+
+    x = ca.DM(x0)
+    r = []
+    J_total = pm.J_m + pm.J_f + pm.J_o
+    for k in range(N):
+        u = Uz[2 * k:2 * k + 2]
+        h = hs / nsub
+        for _ in range(nsub):
+            k1 = f(x, u)
+            k2 = f(x + h / 2 * k1, u)
+            k3 = f(x + h / 2 * k2, u)
+            k4 = f(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        q = w.terminal if k == N - 1 else w.tracking
+        r.append(math.sqrt(q) * (pm.a * x[0] + pm.b * x[1] - wref[k]))
+        c_heat = x[2] if lag else u[1]
+        r.append(ca.sqrt(w.clutch_heat * hs * ca.fmax(c_heat, 1e-6)) * eq.slip(pm, x[0], x[1]))
+        over = ca.fmax(x[0] - plant.speed_limit, 0) + ca.fmin(x[0] + plant.speed_limit, 0)
+        r.append(math.sqrt(w.overspeed) * over)
+        acc = (wref[k] - wref[max(k - 1, 0)]) / hs
+        acc = min(max(acc, -pm.tau_max / J_total), pm.tau_max / J_total)
+        r.append(math.sqrt(w.torque) * (u[0] - tau_bias - J_total * acc))
+        r.append(math.sqrt(w.coupling) * (u[1] - c_ref))
+        tp = tau_prev if k == 0 else Uz[2 * k - 2]
+        cp = c_prev if k == 0 else Uz[2 * k - 1]
+        r.append(math.sqrt(w.torque_rate) * (u[0] - tp))
+        r.append(math.sqrt(w.coupling_rate) * (u[1] - cp))
+    # terminal energy about the steady state (friction included, as the controller does)
+    wN = float(wref[-1])
+    _, q_f, q_o = eq.generalized_forces(pm, eq.FLOAT, wN, wN, 0.0, 0.0, T_hat)
+    s_ss = (q_f + pm.b * q_o) / pm.a / c_ref
+    x_ss = np.array([wN - pm.b / pm.a * s_ss, wN + s_ss])
+    L = np.linalg.cholesky(pm.mass_matrix()).T
+    dxN = ca.DM(x_ss) - x[:2]
+    r.append(math.sqrt(w.terminal_energy) * ca.mtimes(ca.DM(L), dxN))
+    r = ca.vertcat(*r)
+    J = ca.jacobian(r, Uz)
+    fun = ca.Function("n", [Uz], [ca.mtimes(J.T, J) + pc.regularization * ca.DM.eye(2 * N), ca.mtimes(J.T, r)])
+    Hn, gn = fun(Ul)
+    return np.array(Hn), np.array(gn).ravel()
+
+
+def test_compiled_and_in_process_steps_agree():
+    """The generated-C step and CasADi's in-process evaluation of the same Function agree to rounding."""
+    from hil.control.common import resolve_plant
+    from hil.control.rti import RtiSolver
+    from hil.control.settings import PredictiveConfig
+
+    plant = resolve_plant(load_config(config_path("paper-viscous")), 1e-3)
+    a = RtiSolver(plant, PredictiveConfig(horizon=20, compile="auto"))
+    if not a.compiled:
+        pytest.skip(f"no compiled step here: {a.note}")
+    b = RtiSolver(plant, PredictiveConfig(horizon=20, compile="off"))
+    for s in (a, b):
+        s.U[0::2], s.U[1::2] = 1.0, 1.0
+        s.x0[:] = [20.0, 15.0, 1.0][:len(s.x0)]
+        s.P[:7] = [0.3, 0.4, 1.1, 0.5, 1.0, 0.02, 2.0]
+        s.P[7:] = 25.0
+        s.solve()
+    assert np.allclose(a.U_new, b.U_new, rtol=1e-8, atol=1e-8)
+    assert a.kkt[0] <= 1e-6 and b.kkt[0] <= 1e-6
+
+
+def test_energy_shaping_update_is_fast():
+    """The energy-shaping law is plain float arithmetic: well within its 20 us goal (median, generous
+    bound here for shared CI machines)."""
+    cfg = load_config(config_path("paper-viscous"))
+    strat = make_strategy(cfg, 1e-3, "energy_shaping")
+    fb = Feedback(30.0, 29.0, 29.25, 1.0)
+    times = []
+    for k in range(3000):
+        ref = Reference(30.0 + 0.001 * k, 1.0)
+        t0 = time.perf_counter()
+        strat.update(fb, ref, k * 1e-3)
+        times.append(time.perf_counter() - t0)
+    assert float(np.median(times)) <= 60e-6
