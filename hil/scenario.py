@@ -12,6 +12,18 @@ A SIGNAL is a number (constant) or one of
     {sum: [SIGNAL, ...]}
 
 Signals are pure functions of time: ``signal(t)`` takes a float or a numpy array of times in s.
+
+A closed-loop scenario may list the configurations an experiment compares (the bench runs each in turn
+on the same reference and load; ``hil simulate`` ignores the list)::
+
+    compare:
+      - {label: "A: baseline", strategy: baseline}
+      - {label: "B: predictive, exchange off", strategy: predictive, exchange: off}
+      - {label: "B: predictive", strategy: predictive}
+
+Each entry: ``strategy`` (required, one of hil.control's), ``label`` (default: the strategy, plus
+"exchange off"; unique), ``exchange`` (on | off; default: the config's control.exchange) and
+``fixed_coupling`` (N m s/rad, the held coupling of baseline and of exchange: off; default: the config's).
 """
 
 from __future__ import annotations
@@ -188,6 +200,16 @@ class OpenLoop:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """One configuration an experiment compares: a strategy and the control overrides it runs with."""
+
+    label: str
+    strategy: str
+    exchange: bool | None = None  # None: the config's control.exchange
+    fixed_coupling: float | None = None  # N m s/rad; None: the config's control.fixed_coupling
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     duration: float  # s
@@ -198,6 +220,7 @@ class Scenario:
     initial: tuple[float, float] = (0.0, 0.0)  # (w_m, w_f) at t = 0, rad/s
     faults: tuple[dict, ...] = ()  # fault injections, validated by the virtual hardware that applies them
     source: str = ""
+    compare: tuple[Variant, ...] = ()  # the configurations an experiment compares (bench); empty: none
 
 
 def parse_scenario(data: Any, source: str = "") -> Scenario:
@@ -236,9 +259,50 @@ def parse_scenario(data: Any, source: str = "") -> Scenario:
     if not isinstance(faults, list) or not all(isinstance(f, dict) for f in faults):
         problems.add("faults", faults, "must be a list of mappings")
         faults = []
+    compare = _parse_compare(top, problems, open_loop is not None) if top.has("compare") else ()
     top.finish()
     problems.raise_if_any()
-    return Scenario(name, duration, reference, load, open_loop, strategy, initial, tuple(faults), source=source)
+    return Scenario(name, duration, reference, load, open_loop, strategy, initial, tuple(faults), source=source,
+                    compare=compare)
+
+
+def _on_off(value: Any) -> bool | None:
+    if value in (True, "on"):
+        return True
+    if value in (False, "off"):
+        return False
+    return None
+
+
+def _parse_compare(top: Section, problems: Problems, open_loop: bool) -> tuple[Variant, ...]:
+    from hil.control.settings import STRATEGIES
+
+    body = top.raw("compare")
+    if open_loop:
+        problems.add("compare", body, "an open-loop scenario runs no strategy: remove compare or open_loop")
+        return ()
+    if not isinstance(body, list) or not body:
+        problems.add("compare", body, "must be a non-empty list of {label, strategy, exchange, fixed_coupling}")
+        return ()
+    out: list[Variant] = []
+    for k, entry in enumerate(body):
+        sec = Section(entry, f"compare[{k}]", problems)
+        strategy = sec.choice("strategy", STRATEGIES)
+        exchange = None
+        if sec.has("exchange"):
+            exchange = _on_off(sec.raw("exchange"))
+            if exchange is None:
+                problems.add(sec.key("exchange"), sec.data["exchange"], "must be on or off")
+        fixed = sec.number("fixed_coupling", nonneg=True) if sec.raw("fixed_coupling", None) is not None else None
+        default_label = strategy + (", exchange off" if exchange is False else "")
+        label = sec.string("label", default_label).strip()
+        if not label:
+            problems.add(sec.key("label"), label, "must not be empty")
+        elif any(v.label == label for v in out):
+            problems.add(sec.key("label"), label, "is already used by an earlier compare entry: labels must be unique")
+        sec.finish()
+        out.append(Variant(label, strategy, exchange, fixed))
+    return tuple(out)
 
 
 def load_scenario(path: str) -> Scenario:

@@ -1,0 +1,19 @@
+# Paper experiment 2 (its Figure 13): the moving RMS of the tracking error e = w_ref - w_o over a
+# trailing window, for the run of experiment 1 (this file repeats exp1.yaml: the bench runs it once
+# and analyses that run).
+name: exp2-moving-rms
+duration: 12.0                      # s
+initial: {w_m: 40.0, w_f: 40.0}     # start at the reference's mean speed, the gear rigid
+reference:                          # rad/s: 40 + A(t) sin(2 pi integral f)
+  quasi_periodic:
+    offset: 40.0
+    amplitude: {table: [[0.0, 10.0], [6.0, 20.0], [12.0, 12.0]]}      # rad/s, slow modulation
+    frequency_hz: {table: [[0.0, 0.25], [6.0, 0.6], [12.0, 0.35]]}    # Hz, slow modulation
+load:                               # N m on the output
+  sum:
+    - table: [[0.0, 0.5], [2.5, 0.5], [3.5, 1.5], [7.5, 1.5], [8.5, 0.8]]   # smooth regime changes
+    - noise: {std: 0.1, cutoff_hz: 0.5, seed: 1}                           # low-frequency disturbance
+compare:
+  - {label: "A: energy shaping", strategy: energy_shaping}
+  - {label: "B: predictive", strategy: predictive}
+  - {label: "baseline (classical)", strategy: baseline}
