@@ -32,14 +32,14 @@ class Baseline(Strategy):
         self.reset()
 
     def reset(self) -> None:
-        self.I = 0.0
+        self.integral = 0.0
 
     def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
         w_ref = reference_parts(ref)[0]
         e = w_ref - fb.w_o
         lim = torque_limit(self.p, fb.w_m)
-        u = self.kp * e + self.I
+        u = self.kp * e + self.integral
         if not ((u >= lim and e > 0.0) or (u <= -lim and e < 0.0)):
-            I = self.I + self.ki * e * self.dt
-            self.I = lim if I > lim else (-lim if I < -lim else I)
+            acc = self.integral + self.ki * e * self.dt
+            self.integral = lim if acc > lim else (-lim if acc < -lim else acc)
         return Command(tau_m=u, coupling=self.c, e=e, status=LAW)

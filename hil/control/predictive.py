@@ -5,11 +5,15 @@ fallback.
 Per cycle:
 
 1. the shared estimator (hil.control.common) takes the measurement: load estimate T_hat, friction;
-2. the energy-shaping law is evaluated (about 10 us): the fallback command;
-3. the QP parameters are filled in place: measured (w_m, w_f), T_hat, the quasi-stationary torque, the
-   applied (tau_m, c) of the last cycle, the coupling bounds, and the reference at the N stage ends:
-   the source's preview when it gives one (and ``preview`` is on), else the reference extrapolated at
-   its given rate (held when the source gives no rate);
+2. the energy-shaping law is evaluated (a few us): the fallback command;
+3. the QP parameters are filled in place: measured (w_m, w_f) and, with the coil lag, the coupling the
+   measured coil current realises at the measured slip (ClutchMap.coupling_of); T_hat; the
+   quasi-stationary torque; the applied (tau_m, c) of the last cycle; the coupling bounds; and the
+   reference at the N stage ends: the source's preview when it gives one (and ``preview`` is on), else
+   the reference extrapolated at its given rate (held when the source gives no rate), plus the integral
+   correction (integral action on the reference: e integrated while |e| < integral_band and the torque
+   is not at its limit, bounded by integral_limit; it removes the steady error a model mismatch would
+   leave, e.g. a stuck friction clutch, which the viscous prediction model cannot represent);
 4. one real-time iteration (one QP); its result is checked before use: the KKT residual must be
    finite and <= kkt_tol ("failed" otherwise), the trajectory finite and the first input inside its
    bounds |tau| <= torque_limit(w_m), c within the coupling bounds ("rejected" otherwise), and, when a
@@ -18,7 +22,8 @@ Per cycle:
    is warm-started from the fallback command (a late but valid solution is kept as the warm start);
 5. the applied command goes to the estimator (the observer needs the torque that acts).
 
-Without an injected clock (simulation) no time is measured, so runs are bit-identical.
+Without an injected clock (simulation) no time is measured, so runs are bit-identical. The measurement
+ages of the feedback are not used (no delay compensation): the service decides what is too old.
 """
 
 from __future__ import annotations

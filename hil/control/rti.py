@@ -3,32 +3,41 @@
 Prediction model: the reduced two-state model of model.md, x = (w_m, w_f), inputs u = (tau_m, c), the
 clutch as the paper's viscous law T_c = c s (the clutch map inverse makes the MR and friction clutches
 act like it), the load held at the observer's estimate T_hat; written with ``hil.model.equations``
-(``derivatives``, ``slip``, ``output_speed``) on CasADi symbols, no second copy of the formulas. The
-smooth sign of the friction and mesh terms uses max(friction.smooth_speed, sign_smoothing) so that the
-stage integration (RK4, ``substeps`` per stage) stays well inside its stability region.
+(``derivatives``, ``slip``, ``output_speed``, ``generalized_forces``) on CasADi symbols, no second copy
+of the formulas. With ``coil_lag`` (default) the coil's first-order lag (clutch.coil_tau) is appended
+as a third state, the coupling acting now, so the prediction knows that a coupling asked for arrives
+late (15-30 ms for the MR and friction pairs: without it the predictive strategy overshoots). The smooth
+sign of the friction and mesh terms uses max(friction.smooth_speed, sign_smoothing) so that the stage
+integration (RK4, ``substeps`` per stage) stays inside its stability region.
 
-Problem over N stages of length h = stage_periods dt, inputs piecewise constant per stage, bounds
-|tau_k| <= min(torque_max, power_max / |w_m,k|) (the power limit taken at the predicted speed) and
-c_lo <= c_k <= c_hi (the coupling range, or the fixed coupling with exchange: off):
+Problem over N stages of length h = stage_periods dt, inputs piecewise constant per stage, hard bounds
+|tau_k| <= min(torque_max, power_max / |w_m,k|) (the power limit at the predicted speed) and
+c_lo <= c_k <= c_hi (the coupling range, or the fixed coupling with exchange: off), cost
 
-    min  sum_k  q_k (w_ref,k+1 - w_o,k+1)^2                       tracking (q_N = terminal weight)
-              + r_tau (tau_k - tau_qs,k)^2 + r_c (c_k - c0)^2    inputs (tau_qs: quasi-stationary torque)
-              + r_dtau (tau_k - tau_k-1)^2 + r_dc (c_k - c_k-1)^2  input rates (k = 0: the applied ones)
-              + w_heat h c_k s_k+1^2                              clutch heat (c s^2 over the stage)
+    1/2 sum_k [ q_k (w_ref,k+1 - w_o,k+1)^2                        tracking (q_N = terminal weight)
+              + r_tau (tau_k - tau_qs,k)^2 + r_c (c_k - c0)^2      inputs (tau_qs: quasi-stationary torque)
+              + r_dtau (tau_k - tau_k-1)^2 + r_dc (c_k - c_k-1)^2    input rates (k = 0: from the applied)
+              + w_heat h c_k s_k+1^2                                clutch heat (c s^2 over the stage)
+              + w_over max(|w_m,k+1| - speed_limit, 0)^2 ]          soft motor speed bound
+    + w_V E(x_N - x*)                                               terminal: the energy function of
+                                                                    energy shaping about the steady state
 
 The step linearises at the previous solution shifted by one control period (a fraction 1/stage_periods
-of a stage: warm start), condenses in O(N^2): stage Jacobians A_k, B_k by CasADi AD of one RK4 stage,
-sensitivities dx_n/du_i by recursion, the Gauss-Newton Hessian from the backward recursion
-W_n = Q_n + A_n^T W_n+1 A_n, the gradient from lambda_n = q_n + A_n^T lambda_n+1 (the clutch-heat term
-adds its cross terms), then solves the box-constrained QP in the input increments with ``daqp`` and
-returns the new input trajectory and a KKT residual of the QP (stationarity + complementarity, relative,
-plus primal infeasibility), which is the solve's status: the generated code cannot report daqp's own
-exit flag reliably, the residual can.
+of a stage: the warm start), condenses in O(N^2) (stage Jacobians A_k, B_k by CasADi AD of one RK4
+stage, sensitivities dx_n/du_i by recursion, the Gauss-Newton Hessian from the backward recursion
+W_n = Q_n + A_n^T W_n+1 A_n and the gradient from lambda_n = q_n + A_n^T lambda_n+1, plus the clutch-heat
+cross terms when c enters directly), solves the box-constrained QP in the input increments with
+``daqp`` and returns the new input trajectory and a KKT residual of that QP (stationarity +
+complementarity, relative, plus primal infeasibility, written with sums so that a NaN propagates). The
+residual is the solve's status: the generated code does not report daqp's exit flag reliably.
 
-Generated as C and compiled with the system compiler when present (cached under
-``hil.model.integrator.cache_dir()``, keyed by the generated source, the CasADi version and the flags),
-linked with the daqp library the CasADi wheel ships; otherwise CasADi evaluates it in process.
-Called through ``Function.buffer()`` (about 1 us of call overhead).
+Only the structure (N, substeps, coil-lag state) is fixed in the Function; the model's parameters and
+all weights are its input ``theta``, so one compiled step serves every config of that structure (the
+bench's robustness sweeps need no recompilation). It is generated as C and compiled with the system
+compiler when present, linked with the daqp library of the CasADi wheel, and cached under
+``hil.model.integrator.cache_dir()`` keyed by the generated source, the CasADi version and the flags;
+otherwise CasADi evaluates the same Function in process. Called through ``Function.buffer()`` (about
+1 us of call overhead): buffers bound once, parameters written in place.
 """
 
 from __future__ import annotations
