@@ -1,1 +1,48 @@
-"""Virtual hardware: motor driver, clutch driver and encoders on CAN, stepping hil.model."""
+"""Virtual hardware: motor driver, clutch driver and encoders on CAN, stepping hil.model.
+
+It speaks ``dbc/drive.dbc`` through hil.protocol's codec (E2E profile 2 on every frame) on any python-can
+bus, and steps the same model as ``hil simulate`` with the torque and coil current the drivers deliver.
+
+One process, lockstep (a bench; deterministic, as fast as the CPU allows)::
+
+    from firmware_sim import VirtualHardware, load
+    cfg, drivers = load("configs/paper-viscous.yaml")          # Config + its drivers: section
+    hw = VirtualHardware(cfg, bus, scenario, drivers=drivers)  # bus: can.Bus(interface="virtual", ...)
+    hw.start()              # cycle 0: MotorFb, EncoderFb, ClutchFb, then Sync(cycle=0)
+    for k in range(n):
+        controller.cycle()  # reads the feedback and the Sync, sends StateRequest/DriveCmd
+        hw.step()           # = hw.poll() (consume the commands) + hw.advance() (one period, frames, Sync)
+    hw.truth()              # the plant's true values (for `_true` telemetry columns)
+
+Own process: ``firmware-sim --config C [--scenario S] --serve-remote PORT`` (python-can-remote server
+on 127.0.0.1 sharing the simulator's virtual channel), or ``--interface socketcan --channel vcan0``;
+``--clock lockstep|realtime``. Loops: ``runtime.run_lockstep`` / ``runtime.run_realtime``.
+
+Modules: settings (the `drivers:` section), faults (the scenario's `faults:` list), encoder, drivers
+(pure state machines), plant, hardware (VirtualHardware), runtime (loops, signals), transport (buses),
+cli (``firmware-sim``).
+"""
+
+from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
+from firmware_sim.faults import Fault, FaultSchedule, parse_faults
+from firmware_sim.hardware import HardwareStats, VirtualHardware
+from firmware_sim.plant import Plant, Truth
+from firmware_sim.settings import DriversConfig, drivers_of, load, parse_drivers
+
+__all__ = [
+    "ClutchDriver",
+    "DriversConfig",
+    "EncoderNode",
+    "Fault",
+    "FaultSchedule",
+    "HardwareStats",
+    "MotorDriver",
+    "Plant",
+    "Transition",
+    "Truth",
+    "VirtualHardware",
+    "drivers_of",
+    "load",
+    "parse_drivers",
+    "parse_faults",
+]

@@ -77,10 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USER_ERROR
 
 
-def _rx_ids() -> list[int]:
+def _rx_ids(cfg: Any) -> list[int]:
+    """The frame ids the drivers and the encoder node receive (the bus's receive filter)."""
     from hil.protocol.codec import get_codec
 
-    codec = get_codec()
+    codec = get_codec(getattr(cfg.can, "dbc", "") or None)
     return sorted(s.frame_id for s in codec.received_by("MotorDriver", "ClutchDriver", "Encoder"))
 
 
@@ -117,7 +118,7 @@ def _run(args: Any) -> int:
         host = RemoteBridge(channel=channel, port=args.serve_remote)
         where = host.url
     else:
-        bus = open_bus(cfg.can, interface=args.interface, channel=args.channel, receive_ids=_rx_ids())
+        bus = open_bus(cfg.can, interface=args.interface, channel=args.channel, receive_ids=_rx_ids(cfg))
         where = f"{args.interface or cfg.can.interface}:{args.channel or cfg.can.channel}"
         if (args.interface or cfg.can.interface) == "virtual":
             log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")

@@ -179,8 +179,8 @@ class DriverCore:
         if self.state == DriverState.ENABLED:
             since = t - max(self.t_cmd, self.t_enabled)
             if since >= self.watchdog_timeout - EPS_T:
-                causes.append((self.faults.CMD_TIMEOUT,
-                               f"no valid DriveCmd for {since * 1e3:.1f} ms (timeout {self.watchdog_timeout * 1e3:g} ms)"))
+                why = f"no valid DriveCmd for {since * 1e3:.1f} ms (timeout {self.watchdog_timeout * 1e3:g} ms)"
+                causes.append((self.faults.CMD_TIMEOUT, why))
         if causes:
             self._trip(causes[0][0], causes[0][1], t)
 
@@ -400,10 +400,13 @@ class ClutchDriver(DriverCore):
         self.check(t)
 
     def _hw_causes(self, t: float, clearing: bool) -> list[tuple[int, str]]:
+        d = self.drv
+        if not (self.injected or self.coil_open or self._open_timer > 0.0 or self.i_meas > self.i_trip
+                or self.temperature > d.thermal.limit - d.thermal.hysteresis):
+            return []  # the hot path: nothing wrong
         out = []
         for code in self.injected:
             out.append((code, "injected"))
-        d = self.drv
         if clearing:
             if self.coil_open:
                 out.append((ClutchFault.OPEN_COIL, "coil resistance test: open"))

@@ -22,7 +22,6 @@ with ``receive``: the pure core, for tests.
 from __future__ import annotations
 
 import logging
-from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -105,7 +104,7 @@ class VirtualHardware:
         self._data_ids = {s.name: s.data_ids for s in self.codec.messages.values()}
         self._every = {n: max(1, round((self.codec.spec(n).period(self.period) or self.period) / self.period))
                        for n in ("MotorFb", "EncoderFb", "ClutchFb", "Sync")}
-        self._msg_faults = {n: self.schedule.for_message(n) for n in self.codec.messages if self.schedule.for_message(n)}
+        self._msg_faults = {n: f for n in self.codec.messages if (f := self.schedule.for_message(n))}
         self._pending_tx: list[tuple[int, can.Message]] = []
         self._pending_rx: list[tuple[int, can.Message]] = []
         self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
@@ -117,7 +116,7 @@ class VirtualHardware:
         self.received = 0
         self.dropped = 0
         self.send_errors = 0
-        self.sent: Counter[str] = Counter()
+        self.sent: dict[str, int] = dict.fromkeys(("MotorFb", "EncoderFb", "ClutchFb", "Sync"), 0)
         self.controller_heartbeat: CtrlHeartbeat | None = None
         self.controller_sync: int | None = None
 
@@ -379,7 +378,7 @@ class VirtualHardware:
 
     def _put(self, msg: can.Message, out: list) -> None:
         out.append(msg)
-        self.sent[self._name_of.get(msg.arbitration_id, hex(msg.arbitration_id))] += 1
+        self.sent[self._name_of[msg.arbitration_id]] += 1
         if self.record:
             self.frames.append(msg)
         if self.tap is not None:
@@ -404,7 +403,8 @@ class VirtualHardware:
         return self.plant.truth()
 
     def stats(self) -> HardwareStats:
-        return HardwareStats(self.cycle, self.t, dict(self.sent), self.received, self.commands,
+        sent = {k: v for k, v in self.sent.items() if v}
+        return HardwareStats(self.cycle, self.t, sent, self.received, self.commands,
                              self.rx.totals(), self.dropped, self.send_errors)
 
     def close(self) -> None:

@@ -92,8 +92,8 @@ class RunStats:
 
     def summary(self, period: float) -> str:
         speed = self.cycles * period / self.wall if self.wall > 0 else math.nan
-        text = f"{self.mode}: {self.cycles} cycles ({self.cycles * period:.3f} s simulated) in {self.wall:.3f} s wall " \
-               f"({speed:.2f}x real time)"
+        text = (f"{self.mode}: {self.cycles} cycles ({self.cycles * period:.3f} s simulated) in {self.wall:.3f} s "
+                f"wall ({speed:.2f}x real time)")
         if self.mode == "lockstep":
             text += f", {self.waited_out} stepped without a command"
         else:

@@ -192,7 +192,8 @@ def test_realtime_loop_keeps_the_dbc_cycle_times():
     assert stats.cycles == 300 and 0.28 < wall < 0.6
     ids = [m.arbitration_id for m in frames]
     db = ScriptedClient(mon).db
-    n = {name: ids.count(db.get_message_by_name(name).frame_id) for name in ("MotorFb", "EncoderFb", "ClutchFb", "Sync")}
+    names = ("MotorFb", "EncoderFb", "ClutchFb", "Sync")
+    n = {name: ids.count(db.get_message_by_name(name).frame_id) for name in names}
     assert n["Sync"] == 0
     assert n["MotorFb"] == n["EncoderFb"] >= 300 - stats.overruns
     assert 30 - stats.overruns <= n["ClutchFb"] <= 31

@@ -82,7 +82,8 @@ def test_scenario_duration_ends_the_process(tmp_path):
     """Fact: with a scenario the process runs its duration (here 0.2 s of real time) and exits 0 by
     itself; the scenario's faults are applied (the lost w_o signal and its return are logged)."""
     scn = tmp_path / "s.yaml"
-    scn.write_text("name: short\nduration: 0.2\nfaults:\n  - {kind: lose_encoder, channel: w_o, start: 0.05, end: 0.1}\n")
+    scn.write_text("name: short\nduration: 0.2\nfaults:\n"
+                   "  - {kind: lose_encoder, channel: w_o, start: 0.05, end: 0.1}\n")
     res = subprocess.run([sys.executable, "-m", "firmware_sim.cli", "--config", config_path("paper-viscous"),
                           "--scenario", str(scn), "--clock", "realtime", "--interface", "virtual"],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
@@ -94,7 +95,8 @@ def test_scenario_duration_ends_the_process(tmp_path):
 
 @pytest.mark.parametrize("content, key", [
     ("drivers: {motor: {watchdog_timeout: -1}}", "drivers.motor.watchdog_timeout = -1: must be > 0"),
-    ("drivers: {clutch: {safe_reaction: brake}}", "drivers.clutch.safe_reaction = 'brake': must be one of release, hold"),
+    ("drivers: {clutch: {safe_reaction: brake}}",
+     "drivers.clutch.safe_reaction = 'brake': must be one of release, hold"),
     ("drivers: {encoderr: {}}", "drivers.encoderr: unknown key"),
 ])
 def test_bad_config_is_one_line_and_exit_2(tmp_path, content, key):
