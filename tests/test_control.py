@@ -178,6 +178,57 @@ def test_late_solve_falls_back_and_is_counted_only_with_a_clock():
     assert math.isnan(free.update(fb, ref, 0.005).solve_time)
 
 
+def _quantised_run(name, scenario, strategy, cpr=4096):
+    """Closed loop on encoder-quantised speeds: counts of the shaft angles, speed = count difference
+    over one period (the 1.53 rad/s quantum of 4096 counts at 1 kHz)."""
+    from hil.control import clutch_map
+    from hil.model import Integrator
+    from hil.model.integrator import IX
+
+    cfg = load_config(config_path(name))
+    p = Params.from_config(cfg)
+    scn = load_scenario(scenario_path(scenario))
+    dt = 1e-3
+    N = int(round(scn.duration / dt))
+    integ = Integrator(p, dt)
+    strat, cmap = make_strategy(cfg, dt, strategy), clutch_map(cfg)
+    H = strat.preview_periods
+    w_ref = scn.reference(np.arange(N + 2 + H) * dt)
+    load = scn.load(np.arange(N + 1) * dt)
+    x = integ.initial_state(*scn.initial, T_L=float(load[0]))
+
+    def counts(x):
+        th_m, th_f = x[IX["th_m"]], x[IX["th_f"]]
+        return [math.floor(th * cpr / (2 * math.pi) + 0.5) for th in (th_m, th_f, p.a * th_m + p.b * th_f)]
+
+    prev, q = counts(x), 2 * math.pi / cpr / dt
+    w = [float(x[0]), float(x[1]), float(p.a * x[0] + p.b * x[1])]
+    statuses, errors = [], []
+    for k in range(N + 1):
+        cmd = strat.update(Feedback(*w, float(x[IX["i_clutch"]])),
+                           Reference(float(w_ref[k]), float((w_ref[k + 1] - w_ref[k]) / dt), w_ref[k + 1:k + 1 + H]),
+                           k * dt)
+        statuses.append(cmd.status)
+        errors.append(w_ref[k] - (p.a * x[0] + p.b * x[1]))
+        if k < N:
+            x = integ.step(x, cmd.tau_m, cmap.current(cmd, p.a * (w[1] - w[0])), load[k], load[k + 1])
+            now = counts(x)
+            w = [(n1 - n0) * q for n0, n1 in zip(prev, now)]
+            prev = now
+    return np.array(errors), statuses, strat
+
+
+@pytest.mark.parametrize("name", PAIRS)
+def test_predictive_solves_every_cycle_on_quantised_speeds(name):
+    """With encoder-quantised feedback (a near-stuck friction clutch then shows a huge T_cap / |s|) the
+    predictive QP stays well posed: no failed solve, and the true speed stays within 0.5 rad/s (a third
+    of the speed quantum) of the reference once settled."""
+    e, statuses, strat = _quantised_run(name, "step", "predictive")
+    assert strat.stats()["fallbacks"] == 0 and set(statuses) == {"ok"}
+    t = np.arange(len(e)) * 1e-3
+    assert np.all(np.abs(e[t >= 0.5]) <= 0.5)
+
+
 @pytest.mark.parametrize("strategy", STRATS)
 def test_results_are_bit_identical_run_to_run(runs, strategy):
     """Same config, scenario and strategy: the same telemetry to the last bit (fresh strategy objects,

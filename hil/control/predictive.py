@@ -68,6 +68,7 @@ class Predictive(Strategy):
         else:
             self.c_lo = self.c_hi = plant.c_fixed
         self.c_ref = self.fallback.c0 if plant.exchange else plant.c_fixed
+        self.c_act_lo, self.c_act_hi = plant.c_min, plant.c_max
         self.reset()
 
     @property
@@ -130,8 +131,10 @@ class Predictive(Strategy):
         x0 = sol.x0
         x0[0] = w_m
         x0[1] = fb.w_f
-        if self.lag:
-            x0[2] = self.cmap.coupling_of(fb.i_clutch, self.p.a * (fb.w_f - w_m))
+        if self.lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
+            # realises a huge T_cap / |s|, far stiffer than the prediction's stage integration allows)
+            c_act = self.cmap.coupling_of(fb.i_clutch, self.p.a * (fb.w_f - w_m))
+            x0[2] = self.c_act_hi if c_act > self.c_act_hi else (self.c_act_lo if c_act < self.c_act_lo else c_act)
         sol.kkt[0] = NAN
         clock = self.clock
         if clock is not None:
