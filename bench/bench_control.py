@@ -129,7 +129,7 @@ def main(argv=None) -> int:
         name = label.split()[0]
         us, stats, note = run(cfg, name, args.cycles)
         extra = note
-        if stats:
+        if "solves" in stats:
             extra += f", solves {stats['solves']}, fallbacks {stats['fallbacks']} (failed {stats['failed']}, " \
                      f"rejected {stats['rejected']}, late {stats['late']})"
         print(f"{label:<22} {np.median(us):>10.1f} {np.percentile(us, 99):>10.1f} {us.max():>10.1f}  {extra}",

@@ -230,6 +230,29 @@ def test_predictive_solves_every_cycle_on_quantised_speeds(name):
 
 
 @pytest.mark.parametrize("strategy", STRATS)
+def test_a_non_finite_measurement_is_not_taken(strategy):
+    """A NaN speed or current (an encoder not yet valid) never reaches the observer or the QP: the command
+    stays finite and within bounds, the bad sample is counted, and the next good sample goes on as if
+    the bad one had not been there (the observer's state is not poisoned)."""
+    cfg = load_config(config_path("paper-viscous"))
+    a, b = make_strategy(cfg, 1e-3, strategy), make_strategy(cfg, 1e-3, strategy)
+    good = [Feedback(20.0 + 0.1 * k, 19.0 + 0.05 * k, 19.3 + 0.06 * k, 1.0) for k in range(40)]
+    for k, fb in enumerate(good):
+        ref = Reference(25.0, 0.0)
+        ca = a.update(fb, ref, k * 1e-3)
+        if k in (10, 11):
+            bad = Feedback(math.nan, fb.w_f, fb.w_o, math.nan) if k == 10 else Feedback(fb.w_m, fb.w_f, math.inf)
+            cb = b.update(bad, ref, k * 1e-3)
+            assert math.isfinite(cb.tau_m) and math.isfinite(cb.coupling)
+            assert abs(cb.tau_m) <= 50.0 and 0.02 <= cb.coupling <= 2.0
+        else:
+            cb = b.update(fb, ref, k * 1e-3)
+        assert math.isfinite(ca.tau_m) and math.isfinite(cb.tau_m)
+    assert b.stats()["bad_feedback"] == 2 and a.stats()["bad_feedback"] == 0
+    assert cb.tau_m == pytest.approx(ca.tau_m, abs=0.15)  # back on track (the PI lost two integration steps)
+
+
+@pytest.mark.parametrize("strategy", STRATS)
 def test_results_are_bit_identical_run_to_run(runs, strategy):
     """Same config, scenario and strategy: the same telemetry to the last bit (fresh strategy objects,
     pure float arithmetic and a deterministic compiled QP step, no wall clock)."""

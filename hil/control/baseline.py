@@ -33,13 +33,22 @@ class Baseline(Strategy):
 
     def reset(self) -> None:
         self.integral = 0.0
+        self.u_last = self.e_last = 0.0
+        self.bad = 0  # non-finite measurements (the last command was held)
+
+    def stats(self) -> dict[str, int]:
+        return {"bad_feedback": self.bad}
 
     def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
         w_ref = reference_parts(ref)[0]
         e = w_ref - fb.w_o
+        if not (e - e == 0.0 and fb.w_m - fb.w_m == 0.0):  # a non-finite measurement: hold the last command
+            self.bad += 1
+            return Command(tau_m=self.u_last, coupling=self.c, e=self.e_last, status=LAW)
         lim = torque_limit(self.p, fb.w_m)
         u = self.kp * e + self.integral
         if not ((u >= lim and e > 0.0) or (u <= -lim and e < 0.0)):
             acc = self.integral + self.ki * e * self.dt
             self.integral = lim if acc > lim else (-lim if acc < -lim else acc)
+        self.u_last, self.e_last = u, e
         return Command(tau_m=u, coupling=self.c, e=e, status=LAW)

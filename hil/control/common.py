@@ -113,6 +113,9 @@ class Estimator:
 
     def reset(self) -> None:
         self.ready = False
+        self.bad = 0  # measurements not taken (non-finite)
+        self.gap = 0  # periods since the last good measurement
+        self.w_m = self.w_f = self.w_o = 0.0  # the last good measured speeds
         self.L_hat = 0.0
         self.T_hat = 0.0
         self.F = 0.0
@@ -123,7 +126,17 @@ class Estimator:
         self.dw_ref = 0.0
 
     def measure(self, w_m: float, w_f: float, w_o: float, w_ref: float, dw_ref: float | None) -> None:
+        """Take this cycle's measurement. A non-finite value (a speed not yet valid, a NaN reference) is
+        not taken: the estimates and the speeds the laws use (self.w_m, w_f, w_o) stay at the last good
+        ones and ``bad`` counts it, so one bad sample never poisons the observer."""
         L = self.J_m * w_m + self.J_f * w_f + self.J_o * w_o
+        if not (L - L == 0.0 and w_ref - w_ref == 0.0 and (dw_ref is None or dw_ref - dw_ref == 0.0)):
+            self.bad += 1
+            if self.ready:  # the model alone carries the momentum over the missing sample
+                self.L_hat += self.dt * (self.tau_e - self.F - self.T_hat)
+                self.gap += 1
+            return
+        self.w_m, self.w_f, self.w_o = w_m, w_f, w_o
         F = friction_torque(self.p, w_m, w_f)
         e = w_ref - w_o
         if not self.ready:
@@ -138,10 +151,12 @@ class Estimator:
         self.L_hat = L_pred + self.l1 * nu
         self.T_hat -= self.l2 * nu
         self.F = F
-        self.de += a * ((e - self.e) / dt - self.de)
+        span = dt * (1 + self.gap)  # time since the last good sample
+        self.gap = 0
+        self.de += a * ((e - self.e) / span - self.de)
         self.e = e
         if dw_ref is None:
-            self.dw_ref += a * ((w_ref - self.w_ref) / dt - self.dw_ref)
+            self.dw_ref += a * ((w_ref - self.w_ref) / span - self.dw_ref)
         else:
             self.dw_ref = dw_ref
         self.w_ref = w_ref

@@ -88,6 +88,9 @@ class EnergyShaping(Strategy):
     def reset(self) -> None:
         self.est.reset()
 
+    def stats(self) -> dict[str, int]:
+        return {"bad_feedback": self.est.bad}
+
     def law(self, w_m: float) -> tuple[float, float]:
         """(tau_m demand, coupling) from the estimator's current state (no state change)."""
         est = self.est
@@ -104,7 +107,8 @@ class EnergyShaping(Strategy):
         w, dw, _ = reference_parts(ref)
         est = self.est
         est.measure(fb.w_m, fb.w_f, fb.w_o, w, dw)
-        tau, c = self.law(fb.w_m)
-        est.applied(tau, fb.w_m)
+        w_m = est.w_m
+        tau, c = self.law(w_m)
+        est.applied(tau, w_m)
         return Command(tau_m=tau, coupling=c, e=est.e, T_hat=est.T_hat, status=LAW)
 

@@ -85,7 +85,7 @@ class Predictive(Strategy):
         self._warm = False
 
     def stats(self) -> dict[str, int]:
-        return dict(self.counters)
+        return {**self.counters, "bad_feedback": self.fallback.est.bad}
 
     def _warm_from(self, tau: float, c: float) -> None:
         U = self.solver.U
@@ -96,8 +96,8 @@ class Predictive(Strategy):
         w, dw, preview = reference_parts(ref)
         fbk = self.fallback
         est = fbk.est
-        w_m = fb.w_m
-        est.measure(w_m, fb.w_f, fb.w_o, w, dw)
+        est.measure(fb.w_m, fb.w_f, fb.w_o, w, dw)
+        w_m, w_f = est.w_m, est.w_f  # the last good measurement
         tau_fb, c_fb = fbk.law(w_m)
         sol = self.solver
         if not self._warm:
@@ -130,11 +130,13 @@ class Predictive(Strategy):
             P[7:] = w + r_int
         x0 = sol.x0
         x0[0] = w_m
-        x0[1] = fb.w_f
+        x0[1] = w_f
         if self.lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
             # realises a huge T_cap / |s|, far stiffer than the prediction's stage integration allows)
-            c_act = self.cmap.coupling_of(fb.i_clutch, self.p.a * (fb.w_f - w_m))
-            x0[2] = self.c_act_hi if c_act > self.c_act_hi else (self.c_act_lo if c_act < self.c_act_lo else c_act)
+            c_act = self.cmap.coupling_of(fb.i_clutch, self.p.a * (w_f - w_m))
+            if not c_act >= self.c_act_lo:  # also NaN (no valid current measurement): the applied one
+                c_act = self.c_act_lo if c_act < self.c_act_lo else self.c_prev
+            x0[2] = self.c_act_hi if c_act > self.c_act_hi else c_act
         sol.kkt[0] = NAN
         clock = self.clock
         if clock is not None:
