@@ -309,6 +309,8 @@ class VirtualHardware:
 
     # --- sent frames ---------------------------------------------------------------------------------
     def _emit_cycle(self) -> list[can.Message]:
+        if not (self.schedule or self.record or self.tap is not None or self._pending_tx):
+            return self._emit_plain()
         out: list[can.Message] = []
         c = self.cycle
         if self._pending_tx:
@@ -328,6 +330,30 @@ class VirtualHardware:
         if self.lockstep and "TimeMaster" not in silent:
             self._send(self._tx_TimeMaster, "Sync", Sync(c % SYNC_MODULO), out)
         self.commands_since_sync = 0
+        return out
+
+    def _emit_plain(self) -> list[can.Message]:
+        """``_emit_cycle`` without faults, recording or tap: the hot path of a plain lockstep run."""
+        c = self.cycle
+        out = [self._tx_MotorDriver.encode(self.motor.feedback()), self._tx_Encoder.encode(self.encoder.feedback())]
+        if c - self._clutch_sent >= self._every["ClutchFb"]:
+            self._clutch_sent = c
+            out.append(self._tx_ClutchDriver.encode(self.clutch.feedback()))
+        if self.lockstep:
+            out.append(self._tx_TimeMaster.encode(Sync(c % SYNC_MODULO)))
+        self.commands_since_sync = 0
+        sent = self.sent
+        for m in out:
+            sent[self._name_of[m.arbitration_id]] += 1
+        bus = self.bus
+        if bus is not None:
+            for m in out:
+                try:
+                    bus.send(m)
+                except can.CanError as exc:
+                    self.send_errors += 1
+                    if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                        log.warning("bus send failed (%d so far): %s", self.send_errors, exc)
         return out
 
     def _silenced(self, t: float) -> tuple[str, ...]:
