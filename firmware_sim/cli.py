@@ -10,7 +10,8 @@ reference are the controller's business). Clock: lockstep (the simulator is the 
 each period's feedback, waits for the DriveCmd) or realtime (frames at their DBC cycle times); default
 from the config's service.clock (wall -> realtime), else lockstep. Every state transition of a driver
 or the encoder node is one log line on stderr; SIGINT and SIGTERM stop at the next cycle, flush the
-optional CAN log and print a summary. A line "firmware-sim: ready ..." on stdout says the bus is up.
+optional CAN log and print a summary. A line "firmware-sim: ready ..." on stdout says the bus is up;
+with --serve-remote the clock starts when the first client has connected (--no-wait: at once).
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "until SIGINT/SIGTERM)")
     p.add_argument("--forever", action="store_true", help="ignore the scenario's duration")
     p.add_argument("--sync", action="store_true", help="realtime: send the Sync frame every period too")
+    p.add_argument("--no-wait", action="store_true",
+                   help="with --serve-remote: start at once instead of when the first client connects")
     p.add_argument("--command-timeout", type=float,
                    help="lockstep: wall s to wait for a DriveCmd before stepping without (0: forever; default "
                         "drivers.lockstep.command_timeout)")
@@ -149,8 +152,9 @@ def _run(args: Any) -> int:
              f", until t = {duration:g} s" if duration is not None else ", until SIGINT/SIGTERM")
     stats = None
     try:
-        if host is not None and clock == "lockstep":
-            # the first Sync must reach the controller: wait until one has connected
+        if host is not None and not args.no_wait:
+            # nobody can talk to the drives before a client connects: the clock (and, in lockstep, the
+            # first Sync) starts when the first one has
             log.info("waiting for a client on %s", host.url)
             while bridge_clients(host) == 0 and not stop:
                 stop.wait(0.01)
