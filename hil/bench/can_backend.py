@@ -1,0 +1,204 @@
+"""The bench's CAN backend: the controller service (``hil.service``) and the virtual hardware
+(``firmware_sim``) on one CAN bus, speaking drive.dbc (E2E-protected frames, the drivers' state machines
+and watchdogs, quantised encoders). This module is the composition root: the only place that wires the
+two sides together, and it imports ``firmware_sim`` only here, when the backend is used.
+
+Modes:
+
+* ``lockstep`` (default): both ends in this process on an in-process python-can ``virtual`` channel of
+  their own. No thread: the loop alternates ``service.cycle()`` (reads the feedback and the Sync,
+  commands) and ``hw.poll(); hw.advance()`` (the drivers take the commands, the plant steps one period,
+  feedback and the next Sync go out). Deterministic, as fast as the CPU allows.
+* ``realtime``: the virtual hardware in its own process (``firmware-sim --clock realtime --sync
+  --serve-remote 0``: real time, a Sync every period, python-can-remote on 127.0.0.1), the service here
+  following the Sync frames over the remote bus. The plant runs from the config and scenario *files*
+  (in-memory overrides other than the control section do not reach it), and it starts its clock before
+  the service connects, so the first cycles run without the controller.
+
+Telemetry: the service's rows (the contract's columns, speeds as the controller measured them; see
+hil.service.service.COLUMNS), plus, in lockstep, the plant's true values at the same instant as
+``*_true`` columns (w_m_true, w_f_true, w_o_true, tau_m_true, i_clutch_true, T_c_true, T_L_true, E_true).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from hil.config import Config
+from hil.errors import HilError
+from hil.scenario import Scenario
+
+TRUE_COLUMNS = ("w_m_true", "w_f_true", "w_o_true", "tau_m_true", "i_clutch_true", "T_c_true", "T_L_true", "E_true")
+MODES = ("lockstep", "realtime")
+_CHANNELS = itertools.count()
+
+
+def _service_api():
+    try:
+        from hil.service.reference import ScenarioReference
+        from hil.service.service import Service
+        from hil.service.telemetry import MemoryTelemetry
+    except ImportError as exc:
+        raise HilError(f"backend can: the controller service (hil.service) is not available here ({exc})") from None
+    return Service, ScenarioReference, MemoryTelemetry
+
+
+def _firmware_api():
+    try:
+        from firmware_sim.hardware import VirtualHardware
+        from firmware_sim.transport import open_bus
+    except ImportError:
+        raise HilError("backend can: the virtual hardware (firmware_sim) is not installed on this PC; "
+                       "use --backend offline, or install the full distribution") from None
+    return VirtualHardware, open_bus
+
+
+def _quiet_logs() -> None:
+    import logging
+
+    for name in ("hil.service", "firmware_sim"):
+        lg = logging.getLogger(name)
+        if lg.level == logging.NOTSET:
+            lg.setLevel(logging.WARNING)
+
+
+def run_can(cfg: Config, scn: Scenario, strategy: str, *, mode: str = "lockstep", can_log: str | None = None,
+            channel: str | None = None, truth: bool = True, quiet: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Run scn with `strategy` through the service and the virtual hardware; (telemetry, info)."""
+    if mode not in MODES:
+        raise HilError(f"can mode {mode!r}: must be one of {', '.join(MODES)}")
+    if quiet:
+        _quiet_logs()
+    if mode == "realtime":
+        return _run_realtime(cfg, scn, strategy, can_log)
+    return _run_lockstep(cfg, scn, strategy, can_log=can_log, channel=channel, truth=truth)
+
+
+def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | None, channel: str | None,
+                  truth: bool) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    Service, ScenarioReference, MemoryTelemetry = _service_api()
+    VirtualHardware, open_bus = _firmware_api()
+    ch = channel or f"hil-bench-{os.getpid()}-{next(_CHANNELS)}"
+    hw_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+    svc_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+    recorder = None
+    try:
+        hw = VirtualHardware(cfg, hw_bus, scn, lockstep=True)
+        period = hw.period
+        n = int(round(scn.duration / period))
+        if n < 1:
+            raise HilError(f"{scn.source or scn.name}: duration = {scn.duration}: must be at least one period")
+        if can_log:
+            import can
+
+            from hil.protocol.recording import CanRecorder
+
+            recorder = CanRecorder(can_log)
+
+            def tap(msg: can.Message, rx: bool) -> None:  # the whole bus, seen from the hardware, simulated time
+                recorder.write(can.Message(timestamp=hw.t, arbitration_id=msg.arbitration_id,
+                                           is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data,
+                                           is_rx=rx, channel=ch, check=False), tx=not rx)
+
+            hw.tap = tap
+        extra_cols: tuple[str, ...] = ()
+        extra = None
+        if truth:
+            extra_cols = TRUE_COLUMNS
+            plant = hw.plant
+
+            def extra():
+                tr = plant.truth()
+                return (tr.w_m, tr.w_f, tr.w_o, tr.tau_m, tr.i_clutch, tr.T_c, tr.T_L, tr.E)
+
+        tel = MemoryTelemetry(block=n + 8)
+        svc = Service(cfg, svc_bus, ScenarioReference(scn), strategy=strategy, clock="lockstep", telemetry=tel,
+                      extra_columns=extra_cols, extra=extra)
+        if abs(svc.period - period) > 1e-12:
+            raise HilError(f"service.rate_hz gives a period of {svc.period:g} s but the virtual hardware steps "
+                           f"{period:g} s")
+        start = time.perf_counter()
+        svc.start()
+        hw.start()
+        cycle, poll, advance = svc.cycle, hw.poll, hw.advance
+        missed = 0
+        for _ in range(n + 1):
+            if not cycle():
+                missed += 1
+            poll()
+            advance()
+        wall = time.perf_counter() - start
+        summary = svc.close("bench run complete")
+        hw.poll()
+    finally:
+        if recorder is not None:
+            recorder.close()
+        hw_bus.shutdown()
+        svc_bus.shutdown()
+    data = tel.columns_dict()
+    st = hw.stats()
+    info = {"mode": "lockstep", "cycles": summary.cycles, "loop_wall": wall, "missed_syncs": missed,
+            "state": summary.state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
+            "frames_received_hw": st.received, "commands": st.commands, "e2e": summary.e2e,
+            "transitions": len(summary.transitions), "can_log": can_log or ""}
+    return data, info
+
+
+def _run_realtime(cfg: Config, scn: Scenario, strategy: str, can_log: str | None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    from dataclasses import replace
+
+    from hil.protocol.bus import open_bus
+
+    Service, ScenarioReference, MemoryTelemetry = _service_api()
+    _firmware_api()  # present here too: the subprocess runs it
+    if not cfg.source or not scn.source:
+        raise HilError("can realtime: the virtual hardware runs in its own process from the config and scenario "
+                       "files: give both as files")
+    duration = scn.duration
+    cmd = [sys.executable, "-m", "firmware_sim.cli", "--config", cfg.source, "--scenario", scn.source,
+           "--clock", "realtime", "--sync", "--serve-remote", "0", "--duration", f"{duration + 1.0:g}", "-q"]
+    if can_log:
+        cmd += ["--can-log", can_log]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bus = None
+    try:
+        url = None
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            m = re.search(r"(ws://127\.0\.0\.1:\d+/)", line)
+            if m:
+                url = m.group(1)
+                break
+        if url is None:
+            err = proc.stderr.read() if proc.poll() is not None else ""
+            raise HilError(f"can realtime: firmware-sim did not come up ({err.strip().splitlines()[-1] if err.strip() else 'no ready line'})")
+        bus = open_bus(replace(cfg.can, interface="remote", channel=url))
+        tel = MemoryTelemetry(block=int(duration * cfg.service.rate_hz) + 64)
+        svc = Service(cfg, bus, ScenarioReference(scn), strategy=strategy, clock="lockstep", telemetry=tel)
+        start = time.perf_counter()
+        summary = svc.run(duration=duration)
+        wall = time.perf_counter() - start
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        try:
+            proc.terminate()
+            proc.wait(timeout=10)
+        except Exception:  # pragma: no cover - best effort
+            proc.kill()
+    data = tel.columns_dict()
+    info = {"mode": "realtime", "cycles": summary.cycles, "loop_wall": wall, "state": summary.state,
+            "fault": summary.fault, "e2e": summary.e2e, "first_cycle": int(data["cycle"][0]) if len(data["t"]) else -1,
+            "can_log": can_log or ""}
+    return data, info

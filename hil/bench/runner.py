@@ -1,0 +1,122 @@
+"""The bench runner: one scenario, one compared configuration, through one backend.
+
+    from hil.bench import run
+    r = run(cfg, scn, variant)                  # offline: hil.sim on the model alone (no CAN)
+    r = run(cfg, scn, variant, backend="can")   # the service and the virtual hardware over CAN (lockstep)
+    r.telemetry, r.metrics, r.wall
+
+Backends:
+
+* ``offline``: ``hil.sim.simulate``: the strategy runs on the model's own speeds, no bus, no encoders.
+* ``can``: the real controller service (``hil.service``) and the virtual hardware (``firmware_sim``)
+  speaking drive.dbc on a bus (see ``hil.bench.can_backend``): lockstep on an in-process virtual bus by
+  default, real time across processes as an option. This is the composition root of the product: the
+  only place that imports both ``hil.service`` and ``firmware_sim``, and only when this backend is asked
+  for, so the controller side runs where ``firmware_sim`` is absent.
+
+A variant (``hil.scenario.Variant``: strategy, exchange on/off, fixed coupling) becomes a config with the
+control overrides applied (``variant_config``); everything else comes from the config and the scenario.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from hil.analysis.metrics import compute_metrics
+from hil.analysis.report import extended_metrics
+from hil.config import Config
+from hil.errors import HilError
+from hil.scenario import Scenario, Variant
+
+BACKENDS = ("offline", "can")
+
+
+@dataclass
+class BenchRun:
+    """One run: telemetry (the contract's columns and extras), metrics (the contract's and the bench's
+    extras), what ran and how long it took."""
+
+    scenario: str
+    label: str
+    strategy: str
+    backend: str
+    telemetry: dict[str, np.ndarray]
+    metrics: dict[str, float | None]
+    wall: float  # s
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def control_of(cfg: Config):
+    from hil.control.settings import ControlConfig
+
+    return cfg.control if cfg.control is not None else ControlConfig()
+
+
+def variant_config(cfg: Config, variant: Variant | None, predictive_compile: str | None = None) -> Config:
+    """The config with the variant's control overrides (exchange, fixed coupling) and, when given, the
+    predictive strategy's compile mode (auto | on | off)."""
+    cc = control_of(cfg)
+    changes: dict[str, Any] = {}
+    if variant is not None:
+        if variant.exchange is not None:
+            changes["exchange"] = variant.exchange
+        if variant.fixed_coupling is not None:
+            c_min, c_max = cfg.clutch.coupling_min, cfg.clutch.coupling_max
+            if not c_min <= variant.fixed_coupling <= c_max:
+                raise HilError(f"{variant.label}: fixed_coupling = {variant.fixed_coupling:g}: must be within "
+                               f"clutch.coupling_min .. clutch.coupling_max ({c_min:g} .. {c_max:g})")
+            changes["fixed_coupling"] = variant.fixed_coupling
+    if predictive_compile is not None:
+        changes["predictive"] = replace(cc.predictive, compile=predictive_compile)
+    return replace(cfg, control=replace(cc, **changes)) if changes else cfg
+
+
+def default_variant(cfg: Config, scn: Scenario) -> Variant:
+    name = scn.strategy or control_of(cfg).strategy
+    return Variant(label=name, strategy=name)
+
+
+def scaled(scn: Scenario, duration_scale: float = 1.0) -> Scenario:
+    """The scenario cut to duration_scale of its duration (the signals unchanged: the start of the run)."""
+    if duration_scale == 1.0:
+        return scn
+    if not 0 < duration_scale <= 1.0:
+        raise HilError(f"duration scale = {duration_scale!r}: must be in (0, 1]")
+    return replace(scn, duration=scn.duration * duration_scale)
+
+
+def run(cfg: Config, scn: Scenario, variant: Variant | None = None, *, backend: str = "offline",
+        duration_scale: float = 1.0, predictive_compile: str | None = None,
+        can_options: dict[str, Any] | None = None) -> BenchRun:
+    """Run one scenario with one configuration on a backend (see the module docstring)."""
+    if backend not in BACKENDS:
+        raise HilError(f"backend {backend!r}: must be one of {', '.join(BACKENDS)}")
+    scn = scaled(scn, duration_scale)
+    open_loop = scn.open_loop is not None and variant is None
+    if not open_loop and variant is None:
+        variant = default_variant(cfg, scn)
+    vcfg = variant_config(cfg, variant, predictive_compile)
+    start = time.perf_counter()
+    info: dict[str, Any] = {}
+    if backend == "offline":
+        from hil.sim import simulate
+
+        res = simulate(vcfg, scn, strategy=None if open_loop else variant.strategy)
+        tel = res.telemetry
+    else:
+        if open_loop:
+            raise HilError(f"{scn.source or scn.name}: an open-loop scenario bypasses the controller service: "
+                           "run it with `hil simulate` (backend offline)")
+        from hil.bench.can_backend import run_can
+
+        tel, info = run_can(vcfg, scn, variant.strategy, **(can_options or {}))
+    wall = time.perf_counter() - start
+    metrics = dict(compute_metrics(tel, cfg.motor.torque_max))
+    metrics.update(extended_metrics(tel, cfg.motor.torque_max, cfg.motor.power_max))
+    return BenchRun(scenario=scn.name, label="open loop" if open_loop else variant.label,
+                    strategy="open_loop" if open_loop else variant.strategy, backend=backend, telemetry=tel,
+                    metrics=metrics, wall=wall, info=info)

@@ -1,0 +1,293 @@
+"""Robustness sweep (paper, section 5): a grid of parameter variations around the nominal config, every
+compared configuration run at every grid point, and the worst case over the grid per configuration.
+
+    from hil.bench.sweep import default_axes, grid, sweep
+    res = sweep(cfg, scn, scn.compare, grid(default_axes()))             # parallel processes (all cores)
+    res = sweep(cfg, scn, scn.compare, points, executor=my_executor)     # any concurrent.futures.Executor
+    res = sweep(cfg, scn, scn.compare, points, jobs=1)                   # serially, in this process
+    res.worst["B: full"]["peak_tau_m"]  ->  {"value": 7.2, "point": {"flywheel_inertia": 0.3, ...}}
+
+Axes (relative changes, each level applied as a factor 1 + level):
+
+* ``flywheel_inertia``: inertia.flywheel (paper: +-30 %).
+* ``viscous_friction``: friction.viscous of all three bodies (paper: +-20 %).
+* ``load_amplitude``: the scenario's load signal T_L(t) scaled as a whole (paper: +-50 %).
+* ``clutch_bounds``: clutch.coupling_min and coupling_max with the clutch's current table scaled alike
+  (a stronger or weaker clutch of the same type, so the bounds stay reachable; the paper varies the
+  coupling bounds by an amount its text lost: +-25 % here by default).
+
+Tasks are small picklable objects run by a module-level function, so a cluster executor (Dask
+distributed's ``Client.get_executor()``, for example) runs large grids unchanged; results are keyed by
+grid index, so the worst case does not depend on the order in which tasks finish. Ties go to the first
+grid point in grid order.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from hil.config import Config
+from hil.errors import HilError
+from hil.scenario import Scenario, Signal, Variant
+
+WORST_METRICS = ("peak_tau_m", "peak_tau_cmd", "rms_error", "max_abs_error", "violation_indicator",
+                 "saturation_fraction")
+KEPT_METRICS = WORST_METRICS + ("peak_motor_power", "energy_clutch_heat", "energy_motor", "settling_time")
+TRUE_METRICS = ("rms_error_true", "max_abs_error_true")  # CAN backend: from the plant's true output speed
+
+
+@dataclass(frozen=True)
+class Axis:
+    name: str
+    levels: tuple[float, ...]  # relative changes, e.g. (-0.3, 0.0, 0.3)
+    what: str = ""
+
+
+AXIS_INFO = {
+    "flywheel_inertia": "inertia.flywheel J_f",
+    "viscous_friction": "friction.viscous (motor, flywheel, output)",
+    "load_amplitude": "the load T_L(t) as a whole",
+    "clutch_bounds": "clutch.coupling_min/max with the clutch's current table",
+}
+
+
+def default_axes(levels: int = 3, flywheel: float = 0.3, friction: float = 0.2, load: float = 0.5,
+                 clutch: float = 0.25) -> tuple[Axis, ...]:
+    """The paper's four axes; levels = 3 (-, 0, +) or 2 (the corners -, +)."""
+    if levels not in (2, 3):
+        raise HilError(f"sweep levels = {levels!r}: must be 2 (corners) or 3 (-, nominal, +)")
+
+    def lv(x: float) -> tuple[float, ...]:
+        return (-x, 0.0, x) if levels == 3 else (-x, x)
+
+    return (Axis("flywheel_inertia", lv(flywheel), AXIS_INFO["flywheel_inertia"]),
+            Axis("viscous_friction", lv(friction), AXIS_INFO["viscous_friction"]),
+            Axis("load_amplitude", lv(load), AXIS_INFO["load_amplitude"]),
+            Axis("clutch_bounds", lv(clutch), AXIS_INFO["clutch_bounds"]))
+
+
+def grid(axes: Sequence[Axis], include_nominal: bool = True) -> list[dict[str, float]]:
+    """Every combination of the axes' levels (first axis slowest); the all-zero point first when asked for
+    and not already in the grid."""
+    names = [a.name for a in axes]
+    for a in axes:
+        if a.name not in AXIS_INFO:
+            raise HilError(f"sweep axis {a.name!r}: must be one of {', '.join(AXIS_INFO)}")
+        if any(not (-1.0 < x < 10.0) for x in a.levels):
+            raise HilError(f"sweep axis {a.name}: levels {a.levels}: each must be > -1 (a factor 1 + level > 0)")
+    pts = [dict(zip(names, combo)) for combo in itertools.product(*(a.levels for a in axes))]
+    zero = {n: 0.0 for n in names}
+    if include_nominal and zero not in pts:
+        pts.insert(0, zero)
+    return pts
+
+
+@dataclass(frozen=True)
+class ScaledSignal(Signal):
+    """factor * signal(t)."""
+
+    signal: Signal
+    factor: float
+
+    def values(self, t):
+        return self.factor * self.signal.values(t)
+
+    def integral(self, t):
+        return self.factor * self.signal.integral(t)
+
+
+def apply_point(cfg: Config, scn: Scenario, point: Mapping[str, float]) -> tuple[Config, Scenario]:
+    """The config and scenario of one grid point (relative changes; unknown axes are an error)."""
+    for name in point:
+        if name not in AXIS_INFO:
+            raise HilError(f"sweep point: axis {name!r}: must be one of {', '.join(AXIS_INFO)}")
+    f = {n: 1.0 + float(point.get(n, 0.0)) for n in AXIS_INFO}
+    if f["flywheel_inertia"] != 1.0:
+        cfg = replace(cfg, inertia=replace(cfg.inertia, flywheel=cfg.inertia.flywheel * f["flywheel_inertia"]))
+    if f["viscous_friction"] != 1.0:
+        v, k = cfg.friction.viscous, f["viscous_friction"]
+        cfg = replace(cfg, friction=replace(cfg.friction, viscous=replace(
+            v, motor=v.motor * k, flywheel=v.flywheel * k, output=v.output * k)))
+    if f["clutch_bounds"] != 1.0:
+        c, k = cfg.clutch, f["clutch_bounds"]
+        cfg = replace(cfg, clutch=replace(c, coupling_min=c.coupling_min * k, coupling_max=c.coupling_max * k,
+                                          table=tuple((x, y * k) for x, y in c.table)))
+        cc = cfg.control
+        if cc is not None and cc.fixed_coupling is not None:
+            cfg = replace(cfg, control=replace(cc, fixed_coupling=cc.fixed_coupling * k))
+    if f["load_amplitude"] != 1.0:
+        scn = replace(scn, load=ScaledSignal(scn.load, f["load_amplitude"]))
+    return cfg, scn
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    index: int
+    cfg: Config
+    scn: Scenario
+    variant: Variant
+    point: tuple[tuple[str, float], ...]
+    backend: str = "offline"
+    duration_scale: float = 1.0
+    predictive_compile: str | None = "off"
+
+
+def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
+    """One grid point of one configuration (module level: picklable for any executor)."""
+    from hil.bench.runner import run
+
+    cfg, scn = apply_point(task.cfg, task.scn, dict(task.point))
+    r = run(cfg, scn, task.variant, backend=task.backend, duration_scale=task.duration_scale,
+            predictive_compile=task.predictive_compile)
+    keep = KEPT_METRICS + tuple(k for k in TRUE_METRICS if k in r.metrics)
+    return task.index, task.variant.label, {k: r.metrics.get(k) for k in keep}
+
+
+@dataclass
+class SweepResult:
+    axes: tuple[Axis, ...]
+    points: list[dict[str, float]]
+    labels: list[str]
+    metrics: dict[str, list[dict[str, float | None]]]  # label -> per grid point
+    scenario: str = ""
+    wall: float = 0.0
+    worst: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.worst:
+            self.worst = worst_case(self.points, self.metrics)
+
+    def nominal_index(self) -> int | None:
+        for k, p in enumerate(self.points):
+            if all(v == 0.0 for v in p.values()):
+                return k
+        return None
+
+    def sensitivity(self, label: str, metric: str) -> dict[str, float]:
+        """Main effect of each axis on a metric: the spread (max - min) over the axis' levels of the
+        metric's mean over the rest of the grid."""
+        vals = np.array([_num(m.get(metric)) for m in self.metrics[label]])
+        out = {}
+        for a in self.axes:
+            means = []
+            for lv in a.levels:
+                sel = [k for k, p in enumerate(self.points) if p.get(a.name, 0.0) == lv]
+                if sel:
+                    means.append(float(np.nanmean(vals[sel])))
+            out[a.name] = (max(means) - min(means)) if len(means) > 1 else 0.0
+        return out
+
+    def to_json(self) -> dict:
+        return {"scenario": self.scenario, "wall": self.wall,
+                "axes": [{"name": a.name, "levels": list(a.levels), "what": a.what} for a in self.axes],
+                "points": self.points, "worst": self.worst, "metrics": self.metrics}
+
+
+def _num(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def worst_case(points: Sequence[Mapping[str, float]],
+               metrics: Mapping[str, Sequence[Mapping[str, float | None]]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per label and metric of WORST_METRICS: the largest value over the grid and the first grid point
+    that has it (a missing value, e.g. a run that never settled, counts as worst)."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for label, rows in metrics.items():
+        out[label] = {}
+        present = [m for m in TRUE_METRICS if rows and rows[0] is not None and m in rows[0]]
+        for m in WORST_METRICS + tuple(present):
+            best_k, best_v = None, -math.inf
+            for k, row in enumerate(rows):
+                v = row.get(m)
+                v = math.inf if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+                if v > best_v:
+                    best_k, best_v = k, v
+            if best_k is not None:
+                out[label][m] = {"value": None if math.isinf(best_v) else best_v, "point": dict(points[best_k]),
+                                 "index": best_k}
+    return out
+
+
+def default_jobs() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def process_pool(jobs: int | None = None) -> ProcessPoolExecutor:
+    """A process pool of `jobs` workers (default: the CPUs this process may use), spawned fresh (no fork
+    of a process holding CasADi objects)."""
+    import multiprocessing
+
+    return ProcessPoolExecutor(max_workers=jobs or default_jobs(), mp_context=multiprocessing.get_context("spawn"))
+
+
+def execute(fn: Callable, tasks: Sequence[Any], executor: Executor | None = None, jobs: int | None = None,
+            progress: Callable[[Any, Any], None] | None = None) -> list[Any]:
+    """fn over tasks: serially in this process when jobs == 1 (or a single task) and no executor is given,
+    else on the executor (default: a process pool of `jobs` workers, shut down afterwards). Results in
+    task order; progress(task, result) after each."""
+    from concurrent.futures import as_completed
+
+    results: list[Any] = [None] * len(tasks)
+    if executor is None and ((jobs or default_jobs()) <= 1 or len(tasks) <= 1):
+        for k, t in enumerate(tasks):
+            results[k] = fn(t)
+            if progress:
+                progress(t, results[k])
+        return results
+    own = executor is None
+    ex = process_pool(jobs) if own else executor
+    try:
+        futs = {ex.submit(fn, t): k for k, t in enumerate(tasks)}
+        for fut in as_completed(futs):
+            k = futs[fut]
+            results[k] = fut.result()
+            if progress:
+                progress(tasks[k], results[k])
+    except BaseException:
+        if own:
+            ex.shutdown(wait=False, cancel_futures=True)
+            own = False
+        raise
+    finally:
+        if own:
+            ex.shutdown(wait=True)
+    return results
+
+
+def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Sequence[Mapping[str, float]] | None = None,
+          *, axes: Sequence[Axis] | None = None, executor: Executor | None = None, jobs: int | None = None,
+          progress: Callable[[Any, Any], None] | None = None, backend: str = "offline", duration_scale: float = 1.0,
+          predictive_compile: str | None = "off") -> SweepResult:
+    """Run every variant at every grid point; the worst case per variant (see the module docstring).
+
+    predictive_compile: the predictive strategy's compile mode for the grid runs. Its generated solver
+    embeds the plant's numbers, so each grid point would compile anew (about 15 s each with gcc);
+    "off" (default) evaluates it in process (about 3x slower per cycle, no compile). None: the config's.
+    """
+    import time
+
+    axes = tuple(axes) if axes is not None else default_axes()
+    points = [dict(p) for p in (points if points is not None else grid(axes))]
+    if not variants:
+        raise HilError(f"{scn.source or scn.name}: the sweep needs at least one configuration (compare: list)")
+    labels = [v.label for v in variants]
+    tasks = [SweepTask(k * len(variants) + j, cfg, scn, v, tuple(sorted(p.items())), backend, duration_scale,
+                       predictive_compile)
+             for k, p in enumerate(points) for j, v in enumerate(variants)]
+    start = time.perf_counter()
+    results = execute(run_task, tasks, executor, jobs, progress)
+    metrics: dict[str, list] = {lab: [None] * len(points) for lab in labels}
+    for index, label, m in results:
+        metrics[label][index // len(variants)] = m
+    return SweepResult(axes=axes, points=points, labels=labels, metrics=metrics, scenario=scn.name,
+                       wall=time.perf_counter() - start)

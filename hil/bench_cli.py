@@ -1,0 +1,99 @@
+"""`hil experiments` (the paper's experiments, the robustness sweep, the report) and `hil bench` (one
+scenario through a backend)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from hil.errors import HilError
+
+
+def _experiments(args) -> int:
+    from hil.bench.experiments import run_experiments, summary_text
+
+    if args.jobs is not None and args.jobs < 1:
+        raise HilError(f"--jobs {args.jobs}: must be >= 1")
+    res = run_experiments(args.config, args.out, quick=args.quick, backend=args.backend, jobs=args.jobs,
+                          keys=args.only or None, sweep=not args.no_sweep, telemetry=args.telemetry,
+                          progress=not args.no_progress, duration_scale=args.duration_scale)
+    print(summary_text(res))
+    print(f"written: {res.report_path}, {res.metrics_path}" + (f" (plots skipped: {res.plot_error})" if res.plot_error else
+                                                                f", plots in {os.path.join(args.out, 'plots')}"))
+    print(f"wall time {res.wall:.1f} s ({res.jobs} process(es))")
+    return 0
+
+
+def _bench(args) -> int:
+    from hil.analysis.metrics import format_table
+    from hil.analysis.telemetry import write_csv
+    from hil.bench.runner import run
+    from hil.bench.experiments import default_config_path
+    from hil.config import load_config
+    from hil.scenario import Variant, load_scenario
+
+    cfg = load_config(args.config or default_config_path())
+    scn = load_scenario(args.scenario)
+    variants = list(scn.compare) if args.all else []
+    if not variants:
+        name = args.strategy or scn.strategy or (cfg.control.strategy if cfg.control else None)
+        variants = [None] if scn.open_loop is not None and not args.strategy else [Variant(name, name)]
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as exc:
+        raise HilError(f"--out {args.out}: cannot create the output folder ({exc.strerror})") from None
+    opts = {}
+    if args.backend == "can":
+        opts = {"mode": args.mode, "can_log": os.path.join(args.out, args.can_log) if args.can_log else None}
+    for v in variants:
+        r = run(cfg, scn, v, backend=args.backend, duration_scale=args.duration_scale, can_options=opts)
+        sub = args.out if len(variants) == 1 else os.path.join(args.out, r.label.replace(" ", "_").replace(":", ""))
+        os.makedirs(sub, exist_ok=True)
+        write_csv(os.path.join(sub, "telemetry.csv"), r.telemetry)
+        meta = {"config": cfg.source, "scenario": scn.source, "name": scn.name, "strategy": r.strategy,
+                "label": r.label, "backend": r.backend, "wall": r.wall, **{k: v for k, v in r.info.items()
+                                                                          if isinstance(v, (int, float, str))}}
+        with open(os.path.join(sub, "metrics.json"), "w", encoding="utf-8") as fh:
+            json.dump({**r.metrics, "run": meta}, fh, indent=2)
+        speed = scn.duration * args.duration_scale / r.wall if r.wall > 0 else float("nan")
+        print(f"{scn.name} on {cfg.name}: {r.label} ({r.backend}), {scn.duration * args.duration_scale:g} s simulated "
+              f"in {r.wall:.2f} s ({speed:.1f}x real time)")
+        print(format_table(r.metrics))
+        print(f"written: {os.path.join(sub, 'telemetry.csv')}, {os.path.join(sub, 'metrics.json')}")
+    return 0
+
+
+def register(sub) -> None:
+    from hil.bench.runner import BACKENDS
+
+    p = sub.add_parser("experiments", help="the paper's six experiments and the robustness sweep -> report.md")
+    p.add_argument("--config", help="YAML config of a motor/clutch pair (default: the embedded "
+                                    "configs/paper-viscous.yaml)")
+    p.add_argument("--out", required=True, help="output folder: report.md, metrics.json, plots/")
+    p.add_argument("--quick", action="store_true", help="the representative subset: each run cut to half its "
+                                                        "duration, the sweep on the grid's corners only")
+    p.add_argument("--backend", choices=BACKENDS, default="offline",
+                   help="offline: the model alone (default); can: the service and the virtual hardware over CAN")
+    p.add_argument("--jobs", type=int, help="worker processes (default: the CPUs available; 1: in this process)")
+    p.add_argument("--only", action="append", metavar="EXP", help="run only this experiment (exp1 .. exp6; repeat)")
+    p.add_argument("--no-sweep", action="store_true", help="skip the robustness sweep")
+    p.add_argument("--telemetry", action="store_true", help="also write each run's telemetry as CSV under runs/")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--duration-scale", type=float, default=None, help="cut every run to this fraction of its "
+                                                                      "duration (0 < x <= 1)")
+    p.set_defaults(func=_experiments)
+
+    from hil.control.settings import STRATEGIES
+
+    b = sub.add_parser("bench", help="one scenario through a backend (default: CAN, lockstep) -> telemetry, metrics")
+    b.add_argument("--config", help="YAML config (default: the embedded configs/paper-viscous.yaml)")
+    b.add_argument("--scenario", required=True, help="YAML scenario")
+    b.add_argument("--out", required=True, help="output folder for telemetry.csv and metrics.json")
+    b.add_argument("--strategy", choices=STRATEGIES, help="closed-loop strategy (overrides scenario and config)")
+    b.add_argument("--all", action="store_true", help="run every configuration of the scenario's compare: list")
+    b.add_argument("--backend", choices=BACKENDS, default="can")
+    b.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="can backend: lockstep in this process (default) or real time across processes")
+    b.add_argument("--can-log", metavar="FILE", help="can backend: record the bus to FILE in --out (.blf .asc .log)")
+    b.add_argument("--duration-scale", type=float, default=1.0, help="cut the run to this fraction of its duration")
+    b.set_defaults(func=_bench)

@@ -1,0 +1,257 @@
+"""The bench: runner backends, the paper's experiments (shortened), the sweep, the report's verdicts."""
+
+import io
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import config_path, edited, scenario_path
+from hil.bench.runner import BenchRun, run, variant_config
+from hil.config import load_config, parse_config
+from hil.errors import HilError
+from hil.scenario import Variant, load_scenario
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    # the predictive solver evaluated in process: no gcc compile of a new solver in CI
+    return parse_config(edited(control={"predictive.compile": "off"}), "paper-viscous (compile off)")
+
+
+@pytest.fixture(scope="module")
+def cfg_file(tmp_path_factory):
+    import yaml
+
+    path = tmp_path_factory.mktemp("cfg") / "paper-viscous-nocompile.yaml"
+    path.write_text(yaml.safe_dump(edited(control={"predictive.compile": "off"})), encoding="utf-8")
+    return str(path)
+
+
+def test_variant_config_applies_the_control_overrides(cfg):
+    v = variant_config(cfg, Variant("x", "predictive", False, 0.5))
+    assert v.control.exchange is False and v.control.fixed_coupling == 0.5
+    assert variant_config(cfg, Variant("y", "baseline")) is cfg
+    with pytest.raises(HilError, match="fixed_coupling = 9: must be within"):
+        variant_config(cfg, Variant("z", "baseline", None, 9.0))
+
+
+@pytest.mark.parametrize("strategy", ["energy_shaping", "predictive"])
+def test_a_repeated_run_gives_identical_metrics(cfg, strategy):
+    scn = load_scenario(scenario_path("exp6"))
+    v = Variant(strategy, strategy)
+    a = run(cfg, scn, v, duration_scale=0.3)
+    b = run(cfg, scn, v, duration_scale=0.3)
+    assert a.metrics == b.metrics
+    assert np.array_equal(a.telemetry["w_o"], b.telemetry["w_o"])
+
+
+def test_open_loop_scenario_runs_offline_and_not_on_can(cfg):
+    scn = load_scenario(scenario_path("fig3-5"))
+    r = run(cfg, scn, duration_scale=0.1)
+    assert r.label == "open loop" and r.metrics["duration"] == pytest.approx(0.6)
+    with pytest.raises(HilError, match="open-loop"):
+        run(cfg, scn, backend="can")
+    with pytest.raises(HilError, match="backend 'tcp'"):
+        run(cfg, scn, backend="tcp")
+
+
+# --- the CAN backend ---------------------------------------------------------------------------------------
+def _can_ready():
+    pytest.importorskip("firmware_sim.hardware")
+    service = pytest.importorskip("hil.service.service")
+    if not hasattr(service, "Service"):
+        pytest.skip("hil.service has no Service yet")
+
+
+@pytest.mark.parametrize("strategy", ["baseline", "energy_shaping", "predictive"])
+def test_can_bench_run_matches_simulate_within_encoder_quantisation(cfg, strategy):
+    """The same scenario through the service and the virtual hardware over CAN (lockstep) and through
+    `hil simulate`: the output speeds agree within one encoder speed quantum (2 pi / (cpr dt))."""
+    _can_ready()
+    from hil.sim import simulate
+
+    scn = load_scenario(scenario_path("load-step"))
+    sim = simulate(cfg, scn, strategy=strategy).telemetry
+    can_run = run(cfg, scn, Variant(strategy, strategy), backend="can")
+    tel = can_run.telemetry
+    assert len(tel["t"]) == len(sim["t"]) and np.allclose(tel["t"], sim["t"])
+    q = 2 * np.pi / (cfg.motor.encoder_cpr * cfg.simulation.dt)
+    assert np.max(np.abs(tel["w_o_true"] - sim["w_o"])) < q
+    assert np.max(np.abs(tel["w_o"] - sim["w_o"])) < q
+    # the tracking from the true speed is as good as the model's own, within the quantum's noise
+    assert can_run.metrics["rms_error_true"] < sim_rms(sim) + q / np.sqrt(12)
+    assert can_run.info["state"] == "RUNNING" and can_run.info["missed_syncs"] == 0
+
+
+def sim_rms(tel):
+    return float(np.sqrt(np.mean((tel["w_ref"] - tel["w_o"]) ** 2)))
+
+
+def test_can_bench_run_is_deterministic_and_records_the_bus(cfg, tmp_path):
+    _can_ready()
+    scn = load_scenario(scenario_path("load-step"))
+    log = tmp_path / "bus.log"
+    a = run(cfg, scn, Variant("e", "energy_shaping"), backend="can", duration_scale=0.5,
+            can_options={"can_log": str(log)})
+    b = run(cfg, scn, Variant("e", "energy_shaping"), backend="can", duration_scale=0.5)
+    assert a.metrics == b.metrics
+    lines = log.read_text().splitlines()
+    assert len(lines) > 4 * 400  # feedback, Sync and DriveCmd every cycle
+
+
+# --- the experiments ---------------------------------------------------------------------------------------
+def test_every_experiment_runs_shortened_and_the_report_is_written(cfg_file, tmp_path):
+    from hil.bench.experiments import EXPERIMENTS, run_experiments
+
+    out = tmp_path / "exp"
+    err = io.StringIO()
+    res = run_experiments(cfg_file, str(out), duration_scale=0.05, sweep=False, jobs=1, stream=err)
+    report = (out / "report.md").read_text()
+    for e in EXPERIMENTS:
+        assert f"## Experiment {e.number}:" in report
+    data = json.loads((out / "metrics.json").read_text())
+    assert set(data["experiments"]) == {e.key for e in EXPERIMENTS}
+    for k in ("exp2", "exp3", "exp4"):
+        assert data["experiments"][k]["analyses_run_of"] == "exp1"
+        assert data["experiments"][k]["runs"] == data["experiments"]["exp1"]["runs"]
+    for key, labels in (("exp1", 3), ("exp5", 3), ("exp6", 3)):
+        runs = data["experiments"][key]["runs"]
+        assert len(runs) == labels
+        for r in runs.values():
+            for m in ("rms_error", "peak_tau_cmd", "violation_indicator", "power_balance_error"):
+                assert m in r["metrics"]
+    assert "[" in err.getvalue() and "9/9" in err.getvalue()  # the progress bar
+    assert res.findings and all(f.verdict in (True, False, None) for _, f in res.findings)
+    if res.plot_error == "":
+        pngs = os.listdir(out / "plots")
+        assert {"exp1-speeds.png", "exp3-flywheel_power.png", "exp4-power_decomposition.png",
+                "exp6-motor_torque.png"} <= set(pngs)
+        assert "![" in report
+
+
+def test_verdicts_follow_the_metrics(cfg):
+    """A claim's verdict is computed: the same check turns with the numbers."""
+    from hil.bench.experiments import Ctx, claims_exp1, claims_exp6, experiment
+
+    scn = load_scenario(scenario_path("exp1"))
+
+    def fake(rms_a, rms_b):
+        runs = {}
+        for v, rms in zip(scn.compare, (rms_a, rms_b, 1.0)):
+            runs[v.label] = BenchRun(scn.name, v.label, v.strategy, "offline", {},
+                                     {"rms_error": rms, "max_abs_error": 2 * rms}, 0.0)
+        return Ctx(experiment("exp1"), cfg, scn.compare, runs)
+
+    assert claims_exp1(fake(0.2, 0.02))[0].verdict is True
+    assert claims_exp1(fake(0.2, 0.2))[0].verdict is False
+    s6 = load_scenario(scenario_path("exp6"))
+    runs = {}
+    for v, viol in zip(s6.compare, (0.3, 0.0, 0.0)):
+        tel = {"T_L": np.array([1.0, 9.0])}
+        runs[v.label] = BenchRun(s6.name, v.label, v.strategy, "offline", tel,
+                                 {"violation_indicator": viol, "peak_tau_cmd": 9.0, "peak_tau_m": 7.2,
+                                  "saturation_fraction": 0.2, "max_abs_error": 1.0}, 0.0)
+    f = {x.claim: x for x in claims_exp6(Ctx(experiment("exp6"), cfg, s6.compare, runs))}
+    assert f["baseline A demands more than the allowable motor torque (violation indicator > 0)"].verdict is True
+    assert f["B with the exchange disabled exceeds the limit as well (violation indicator > 0)"].verdict is False
+
+
+# --- the sweep ---------------------------------------------------------------------------------------------
+def test_apply_point_scales_what_each_axis_names(cfg):
+    from hil.bench.sweep import apply_point
+
+    scn = load_scenario(scenario_path("exp6"))
+    c, s = apply_point(cfg, scn, {"flywheel_inertia": 0.3, "viscous_friction": -0.2, "load_amplitude": 0.5,
+                                  "clutch_bounds": -0.25})
+    assert c.inertia.flywheel == pytest.approx(1.3 * cfg.inertia.flywheel)
+    assert c.friction.viscous.output == pytest.approx(0.8 * cfg.friction.viscous.output)
+    assert c.clutch.coupling_max == pytest.approx(0.75 * cfg.clutch.coupling_max)
+    assert c.clutch.table[-1][1] == pytest.approx(0.75 * cfg.clutch.table[-1][1])
+    assert s.load(0.8) == pytest.approx(1.5 * scn.load(0.8))
+    assert apply_point(cfg, scn, {}) == (cfg, scn)
+    with pytest.raises(HilError, match="axis 'mass'"):
+        apply_point(cfg, scn, {"mass": 0.1})
+
+
+def test_grid_levels_and_nominal_point():
+    from hil.bench.sweep import default_axes, grid
+
+    assert len(grid(default_axes(3))) == 81
+    pts = grid(default_axes(2))
+    assert len(pts) == 17 and pts[0] == {a.name: 0.0 for a in default_axes(2)}
+
+
+def test_sweep_worst_case_is_the_same_serially_and_in_parallel(cfg):
+    from hil.bench.sweep import Axis, sweep
+
+    scn = load_scenario(scenario_path("exp6"))
+    variants = (Variant("A", "baseline"), Variant("ES", "energy_shaping"))
+    axes = (Axis("flywheel_inertia", (-0.3, 0.3)), Axis("load_amplitude", (-0.5, 0.5)))
+    from hil.bench.sweep import grid
+
+    pts = grid(axes, include_nominal=False)
+    serial = sweep(cfg, scn, variants, pts, axes=axes, jobs=1, duration_scale=0.35)
+    import multiprocessing
+
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
+        parallel = sweep(cfg, scn, variants, pts, axes=axes, executor=ex, duration_scale=0.35)
+    assert serial.worst == parallel.worst
+    assert serial.metrics == parallel.metrics
+    # the load peak is the worst case of the baseline's peak demand
+    assert serial.worst["A"]["peak_tau_cmd"]["point"]["load_amplitude"] == 0.5
+
+
+# --- analysis on logs, CLI ---------------------------------------------------------------------------------
+def test_plots_and_report_work_on_a_telemetry_csv(cfg, tmp_path):
+    pytest.importorskip("matplotlib")
+    from hil.analysis.plots import PLOTS
+    from hil.analysis.report import telemetry_report
+    from hil.analysis.telemetry import read_csv, write_csv
+
+    r = run(cfg, load_scenario(scenario_path("load-step")), Variant("b", "baseline"), duration_scale=0.3)
+    keep = ("t", "w_ref", "w_m", "w_f", "w_o", "tau_cmd", "tau_m", "c_cmd", "i_cmd", "i_clutch", "T_c", "T_L",
+            "E", "P_motor", "P_load", "P_clutch", "P_fw")  # a real log has the contract's columns only
+    write_csv(str(tmp_path / "log.csv"), {k: r.telemetry[k] for k in keep})
+    tel = read_csv(str(tmp_path / "log.csv"))
+    path = telemetry_report({"service log": tel}, str(tmp_path / "rep"), cfg.motor.torque_max, cfg.motor.power_max)
+    text = open(path).read()
+    assert "`rms_error`" in text and "service log" in text
+    for kind in PLOTS:
+        assert os.path.getsize(tmp_path / "rep" / f"log-{kind}.png") > 1000
+
+
+def test_cli_experiments_errors_are_one_line():
+    out = subprocess.run([sys.executable, "-m", "hil.cli", "experiments", "--out", "/tmp/x", "--jobs", "0"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and out.stderr.strip() == "hil experiments: --jobs 0: must be >= 1"
+    out = subprocess.run([sys.executable, "-m", "hil.cli", "experiments", "--out", "/tmp/x", "--only", "exp9"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "experiment 'exp9': must be one of" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_cli_bench_offline_writes_the_contract_files(cfg_file, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "hil.cli", "bench", "--config", cfg_file, "--scenario",
+                          scenario_path("step"), "--backend", "offline", "--strategy", "baseline", "--out",
+                          str(tmp_path), "--duration-scale", "0.2"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "telemetry.csv").exists()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["run"]["backend"] == "offline" and "violation_indicator" in m
+
+
+def test_progress_bar_plain_text():
+    from hil.bench.progress import Progress
+
+    s = io.StringIO()
+    p = Progress(20, stream=s)
+    for _ in range(20):
+        p.step("x")
+    lines = s.getvalue().splitlines()
+    assert lines[-1].startswith("[" + "#" * 30 + "] 20/20") and len(lines) <= 11
