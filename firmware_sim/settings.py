@@ -34,9 +34,9 @@
         command_timeout: 1.0       # wall s a cross-process lockstep run waits for the controller's
                                    #   DriveCmd after a Sync before stepping without it (0 = forever)
 
-`hil.config` owns the config loader and never imports this package, so until it passes the raw
-`drivers:` mapping through (``Config.drivers``), ``load(path)`` reads the section from the YAML itself
-and hands the rest to ``hil.config.parse_config``.
+`hil.config` owns the config loader and never imports this package: it passes the raw `drivers:`
+mapping through (``Config.drivers``) and ``drivers_of(cfg)`` validates it here. ``load(path)`` does both
+and reports the problems of the physical sections and of `drivers:` together, one line each.
 """
 
 from __future__ import annotations
@@ -163,8 +163,7 @@ def parse_drivers(data: Any, cfg: Config, source: str = "") -> DriversConfig:
 
 
 def drivers_of(cfg: Config) -> DriversConfig:
-    """The drivers settings of a Config: its raw ``drivers`` mapping once hil.config passes it through,
-    else the defaults."""
+    """The drivers settings of a Config (its raw ``drivers`` mapping, validated; absent: the defaults)."""
     return parse_drivers(getattr(cfg, "drivers", None), cfg, cfg.source)
 
 

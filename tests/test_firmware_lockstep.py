@@ -20,6 +20,7 @@ from firmware_sim.runtime import StopFlag, run_lockstep, run_realtime
 from hil.config import load_config
 from hil.model import Params
 from hil.model.clutch import current_for_value
+from hil.protocol.bus import socketcan_available
 from hil.scenario import OpenLoop, Steps, load_scenario, parse_scenario
 from hil.sim import simulate
 
@@ -200,3 +201,27 @@ def test_realtime_loop_keeps_the_dbc_cycle_times():
     clutch_ts = [m.timestamp for m in frames if m.arbitration_id == db.get_message_by_name("ClutchFb").frame_id]
     gaps = np.diff(clutch_ts)
     assert np.median(gaps) == pytest.approx(0.010, abs=0.002)
+
+
+@pytest.mark.skipif(not socketcan_available("vcan0"), reason="no SocketCAN vcan0 on this machine")
+def test_lockstep_on_socketcan_vcan0():
+    """Fact: where the kernel has SocketCAN, the same lockstep runs on vcan0 (kernel bus, two sockets)."""
+    from firmware_sim.transport import open_bus
+
+    cfg = load_config(config_path("paper-viscous"))
+    hw_bus = open_bus(cfg.can, interface="socketcan", channel="vcan0")
+    c_bus = can.Bus(interface="socketcan", channel="vcan0")
+    try:
+        hw = VirtualHardware(cfg, hw_bus)
+        c = ScriptedClient(c_bus)
+        hw.start()
+        for k in range(50):
+            time.sleep(0.001)
+            c.read()
+            _client_answer(c, k, 1.0, 0.5)
+            time.sleep(0.001)
+            hw.step()
+        assert hw.commands >= 45 and hw.motor.state.name == "ENABLED"
+    finally:
+        hw_bus.shutdown()
+        c_bus.shutdown()
