@@ -10,18 +10,28 @@
         lock_memory: false       # mlockall(MCL_CURRENT | MCL_FUTURE)
         timer_slack_ns: 1        # prctl(PR_SET_TIMERSLACK)
       watchdog:
-        stale_cycles: 3          # a feedback message older than this many control periods (or 1.5 of its
-                                 # own DBC cycle time, whichever is longer) is stale -> fault
+        stale_cycles: 3          # a control-cycle feedback frame (MotorFb, EncoderFb) missing this many
+                                 # cycles in a row is stale -> fault; slower frames (ClutchFb,
+                                 # SupervisorRef) go stale after can.timeout_cycles of their own DBC
+                                 # period; can.timeouts overrides either per message
         e2e_errors: 5            # E2E failures within e2e_window cycles -> fault
         e2e_window: 100
         overspeed: 1.05          # trip at this fraction of motor.speed_max (w_m) ...
         willis_tolerance: 5.0    # rad/s: |w_o - (a w_m + b w_f)| beyond this (+ 2 % of |w_o|) ...
         willis_cycles: 5         # ... for this many consecutive cycles -> fault
         ready_timeout: 2.0       # s to hear from every driver before INIT gives up
-        lockstep_timeout: 0.5    # s without a Sync frame in lockstep -> fault (the time master is gone)
+        lockstep_timeout: 0.5    # s (wall) without a Sync frame in lockstep -> BUS fault (the time master
+                                 # is gone): torque off at once, clutch safe, SAFE_STOP
+        lost_time: 0.01          # s: a wall-clock wake-up later than this (a huge overrun, a suspended
+                                 # VM) -> INTERNAL fault: torque off at once, clutch safe, SAFE_STOP
+        enable_timeout: 0.1      # s for the drivers to report ENABLED after RUNNING is entered
+        reset_timeout: 0.1       # s a reset waits for the drivers to leave FAULT after its FAULT_RESET
       safe_stop:
         torque_ramp: 0.002       # s: torque command ramped to zero within this time
       log_every: 1.0             # s between timing-statistics log lines
+      flush_every: 0.1           # s between telemetry flushes to disk (also on a fault and on exit)
+      derivative_tau: 0.01       # s: first-order filter of the measured dw_f/dt behind P_fw
+      sync: false                # wall clock: also send the Sync frame at the start of every cycle
 """
 
 from __future__ import annotations
@@ -49,6 +59,9 @@ class WatchdogConfig:
     willis_cycles: int = 5
     ready_timeout: float = 2.0
     lockstep_timeout: float = 0.5
+    lost_time: float = 0.01
+    enable_timeout: float = 0.1
+    reset_timeout: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,9 @@ class ServiceConfig:
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     torque_ramp: float = 0.002
     log_every: float = 1.0
+    flush_every: float = 0.1
+    derivative_tau: float = 0.01
+    sync: bool = False
 
     @property
     def period(self) -> float:
@@ -84,20 +100,32 @@ def load_service(sec: Section) -> ServiceConfig:
         willis_tolerance=wd.number("willis_tolerance", 5.0, positive=True),
         willis_cycles=wd.number("willis_cycles", 5, integer=True, positive=True, fallback=5),
         ready_timeout=wd.number("ready_timeout", 2.0, positive=True),
-        lockstep_timeout=wd.number("lockstep_timeout", 0.5, positive=True),
+        lockstep_timeout=wd.number("lockstep_timeout", 0.5, positive=True, hi=3600.0),
+        lost_time=wd.number("lost_time", 0.01, positive=True, hi=60.0),
+        enable_timeout=wd.number("enable_timeout", 0.1, positive=True, hi=60.0),
+        reset_timeout=wd.number("reset_timeout", 0.1, positive=True, hi=60.0),
     )
     wd.finish()
     ss = sec.section("safe_stop", required=False)
     torque_ramp = ss.number("torque_ramp", 0.002, nonneg=True, hi=10.0)
     ss.finish()
+    n_problems = len(sec.problems.lines)
+    rate_hz = sec.number("rate_hz", 1000.0, positive=True, hi=20000.0, fallback=1000.0)
+    rate_ok = len(sec.problems.lines) == n_problems
     cfg = ServiceConfig(
-        rate_hz=sec.number("rate_hz", 1000.0, positive=True, hi=20000.0),
+        rate_hz=rate_hz,
         clock=sec.choice("clock", ("wall", "lockstep"), "wall"),
         enable=sec.choice("enable", ("auto", "command"), "auto"),
         realtime=realtime,
         watchdog=watchdog,
         torque_ramp=torque_ramp,
         log_every=sec.number("log_every", 1.0, positive=True),
+        flush_every=sec.number("flush_every", 0.1, positive=True, hi=60.0),
+        derivative_tau=sec.number("derivative_tau", 0.01, nonneg=True, hi=10.0),
+        sync=sec.boolean("sync", False),
     )
+    if rate_ok and cfg.watchdog.lost_time < 2.0 / cfg.rate_hz:
+        wd.problems.add(wd.key("lost_time"), cfg.watchdog.lost_time,
+                         f"must be at least two control periods ({2e3 / cfg.rate_hz:g} ms at rate_hz {cfg.rate_hz:g})")
     sec.finish()
     return cfg

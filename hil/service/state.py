@@ -14,6 +14,7 @@ reason. Pure: the runtime feeds it events and reads `state` / `fault`.
 from __future__ import annotations
 
 import logging
+from collections import deque
 from typing import Callable
 
 from hil.protocol.messages import ControllerFault, ControllerState
@@ -30,8 +31,10 @@ class StateMachine:
     def __init__(self, on_transition: Callable[[State, State, str], None] | None = None):
         self.state = State.INIT
         self.fault = Fault.NONE
-        self.reason = "start"
-        self.transitions: list[tuple[State, State, str]] = []
+        self.reason = "start"  # of the last transition
+        self.fault_reason = ""  # of the latched fault
+        # the last transitions (bounded: a long run never grows without limit)
+        self.transitions: deque[tuple[State, State, str]] = deque(maxlen=1000)
         self._hook = on_transition
 
     def _go(self, new: State, reason: str) -> None:
@@ -68,6 +71,7 @@ class StateMachine:
         if self.state in (State.FAULT, State.SAFE_STOP):
             return False
         self.fault = fault
+        self.fault_reason = reason
         self._go(State.FAULT, f"{fault.name}: {reason}")
         return True
 
@@ -83,5 +87,6 @@ class StateMachine:
             log.info("reset refused in %s: %s still present", self.state.name, cause_present)
             return False
         self.fault = Fault.NONE
+        self.fault_reason = ""
         self._go(State.INIT, "reset: cause gone")
         return True
