@@ -1,0 +1,126 @@
+"""Telemetry sinks of the service: one row per control cycle, streamed to CSV or kept in memory.
+
+``CsvTelemetry`` formats each row as it comes (a few microseconds, after the cycle's command is sent),
+keeps the formatted lines of the last ``flush_every`` rows and writes them out together (one write and
+one flush), so a long run needs constant memory; ``flush()`` (on a fault, on SIGINT/SIGTERM) and
+``close()`` (every exit path) push out whatever is pending: nothing recorded is lost. The header holds
+the telemetry contract's columns first (hil.analysis.telemetry.CONTRACT_COLUMNS), so
+``hil.analysis.telemetry.read_csv`` and the metrics read it like a simulation's.
+
+``MemoryTelemetry`` keeps rows in preallocated numpy blocks (the in-process bench); ``columns()`` gives
+the dict of arrays of ``hil.analysis``.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import numpy as np
+
+from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
+from hil.errors import HilError
+
+
+class TelemetrySink:
+    columns: tuple[str, ...] = ()
+    rows = 0
+
+    def open(self, columns: Sequence[str]) -> None:
+        self.columns = tuple(columns)
+
+    def row(self, values: Sequence[float]) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class CsvTelemetry(TelemetrySink):
+    def __init__(self, path: str, flush_rows: int = 100, digits: int = 10):
+        self.path = str(path)
+        folder = os.path.dirname(os.path.abspath(self.path))
+        if not os.path.isdir(folder):
+            raise HilError(f"telemetry {self.path}: folder {folder} does not exist")
+        self.flush_rows = max(1, int(flush_rows))
+        self.digits = digits
+        self._fh = None
+        self._pending: list[str] = []
+        self.rows = 0
+        self.closed = False
+
+    def open(self, columns: Sequence[str]) -> None:
+        cols = tuple(columns)
+        if ordered_columns(cols)[:len(CONTRACT_COLUMNS)] != list(CONTRACT_COLUMNS):
+            raise HilError("telemetry: the contract's columns must come first")
+        self.columns = cols
+        try:
+            self._fh = open(self.path, "w", encoding="utf-8", newline="")
+        except OSError as exc:
+            raise HilError(f"telemetry {self.path}: cannot write ({exc.strerror})") from None
+        self._fh.write(",".join(cols) + "\n")
+        self._fh.flush()
+        self._fmt = ",".join([f"%.{self.digits}g"] * len(cols)) + "\n"
+
+    def row(self, values: Sequence[float]) -> None:
+        self._pending.append(self._fmt % tuple(values))
+        self.rows += 1
+        if len(self._pending) >= self.flush_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._fh is None or self.closed:
+            return
+        if self._pending:
+            self._fh.write("".join(self._pending))
+            self._pending.clear()
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is None or self.closed:
+            return
+        self.flush()
+        try:
+            os.fsync(self._fh.fileno())
+        except OSError:
+            pass
+        self._fh.close()
+        self.closed = True
+
+
+class MemoryTelemetry(TelemetrySink):
+    def __init__(self, block: int = 4096):
+        self.block = block
+        self._blocks: list[np.ndarray] = []
+        self._k = block
+        self.rows = 0
+
+    def open(self, columns: Sequence[str]) -> None:
+        self.columns = tuple(columns)
+
+    def row(self, values: Sequence[float]) -> None:
+        if self._k == self.block:
+            self._blocks.append(np.empty((self.block, len(self.columns))))
+            self._k = 0
+        self._blocks[-1][self._k] = values
+        self._k += 1
+        self.rows += 1
+
+    def array(self) -> np.ndarray:
+        if not self._blocks:
+            return np.empty((0, len(self.columns)))
+        return np.concatenate(self._blocks)[:self.rows]
+
+    def columns_dict(self) -> dict[str, np.ndarray]:
+        data = self.array()
+        return {name: data[:, k].copy() for k, name in enumerate(self.columns)}
+
+
+class NullTelemetry(TelemetrySink):
+    """Telemetry off (timing statistics are still kept)."""
+
+    def row(self, values: Sequence[float]) -> None:
+        self.rows += 1

@@ -1,0 +1,260 @@
+"""The service's parts on their own: wall clock, timing statistics, state machine, settings, sd_notify,
+telemetry sinks, reference sources."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import socket
+
+import numpy as np
+import pytest
+from conftest import edited
+from test_service_fakes import scenario
+
+from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
+from hil.config import parse_config
+from hil.errors import ConfigError
+from hil.service.clock import GcPause, WallClock, setup_realtime
+from hil.service.notify import Notifier
+from hil.service.reference import ConstantReference, ScenarioReference
+from hil.service.service import COLUMNS
+from hil.service.state import Fault, State, StateMachine
+from hil.service.telemetry import CsvTelemetry, MemoryTelemetry
+from hil.service.timing import CycleTimes
+
+
+class FakeTime:
+    """A monotonic clock in ns that only moves when slept on (or pushed)."""
+
+    def __init__(self):
+        self.ns = 1_000_000_000
+        self.slept = []
+
+    def now(self) -> int:
+        return self.ns
+
+    def sleep(self, s: float) -> None:
+        self.slept.append(s)
+        self.ns += int(round(s * 1e9))
+
+
+# --- wall clock ---------------------------------------------------------------------------------------
+
+
+def test_wall_clock_absolute_deadlines_without_drift():
+    """Fact: WallClock sleeps to absolute deadlines t0 + k period: work inside a cycle does not shift later
+    deadlines (no drift), and an on-time wake-up has zero lateness."""
+    ft = FakeTime()
+    clk = WallClock(1e-3, now=ft.now, sleep=ft.sleep)
+    clk.start()
+    t0 = ft.ns
+    for k in range(5):
+        tick = clk.wait()
+        assert tick.cycle == k and tick.late == 0.0 and tick.overruns == 0
+        assert ft.ns == t0 + k * 1_000_000
+        ft.ns += 300_000  # 0.3 ms of work
+    assert ft.slept == pytest.approx([0.7e-3] * 4)  # cycle 0 starts at t0: no sleep
+
+
+def test_wall_clock_overrun_counts_ceil_and_skips_ahead():
+    """Fact: a wake-up 2.5 periods late counts ceil(2.5) = 3 overruns and the next deadline is the next one in
+    the future (skip-ahead, no burst of catch-up cycles)."""
+    ft = FakeTime()
+    clk = WallClock(1e-3, now=ft.now, sleep=ft.sleep)
+    clk.start()
+    t0 = ft.ns
+    clk.wait()  # cycle 0
+    ft.ns = t0 + 1_000_000 + 2_500_000  # cycle 1's deadline missed by 2.5 periods
+    tick = clk.wait()
+    assert tick.cycle == 1 and tick.late == pytest.approx(2.5e-3) and tick.overruns == 3
+    tick = clk.wait()
+    assert tick.cycle == 5 and ft.ns == t0 + 5_000_000 and tick.overruns == 3
+
+
+def test_setup_realtime_never_raises():
+    """Fact: setup_realtime returns one line per setting it could not apply and never raises (a bad CPU here)."""
+    problems = setup_realtime(priority=0, cpu=10_000, lock_memory=False, timer_slack_ns=1)
+    assert isinstance(problems, list)
+    assert any("realtime.cpu = 10000" in p for p in problems)
+    os.sched_setaffinity(0, os.sched_getaffinity(0))
+
+
+def test_gc_pause_freezes_and_restores():
+    """Fact: inside GcPause the collector is disabled; after it the previous setting is back."""
+    import gc
+
+    was = gc.isenabled()
+    with GcPause():
+        assert not gc.isenabled()
+    assert gc.isenabled() == was
+
+
+# --- timing statistics --------------------------------------------------------------------------------
+
+
+def test_cycle_times_summary_and_ring_buffer():
+    """Fact: CycleTimes gives median / p99 / max per phase and for read+update+write; with more samples than
+    its capacity it summarises the last `capacity` ones."""
+    ct = CycleTimes(capacity=1000)
+    for k in range(1500):
+        ct.record(1e-6 * (k % 100), 2e-6, 3e-6, 1e-5 if k < 500 else 2e-5)
+    s = ct.summary()
+    assert s["late"].max == pytest.approx(2e-5) and s["late"].median == pytest.approx(2e-5)
+    assert s["read"].n == 1000 and s["read"].max == pytest.approx(99e-6)
+    assert s["cycle"].median == pytest.approx(np.median([1e-6 * (k % 100) + 5e-6 for k in range(500, 1500)]))
+    assert ct.summary(last=10)["read"].n == 10
+    assert "overruns 7" in ct.report(7)
+
+
+# --- state machine ------------------------------------------------------------------------------------
+
+
+def test_state_machine_path_latch_and_reset(caplog):
+    """Fact: INIT -> READY -> RUNNING -> FAULT -> SAFE_STOP, one log line per transition with its reason; the
+    first fault wins until reset; a reset is refused while the cause is present and returns to INIT after."""
+    caplog.set_level(logging.INFO, logger="hil.service")
+    sm = StateMachine()
+    assert not sm.run()  # not READY yet
+    sm.drivers_ready()
+    assert sm.run()
+    assert sm.trip(Fault.OVERSPEED, "w_m 600")
+    assert not sm.trip(Fault.WILLIS, "later")
+    assert sm.fault == Fault.OVERSPEED and sm.fault_reason == "w_m 600"
+    sm.stopped_safely()
+    assert sm.state == State.SAFE_STOP
+    assert not sm.reset("w_m still high") and sm.state == State.SAFE_STOP
+    assert sm.reset(None) and sm.state == State.INIT and sm.fault == Fault.NONE
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("state ")]
+    assert lines == ["state INIT -> READY: every driver heard from", "state READY -> RUNNING: run requested",
+                     "state RUNNING -> FAULT: OVERSPEED: w_m 600",
+                     "state FAULT -> SAFE_STOP: torque at zero, clutch in its safe state",
+                     "state SAFE_STOP -> INIT: reset: cause gone"]
+    assert any("reset refused in SAFE_STOP: w_m still high" in r.getMessage() for r in caplog.records)
+
+
+# --- settings -----------------------------------------------------------------------------------------
+
+
+def test_service_defaults():
+    """Fact: without a service: section: 1 kHz wall clock, enable auto, the documented watchdog defaults."""
+    data = edited()
+    data.pop("service", None)
+    sc = parse_config(data).service
+    assert (sc.rate_hz, sc.clock, sc.enable, sc.torque_ramp) == (1000.0, "wall", "auto", 0.002)
+    wd = sc.watchdog
+    assert (wd.stale_cycles, wd.e2e_errors, wd.e2e_window, wd.overspeed, wd.willis_cycles) == (3, 5, 100, 1.05, 5)
+    assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.01, 0.1, 0.1, 0.5)
+    assert sc.realtime.timer_slack_ns == 1 and sc.realtime.priority == 0
+
+
+@pytest.mark.parametrize("service, key, words", [
+    ({"rate_hz": -5}, "service.rate_hz", "must be > 0"),
+    ({"clock": "sundial"}, "service.clock", "must be one of wall, lockstep"),
+    ({"watchdog": {"stale_cycles": 0}}, "service.watchdog.stale_cycles", "must be > 0"),
+    ({"watchdog": {"lost_time": 0.001}}, "service.watchdog.lost_time", "two control periods"),
+    ({"realtime": {"priority": 120}}, "service.realtime.priority", "<= 99"),
+    ({"safe_stop": {"torque_ramp": -1}}, "service.safe_stop.torque_ramp", ">= 0"),
+    ({"flush_every": 0}, "service.flush_every", "must be > 0"),
+    ({"watchdog": {"nope": 1}}, "service.watchdog.nope", "unknown key"),
+])
+def test_service_settings_errors_name_key_value_rule(service, key, words):
+    """Fact: every bad service: value is one problem line naming the key, the value and the rule."""
+    with pytest.raises(ConfigError) as exc:
+        parse_config(edited(service=service), source="c.yaml")
+    lines = exc.value.problems
+    assert len(lines) == 1
+    assert lines[0].startswith(f"c.yaml: {key}") and words in lines[0]
+
+
+# --- sd_notify ----------------------------------------------------------------------------------------
+
+
+def test_notifier_without_systemd_does_nothing():
+    """Fact: without $NOTIFY_SOCKET every notification is a no-op (the service runs the same by hand)."""
+    n = Notifier({})
+    assert not n.enabled and n.watchdog_interval is None
+    assert n.ready("x") is False and n.watchdog() is False
+
+
+def test_notifier_speaks_the_sd_notify_datagram_protocol(tmp_path):
+    """Fact: with $NOTIFY_SOCKET (a path or an @abstract name) READY=1 / WATCHDOG=1 / STOPPING=1 arrive as
+    datagrams; the watchdog interval is half of $WATCHDOG_USEC."""
+    for addr in (str(tmp_path / "notify.sock"), f"@hil-test-{os.getpid()}"):
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        srv.bind(addr if addr[0] != "@" else "\0" + addr[1:])
+        srv.settimeout(1.0)
+        try:
+            n = Notifier({"NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "200000"})
+            assert n.watchdog_interval == pytest.approx(0.1)
+            n.ready("bus up")
+            n.watchdog()
+            n.stopping()
+            got = [srv.recv(256).decode() for _ in range(3)]
+            assert got == ["READY=1\nSTATUS=bus up", "WATCHDOG=1", "STOPPING=1"]
+            n.close()
+        finally:
+            srv.close()
+    assert Notifier({"NOTIFY_SOCKET": "/x", "WATCHDOG_USEC": "1000", "WATCHDOG_PID": "1"}).watchdog_interval is None
+
+
+# --- telemetry ----------------------------------------------------------------------------------------
+
+
+def test_csv_telemetry_streams_with_bounded_buffer(tmp_path):
+    """Fact: CsvTelemetry writes the header at open, keeps at most flush_rows formatted rows in memory, and on
+    close every row is in the file (contract columns first, readable by read_csv)."""
+    path = str(tmp_path / "t.csv")
+    sink = CsvTelemetry(path, flush_rows=10)
+    sink.open(COLUMNS)
+    for k in range(25):
+        sink.row(tuple([k * 1e-3] + [float(k)] * (len(COLUMNS) - 1)))
+        assert len(sink._pending) < 10
+    with open(path) as fh:
+        assert len(fh.read().splitlines()) == 1 + 20  # two flushes so far
+    sink.close()
+    tel = read_csv(path)
+    assert list(tel)[:len(CONTRACT_COLUMNS)] == list(CONTRACT_COLUMNS)
+    assert len(tel["t"]) == 25 and tel["w_m"][-1] == 24.0
+
+
+def test_memory_telemetry_columns():
+    """Fact: MemoryTelemetry returns one array per column with every row, across its block boundary."""
+    sink = MemoryTelemetry(block=4)
+    sink.open(("t", "x"))
+    for k in range(10):
+        sink.row((k * 1e-3, 2.0 * k))
+    cols = sink.columns_dict()
+    assert len(cols["t"]) == 10 and cols["x"][9] == 18.0
+
+
+# --- references ---------------------------------------------------------------------------------------
+
+
+def test_scenario_reference_matches_the_signal_with_preview_and_rate():
+    """Fact: the block-evaluated scenario reference equals the scenario's SIGNAL at t = k dt across block
+    boundaries, its rate is the forward difference, its preview the next H samples; load comes too."""
+    scn = scenario({"reference": {"sine": {"amplitude": 10.0, "frequency_hz": 2.0, "offset": 5.0}},
+                    "load": {"table": [[0.0, 0.0], [1.0, 1.0]]}, "duration": 3.0})
+    ref = ScenarioReference(scn)
+    ref.prepare(1e-3, 7)
+    for k in (0, 1, 999, 1000, 1001, 2500):
+        t = k * 1e-3
+        r = ref.at(k, t)
+        assert r.w == pytest.approx(scn.reference(t))
+        assert r.dw == pytest.approx((scn.reference(t + 1e-3) - scn.reference(t)) / 1e-3)
+        assert np.allclose(r.preview, scn.reference(np.round((k + 1 + np.arange(7)) * 1e-3, 12)))
+        assert ref.load(k) == pytest.approx(scn.load(t))
+    assert ref.duration == 3.0
+
+
+def test_constant_reference():
+    """Fact: --speed W holds w = W with zero rate and a flat preview; a non-finite speed is refused."""
+    ref = ConstantReference(12.5)
+    ref.prepare(1e-3, 3)
+    r = ref.at(10, 0.01)
+    assert (r.w, r.dw, list(r.preview)) == (12.5, 0.0, [12.5] * 3)
+    assert math.isnan(ref.load(0))
+    with pytest.raises(ValueError):
+        ConstantReference(math.nan)
