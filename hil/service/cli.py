@@ -1,0 +1,195 @@
+"""`hil run`: the controller service on a CAN bus (what runs on the drive-controller PC).
+
+    hil run --config C --speed 30                      # hold 30 rad/s at the output
+    hil run --config C --scenario S --telemetry run.csv
+    hil run --config C --supervisor                     # the reference comes in SupervisorRef frames
+    hil run --config C --scenario S --clock lockstep --interface remote --channel ws://127.0.0.1:54701/
+
+Signals: SIGTERM / SIGINT stop (torque ramped to zero, drivers disabled, telemetry flushed, exit 0);
+SIGUSR1 resets a latched fault (accepted only once its cause is gone); SIGUSR2 is a run request
+(service.enable: command). Under systemd (Type=notify) READY=1 is sent once the config is valid and the
+bus is up, WATCHDOG=1 from the control loop itself. Exit status: 0 clean stop, 2 user error (bad
+config, bus, arguments: one line each), 3 stopped with a fault still latched.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from dataclasses import replace
+from typing import Any
+
+from hil.errors import ConfigError, HilError
+
+EXIT_FAULT_LATCHED = 3
+
+
+def _setup_logging(args: Any) -> None:
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s.%(msecs)03d hil: %(message)s", "%H:%M:%S"))
+    for name in ("hil",):
+        lg = logging.getLogger(name)
+        lg.handlers[:] = [handler]
+        lg.setLevel(level)
+        lg.propagate = False
+
+
+def _reference(args: Any, cfg: Any):
+    from hil.service.reference import ConstantReference, ScenarioReference, SupervisorReference
+
+    if args.scenario:
+        from hil.scenario import load_scenario
+
+        return ScenarioReference(load_scenario(args.scenario))
+    if args.speed is not None:
+        speed_max = cfg.motor.speed_max
+        if not abs(args.speed) <= speed_max:
+            raise HilError(f"--speed {args.speed:g}: must be within +-motor.speed_max ({speed_max:g} rad/s)")
+        return ConstantReference(args.speed)
+    return SupervisorReference()
+
+
+def _config(args: Any):
+    from hil.config import load_config
+    from hil.protocol.codec import get_codec
+    from hil.protocol.fit import config_problems
+
+    cfg = load_config(args.config)
+    sc = cfg.service
+    changes = {}
+    if args.clock:
+        changes["clock"] = args.clock
+    if args.enable:
+        changes["enable"] = args.enable
+    rt = sc.realtime
+    rt_changes = {}
+    if args.priority is not None:
+        if not 0 <= args.priority <= 99:
+            raise HilError(f"--priority {args.priority}: must be 0..99 (0 = normal scheduling)")
+        rt_changes["priority"] = args.priority
+    if args.cpu is not None:
+        rt_changes["cpu"] = args.cpu
+    if args.lock_memory:
+        rt_changes["lock_memory"] = True
+    if rt_changes:
+        changes["realtime"] = replace(rt, **rt_changes)
+    if changes:
+        cfg = replace(cfg, service=replace(sc, **changes))
+    can_changes = {}
+    if args.interface:
+        can_changes["interface"] = args.interface
+    if args.channel:
+        can_changes["channel"] = args.channel
+    if can_changes:
+        can_cfg = replace(cfg.can, **can_changes)
+        if can_cfg.interface == "udp_multicast":
+            raise HilError("--interface udp_multicast is refused: it joins a multicast group on the network")
+        cfg = replace(cfg, can=can_cfg)
+    codec = get_codec(cfg.can.dbc or None)
+    problems = config_problems(cfg, codec)
+    if problems:
+        raise ConfigError([f"{cfg.source}: {line}" for line in problems])
+    return cfg
+
+
+def _run(args: Any) -> int:
+    _setup_logging(args)
+    log = logging.getLogger("hil.service")
+    cfg = _config(args)
+    reference = _reference(args, cfg)
+    for name in ("duration",):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise HilError(f"--{name} {value}: must be > 0")
+    duration = args.duration
+    if duration is None and reference.duration is not None and not args.forever:
+        duration = reference.duration
+
+    from hil.protocol.bus import open_bus
+    from hil.protocol.codec import get_codec
+    from hil.protocol.recording import CanRecorder
+    from hil.service.notify import Notifier
+    from hil.service.service import Service, StopFlag
+    from hil.service.telemetry import CsvTelemetry, NullTelemetry
+
+    ep_ids = get_codec(cfg.can.dbc or None).endpoint_for(cfg.can, "Controller").rx_ids
+    telemetry = CsvTelemetry(args.telemetry, flush_rows=max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz)))) \
+        if args.telemetry else NullTelemetry()
+    recorder = CanRecorder(args.can_log) if args.can_log else None
+    # kernel filters where the kernel filters (socketcan); elsewhere python-can filters in software and its
+    # recv(0) stops at the first dropped frame, so every frame is read and the Receiver ignores the others
+    receive_ids = ep_ids if cfg.can.interface == "socketcan" else None
+    bus = open_bus(cfg.can, receive_ids=receive_ids)
+    notifier = Notifier()
+    stop = StopFlag()
+    try:
+        svc = Service(cfg, bus, reference, strategy=args.strategy, telemetry=telemetry, can_log=recorder,
+                      notifier=notifier)
+        previous = {}
+
+        def on_stop(signum: int, frame: Any) -> None:
+            stop.set(signal.Signals(signum).name)
+
+        def on_reset(signum: int, frame: Any) -> None:
+            svc.request_reset("SIGUSR1 reset")
+
+        def on_run(signum: int, frame: Any) -> None:
+            svc.request_run("SIGUSR2 run request")
+
+        for sig, handler in ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGUSR1, on_reset),
+                             (signal.SIGUSR2, on_run)):
+            previous[sig] = signal.signal(sig, handler)
+        try:
+            summary = svc.run(stop, duration=duration, cycles=args.cycles)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    finally:
+        try:
+            bus.shutdown()
+        except Exception:  # pragma: no cover - best effort on exit
+            pass
+        if recorder is not None:
+            recorder.close()
+        notifier.close()
+    print(summary.line())
+    print("timing: " + summary.timing)
+    if args.telemetry:
+        print(f"telemetry: {args.telemetry} ({summary.telemetry_rows} rows)")
+    failures = {k: v for k, v in summary.e2e.items() if v}
+    if failures:
+        print(f"E2E failures: {failures}")
+    log.debug("transitions: %s", summary.transitions)
+    return EXIT_FAULT_LATCHED if summary.fault != "NONE" else 0
+
+
+def register(sub) -> None:
+    from hil.control.settings import STRATEGIES
+
+    p = sub.add_parser("run", help="run the controller service on a CAN bus (fixed rate, state machine, watchdogs)",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True, help="YAML config of the motor/clutch pair (its service: section)")
+    ref = p.add_mutually_exclusive_group(required=True)
+    ref.add_argument("--scenario", help="reference (and load profile) from a scenario file")
+    ref.add_argument("--speed", type=float, metavar="W", help="constant output speed reference, rad/s")
+    ref.add_argument("--supervisor", action="store_true", help="reference from the supervisor's SupervisorRef frame")
+    p.add_argument("--strategy", choices=STRATEGIES, help="strategy (default: the config's control.strategy)")
+    p.add_argument("--clock", choices=("wall", "lockstep"), help="time mode (default: service.clock)")
+    p.add_argument("--enable", choices=("auto", "command"), help="READY -> RUNNING by itself or on a run request")
+    p.add_argument("--duration", type=float, metavar="S", help="service seconds to run (default: the scenario's; "
+                                                               "else until SIGTERM/SIGINT)")
+    p.add_argument("--forever", action="store_true", help="ignore the scenario's duration (hold its last value)")
+    p.add_argument("--cycles", type=int, help="stop after this many cycles")
+    p.add_argument("--telemetry", metavar="CSV", help="stream one row per cycle to this CSV file")
+    p.add_argument("--can-log", metavar="FILE", help="record every frame (python-can formats by suffix: .blf .asc "
+                                                    ".log .csv .trc)")
+    p.add_argument("--interface", help="python-can interface (default: can.interface)")
+    p.add_argument("--channel", help="bus channel (default: can.channel), e.g. ws://127.0.0.1:54701/")
+    p.add_argument("--priority", type=int, help="SCHED_FIFO priority 1..99, 0 = normal (default: service.realtime)")
+    p.add_argument("--cpu", type=int, help="pin the loop to this CPU (default: service.realtime.cpu)")
+    p.add_argument("--lock-memory", action="store_true", help="mlockall (default: service.realtime.lock_memory)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
+    p.set_defaults(func=_run)

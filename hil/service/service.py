@@ -1,0 +1,1202 @@
+"""The controller service: one read / update / write cycle per control period, a state machine with
+latched faults, and the two time modes (wall clock, lockstep) around the same cycle code.
+
+Lockstep in one process (the bench: the virtual hardware is the time master on a virtual bus)::
+
+    svc = Service(cfg, bus, ScenarioReference(scn), clock="lockstep", telemetry=MemoryTelemetry())
+    svc.start()
+    hw.start()                          # feedback + Sync(0)
+    for _ in range(n):
+        svc.cycle()                     # drain (feedback, Sync), monitor, strategy, DriveCmd
+        hw.poll(); hw.advance()         # the drivers take the commands, the plant steps, next Sync
+    svc.close()                         # final safe frames, telemetry flushed, timing report
+
+Across processes ``svc.run(stop)`` blocks: wall clock (absolute deadlines, skip-ahead, real-time set-up,
+gc paused) or lockstep (one cycle per Sync, ``lockstep_timeout`` wall seconds without one is lost time).
+
+One cycle:
+
+* read: drain the RX queue with ``recv(timeout=0)`` (no thread), E2E-check and decode every frame
+  (``Receiver.check``: a bad frame is counted, never used), note which messages came fresh;
+* monitor: staleness per message, E2E failures in a window, driver states and faults, overspeed,
+  Willis plausibility, lost time; a fault latches (StateMachine.trip);
+* update: in RUNNING with the drivers enabled, the strategy (or an open-loop scenario) on the measured
+  speeds; otherwise the torque command ramps to zero within ``safe_stop.torque_ramp`` (at once after
+  lost time) and the clutch takes ``clutch.safe_state``;
+* write: clutch map inverse (coupling or torque demand -> coil current at the measured slip), torque
+  limit, then StateRequest (on change and every 100 ms), CtrlHeartbeat (10 ms and on every change of
+  state), DriveCmd last (it closes the cycle's answer in lockstep);
+* housekeeping (after the command is out): telemetry row, sd_notify watchdog, periodic timing line.
+
+Faults and the cause that must be gone before a reset is accepted:
+
+    STALE_FEEDBACK  a watched message missing for its limit      every watched message fresh
+    E2E             >= e2e_errors bad frames in e2e_window       no bad frame within the window
+                    cycles, or can.e2e_fault_threshold in a row
+    DRIVER_FAULT    a driver in FAULT, the encoder node not OK,  the drivers leave FAULT after the
+                    a speed/current not available, a driver       reset's FAULT_RESET (verified within
+                    leaving ENABLED while running, or not         reset_timeout), speeds available
+                    enabling within enable_timeout
+    OVERSPEED       |w_m| > overspeed * motor.speed_max          |w_m| <= motor.speed_max
+    WILLIS          |w_o - (a w_m + b w_f)| > tol + 2 % |w_o|    the residual back within tolerance
+                    for willis_cycles cycles
+    BUS             lockstep: no Sync for lockstep_timeout;       Syncs arrive again / a send works
+                    sends failing 3 cycles in a row
+    INTERNAL        wall clock: a wake-up later than lost_time;   (a past event: gone)
+                    a strategy exception or a non-finite command
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import time
+from bisect import bisect_right
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import can
+
+from hil.analysis.telemetry import CONTRACT_COLUMNS
+from hil.config import Config
+from hil.control.loop import clutch_map, make_strategy
+from hil.control.types import STATUSES, Command, Feedback
+from hil.errors import HilError
+from hil.model import Params, equations as eq
+from hil.protocol.codec import get_codec
+from hil.protocol.messages import (
+    ClutchFb,
+    ClutchMode,
+    CtrlHeartbeat,
+    DriveCmd,
+    DriverRequest,
+    DriverState,
+    EncoderFb,
+    EncoderStatus,
+    MotorFb,
+    MotorMode,
+    StateRequest,
+    SupervisorRef,
+    SupervisorRequest,
+    Sync,
+    SYNC_CYCLE_MODULO,
+    unwrap_cycle,
+)
+from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
+from hil.service.notify import Notifier
+from hil.service.reference import ReferenceSource, SupervisorReference
+from hil.service.settings import ServiceConfig
+from hil.service.state import Fault, State, StateMachine
+from hil.service.telemetry import NullTelemetry, TelemetrySink
+from hil.service.timing import CycleTimes
+
+log = logging.getLogger("hil.service")
+
+NAN = math.nan
+FEEDBACK = ("MotorFb", "EncoderFb", "ClutchFb")
+E2E_KINDS = frozenset(("crc", "counter_repeat", "counter_jump", "wrong_length", "out_of_range"))
+SEND_FAILURES_TO_TRIP = 3
+WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
+STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
+OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
+
+EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state", "fault", "motor_state",
+                 "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
+                 "cycle", "late", "t_read", "t_update", "t_write", "overruns")
+COLUMNS = CONTRACT_COLUMNS + EXTRA_COLUMNS
+
+
+class StopFlag:
+    """Set once (by a signal handler or the caller); ``bool(flag)`` tells whether it is set."""
+
+    def __init__(self) -> None:
+        self.reason = ""
+        self._set = False
+
+    def set(self, reason: str = "stop requested") -> None:
+        if not self._set:
+            self.reason = reason
+            self._set = True
+
+    def __bool__(self) -> bool:
+        return self._set
+
+
+@dataclass
+class RunSummary:
+    mode: str
+    cycles: int  # cycles run
+    t: float  # service time at the end, s
+    wall: float  # s
+    overruns: int
+    state: str
+    fault: str
+    reason: str  # why the run ended
+    timing: str  # the timing report line
+    transitions: list[tuple[str, str, str]]
+    e2e: dict[str, int]
+    send_errors: int
+    telemetry_rows: int
+
+    def line(self) -> str:
+        rate = f"{self.cycles / self.wall:.0f} cycles/s wall" if self.wall > 0 else ""
+        return (f"{self.mode}: {self.cycles} cycles ({self.t:.3f} s) in {self.wall:.3f} s wall ({rate}); "
+                f"final state {self.state}" + (f" fault {self.fault}" if self.fault != "NONE" else "")
+                + f"; ended: {self.reason}")
+
+
+class _Watch:
+    """Freshness of one received message: the cycle of its last good frame."""
+
+    __slots__ = ("name", "limit", "ok", "fresh_cycle", "heard")
+
+    def __init__(self, name: str, limit: int):
+        self.name = name
+        self.limit = limit  # cycles without a good frame that make it stale
+        self.ok = 0  # Receiver.ok_count at the last cycle
+        self.fresh_cycle = 0  # cycle of the last good frame (valid once heard)
+        self.heard = False
+
+
+def _nonblocking_recv(bus: can.BusABC) -> Callable[[], can.Message | None]:
+    """A function returning the next waiting frame or None, never blocking.
+
+    ``bus.recv(0)`` on a bus whose receive filters python-can applies in software (virtual, remote, ...)
+    returns None at the first frame the filters drop, even when more frames wait behind it. The
+    in-process virtual bus is therefore read from its queue directly (every frame; the Receiver ignores
+    those not addressed to the controller, cheaper than python-can's filter loop); other buses use
+    ``recv(0)`` (give them kernel or hardware filters, or none)."""
+    from can.interfaces.virtual import VirtualBus
+
+    q = getattr(bus, "queue", None)
+    if isinstance(bus, VirtualBus) and isinstance(q, queue.Queue):
+        if q.maxsize == 0:
+            # unbounded: no sender ever waits for room, so popping the deque under the GIL (an atomic
+            # operation, as the senders' append) is the queue's get without its lock and conditions
+            pop = q.queue.popleft
+
+            def recv0() -> can.Message | None:
+                try:
+                    return pop()
+                except IndexError:
+                    return None
+
+            return recv0
+        get = q.get_nowait
+        Empty = queue.Empty
+
+        def recv0() -> can.Message | None:
+            try:
+                return get()
+            except Empty:
+                return None
+
+        return recv0
+    recv = bus.recv
+    return lambda: recv(0)
+
+
+class Service:
+    """The controller service around one python-can bus (owned by the caller)."""
+
+    def __init__(self, cfg: Config, bus: can.BusABC, reference: ReferenceSource, *,
+                 strategy: str | None = None, clock: str | None = None, enable: str | None = None,
+                 telemetry: TelemetrySink | None = None, can_log: Any = None, notifier: Notifier | None = None,
+                 extra_columns: Sequence[str] = (), extra: Callable[[], Sequence[float]] | None = None,
+                 perf: Callable[[], float] = time.perf_counter, realtime: Any = None):
+        sc: ServiceConfig = cfg.service if cfg.service is not None else ServiceConfig()
+        self.cfg = cfg
+        self.sc = sc
+        self.bus = bus
+        self.reference = reference
+        self.mode = clock or sc.clock
+        if self.mode not in ("wall", "lockstep"):
+            raise HilError(f"clock {self.mode!r}: must be wall or lockstep")
+        self.enable_mode = enable or sc.enable
+        if self.enable_mode not in ("auto", "command"):
+            raise HilError(f"enable {self.enable_mode!r}: must be auto or command")
+        self.realtime = realtime if realtime is not None else sc.realtime
+        self.period = period = sc.period
+        self.perf = perf
+        wd = sc.watchdog
+        self.wd = wd
+
+        # the protocol: the Controller node's view of drive.dbc, with the config's E2E thresholds
+        self.codec = get_codec(cfg.can.dbc or None)
+        self.ep = self.codec.endpoint_for(cfg.can, "Controller")
+        self.rx = self.ep.receiver
+        self.encode = self.ep.encode
+
+        # the control
+        self.p = Params.from_config(cfg)
+        self.strategy = make_strategy(cfg, period, strategy, clock=perf if self.mode == "wall" else None)
+        self.strategy_name = strategy or getattr(self.strategy, "name", "strategy")
+        self.cmap = clutch_map(cfg)
+        reference.prepare(period, self.strategy.preview_periods)
+        self.open_loop = reference.is_open_loop
+        self.supervisor_source = isinstance(reference, SupervisorReference)
+        self.safe_hold = cfg.clutch.safe_state == "hold"
+        self.w_trip = wd.overspeed * cfg.motor.speed_max
+        self.w_clear = cfg.motor.speed_max
+        from hil.control.common import control_config
+
+        self.slip_floor = control_config(cfg).slip_floor
+        self._tx = tuple(float(v) for v in self.p.table_x)
+        self._ty = tuple(float(v) for v in self.p.table_y)
+
+        # freshness: control-cycle frames after stale_cycles, slower ones after can.timeout()
+        can_cfg = cfg.can
+        overrides = dict(can_cfg.timeouts)
+        watched = FEEDBACK + (("SupervisorRef",) if self.supervisor_source else ())
+        self.watch: dict[str, _Watch] = {}
+        for name in watched:
+            spec = self.codec.spec(name)
+            if name in overrides:
+                seconds = overrides[name]
+            elif spec.control_cycle:
+                seconds = wd.stale_cycles * period
+            else:
+                seconds = max(wd.stale_cycles * period, can_cfg.timeout(spec, period))
+            self.watch[name] = _Watch(name, max(1, int(math.ceil(seconds / period - 1e-9))))
+        self._watch_list = tuple(self.watch.values())
+
+        def cycles(seconds: float) -> int:
+            return max(1, int(math.ceil(seconds / period - 1e-9)))
+
+        self.ramp_cycles = int(math.ceil(sc.torque_ramp / period - 1e-9)) if sc.torque_ramp > 0 else 0
+        self.ready_cycles = cycles(wd.ready_timeout)
+        self.enable_cycles = cycles(wd.enable_timeout)
+        self.reset_cycles = cycles(wd.reset_timeout)
+        self.hb_every = max(1, int(round((self.codec.spec("CtrlHeartbeat").cycle_time or 0.01) / period)))
+        self.req_every = max(1, int(round((self.codec.spec("StateRequest").cycle_time or 0.1) / period)))
+        self.log_every = max(1, int(round(sc.log_every / period)))
+        self.flush_every = max(1, int(round(sc.flush_every / period)))
+        self.dwf_alpha = period / (sc.derivative_tau + period)
+
+        # the state machine; every transition is one log line (state.py), flushes telemetry, tells systemd
+        self.sm = StateMachine(on_transition=self._on_transition)
+        self.times = CycleTimes()
+        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
+        self.can_log = can_log
+        self.notifier = notifier if notifier is not None else Notifier({})
+        self.extra_columns = tuple(extra_columns)
+        self.extra = extra
+        self.columns = COLUMNS + self.extra_columns
+
+        self._recv0 = _nonblocking_recv(bus)
+        self._init_runtime()
+
+    # ------------------------------------------------------------------------------------------------
+    # state
+
+    def _init_runtime(self) -> None:
+        self.cycle_no = -1  # index of the present cycle (lockstep: the unwrapped Sync cycle)
+        self.t = 0.0
+        self.cycles_run = 0
+        self.overruns = 0
+        self.mfb: MotorFb | None = None
+        self.efb: EncoderFb | None = None
+        self.cfb: ClutchFb | None = None
+        self.sref: SupervisorRef | None = None
+        self._sup_request = SupervisorRequest.NONE
+        self._sync_full: int | None = None
+        self._sync_new = False
+        self._sync_ts = 0.0
+        self.syncs_skipped = 0
+        self._last_sync_wall = self.perf()
+        self._first_wall = self.perf()
+        self._e2e: deque[int] = deque()
+        self.e2e_failures = 0
+        self.send_errors = 0
+        self._send_fail_cycles = 0
+        self._send_failed = False
+        self.tau_out = 0.0  # torque sent in the last DriveCmd
+        self.i_out = 0.0
+        self.motor_mode = MotorMode.OFF
+        self.clutch_mode = ClutchMode.RELEASE
+        self._ramp_step = 0.0
+        self.driving = False
+        self.enabling = False
+        self._enable_deadline = 0
+        self._clutch_deadline = 0
+        self._init_cycle: int | None = None
+        self._willis_count = 0
+        self._reset_req = False
+        self._reset_deadline: int | None = None
+        self._run_req = False
+        self.run_wanted = self.enable_mode == "auto"
+        self._stop_reason = ""
+        self._req_sent: tuple[int, int] | None = None
+        self._req_cycle = -10 ** 9
+        self._hb_cycle = -10 ** 9
+        self._hb_dirty = True
+        self._lost_time = False
+        self._dwf = 0.0
+        self._wf_prev = NAN
+        self._i_hold = 0.0
+        self._last_cmd: Command | None = None
+        self._w_ref = NAN
+        self._log_next = 0
+        self._flush_cycle = 0
+        self._wd_next = 0.0
+        self.started = False
+        self.closed = False
+        self.end_reason = ""
+
+    @property
+    def state(self) -> State:
+        return self.sm.state
+
+    @property
+    def fault(self) -> Fault:
+        return self.sm.fault
+
+    # ------------------------------------------------------------------------------------------------
+    # external requests (signal handlers, the CLI, the bench): flags, acted on at the next cycle
+
+    def request_reset(self, source: str = "reset requested") -> None:
+        self._reset_req = source or "reset requested"
+
+    def request_run(self, source: str = "run requested") -> None:
+        self._run_req = source or "run requested"
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Stop driving (ramp to zero torque, READY); with enable auto the service stays stopped."""
+        self.run_wanted = False
+        self._stop_reason = reason
+
+    # ------------------------------------------------------------------------------------------------
+    # life cycle
+
+    def start(self) -> None:
+        if self.started:
+            return
+        self.started = True
+        self.telemetry.open(self.columns)
+        log.info("service: %s clock, %g Hz, strategy %s, reference %s, enable %s, clutch safe state %s",
+                 self.mode, 1.0 / self.period, "open loop" if self.open_loop else self.strategy_name,
+                 self.reference.describe(), self.enable_mode, self.cfg.clutch.safe_state)
+        log.info("state INIT: bus up, config valid, waiting to hear from every driver (%s)",
+                 ", ".join(self.watch))
+        self._first_wall = self._last_sync_wall = self.perf()
+
+    def close(self, reason: str = "") -> RunSummary:
+        """Final frames (torque off, drivers disabled, heartbeat), telemetry closed, timing report logged."""
+        if reason:
+            self.end_reason = reason
+        if not self.closed:
+            self.closed = True
+            self._final_frames()
+            self.telemetry.flush()
+            self.telemetry.close()
+            if self.can_log is not None:
+                try:
+                    self.can_log.close()
+                except Exception:  # pragma: no cover - best effort on exit
+                    pass
+            log.info("timing: %s", self.times.report(self.overruns))
+            self.notifier.stopping(f"{self.state.name} {self.fault.name}")
+        return self.summary()
+
+    def summary(self) -> RunSummary:
+        return RunSummary(self.mode, self.cycles_run, self.t, self.perf() - self._first_wall, self.overruns,
+                          self.state.name, self.fault.name, self.end_reason or "running",
+                          self.times.report(self.overruns),
+                          [(a.name, b.name, r) for a, b, r in self.sm.transitions], self.rx.totals(),
+                          self.send_errors, self.telemetry.rows)
+
+    def _final_frames(self) -> None:
+        """Torque off and the drivers told to disable (a clutch held in its safe state stays enabled: its
+        own command watchdog then applies its safe reaction)."""
+        if self.cycles_run == 0:
+            return
+        self.tau_out = 0.0
+        clutch_req = DriverRequest.NONE if self.safe_hold else DriverRequest.DISABLE
+        mode = ClutchMode.HOLD if self.safe_hold else ClutchMode.RELEASE
+        self._send(StateRequest(DriverRequest.DISABLE, clutch_req))
+        self._send(CtrlHeartbeat(self.sm.state, self.sm.fault))
+        self._send(DriveCmd(MotorMode.OFF, mode, 0.0, 0.0))
+
+    # ------------------------------------------------------------------------------------------------
+    # the cycle
+
+    def cycle(self, tick: Tick | None = None) -> bool:
+        """One read / update / write pass.
+
+        Wall clock: ``tick`` from WallClock.wait(). Lockstep: no tick; the cycle is the Sync frame found in
+        the RX queue; without one nothing is sent and False is returned (after ``lockstep_timeout`` wall
+        seconds without a Sync: lost time, the safe state is commanded)."""
+        perf = self.perf
+        t0 = perf()
+        if tick is None and self.mode == "wall":
+            raise HilError("wall clock: cycle() needs a tick (WallClock.wait())")
+        if not self.started:
+            self.start()
+        if tick is not None and self.sc.sync:
+            self._send(Sync(tick.cycle % SYNC_CYCLE_MODULO))
+        self._read()
+        if tick is None:
+            if not self._sync_new:
+                self._no_sync(t0)
+                return False
+            self._sync_new = False
+            self._last_sync_wall = t0
+            cycle = self._sync_full
+            late = 0.0
+            ts = self._sync_ts
+            if ts > 0.0:
+                late = time.time() - ts
+                if late < 0.0 or late > 10.0:
+                    late = 0.0
+        else:
+            cycle = tick.cycle
+            late = tick.late
+            self.overruns = tick.overruns
+        if self.cycle_no >= 0 and cycle > self.cycle_no + 1 and tick is None:
+            self.syncs_skipped += cycle - self.cycle_no - 1
+        self.cycle_no = cycle
+        self.t = t = round(cycle * self.period, 12)
+        self._refresh(cycle)
+        t1 = perf()
+        # monitor + update
+        self._monitor(cycle, late, tick)
+        self._requests_in(cycle)
+        cmd = self._update(cycle, t)
+        t2 = perf()
+        self._write(cycle)
+        t3 = perf()
+        self.cycles_run += 1
+        self.times.record(t1 - t0, t2 - t1, t3 - t2, late)
+        self._housekeeping(cycle, t, cmd, late, t1 - t0, t2 - t1, t3 - t2, t3)
+        return True
+
+    # --- read ---------------------------------------------------------------------------------------
+
+    def _read(self) -> None:
+        recv = self._recv0
+        take = self._take
+        rec = self.can_log
+        try:
+            for _ in range(2000):
+                msg = recv()
+                if msg is None:
+                    break
+                if rec is not None:
+                    rec(msg)
+                take(msg)
+        except Exception as exc:  # a closed or broken bus: counted, BUS fault after a few cycles
+            self._bus_problem(f"receive failed: {type(exc).__name__}: {exc}")
+
+    def _take(self, msg: can.Message) -> None:
+        rx = self.rx
+        before = rx.last_failure
+        payload = rx.check(msg)
+        if payload is None:
+            f = rx.last_failure
+            if f is not before and f is not None and f.kind in E2E_KINDS:
+                self.e2e_failures += 1
+                self._e2e.append(self.cycle_no + 1)
+                if self.e2e_failures == 1 or self.e2e_failures % 1000 == 0:
+                    log.warning("E2E: %s %s %s (%d bad frames so far)", f.frame, f.kind, f.detail, self.e2e_failures)
+            return
+        cls = payload.__class__
+        if cls is MotorFb:
+            self.mfb = payload
+        elif cls is EncoderFb:
+            self.efb = payload
+        elif cls is ClutchFb:
+            self.cfb = payload
+        elif cls is Sync:
+            if self.mode == "lockstep":
+                prev = self._sync_full
+                full = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
+                if self._sync_new:
+                    self.syncs_skipped += 1
+                self._sync_full = full
+                self._sync_new = True
+                self._sync_ts = msg.timestamp
+        elif cls is SupervisorRef:
+            self._on_supervisor(payload)
+
+    def _on_supervisor(self, frame: SupervisorRef) -> None:
+        req = frame.supervisor_request
+        prev = self._sup_request
+        self._sup_request = req
+        self.sref = frame
+        if self.supervisor_source:
+            self.reference.on_frame(frame)
+        if req != prev:
+            if req == SupervisorRequest.FAULT_RESET:
+                self.request_reset("SupervisorRef FAULT_RESET")
+            elif req == SupervisorRequest.RUN:
+                self.run_wanted = True
+                self.request_run("SupervisorRef RUN")
+            elif req == SupervisorRequest.STOP:
+                self.request_stop("SupervisorRef STOP")
+
+    def _refresh(self, cycle: int) -> None:
+        ok_count = self.rx.ok_count
+        for w in self._watch_list:
+            n = ok_count(w.name)
+            if n != w.ok:
+                w.ok = n
+                w.fresh_cycle = cycle
+                w.heard = True
+
+    def _age(self, w: _Watch, cycle: int) -> int:
+        return cycle - w.fresh_cycle if w.heard else 10 ** 9
+
+    # --- monitor ------------------------------------------------------------------------------------
+
+    def _stale(self, cycle: int) -> str:
+        for w in self._watch_list:
+            if not w.heard or cycle - w.fresh_cycle >= w.limit:
+                break
+        else:
+            return ""
+        out = []
+        for w in self._watch_list:
+            age = cycle - w.fresh_cycle if w.heard else None
+            if age is None:
+                out.append(f"{w.name} never received")
+            elif age >= w.limit:
+                out.append(f"{w.name} missing for {age} cycles (limit {w.limit})")
+        return "; ".join(out)
+
+    def _e2e_cause(self, cycle: int) -> str:
+        q = self._e2e
+        lo = cycle - self.wd.e2e_window + 1
+        while q and q[0] < lo:
+            q.popleft()
+        if not q:
+            return ""
+        if len(q) >= self.wd.e2e_errors:
+            return f"{len(q)} bad frames within {self.wd.e2e_window} cycles (limit {self.wd.e2e_errors})"
+        bad = self.rx.faulted()
+        if bad:
+            return (f"{', '.join(bad)}: {self.rx.fault_threshold} bad frames in a row "
+                    f"(can.e2e_fault_threshold)")
+        return ""
+
+    def _driver_cause(self, running: bool) -> str:
+        """A driver in FAULT, the encoder node not OK, a measurement not available."""
+        m, e, c = self.mfb, self.efb, self.cfb
+        out = []
+        if m is not None:
+            if m.motor_state == DriverState.FAULT:
+                out.append(f"MotorDriver FAULT ({m.motor_fault.name})")
+            elif m.w_m != m.w_m:
+                out.append("MotorFb w_m not available")
+        if c is not None:
+            if c.clutch_state == DriverState.FAULT:
+                out.append(f"ClutchDriver FAULT ({c.clutch_fault.name})")
+            elif c.i_clutch != c.i_clutch:
+                out.append("ClutchFb i_clutch not available")
+        if e is not None:
+            if e.encoder_status != EncoderStatus.OK:
+                out.append(f"Encoder {e.encoder_status.name}")
+            elif e.w_f != e.w_f or e.w_o != e.w_o:
+                out.append("EncoderFb speed not available")
+        return "; ".join(out)
+
+    def _willis_residual(self) -> float:
+        m, e = self.mfb, self.efb
+        if m is None or e is None:
+            return 0.0
+        r = e.w_o - (self.p.a * m.w_m + self.p.b * e.w_f)
+        if r != r:
+            return 0.0
+        lim = self.wd.willis_tolerance + 0.02 * abs(e.w_o)
+        return r if abs(r) > lim else 0.0
+
+    def _monitor(self, cycle: int, late: float, tick: Tick | None) -> None:
+        sm = self.sm
+        st = sm.state
+        latched = st == State.FAULT or st == State.SAFE_STOP
+        # lost time (wall clock): the cycle woke far too late
+        if tick is not None and late > self.wd.lost_time and not latched:
+            self._trip(Fault.INTERNAL, f"lost time: woke {late * 1e3:.1f} ms late (lost_time "
+                                       f"{self.wd.lost_time * 1e3:g} ms), {tick.overruns} overruns", immediate=True)
+            return
+        if self._send_failed and self._send_fail_cycles >= SEND_FAILURES_TO_TRIP and not latched:
+            self._trip(Fault.BUS, f"CAN send failing for {self._send_fail_cycles} cycles")
+            return
+        # Willis count runs in every state, so a reset sees the present residual
+        if self._willis_residual():
+            self._willis_count += 1
+        else:
+            self._willis_count = 0
+        if latched:
+            self._reset_progress(cycle)
+            return
+        if st == State.INIT:
+            if self._init_cycle is None:
+                self._init_cycle = cycle
+            e2e = self._e2e_cause(cycle)
+            if e2e:
+                self._trip(Fault.E2E, e2e)
+                return
+            why = self._not_ready()
+            if not why:
+                sm.drivers_ready("every driver heard from and READY, encoder OK")
+                st = sm.state
+            else:
+                if cycle - self._init_cycle >= self.ready_cycles:
+                    fault = Fault.DRIVER_FAULT if "FAULT" in why or "not available" in why else Fault.STALE_FEEDBACK
+                    self._trip(fault, f"not ready within ready_timeout {self.wd.ready_timeout:g} s: {why}")
+                return
+        # READY / RUNNING: every check (E2E first: bad frames also make a message stale)
+        e2e = self._e2e_cause(cycle)
+        if e2e:
+            self._trip(Fault.E2E, e2e)
+            return
+        stale = self._stale(cycle)
+        if stale:
+            self._trip(Fault.STALE_FEEDBACK, stale)
+            return
+        drv = self._driver_cause(st == State.RUNNING)
+        if not drv:
+            drv = self._driver_state_cause(cycle, st)
+        if drv:
+            self._trip(Fault.DRIVER_FAULT, drv)
+            return
+        w_m = self.mfb.w_m
+        if abs(w_m) > self.w_trip:
+            self._trip(Fault.OVERSPEED, f"|w_m| = {abs(w_m):.2f} rad/s > {self.w_trip:.2f} rad/s "
+                                        f"({self.wd.overspeed:g} x motor.speed_max)")
+            return
+        if self._willis_count >= self.wd.willis_cycles:
+            m, e = self.mfb, self.efb
+            self._trip(Fault.WILLIS, f"w_o = {e.w_o:.2f} rad/s but a w_m + b w_f = "
+                                     f"{self.p.a * m.w_m + self.p.b * e.w_f:.2f} rad/s for {self._willis_count} "
+                                     f"cycles (tolerance {self.wd.willis_tolerance:g} rad/s + 2 %)")
+            return
+
+    def _not_ready(self) -> str:
+        missing = [w.name for w in self._watch_list if not w.heard]
+        if missing:
+            return "not heard from " + ", ".join(missing)
+        cause = self._driver_cause(False)
+        if cause:
+            return cause
+        m, c = self.mfb, self.cfb
+        waiting = []
+        if m.motor_state not in (DriverState.READY, DriverState.ENABLED):
+            waiting.append(f"MotorDriver {m.motor_state.name}")
+        if c.clutch_state not in (DriverState.READY, DriverState.ENABLED):
+            waiting.append(f"ClutchDriver {c.clutch_state.name}")
+        if waiting:
+            return ", ".join(waiting)
+        stale = self._stale(self.cycle_no)
+        return stale
+
+    def _driver_state_cause(self, cycle: int, st: State) -> str:
+        """What the drivers must report in READY / RUNNING (state, not only fault bits)."""
+        m, c = self.mfb, self.cfb
+        ms, cs = m.motor_state, c.clutch_state
+        if st == State.READY:
+            if ms == DriverState.DISABLED:
+                return "MotorDriver dropped to DISABLED"
+            if cs == DriverState.DISABLED:
+                return "ClutchDriver dropped to DISABLED"
+            return ""
+        # RUNNING
+        if self.enabling:
+            if ms == DriverState.ENABLED:
+                return ""
+            if cycle >= self._enable_deadline:
+                return f"MotorDriver not ENABLED within enable_timeout {self.wd.enable_timeout:g} s ({ms.name})"
+            return ""
+        if ms != DriverState.ENABLED:
+            return f"MotorDriver left ENABLED ({ms.name}) while running"
+        if cs != DriverState.ENABLED:
+            if cs == DriverState.DISABLED or cycle >= self._clutch_deadline:
+                return f"ClutchDriver not ENABLED while running ({cs.name})"
+        return ""
+
+    def _trip(self, fault: Fault, reason: str, immediate: bool = False) -> None:
+        if self.sm.trip(fault, reason):
+            self._stop_driving(immediate)
+            if self.enable_mode == "command":
+                self.run_wanted = False
+            self._reset_deadline = None
+            self._lost_time = immediate
+
+    def _no_sync(self, now: float) -> None:
+        """Lockstep without a Sync in the queue: after lockstep_timeout wall seconds, lost time."""
+        timeout = self.wd.lockstep_timeout if self._sync_full is not None else self.wd.ready_timeout
+        if now - self._last_sync_wall < timeout:
+            return
+        st = self.sm.state
+        if st in (State.FAULT, State.SAFE_STOP) and self._lost_time:
+            return
+        if self._sync_full is None:
+            why = f"no Sync from the time master within ready_timeout {self.wd.ready_timeout:g} s"
+            self._trip(Fault.STALE_FEEDBACK, why, immediate=True)
+        else:
+            why = (f"lost time: no Sync for {now - self._last_sync_wall:.3f} s (lockstep_timeout "
+                   f"{self.wd.lockstep_timeout:g} s) after cycle {self._sync_full}")
+            if st in (State.FAULT, State.SAFE_STOP):
+                log.warning("%s (already latched %s)", why, self.sm.fault.name)
+                self._stop_driving(True)
+            else:
+                self._trip(Fault.BUS, why, immediate=True)
+        self._lost_time = True
+        # the safe command goes out at once: no time base to ramp on
+        self.tau_out = 0.0
+        self._ramp_step = 0.0
+        self._safe_outputs()
+        self.sm.stopped_safely("torque off at once (lost time), clutch in its safe state")
+        self._write(self.cycle_no)
+        self.telemetry.flush()
+
+    # --- reset / run / stop requests ----------------------------------------------------------------
+
+    def _own_cause(self) -> str:
+        """The cause of the latched fault (or of any other fault condition) that is still present; the
+        drivers' own latched faults are handled by the reset's FAULT_RESET."""
+        cycle = self.cycle_no
+        out = []
+        stale = self._stale(cycle)
+        if stale:
+            out.append(stale)
+        e2e = self._e2e_cause(cycle)
+        if e2e:
+            out.append("E2E " + e2e)
+        m, e = self.mfb, self.efb
+        if m is not None and m.w_m == m.w_m and abs(m.w_m) > self.w_clear:
+            out.append(f"|w_m| = {abs(m.w_m):.2f} rad/s above motor.speed_max {self.w_clear:g}")
+        if self._willis_residual():
+            out.append("Willis residual beyond tolerance")
+        if e is not None and e.encoder_status == EncoderStatus.FAULT:
+            out.append("Encoder FAULT")
+        if self.mode == "lockstep" and self._lost_time and self.perf() - self._last_sync_wall > 2 * self.period + 0.05:
+            out.append("no Sync")
+        if self._send_failed:
+            out.append("CAN send failing")
+        return "; ".join(out)
+
+    def _drivers_in_fault(self) -> list[str]:
+        out = []
+        if self.mfb is not None and self.mfb.motor_state == DriverState.FAULT:
+            out.append("MotorDriver")
+        if self.cfb is not None and self.cfb.clutch_state == DriverState.FAULT:
+            out.append("ClutchDriver")
+        return out
+
+    def _requests_in(self, cycle: int) -> None:
+        sm = self.sm
+        if self._reset_req:
+            source, self._reset_req = self._reset_req, False
+            if sm.state not in (State.FAULT, State.SAFE_STOP):
+                log.info("%s ignored: state %s has no latched fault", source, sm.state.name)
+            else:
+                cause = self._own_cause()
+                if cause:
+                    sm.reset(cause)  # refused, logged
+                elif self._drivers_in_fault():
+                    self._reset_deadline = cycle + self.reset_cycles
+                    log.info("%s: FAULT_RESET to %s, verifying within %g s", source,
+                             ", ".join(self._drivers_in_fault()), self.wd.reset_timeout)
+                else:
+                    self._accept_reset(cycle)
+        if self._run_req:
+            source, self._run_req = self._run_req, False
+            self.run_wanted = True
+            if sm.state != State.READY:
+                log.info("%s: noted (state %s)", source, sm.state.name)
+        if self._stop_reason and sm.state == State.RUNNING:
+            sm.stop(self._stop_reason)
+            self._stop_driving(False)
+        self._stop_reason = ""
+        if sm.state == State.READY and self.run_wanted and self.reference.ready():
+            if sm.run("enable auto" if self.enable_mode == "auto" else "run requested"):
+                self.enabling = True
+                self._enable_deadline = cycle + self.enable_cycles
+                self._clutch_deadline = cycle + self.enable_cycles
+
+    def _reset_progress(self, cycle: int) -> None:
+        if self._reset_deadline is None:
+            return
+        if not self._drivers_in_fault() and self._fresh_after_reset():
+            cause = self._own_cause()
+            if cause:
+                self._reset_deadline = None
+                self.sm.reset(cause)
+                return
+            self._accept_reset(cycle)
+        elif cycle >= self._reset_deadline:
+            self._reset_deadline = None
+            still = self._driver_cause(False) or ", ".join(self._drivers_in_fault())
+            self.sm.reset(f"{still} after FAULT_RESET (reset_timeout {self.wd.reset_timeout:g} s)")
+
+    def _fresh_after_reset(self) -> bool:
+        # every driver frame used for the verification came after the FAULT_RESET request went out
+        sent = self._req_cycle
+        return all(w.fresh_cycle > sent for w in self._watch_list if w.name in ("MotorFb", "ClutchFb"))
+
+    def _accept_reset(self, cycle: int) -> None:
+        self._reset_deadline = None
+        self._e2e.clear()
+        self._willis_count = 0
+        self._lost_time = False
+        self._send_fail_cycles = 0
+        if self.sm.reset(None):
+            self._init_cycle = cycle
+            self.strategy.reset()
+
+    # --- update -------------------------------------------------------------------------------------
+
+    def _stop_driving(self, immediate: bool) -> None:
+        self.driving = False
+        self.enabling = False
+        if self.cfb is not None:
+            self._i_hold = self.cfb.i_clutch
+        n = self.ramp_cycles
+        if immediate or n == 0:
+            self.tau_out = 0.0
+            self._ramp_step = 0.0
+        else:
+            self._ramp_step = abs(self.tau_out) / n
+
+    def _update(self, cycle: int, t: float) -> Command | None:
+        sm = self.sm
+        if self.enabling and sm.state == State.RUNNING and self.mfb.motor_state == DriverState.ENABLED:
+            self.enabling = False
+            self.driving = True
+            self.strategy.reset()
+            log.info("drivers enabled at t = %.4f s: %s in control", t,
+                     "open loop" if self.open_loop else self.strategy_name)
+        if self.driving and sm.state == State.RUNNING:
+            return self._drive(cycle, t)
+        # not driving: ramp the torque to zero, clutch safe
+        tau = self.tau_out
+        if tau != 0.0:
+            step = self._ramp_step
+            mag = abs(tau) - step
+            self.tau_out = 0.0 if mag <= 1e-12 or step == 0.0 else math.copysign(mag, tau)
+        self._safe_outputs()
+        if self.tau_out == 0.0 and sm.state == State.FAULT:
+            sm.stopped_safely(f"torque at zero, clutch {'held' if self.safe_hold else 'released'}")
+        return None
+
+    def _safe_outputs(self) -> None:
+        """Motor mode from the (ramping) torque; the clutch in its configured safe state."""
+        self.motor_mode = MotorMode.TORQUE if self.tau_out != 0.0 else MotorMode.OFF
+        if self.safe_hold:
+            self.clutch_mode = ClutchMode.HOLD
+            self.i_out = self._i_hold
+        else:
+            self.clutch_mode = ClutchMode.RELEASE
+            self.i_out = 0.0
+
+    def _drive(self, cycle: int, t: float) -> Command | None:
+        m, e, c = self.mfb, self.efb, self.cfb
+        w_m, w_f, w_o = m.w_m, e.w_f, e.w_o
+        p = self.p
+        s = p.a * (w_f - w_m)
+        try:
+            if self.open_loop:
+                tau_d, coupling, current = self.reference.open_loop(cycle)
+                cmd = Command(tau_d, coupling, status="law")
+                if current == current:
+                    i_sp = 0.0 if current < 0.0 else (p.i_max if current > p.i_max else current)
+                else:
+                    i_sp = self.cmap.for_coupling(coupling, s)
+            else:
+                per = self.period
+                ws = self.watch
+                fb = Feedback(w_m, w_f, w_o, c.i_clutch,
+                              (cycle - ws["MotorFb"].fresh_cycle) * per, (cycle - ws["EncoderFb"].fresh_cycle) * per,
+                              (cycle - ws["EncoderFb"].fresh_cycle) * per, (cycle - ws["ClutchFb"].fresh_cycle) * per)
+                ref = self.reference.at(cycle, t)
+                self._w_ref = ref.w
+                cmd = self.strategy.update(fb, ref, t)
+                i_sp = self.cmap.current(cmd, s)
+            tau_d = cmd.tau_m
+            aw = abs(w_m)
+            lim = p.tau_max if aw * p.tau_max <= p.P_max else p.P_max / aw
+            tau = lim if tau_d > lim else (-lim if tau_d < -lim else tau_d)
+            if not (tau == tau and i_sp == i_sp):
+                raise ValueError(f"non-finite command tau_m = {tau_d!r}, i_clutch = {i_sp!r}")
+        except Exception as exc:  # a strategy must never take the loop down: latch, ramp, safe clutch
+            self._trip(Fault.INTERNAL, f"{'open loop' if self.open_loop else self.strategy_name}: "
+                                       f"{type(exc).__name__}: {exc}")
+            return self._update(cycle, t)
+        self.tau_out = tau
+        self.i_out = i_sp
+        self.motor_mode = MotorMode.TORQUE
+        self.clutch_mode = ClutchMode.CURRENT
+        self._last_cmd = cmd
+        return cmd
+
+    # --- write --------------------------------------------------------------------------------------
+
+    def _wanted_requests(self) -> tuple[int, int]:
+        st = self.sm.state
+        m, c = self.mfb, self.cfb
+        if st == State.RUNNING:
+            req = (DriverRequest.ENABLE, DriverRequest.ENABLE)
+        else:
+            motor_on = self.tau_out != 0.0 and m is not None and m.motor_state == DriverState.ENABLED
+            mreq = DriverRequest.ENABLE if motor_on else DriverRequest.READY
+            clutch_on = self.safe_hold and c is not None and c.clutch_state == DriverState.ENABLED \
+                and st != State.INIT
+            creq = DriverRequest.ENABLE if clutch_on else DriverRequest.READY
+            req = (mreq, creq)
+        if self._reset_deadline is not None:
+            faulted = self._drivers_in_fault()
+            req = (DriverRequest.FAULT_RESET if "MotorDriver" in faulted else req[0],
+                   DriverRequest.FAULT_RESET if "ClutchDriver" in faulted else req[1])
+        return req
+
+    def _write(self, cycle: int) -> None:
+        req = self._wanted_requests()
+        if req != self._req_sent or cycle - self._req_cycle >= self.req_every:
+            if self._send(StateRequest(DriverRequest(req[0]), DriverRequest(req[1]))):
+                self._req_sent = req
+                self._req_cycle = cycle
+        if self._hb_dirty or cycle - self._hb_cycle >= self.hb_every:
+            if self._send(CtrlHeartbeat(self.sm.state, self.sm.fault)):
+                self._hb_cycle = cycle
+                self._hb_dirty = False
+        ok = self._send(DriveCmd(self.motor_mode, self.clutch_mode, self.tau_out, self.i_out))
+        if ok:
+            self._send_fail_cycles = 0
+            self._send_failed = False
+        else:
+            self._send_fail_cycles += 1
+            self._send_failed = True
+
+    def _send(self, payload: Any) -> bool:
+        msg = self.encode(payload)
+        try:
+            self.bus.send(msg)
+        except Exception as exc:  # can.CanError, OSError, a closed remote socket, ...
+            self.send_errors += 1
+            if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                log.warning("CAN send failed (%d so far): %s", self.send_errors, exc)
+            return False
+        if self.can_log is not None:
+            msg.timestamp = time.time()
+            self.can_log.write(msg, tx=True)
+        return True
+
+    def _bus_problem(self, why: str) -> None:
+        self.send_errors += 1
+        self._send_failed = True
+        self._send_fail_cycles += 1
+        if self.send_errors == 1 or self.send_errors % 1000 == 0:
+            log.warning("CAN %s", why)
+
+    # --- housekeeping -------------------------------------------------------------------------------
+
+    def _on_transition(self, old: State, new: State, reason: str) -> None:
+        self._hb_dirty = True
+        self.telemetry.flush()
+        self.notifier.status(f"{new.name}" + (f" {self.sm.fault.name}" if self.sm.fault != Fault.NONE else "")
+                             + f": {reason}")
+
+    def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
+                      tw: float, now: float) -> None:
+        p = self.p
+        m, e, c = self.mfb, self.efb, self.cfb
+        w_m = m.w_m if m is not None else NAN
+        tau_m = m.tau_m if m is not None else NAN
+        w_f = e.w_f if e is not None else NAN
+        w_o = e.w_o if e is not None else NAN
+        i_cl = c.i_clutch if c is not None else NAN
+        s = p.a * (w_f - w_m)  # slip w_f - w_o by Willis
+        ref = self.reference
+        w_ref = self._w_ref
+        self._w_ref = NAN
+        if cmd is not None:
+            if not self.open_loop:
+                tau_cmd, c_cmd, T_hat, status, solve = cmd.tau_m, cmd.coupling, cmd.T_hat, \
+                    STATUS_CODE.get(cmd.status, -1.0), cmd.solve_time
+            else:
+                tau_cmd, c_cmd, T_hat, status, solve = cmd.tau_m, cmd.coupling, NAN, OPEN_LOOP_STATUS, NAN
+        else:
+            tau_cmd, c_cmd, T_hat, status, solve = self.tau_out, NAN, NAN, -1.0, NAN
+        if w_ref != w_ref:
+            if ref.ready():
+                try:
+                    w_ref = ref.at(cycle, t).w
+                except Exception:  # pragma: no cover - a reference that fails is reported by the strategy
+                    w_ref = NAN
+        T_L = ref.load(cycle)
+        if T_L != T_L:
+            T_L = T_hat
+        T_c = self._clutch_torque(i_cl, s, w_m, w_f, tau_m, T_L)
+        ok = w_m == w_m and w_f == w_f
+        if ok:
+            # model.md's terms (as equations.powers): w_o and s by Willis from the measured w_m, w_f
+            E = eq.kinetic_energy(p, w_m, w_f)
+            P_motor = tau_m * w_m
+            P_load = T_L * eq.output_speed(p, w_m, w_f)
+            P_clutch = (T_c if T_c == T_c else 0.0) * s
+            wp = self._wf_prev
+            if wp == wp:
+                self._dwf += self.dwf_alpha * ((w_f - wp) / self.period - self._dwf)
+            self._wf_prev = w_f
+            P_fw = -p.J_f * w_f * self._dwf
+        else:
+            E = P_motor = P_load = P_clutch = P_fw = NAN
+        ws = self.watch
+        row = (t, w_ref, w_m, w_f, w_o, tau_cmd, tau_m, c_cmd, self.i_out, i_cl, T_c, T_L, E, P_motor, P_load,
+               P_clutch, P_fw,
+               w_ref - w_o, s, T_hat, self.tau_out, status, solve, float(self.sm.state), float(self.sm.fault),
+               float(m.motor_state) if m is not None else NAN, float(c.clutch_state) if c is not None else NAN,
+               float(e.encoder_status) if e is not None else NAN,
+               self._age(ws["MotorFb"], cycle), self._age(ws["EncoderFb"], cycle), self._age(ws["ClutchFb"], cycle),
+               self.e2e_failures, cycle, late, tr, tu, tw, self.overruns)
+        if self.extra is not None:
+            row = row + tuple(self.extra())
+        self.telemetry.row(row)
+        # sd_notify watchdog from the loop itself
+        nt = self.notifier
+        if nt.watchdog_interval is not None and now >= self._wd_next:
+            nt.watchdog()
+            self._wd_next = now + nt.watchdog_interval
+        if self.cycles_run >= self._log_next:
+            if self.cycles_run > 1:
+                log.info("timing (last %d cycles): %s", self.log_every,
+                         self.times.report(self.overruns, last=self.log_every))
+            self._log_next = self.cycles_run + self.log_every
+
+    def _clutch_torque(self, i: float, s: float, w_m: float, w_f: float, tau_m: float, T_L: float) -> float:
+        """T_c from the measured coil current and slip by the model's law; a stuck friction clutch (|s| under
+        the slip floor) carries the rigid-body torque T_stick (from the load when known), within its capacity."""
+        if i != i or s != s:
+            return NAN
+        kind = self.cmap.kind
+        p = self.p
+        y = self._table(i)  # = equations.clutch_capacity(p, FLOAT, i), by bisection
+        if kind == "viscous":
+            return y * s
+        if kind == "mr":
+            return y * math.tanh(s / p.s_eps) + p.c_v * s
+        cap = y
+        if abs(s) >= self.slip_floor:
+            return math.copysign(cap, s)
+        if T_L != T_L:
+            return NAN
+        _, T_stick = eq.locked(p, eq.FLOAT, w_m, w_f, tau_m, T_L)
+        return cap if T_stick > cap else (-cap if T_stick < -cap else T_stick)
+
+    def _table(self, i: float) -> float:
+        """The clutch table value at current i: piecewise linear, held outside (equations.table_value)."""
+        xs, ys = self._tx, self._ty
+        if i <= xs[0]:
+            return ys[0]
+        if i >= xs[-1]:
+            return ys[-1]
+        k = bisect_right(xs, i)
+        x0 = xs[k - 1]
+        return ys[k - 1] + (ys[k] - ys[k - 1]) * (i - x0) / (xs[k] - x0)
+
+    # ------------------------------------------------------------------------------------------------
+    # the blocking loops
+
+    def run(self, stop: StopFlag | None = None, *, cycles: int | None = None, duration: float | None = None,
+            end_stop: bool = True) -> RunSummary:
+        """Run until ``stop`` is set, ``cycles`` cycles have run or ``duration`` service seconds have passed;
+        then stop driving (torque ramped to zero), send the final frames and close."""
+        stop = stop if stop is not None else StopFlag()
+        end_cycle = None
+        if duration is not None:
+            end_cycle = int(round(duration / self.period))
+        self.start()
+        try:
+            if self.mode == "wall":
+                self._run_wall(stop, cycles, end_cycle)
+            else:
+                self._run_lockstep(stop, cycles, end_cycle)
+        finally:
+            summary = self.close(self.end_reason or stop.reason or "ended")
+        return summary
+
+    def _done(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> str:
+        if stop:
+            return stop.reason or "stop requested"
+        if cycles is not None and self.cycles_run >= cycles:
+            return f"{cycles} cycles run"
+        if end_cycle is not None and self.cycle_no >= end_cycle:
+            return f"duration reached (t = {self.t:g} s)"
+        return ""
+
+    def _stopping_done(self) -> bool:
+        return not self.driving and self.tau_out == 0.0
+
+    def _run_wall(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
+        rt = self.realtime
+        for problem in setup_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.timer_slack_ns):
+            log.warning("realtime: %s", problem)
+        clock = WallClock(self.period)
+        self.notifier.ready(f"{self.sm.state.name}: wall clock {1.0 / self.period:g} Hz")
+        with GcPause():
+            clock.start()
+            self._first_wall = self.perf()
+            shutdown = 0
+            while True:
+                tick = clock.wait()
+                self.cycle(tick)
+                if not shutdown:
+                    why = self._done(stop, cycles, end_cycle)
+                    if why:
+                        self.end_reason = why
+                        self.request_stop(why)
+                        shutdown = 1
+                else:
+                    shutdown += 1
+                    if self._stopping_done() or shutdown > self.ramp_cycles + 3:
+                        break
+
+    def _run_lockstep(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
+        self.notifier.ready(f"{self.sm.state.name}: lockstep, waiting for Sync")
+        bus = self.bus
+        shutdown = 0
+        nt = self.notifier
+        while True:
+            if not shutdown:
+                why = self._done(stop, cycles, end_cycle)
+                if why:
+                    self.end_reason = why
+                    self.request_stop(why)
+                    shutdown = 1
+                    if self.cycles_run == 0:
+                        break
+            # wait for the Sync (frames before it are taken as they come); wake to look at the stop flag
+            got = self._sync_new
+            deadline = self.perf() + WAKE
+            while not got:
+                remaining = deadline - self.perf()
+                if remaining <= 0:
+                    break
+                try:
+                    msg = bus.recv(remaining)
+                except Exception as exc:
+                    self._bus_problem(f"receive failed: {type(exc).__name__}: {exc}")
+                    time.sleep(min(remaining, 0.01))
+                    continue
+                if msg is None:
+                    break
+                if self.can_log is not None:
+                    self.can_log(msg)
+                self._take(msg)
+                got = self._sync_new
+            if got:
+                self.cycle()
+                if shutdown:
+                    shutdown += 1
+                    if self._stopping_done() or shutdown > self.ramp_cycles + 3:
+                        break
+            else:
+                self._no_sync(self.perf())
+                if nt.watchdog_interval is not None and self.perf() >= self._wd_next:
+                    nt.watchdog()
+                    self._wd_next = self.perf() + nt.watchdog_interval
+                if shutdown:
+                    break  # stopping and the time master is quiet: the final frames go out now

@@ -1,0 +1,184 @@
+"""The service on the wall clock and as a process: lost time, SIGTERM with complete telemetry, a bad config,
+sd_notify. Short runs (well under a second of service time each)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import can
+import pytest
+import yaml
+from conftest import ROOT, edited
+from test_service_fakes import channel, config
+
+from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
+from hil.service.reference import ConstantReference
+from hil.service.service import Service, StopFlag
+from hil.service.state import Fault, State
+from hil.service.telemetry import MemoryTelemetry
+
+ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def test_wall_clock_lost_time_ends_in_the_safe_state():
+    """Fact: on the wall clock a cycle waking later than watchdog.lost_time (here one 250 ms stall inside the
+    strategy, lost_time 100 ms: above what a loaded shared VM stalls by itself) latches INTERNAL: the torque command is zero from the next cycle on (no ramp: the time is
+    lost), the clutch released, SAFE_STOP; the virtual hardware runs in real time in a thread."""
+    from firmware_sim.hardware import VirtualHardware
+    from firmware_sim.runtime import StopFlag as HwStop, run_realtime
+    from firmware_sim.transport import open_bus
+
+    cfg = config({"watchdog.lost_time": 0.1, "watchdog.stale_cycles": 100})
+    ch = channel("wall")
+    hw_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+    svc_bus = can.Bus(interface="virtual", channel=ch)
+    hw = VirtualHardware(cfg, hw_bus, None, lockstep=False)
+    hw_stop = HwStop()
+    th = threading.Thread(target=run_realtime, args=(hw,), kwargs={"stop": hw_stop, "keep_lateness": False},
+                          daemon=True)
+    tel = MemoryTelemetry()
+    svc = Service(cfg, svc_bus, ConstantReference(20.0), clock="wall", telemetry=tel)
+    update = svc.strategy.update
+    calls = [0]
+
+    def slow_once(fb, ref, t):
+        calls[0] += 1
+        if calls[0] == 150:
+            time.sleep(0.25)
+        return update(fb, ref, t)
+
+    svc.strategy.update = slow_once
+    stop = StopFlag()
+    th.start()
+    try:
+        timer = threading.Timer(1.2, stop.set, args=("test over",))
+        timer.start()
+        summary = svc.run(stop)
+        timer.cancel()
+    finally:
+        hw_stop.set()
+        th.join(2.0)
+        hw_bus.shutdown()
+        svc_bus.shutdown()
+    assert summary.fault == "INTERNAL" and summary.state == "SAFE_STOP"
+    assert calls[0] >= 150
+    d = tel.columns_dict()
+    k = next(i for i, s in enumerate(d["state"]) if s >= float(State.FAULT))
+    assert d["late"][k] > 0.1
+    assert all(v == 0.0 for v in d["tau_out"][k:])
+    assert d["tau_out"][k - 1] != 0.0
+    assert d["overruns"][k] >= 100
+    assert "lost time" in [r for a, b, r in summary.transitions if b == "FAULT"][0]
+
+
+def _start_firmware(cfg_file: str):
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--config", cfg_file, "--serve-remote", "0",
+                             "--clock", "realtime", "--forever", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=ENV, cwd=ROOT)
+    line = proc.stdout.readline()
+    assert "ready" in line, line + proc.stderr.read()
+    url = line.split(" on ")[1].split(",")[0].strip()
+    return proc, url
+
+
+def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
+    """Fact: `hil run` against firmware-sim in another process (python-can-remote on 127.0.0.1), SIGTERM while
+    running -> the torque ramps to zero, exit status 0, and the telemetry CSV holds one complete row for every
+    cycle the service reports (contract columns first, last row torque 0, not RUNNING)."""
+    # a shared VM without SCHED_FIFO stalls either process now and then: this test is about the exit path
+    cfg_file = tmp_yaml(edited(service={"watchdog": {"stale_cycles": 100, "lost_time": 1.0}}))
+    sim, url = _start_firmware(cfg_file)
+    csv_path = str(tmp_path / "run.csv")
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
+                                 "--interface", "remote", "--channel", url, "--telemetry", csv_path],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
+        lines = []
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "in control" in line:
+                break
+        assert any("in control" in ln for ln in lines), "".join(lines)
+        time.sleep(0.4)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        sim.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    summary = [ln for ln in out.splitlines() if ln.startswith("wall:")][0]
+    cycles = int(summary.split()[1])
+    assert "ended: SIGTERM" in summary
+    with open(csv_path) as fh:
+        rows = fh.read().splitlines()
+    header = rows[0].split(",")
+    assert header[:len(CONTRACT_COLUMNS)] == list(CONTRACT_COLUMNS)
+    assert len(rows) - 1 == cycles
+    assert all(len(r.split(",")) == len(header) for r in rows[1:])
+    tel = read_csv(csv_path)
+    assert tel["tau_out"][-1] == 0.0 and tel["state"][-1] != float(State.RUNNING)
+    assert (tel["state"] == float(State.RUNNING)).sum() > 100
+    assert "state RUNNING -> READY: SIGTERM" in err
+
+
+def test_bad_config_exits_nonzero_with_one_clear_line(tmp_yaml):
+    """Fact: `hil run` with a config breaking one rule exits 2 with exactly one stderr line naming key,
+    value and rule, no traceback."""
+    bad = tmp_yaml(edited(service={"rate_hz": -5}))
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", bad, "--speed", "10"],
+                          capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("hil run: ") and "service.rate_hz = -5: must be > 0" in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_config_that_does_not_fit_the_dbc_is_refused(tmp_yaml):
+    """Fact: a config whose motor does not fit the DBC's ranges (torque_max 40 N m > 32.767) is refused with
+    one line per problem and exit 2 before any bus is opened."""
+    bad = tmp_yaml(edited(motor={"torque_max": 40.0}))
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", bad, "--speed", "10"],
+                          capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=60)
+    assert proc.returncode == 2
+    assert all(ln.startswith("hil run: ") for ln in proc.stderr.strip().splitlines())
+    assert "torque_max" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_sd_notify_ready_watchdog_and_stopping(tmp_path, tmp_yaml):
+    """Fact: under a (fake) systemd socket `hil run` sends READY=1 once the bus is up and the config valid,
+    WATCHDOG=1 from the loop at half of WatchdogSec, and STOPPING=1 at exit."""
+    addr = str(tmp_path / "notify")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(addr)
+    srv.settimeout(10.0)
+    env = {**ENV, "NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "100000"}
+    try:
+        cfg_file = tmp_yaml(edited(service={"watchdog": {"lost_time": 1.0}}))  # a loaded VM may stall the loop
+        proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file,
+                               "--speed", "0", "--duration", "0.4", "--channel", channel("notify")],
+                              capture_output=True, text=True, env=env, cwd=ROOT, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        got = []
+        srv.settimeout(0.5)
+        while True:
+            try:
+                got.append(srv.recv(512).decode())
+            except socket.timeout:
+                break
+    finally:
+        srv.close()
+    kinds = [g.split("\n")[0].split("=")[0] for g in got]
+    assert kinds[0] == "READY"
+    assert kinds.count("WATCHDOG") >= 4  # 0.4 s of loop, a ping every 50 ms
+    assert kinds[-1] == "STOPPING"
