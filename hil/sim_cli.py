@@ -25,7 +25,7 @@ def _simulate(args) -> int:
         raise HilError(f"--out {args.out}: cannot create the output folder ({exc.strerror})") from None
     write_csv(os.path.join(args.out, "telemetry.csv"), result.telemetry)
     meta = {"config": args.config, "scenario": args.scenario, "name": scn.name,
-            "strategy": args.strategy or ("open_loop" if scn.open_loop else cfg.control.strategy)}
+            "strategy": args.strategy or ("open_loop" if scn.open_loop else scn.strategy or cfg.control.strategy)}
     with open(os.path.join(args.out, "metrics.json"), "w", encoding="utf-8") as fh:
         json.dump({**result.metrics, "run": meta}, fh, indent=2)
     print(f"{scn.name} on {cfg.name} ({meta['strategy']}), {scn.duration:g} s")
