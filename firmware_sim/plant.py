@@ -17,7 +17,7 @@ import numpy as np
 from hil.config import Config
 from hil.model import Integrator, Params
 from hil.model import equations as eq
-from hil.model.integrator import IX, NX, period_kernel
+from hil.model.integrator import IX
 
 TWO_PI = 2.0 * math.pi
 _W, _F, _TM, _TF, _TAU, _I = IX["w_m"], IX["w_f"], IX["th_m"], IX["th_f"], IX["tau_m"], IX["i_clutch"]
@@ -67,63 +67,6 @@ class Plant:
         self._a, self._b = self.p.a, self.p.b
         self.x = self.integ.initial_state(initial[0], initial[1], tau_m=0.0, i_clutch=0.0, T_L=self.load(0.0))
         self._xl = self.x.tolist()
-        self._fast = self._bind_kernel(compile)
-        if self._fast is not None:
-            self.x = self._xin  # the state lives in the kernel's input buffer (``state()`` copies it)
-
-    def _bind_kernel(self, compile: bool | None) -> Callable[[], None] | None:
-        """Call the integrator's own compiled period kernel (``period_kernel``, the function behind
-        ``Integrator.step``) through buffers bound once, refilling only the inputs that changed: the
-        same arithmetic as ``Integrator.step`` (tests check bit equality) at a fifth of its Python
-        overhead. None (use ``Integrator.step``) if the kernel's interface is not the expected one."""
-        integ = self.integ
-        n = integ.substeps
-        try:
-            fun = period_kernel(self.p, n, compile)
-            # CasADi is column-major: a (9, n) input is numpy's row-major (n, 9), substep by substep
-            if (fun.n_in(), fun.size1_in(0), fun.size1_in(2), fun.size2_in(2), fun.size1_out(0), fun.size2_out(0)) != (
-                    4, NX, 9, n, NX, n):
-                return None
-            self._pbuf = np.ascontiguousarray(np.tile(self.p.vector(), (n, 1)))
-            self._hbuf = np.full(n, integ.h)
-            self._ubuf = np.zeros((n, 9))
-            self._xin = np.array(self.x, dtype=float)
-            self._xout = np.empty((n, NX))
-            buf, trigger = fun.buffer()
-            buf.set_arg(0, memoryview(self._xin))
-            buf.set_arg(1, memoryview(self._pbuf))
-            buf.set_arg(2, memoryview(self._ubuf))
-            buf.set_arg(3, memoryview(self._hbuf))
-            buf.set_res(0, memoryview(self._xout))
-        except Exception:  # noqa: BLE001 - any mismatch: fall back to the public step()
-            return None
-        self._buf = buf  # keeps the buffers alive
-        self._u = memoryview(self._ubuf).cast("B").cast("d")  # flat, row-major: substep j, column c -> 9 j + c
-        self._frac = [j / n for j in range(n + 1)]
-        self._mid = [j / n + 0.5 / n for j in range(n)]
-        self._last_u: tuple = ()
-        return trigger
-
-    def _step_fast(self, tau: float, i_sp: float, T_L0: float, T_L1: float) -> None:
-        """Integrator.step's input layout: per substep j, (tau, i_sp, T_L) at start, middle, end."""
-        u, last = self._u, self._last_u
-        n = self.integ.substeps
-        if not last or last[0] != tau:
-            for j in range(n):
-                u[9 * j] = u[9 * j + 3] = u[9 * j + 6] = tau
-        if not last or last[1] != i_sp:
-            for j in range(n):
-                u[9 * j + 1] = u[9 * j + 4] = u[9 * j + 7] = i_sp
-        if not last or last[2] != T_L0 or last[3] != T_L1:
-            d, f, fm = T_L1 - T_L0, self._frac, self._mid
-            for j in range(n):
-                u[9 * j + 2] = T_L0 + d * f[j]
-                u[9 * j + 5] = T_L0 + d * fm[j]
-                u[9 * j + 8] = T_L0 + d * f[j + 1]
-        self._last_u = (tau, i_sp, T_L0, T_L1)
-        xin = self._xin
-        self._fast()
-        xin[:] = self._xout[n - 1]
 
     BLOCK = 1024  # periods of load samples evaluated at once (signals are pure functions of time)
 
@@ -159,18 +102,11 @@ class Plant:
         command register), the load linear between the period's start and (just before) its end, so a
         load step on a period boundary acts from that boundary on (as hil simulate samples it)."""
         T_L0, T_L1 = self._loads(self.cycle)
-        if self._fast is not None:
-            x = self._xin
-            if self.coil_open:  # an open coil carries no current, whatever the driver commands
-                x[_I] = 0.0
-                i_sp = 0.0
-            self._step_fast(tau_sp, i_sp, T_L0, T_L1)
-        else:
-            x = self.x
-            if self.coil_open:
-                x[_I] = 0.0
-                i_sp = 0.0
-            x = self.integ.step(x, tau_sp, i_sp, T_L0, T_L1)
+        x = self.x
+        if self.coil_open:  # an open coil carries no current, whatever the driver commands
+            x[_I] = 0.0
+            i_sp = 0.0
+        x = self.integ.step(x, tau_sp, i_sp, T_L0, T_L1)
         if self.coil_open:
             x[_I] = 0.0
         self.x = x
@@ -231,9 +167,5 @@ class Plant:
 
     def set_state(self, x: np.ndarray) -> None:
         """Replace the state (NX values, hil.model.integrator.STATE order)."""
-        if self._fast is not None:
-            self._xin[:] = x
-            self.x = self._xin
-        else:
-            self.x = np.array(x, dtype=float)
+        self.x = np.array(x, dtype=float)
         self._xl = self.x.tolist()

@@ -308,11 +308,24 @@ def kernels(p: Params, compile: bool | None = None):
 
 
 def period_kernel(p: Params, substeps: int, compile: bool | None = None):
-    """One control period of `substeps` substeps as one (compiled) function."""
+    """One control period of `substeps` substeps as one (compiled) function
+    F(x, p, u, h) -> x_next, u = (tau_cmd, i_sp, T_L0, T_L1): commands held, load linear over the period."""
+    import casadi as ca
+
     key = (p.clutch, p.n_table, compile, "period", substeps)
     if key not in _KERNELS:
         sub = kernels(p, compile)[0]
-        _KERNELS[key] = compile_function(sub.mapaccum(f"hil_period{substeps}_{p.clutch}{p.n_table}", substeps), compile)
+        n = substeps
+        X, P, U, H = ca.MX.sym("x", NX), ca.MX.sym("p", len(p.vector())), ca.MX.sym("u", 4), ca.MX.sym("h")
+        tau, isp, l0, l1 = U[0], U[1], U[2], U[3]
+        x = X
+        for j in range(n):
+            f0, fm, f1 = j / n, (j + 0.5) / n, (j + 1) / n
+            u9 = ca.vertcat(tau, isp, l0 + (l1 - l0) * f0, tau, isp, l0 + (l1 - l0) * fm,
+                            tau, isp, l0 + (l1 - l0) * f1)
+            x = sub(x, P, u9, H)
+        fun = ca.Function(f"hil_period{n}_{p.clutch}{p.n_table}", [X, P, U, H], [x])
+        _KERNELS[key] = compile_function(fun, compile)
     return _KERNELS[key]
 
 
@@ -404,33 +417,27 @@ class Integrator:
     def step(self, x: np.ndarray, tau_cmd: float, i_sp: float, T_L0: float, T_L1: float | None = None) -> np.ndarray:
         """One period of dt with commands held (zero-order hold); the load goes linearly T_L0 -> T_L1.
         Returns a new state array."""
-        n = self.substeps
         if self._period is None:
-            fun = period_kernel(self.p, n, self._compile)
-            self._pbuf = np.ascontiguousarray(np.tile(self._pvec, (n, 1)))
-            self._hbuf = np.full(n, self.h)
-            self._ubuf = np.empty((n, 9))
+            fun = period_kernel(self.p, self.substeps, self._compile)
             self._xin = np.empty(NX)
-            self._xout = np.empty((n, NX))
-            self._frac = np.arange(n + 1) / n
+            self._uin = np.empty(4)
+            self._xout = np.empty(NX)
+            self._hbuf = np.array([self.h])
             buf, trig = fun.buffer()
             buf.set_arg(0, memoryview(self._xin))
-            buf.set_arg(1, memoryview(self._pbuf))
-            buf.set_arg(2, memoryview(self._ubuf))
+            buf.set_arg(1, memoryview(self._pvec))
+            buf.set_arg(2, memoryview(self._uin))
             buf.set_arg(3, memoryview(self._hbuf))
             buf.set_res(0, memoryview(self._xout))
             self._period = (buf, trig)
-        T_L1 = T_L0 if T_L1 is None else T_L1
-        u = self._ubuf
-        u[:, 0::3] = tau_cmd
-        u[:, 1::3] = i_sp
-        f = self._frac
-        u[:, 2] = T_L0 + (T_L1 - T_L0) * f[:-1]
-        u[:, 5] = T_L0 + (T_L1 - T_L0) * (f[:-1] + 0.5 / n)
-        u[:, 8] = T_L0 + (T_L1 - T_L0) * f[1:]
         self._xin[:] = x
+        u = self._uin
+        u[0] = tau_cmd
+        u[1] = i_sp
+        u[2] = T_L0
+        u[3] = T_L0 if T_L1 is None else T_L1
         self._period[1]()
-        return self._xout[-1].copy()
+        return self._xout.copy()
 
     def aux(self, x: np.ndarray, T_L: float) -> np.ndarray:
         """(tau_m, i_clutch, T_c, dw_m, dw_f) at a state."""
