@@ -55,9 +55,13 @@ def _bench(args) -> int:
                                                                           if isinstance(v, (int, float, str))}}
         with open(os.path.join(sub, "metrics.json"), "w", encoding="utf-8") as fh:
             json.dump({**r.metrics, "run": meta}, fh, indent=2)
-        speed = scn.duration * args.duration_scale / r.wall if r.wall > 0 else float("nan")
-        print(f"{scn.name} on {cfg.name}: {r.label} ({r.backend}), {scn.duration * args.duration_scale:g} s simulated "
-              f"in {r.wall:.2f} s ({speed:.1f}x real time)")
+        sim_s = scn.duration * args.duration_scale
+        loop = r.info.get("loop_wall", r.wall)
+        speed = sim_s / loop if loop > 0 else float("nan")
+        extra = f", ended {r.info['state']}" + (f" {r.info['fault']}" if r.info.get("fault", "NONE") != "NONE" else "") \
+            if "state" in r.info else ""
+        print(f"{scn.name} on {cfg.name}: {r.label} ({r.backend}{', ' + r.info['mode'] if 'mode' in r.info else ''}), "
+              f"{sim_s:g} s simulated in {r.wall:.2f} s wall ({speed:.1f}x real time in the loop){extra}")
         print(format_table(r.metrics))
         print(f"written: {os.path.join(sub, 'telemetry.csv')}, {os.path.join(sub, 'metrics.json')}")
     return 0

@@ -14,7 +14,8 @@ Extra metrics (SI units), beside hil.analysis.metrics.CONTRACT_METRICS:
 * rms_flywheel_power: RMS of P_fw (W); energy_flywheel_released / energy_flywheel_stored: integrals of
   max(P_fw, 0) and max(-P_fw, 0) (J).
 * peak_load_power: max |P_load| (W).
-* peak_slip: max |w_f - w_o| (rad/s).
+* peak_slip: max |w_f - w_o| (rad/s); peak_motor_speed: max |w_m| (rad/s).
+* final_abs_error: |w_ref - w_o| at the last sample (rad/s): whether a run ended on track.
 * rms_error_true, max_abs_error_true: the tracking error from the plant's true output speed, when the
   telemetry has the bench's ``w_o_true`` column (a CAN bench run: the contract's rms_error then comes
   from the measured, encoder-quantised speed).
@@ -32,7 +33,7 @@ import numpy as np
 from hil.analysis.metrics import CONTRACT_METRICS, compute_metrics
 
 EXTRA_METRICS = ("saturation_fraction", "rms_flywheel_power", "energy_flywheel_released",
-                 "energy_flywheel_stored", "peak_load_power", "peak_slip")
+                 "energy_flywheel_stored", "peak_load_power", "peak_slip", "peak_motor_speed", "final_abs_error")
 
 UNITS = {
     "rms_error": "rad/s", "max_abs_error": "rad/s", "settling_time": "s", "peak_tau_cmd": "N m",
@@ -41,6 +42,7 @@ UNITS = {
     "power_balance_error": "-", "peak_clutch_torque": "N m", "peak_flywheel_power": "W", "duration": "s",
     "saturation_fraction": "-", "rms_flywheel_power": "W", "energy_flywheel_released": "J",
     "energy_flywheel_stored": "J", "peak_load_power": "W", "peak_slip": "rad/s", "rms_error_true": "rad/s",
+    "peak_motor_speed": "rad/s", "final_abs_error": "rad/s",
     "max_abs_error_true": "rad/s",
 }
 
@@ -79,6 +81,8 @@ def extended_metrics(tel: Mapping[str, np.ndarray], torque_max: float,
     out["energy_flywheel_stored"] = _trapz(np.maximum(-P_fw, 0.0), t)
     out["peak_load_power"] = float(np.max(np.abs(tel["P_load"])))
     out["peak_slip"] = float(np.max(np.abs(np.asarray(tel["w_f"]) - np.asarray(tel["w_o"]))))
+    out["peak_motor_speed"] = float(np.max(np.abs(tel["w_m"])))
+    out["final_abs_error"] = float(abs(tel["w_ref"][-1] - tel["w_o"][-1])) if len(t) else None
     if "w_o_true" in tel:
         e = np.asarray(tel["w_ref"], dtype=float) - np.asarray(tel["w_o_true"], dtype=float)
         out["rms_error_true"] = float(np.sqrt(np.mean(e ** 2)))

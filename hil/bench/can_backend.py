@@ -12,8 +12,8 @@ Modes:
 * ``realtime``: the virtual hardware in its own process (``firmware-sim --clock realtime --sync
   --serve-remote 0``: real time, a Sync every period, python-can-remote on 127.0.0.1), the service here
   following the Sync frames over the remote bus. The plant runs from the config and scenario *files*
-  (in-memory overrides other than the control section do not reach it), and it starts its clock before
-  the service connects, so the first cycles run without the controller.
+  (in-memory overrides other than the control section do not reach it); its clock starts when the
+  service connects. Timing is real: a late cycle shows up as a late command, as on the drive PC.
 
 Telemetry: the service's rows (the contract's columns, speeds as the controller measured them; see
 hil.service.service.COLUMNS), plus, in lockstep, the plant's true values at the same instant as

@@ -341,7 +341,10 @@ def claims_exp4(c: Ctx) -> list[Finding]:
                        source="paper, Section 4 (Fig. 5)",
                        why="The integrator books the power terms at its own RK4 stages, so the balance closes to "
                            "rounding; the paper's 5 % is the error of a sample-wise derivative."
-                       if math.isfinite(worst) and worst < 1e-3 else ""))
+                       if math.isfinite(worst) and worst < 1e-3 else
+                       "" if math.isfinite(worst) else
+                       "The check needs the integrated power terms (W_* columns) of the simulator; a service (CAN) "
+                       "run's telemetry has measured speeds only."))
     return out
 
 
@@ -455,14 +458,23 @@ def claims_sweep(sw, cfg: Config, variants: Sequence[Variant], w_ref_scale: floa
     held = sum(1 for row in sw.metrics[B] if _metric(row, "max_abs_error") <= bound)
     why = ""
     if not ok:
-        sat = sw.metrics[B][k].get("saturation_fraction")
-        st = sw.metrics[B][k].get("settling_time")
-        why = (f"At that point the motor is at its torque or power limit {100 * (sat or 0):.0f} % of the time: the "
-               "load peak asks for more angular momentum than the flywheel can give within the motor's limits, "
-               "so the output slows down; "
-               + (f"the error is back within the settling band from t = {st:.2f} s (a limit of the drive's sizing, "
-                  "not an instability)." if st is not None else "the error has not settled by the end of the run.")
-               ) if sat else ""
+        row = sw.metrics[B][k]
+        sat, w_pk, st, fin = (row.get(n) for n in ("saturation_fraction", "peak_motor_speed", "settling_time",
+                                                    "final_abs_error"))
+        p_max = cfg.motor.power_max
+        why = f"At that point B full's motor is at its torque or power limit {100 * (sat or 0):.0f} % of the time"
+        if w_pk:
+            why += (f" and reaches {fmt(w_pk)} rad/s, where power_max leaves {fmt(min(cfg.motor.torque_max, p_max / w_pk))}"
+                    " N m")
+        if st is None:
+            why += f"; it has not recovered by the end of the run (|e| = {fmt(fin)} rad/s at the end)"
+            if A:
+                sa = sw.metrics[A][k].get("settling_time")
+                why += (f", while A at the same point settles at t = {sa:.2f} s" if sa is not None
+                        else ", nor has A")
+            why += "."
+        else:
+            why += f"; the error is back within the settling band from t = {st:.2f} s."
     out.append(Finding("B in full keeps the tracking error bounded for every variation (stability preserved)",
                        f"max |e| of B full within {100 * RULES['bounded_error']:.0f} % of the reference "
                        f"({fmt(bound)} rad/s) at {held} of {len(sw.points)} grid points; worst {fmt(wm)} rad/s at "

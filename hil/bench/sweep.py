@@ -39,7 +39,8 @@ from hil.scenario import Scenario, Signal, Variant
 
 WORST_METRICS = ("peak_tau_m", "peak_tau_cmd", "rms_error", "max_abs_error", "violation_indicator",
                  "saturation_fraction")
-KEPT_METRICS = WORST_METRICS + ("peak_motor_power", "energy_clutch_heat", "energy_motor", "settling_time")
+KEPT_METRICS = WORST_METRICS + ("peak_motor_power", "energy_clutch_heat", "energy_motor", "settling_time",
+                                 "peak_motor_speed", "final_abs_error")
 TRUE_METRICS = ("rms_error_true", "max_abs_error_true")  # CAN backend: from the plant's true output speed
 
 
