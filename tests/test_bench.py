@@ -255,3 +255,19 @@ def test_progress_bar_plain_text():
         p.step("x")
     lines = s.getvalue().splitlines()
     assert lines[-1].startswith("[" + "#" * 30 + "] 20/20") and len(lines) <= 11
+
+
+def test_hil_without_firmware_sim_runs_offline_and_refuses_can_in_one_line(cfg_file, tmp_path):
+    """The controller side works where firmware_sim is absent; the CAN backend says what is missing."""
+    code = ("import sys; sys.modules['firmware_sim'] = None\n"
+            "from hil.cli import main\n"
+            "args = ['bench', '--config', sys.argv[1], '--scenario', sys.argv[2], '--out', sys.argv[3],"
+            " '--strategy', 'baseline', '--duration-scale', '0.1']\n"
+            "assert main(args + ['--backend', 'offline']) == 0\n"
+            "raise SystemExit(main(args + ['--backend', 'can']))\n")
+    out = subprocess.run([sys.executable, "-c", code, cfg_file, scenario_path("step"), str(tmp_path)],
+                         capture_output=True, text=True)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        "hil bench: backend can: the virtual hardware (firmware_sim) is not installed on this PC: use --backend "
+        "offline, or install the full distribution"]

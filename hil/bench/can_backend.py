@@ -56,7 +56,7 @@ def _firmware_api():
         from firmware_sim.hardware import VirtualHardware
         from firmware_sim.transport import open_bus
     except ImportError:
-        raise HilError("backend can: the virtual hardware (firmware_sim) is not installed on this PC; "
+        raise HilError("backend can: the virtual hardware (firmware_sim) is not installed on this PC: "
                        "use --backend offline, or install the full distribution") from None
     return VirtualHardware, open_bus
 

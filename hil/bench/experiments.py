@@ -615,7 +615,7 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
         bar.note(f"hil experiments: {len(tasks)} runs of {len(exps)} experiments on {cfg.name} ({backend}, "
                  f"duration x{scale:g})" + (f", then a sweep of {len(points)} grid points" if sweep else "")
                  + f", {jobs if ex is not None else 1} process(es)")
-        if ex is not None and backend == "offline":
+        if ex is not None:
             _warm_up(cfg, tasks)
         # the costliest runs first, so parallel workers finish together
         order = sorted(range(len(tasks)), key=lambda k: -(tasks[k].scn.duration
