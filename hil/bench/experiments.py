@@ -583,6 +583,11 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
     from hil.bench.sweep import sweep as run_sweep
 
     t_start = time.perf_counter()
+    if backend == "can":  # say what is missing before any run starts (one line)
+        from hil.bench.can_backend import _firmware_api, _service_api
+
+        _service_api()
+        _firmware_api()
     config = config or default_config_path()
     cfg = load_config(config)
     sdir = scenario_dir or default_scenario_dir()
@@ -811,6 +816,12 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
              "`saturation_fraction`, flywheel energies, `peak_slip`). `violation_indicator` is the fraction of "
              "time the *demanded* torque exceeds torque_max; `saturation_fraction` is the fraction of time the "
              "*delivered* torque is at the motor's limit min(torque_max, power_max/|w_m|).")
+    L.append("- The paper's reference signals, load profiles and parameter values were lost in its text extraction: "
+             "the experiment scenarios (`configs/scenarios/exp*.yaml`, commented) and the drive (`--config`) are "
+             "this project's choices, so every verdict above holds for them, not for the paper's own numbers.")
+    if res.backend == "can":
+        L.append("- CAN backend: the contract's speeds are the controller's measurements (encoder-quantised); the "
+                 "verdicts on tracking use the plant's true output speed (`rms_error_true`, `max_abs_error_true`).")
     L.append("- Telemetry columns per run: `hil experiments --telemetry` writes them as CSV under `runs/`.")
     L.append("")
     return "\n".join(L)
