@@ -58,8 +58,8 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     """Profile 2 CRC of a frame: bytes 1..n-1 then the data id; equals cantools' compute_profile2_crc."""
     table = _TABLE
     crc = _INIT
-    for i in range(1, len(payload)):
-        crc = table[crc ^ payload[i]]
+    for byte in payload[1:]:  # a slice's iterator: about 0.1 us less than indexing by range
+        crc = table[crc ^ byte]
     return table[crc ^ data_id] ^ _XOROUT
 
 
