@@ -2,16 +2,19 @@
 
 The expected kind of every frame comes from an independent oracle built on cantools alone
 (``check_profile2_crc``, ``Message.decode`` with choices and scaling, the DBC's min/max), not on the
-codec's compiled tables.
+codec's compiled tables. A second receiver on the cantools fallback path (the specs without their
+compiled layouts) sees the same frames and must agree with the fast one frame for frame.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import can
 import numpy as np
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
-from hil.protocol.codec import get_codec
+from hil.protocol.codec import Receiver, get_codec
 
 N = 100_000
 
@@ -33,11 +36,14 @@ def oracle_range_ok(message, data: bytes) -> bool:
 def test_random_frames_are_counted_under_their_kind():
     """Fact: none of 100 000 random frames (random ids incl. extended, lengths 0..8, payloads; a share
     with valid CRCs and random or sequential counters) crashes the receiver; every frame the oracle
-    calls bad returns None and is counted under the oracle's kind; every good one is passed on."""
+    calls bad returns None and is counted under the oracle's kind; every good one is passed on; the
+    receiver on the cantools path returns the same payload (repr) or the same Failure for every frame."""
     codec = get_codec()
     db = codec.db
     rx = codec.receiver()  # a monitor: every message of the DBC
     specs = list(codec.messages.values())
+    assert all(s.layout is not None for s in specs)  # rx runs the compiled shift-and-mask path
+    ref = Receiver([replace(s, layout=None) for s in specs], set(codec.by_id))  # cantools unpacks
     rng = np.random.default_rng(5)
 
     kind_of = rng.random(N)
@@ -100,6 +106,9 @@ def test_random_frames_are_counted_under_their_kind():
         expected[kind] += 1
 
         got = rx.check(msg)  # must not raise
+        same = ref.check(msg)
+        assert repr(got) == repr(same), (k, msg, got, same)
+        assert got is not None or rx.last_failure == ref.last_failure, (k, rx.last_failure, ref.last_failure)
         if kind == "ok":
             assert got is not None, (k, msg, rx.last_failure)
             passed += 1
@@ -108,6 +117,6 @@ def test_random_frames_are_counted_under_their_kind():
             assert rx.last_failure.kind == kind, (k, kind, rx.last_failure)
 
     totals = rx.totals()
-    assert totals == {k: v for k, v in expected.items() if k != "ok"}
+    assert totals == {k: v for k, v in expected.items() if k != "ok"} == ref.totals()
     assert passed == expected["ok"] == sum(rx.stats(s.name).ok for s in specs)
     assert all(v > 100 for v in expected.values()), expected  # every kind was exercised

@@ -4,6 +4,7 @@ Modules (imported one by one; this package imports nothing, so reading a config 
 
     messages   typed payloads (dataclasses) and enums of every DBC message
     codec      get_codec(), Codec.endpoint(node) -> Endpoint(encode, check); Sender, Receiver, RxStats
+    packing    compile_layout(): shift-and-mask packer of a cantools Message (the codec's hot path)
     e2e        AUTOSAR E2E profile 2: CRC8-H2F, data id lists, failure kinds
     bus        open_bus(can_cfg, receive_ids), RemoteBridge (python-can-remote on 127.0.0.1), drain()
     busload    frame_bits(), bus_load(): worst-case stuffed load of every frame at its rate

@@ -13,11 +13,18 @@ Both sides of the bus use the same classes, from their own node's point of view:
 
 ``Sender.encode`` checks every value against the DBC range in raw integers (a value out of range,
 nan without an SNA, a wrong type or enum value is a FrameError naming the frame and signal), then
-packs with cantools (``Message.encode(scaling=False, strict=False)``), then writes the alive counter
-and the profile 2 CRC. ``Receiver.check`` never raises on a bad frame: it counts the failure under
-its kind (crc, counter_repeat, counter_jump, wrong_length, unknown_id, out_of_range), per message,
-and returns None, so a bad frame is never passed on. Frames of the DBC that are not addressed to the
-receiving node are ignored (counted as ``ignored``, not as failures).
+packs the raw values and the alive counter, then writes the profile 2 CRC. ``Receiver.check`` never
+raises on a bad frame: it counts the failure under its kind (crc, counter_repeat, counter_jump,
+wrong_length, unknown_id, out_of_range), per message, and returns None, so a bad frame is never
+passed on. Frames of the DBC that are not addressed to the receiving node are ignored (counted as
+``ignored``, not as failures).
+
+Packing: with the shifts and masks that ``hil.protocol.packing`` compiles from the cantools Message
+when the DBC loads (``MessageSpec.layout``, checked against cantools then and in the tests; about
+half the time per frame of the bitstruct path). A message it does not compile (a big-endian signal,
+say) has ``layout = None`` and is packed and unpacked by cantools
+(``Message.encode(scaling=False, strict=False)`` / ``decode_simple(scaling=False)``), which stays
+the reference: both paths give the same bytes, payloads, failures and errors.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from typing import Any, Callable, Iterable
 
 import can
 
-from hil.protocol import e2e
+from hil.protocol import e2e, packing
 from hil.protocol.dbc import attribute, load_database
 from hil.protocol.errors import FrameError, ProtocolError
 from hil.protocol.messages import ENUMS, PAYLOADS, Payload
@@ -81,6 +88,8 @@ class MessageSpec:
     counter_signal: str
     comment: str = ""
     message: Any = field(default=None, compare=False, repr=False)  # the cantools Message
+    # shift-and-mask packer compiled from ``message`` (None: cantools packs and unpacks this message)
+    layout: packing.Layout | None = field(default=None, compare=False, repr=False)
 
     def period(self, control_period: float | None = None) -> float | None:
         """Seconds between two frames: the control period for control-cycle messages."""
@@ -204,6 +213,10 @@ def _compile_message(db: Any, msg: Any) -> MessageSpec:
         raise ProtocolError(f"{name}: payload class fields {field_names} differ from the DBC signals "
                             f"{tuple(s.name for s in signals)}")
     cycle_ms = msg.cycle_time
+    try:
+        layout: packing.Layout | None = packing.compile_layout(msg)
+    except packing.Unsupported:
+        layout = None  # cantools packs this one
     return MessageSpec(
         name=name,
         frame_id=msg.frame_id,
@@ -220,6 +233,7 @@ def _compile_message(db: Any, msg: Any) -> MessageSpec:
         counter_signal=counter_name,
         comment=_comment(msg),
         message=msg,
+        layout=layout,
     )
 
 
@@ -242,9 +256,30 @@ def _enum_out(enum: type[IntEnum]) -> dict:
     return {int(m): m for m in enum}
 
 
+def _packed_rows(spec: MessageSpec) -> tuple[tuple, int] | None:
+    """The sender's rows (scale, offset, raw_min, raw_max, sna, enum_in, shift, mask) of the payload
+    signals and the counter's shift, from the compiled layout; None (cantools packs) if there is no
+    layout or a raw value the encoder can produce (range, SNA, enum values) does not fit its field:
+    cantools refuses such a value where a mask would cut it."""
+    layout = spec.layout
+    if layout is None:
+        return None
+    rows = []
+    for s in spec.signals:
+        f = layout.field(s.name)
+        raws = [s.raw_min, s.raw_max]
+        raws += [s.sna] if s.sna is not None else []
+        raws += [int(m) for m in s.enum] if s.enum is not None else []
+        if not all(f.fits(r) for r in raws):
+            return None
+        rows.append((s.scale, s.offset, s.raw_min, s.raw_max, s.sna, _enum_in(s.enum) if s.enum else None,
+                     f.start, f.mask))
+    return tuple(rows), layout.field(spec.counter_signal).start
+
+
 class _Tx:
-    __slots__ = ("spec", "frame_id", "length", "get", "table", "raw", "encode", "data_ids", "counter",
-                 "crc_name", "counter_name")
+    __slots__ = ("spec", "frame_id", "length", "get", "table", "rows", "counter_shift", "raw", "encode",
+                 "data_ids", "counter", "crc_name", "counter_name")
 
     def __init__(self, spec: MessageSpec):
         self.spec = spec
@@ -255,6 +290,8 @@ class _Tx:
             (s.name, s.scale, s.offset, s.raw_min, s.raw_max, s.sna, _enum_in(s.enum) if s.enum else None)
             for s in spec.signals
         )
+        packed = _packed_rows(spec)
+        self.rows, self.counter_shift = packed if packed is not None else (None, 0)
         self.crc_name = spec.crc_signal
         self.counter_name = spec.counter_signal
         self.raw: dict[str, int] = {spec.crc_signal: 0, spec.counter_signal: 0}
@@ -264,7 +301,7 @@ class _Tx:
 
 
 class _Rx(RxStats):
-    __slots__ = ("spec", "name", "length", "decode", "table", "data_ids", "cls", "latest")
+    __slots__ = ("spec", "name", "length", "decode", "table", "rows", "data_ids", "cls", "latest")
 
     def __init__(self, spec: MessageSpec):
         super().__init__()
@@ -276,6 +313,11 @@ class _Rx(RxStats):
         self.table = tuple(
             (s.name, s.scale, s.offset, s.raw_min, s.raw_max, s.sna, _enum_out(s.enum) if s.enum else None)
             for s in spec.signals
+        )
+        # + (shift, mask, sign bit) of each signal in the compiled layout; None: cantools unpacks
+        layout, names = spec.layout, [s.name for s in spec.signals]
+        self.rows = None if layout is None else tuple(
+            row + (f.start, f.mask, f.sign_bit) for row, f in zip(self.table, map(layout.field, names))
         )
         self.data_ids = spec.data_ids
         self.cls = spec.payload
@@ -404,12 +446,44 @@ class Sender:
     def encode(self, payload: Payload, counter: int | None = None) -> can.Message:
         """A frame of ``payload``; the message's counter advances unless ``counter`` is given.
 
-        Not thread-safe (it reuses one raw-value dict per message): one Sender per thread.
+        Not thread-safe (the counters; the cantools path reuses one raw-value dict per message): one
+        Sender per thread.
         """
         tx = self._tx.get(payload.__class__)
         if tx is None:
             raise ProtocolError(f"{self.label} does not send {type(payload).__name__} "
                                 f"(it sends {', '.join(self.names) or 'nothing'})")
+        rows = tx.rows
+        if rows is None:
+            return self._encode_cantools(tx, payload, counter)
+        word = 0
+        try:
+            for (scale, offset, lo, hi, sna, enum_in, shift, mask), v in zip(rows, tx.get(payload)):
+                if enum_in is not None:
+                    r = enum_in[v]
+                elif v != v:  # nan: not available
+                    if sna is None:
+                        raise ValueError
+                    r = sna
+                else:
+                    r = round((v - offset) / scale)
+                    if r < lo or r > hi:
+                        raise ValueError
+                word |= (r & mask) << shift
+        except (ValueError, TypeError, KeyError, OverflowError):
+            raise self._explain(tx, payload) from None
+        if counter is None:
+            counter = tx.counter
+            tx.counter = (counter + 1) & 0x0F
+        else:
+            counter &= 0x0F
+        data = bytearray((word | counter << tx.counter_shift).to_bytes(tx.length, "little"))
+        data[0] = e2e.profile2_crc(data, tx.data_ids[counter])
+        return can.Message(arbitration_id=tx.frame_id, is_extended_id=False, dlc=tx.length, data=data,
+                           check=False)
+
+    def _encode_cantools(self, tx: _Tx, payload: Any, counter: int | None) -> can.Message:
+        """``encode`` of a message without a compiled layout: the same checks, packed by cantools."""
         raw = tx.raw
         try:
             for (name, scale, offset, lo, hi, sna, enum_in), v in zip(tx.table, tx.get(payload)):
@@ -516,8 +590,35 @@ class Receiver:
             if delta > 1:
                 rx.lost += delta - 1
         rx.last_counter = counter
+        rows = rx.rows
+        if rows is None:
+            return self._check_cantools(rx, msg)
+        word = int.from_bytes(data, "little")
+        values = []
+        for name, scale, offset, lo, hi, sna, enum_out, shift, mask, sign in rows:
+            r = (((word >> shift) & mask) ^ sign) - sign  # the raw value, sign-extended if signed
+            if enum_out is not None:
+                v = enum_out.get(r)
+                if v is None:
+                    return self._fail(rx, "out_of_range", name, f"raw {r} is not a value of its VAL_ table")
+            elif lo <= r <= hi:
+                v = r * scale + offset
+            elif r == sna:
+                v = NAN
+            else:
+                return self._fail(rx, "out_of_range", name, f"raw {r} outside [{lo}, {hi}]")
+            values.append(v)
+        payload = rx.cls(*values)
+        rx.ok += 1
+        rx.consecutive_bad = 0
+        rx.latest = payload
+        rx.last_timestamp = msg.timestamp
+        return payload
+
+    def _check_cantools(self, rx: _Rx, msg: can.Message) -> Payload | None:
+        """The rest of ``check`` for a message without a compiled layout: cantools unpacks, same checks."""
         try:
-            raw = rx.decode(data, decode_choices=False, scaling=False)
+            raw = rx.decode(msg.data, decode_choices=False, scaling=False)
         except Exception as exc:  # cantools' only decode error is the data size, checked above
             return self._fail(rx, "wrong_length", "", f"cantools: {exc}")
         values = []
