@@ -73,6 +73,5 @@ def open_bus(can_cfg: CanConfig | None = None, *, interface: str | None = None, 
 
 
 def bridge_clients(bridge: RemoteBridge) -> int:
-    """How many python-can-remote clients are connected to a RemoteBridge."""
-    server = getattr(bridge, "_server", None)
-    return len(getattr(server, "clients", ()) or ())
+    """How many python-can-remote clients are connected to a RemoteBridge (``RemoteBridge.clients``)."""
+    return bridge.clients

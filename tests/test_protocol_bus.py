@@ -136,11 +136,15 @@ def test_remote_bridge_refuses_non_loopback_hosts():
 
 def test_remote_bridge_carries_frames_between_processes():
     """Fact: with a RemoteBridge on 127.0.0.1 hosted in this process, another process (interface remote)
-    exchanges E2E-protected frames with this process's in-process virtual bus, both directions."""
+    exchanges E2E-protected frames with this process's in-process virtual bus, both directions;
+    ``clients`` (read-only) counts the connected client."""
     ch = channel()
     codec = get_codec()
     with RemoteBridge(channel=ch) as bridge, open_bus(CanConfig(channel=ch)) as local:
         assert bridge.url.startswith("ws://127.0.0.1:")
+        assert bridge.clients == 0
+        with pytest.raises(AttributeError):
+            bridge.clients = 1
         child = textwrap.dedent(f"""
             import sys, time
             sys.path.insert(0, {ROOT!r})
@@ -167,6 +171,7 @@ def test_remote_bridge_carries_frames_between_processes():
             frames = recv_until(local, 5, timeout=8.0)
             cmds = [drivers.check(m) for m in frames]
             assert [c.tau_m_cmd for c in cmds] == [0.0, 0.5, 1.0, 1.5, 2.0]
+            assert bridge.clients == 1  # the child waits for the feedback below
             local.send(drivers.encode(M.MotorFb(M.DriverState.ENABLED, 42.0, 0.0, M.MotorFault.NONE)))
             out, err = proc.communicate(timeout=8.0)
         finally:

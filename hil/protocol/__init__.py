@@ -6,7 +6,7 @@ Modules (imported one by one; this package imports nothing, so reading a config 
     codec      get_codec(), Codec.endpoint(node) -> Endpoint(encode, check); Sender, Receiver, RxStats
     packing    compile_layout(): shift-and-mask packer of a cantools Message (the codec's hot path)
     e2e        AUTOSAR E2E profile 2: CRC8-H2F, data id lists, failure kinds
-    bus        open_bus(can_cfg, receive_ids), RemoteBridge (python-can-remote on 127.0.0.1), drain()
+    bus        open_bus(can_cfg, receive_ids), RemoteBridge (python-can-remote on 127.0.0.1; .clients), drain()
     busload    frame_bits(), bus_load(): worst-case stuffed load of every frame at its rate
     fit        config_problems(): does a motor/clutch config fit the DBC's ranges and the bus budget
     recording  CanRecorder (python-can formats by suffix), exit_on_signals(), read_log(), decode_log()

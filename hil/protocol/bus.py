@@ -130,6 +130,11 @@ class RemoteBridge:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}/"
 
+    @property
+    def clients(self) -> int:
+        """How many python-can-remote (websocket) clients are connected now."""
+        return len(self._server.clients)
+
     def config(self, base: CanConfig | None = None) -> CanConfig:
         """A CanConfig for a client of this bridge (interface remote, channel = url)."""
         from dataclasses import replace
