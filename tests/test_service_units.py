@@ -73,6 +73,24 @@ def test_wall_clock_overrun_counts_ceil_and_skips_ahead():
     assert tick.cycle == 5 and ft.ns == t0 + 5_000_000 and tick.overruns == 3
 
 
+def test_wall_clock_spin_tail_polls_to_the_deadline():
+    """Fact: with a busy-wait tail the clock sleeps only to deadline - spin, then polls the clock until the
+    deadline itself; the wake-up is never early."""
+    ft = FakeTime()
+
+    def polled_now():  # every poll of the clock takes 10 us
+        ft.ns += 10_000
+        return ft.ns
+
+    clk = WallClock(1e-3, now=polled_now, sleep=ft.sleep, spin=100e-6)
+    clk.start()
+    t0 = ft.ns
+    for k in range(1, 4):
+        tick = clk.wait()
+        assert ft.ns >= t0 + (tick.cycle) * 1_000_000 and tick.late < 20e-6
+    assert all(s <= 0.91e-3 for s in ft.slept)
+
+
 def test_setup_realtime_never_raises():
     """Fact: setup_realtime returns one line per setting it could not apply and never raises (a bad CPU here)."""
     problems = setup_realtime(priority=0, cpu=10_000, lock_memory=False, timer_slack_ns=1)
@@ -157,6 +175,7 @@ def test_service_defaults():
     ({"realtime": {"priority": 120}}, "service.realtime.priority", "<= 99"),
     ({"safe_stop": {"torque_ramp": -1}}, "service.safe_stop.torque_ramp", ">= 0"),
     ({"flush_every": 0}, "service.flush_every", "must be > 0"),
+    ({"realtime": {"spin_us": 600}}, "service.realtime.spin_us", "half the control period"),
     ({"watchdog": {"nope": 1}}, "service.watchdog.nope", "unknown key"),
 ])
 def test_service_settings_errors_name_key_value_rule(service, key, words):
@@ -258,3 +277,31 @@ def test_constant_reference():
     assert math.isnan(ref.load(0))
     with pytest.raises(ValueError):
         ConstantReference(math.nan)
+
+
+# --- systemd unit -------------------------------------------------------------------------------------
+
+
+def test_systemd_unit_has_the_realtime_and_notify_settings():
+    """Fact: systemd/hil.service is Type=notify with a watchdog, restarts on failure (not on a user error),
+    sets SCHED_FIFO, RT priority and memlock limits, 1 ns timer slack, and its ExecStart is a valid `hil run`."""
+    import configparser
+    import shlex
+
+    from conftest import ROOT
+
+    from hil.cli import build_parser
+
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str
+    unit.read(os.path.join(ROOT, "systemd", "hil.service"))
+    svc = unit["Service"]
+    assert svc["Type"] == "notify" and svc["Restart"] == "on-failure" and svc["RestartPreventExitStatus"] == "2"
+    assert float(svc["WatchdogSec"].rstrip("s")) > 0
+    assert svc["CPUSchedulingPolicy"] == "fifo" and int(svc["LimitRTPRIO"]) >= int(svc["CPUSchedulingPriority"])
+    assert svc["LimitMEMLOCK"] == "infinity" and svc["TimerSlackNSec"] == "1"
+    env = dict(v.split("=", 1) for v in unit.get("Service", "Environment", raw=True).splitlines() if "=" in v)
+    argv = shlex.split(svc["ExecStart"].replace("${HIL_CONFIG}", env.get("HIL_CONFIG", "c.yaml"))
+                       .replace("$HIL_ARGS", env.get("HIL_ARGS", "")))
+    args = build_parser().parse_args(argv[1:])
+    assert args.command == "run" and args.supervisor and args.telemetry

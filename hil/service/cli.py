@@ -73,6 +73,11 @@ def _config(args: Any):
         rt_changes["cpu"] = args.cpu
     if args.lock_memory:
         rt_changes["lock_memory"] = True
+    if args.spin_us is not None:
+        if not 0 <= args.spin_us < 0.5e6 / sc.rate_hz:
+            raise HilError(f"--spin-us {args.spin_us}: must be 0 .. half the control period "
+                           f"({0.5e6 / sc.rate_hz:g} us)")
+        rt_changes["spin_us"] = args.spin_us
     if rt_changes:
         changes["realtime"] = replace(rt, **rt_changes)
     if changes:
@@ -190,6 +195,8 @@ def register(sub) -> None:
     p.add_argument("--priority", type=int, help="SCHED_FIFO priority 1..99, 0 = normal (default: service.realtime)")
     p.add_argument("--cpu", type=int, help="pin the loop to this CPU (default: service.realtime.cpu)")
     p.add_argument("--lock-memory", action="store_true", help="mlockall (default: service.realtime.lock_memory)")
+    p.add_argument("--spin-us", type=int, help="busy-wait this many us before each deadline (default: "
+                                               "service.realtime.spin_us)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
     p.set_defaults(func=_run)

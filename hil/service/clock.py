@@ -35,8 +35,12 @@ class Tick:
 
 
 class WallClock:
-    def __init__(self, period: float, now=time.monotonic_ns, sleep=time.sleep):
+    """``spin``: seconds before each deadline spent polling the clock instead of sleeping (a busy-wait tail:
+    the wake-up latency of the sleep is paid before the deadline; costs that fraction of a CPU)."""
+
+    def __init__(self, period: float, now=time.monotonic_ns, sleep=time.sleep, spin: float = 0.0):
         self.period_ns = int(round(period * 1e9))
+        self.spin_ns = max(0, min(int(round(spin * 1e9)), self.period_ns))
         self._now = now
         self._sleep = sleep
         self.cycle = 0
@@ -52,8 +56,12 @@ class WallClock:
         deadline = self._t0 + self.cycle * self.period_ns
         now = self._now()
         if deadline > now:
-            self._sleep((deadline - now) / 1e9)
-            now = self._now()
+            wake = deadline - self.spin_ns
+            if wake > now:
+                self._sleep((wake - now) / 1e9)
+                now = self._now()
+            while now < deadline:  # the busy-wait tail (spin_ns > 0); sleep alone returns at/after it
+                now = self._now()
         late = now - deadline
         tick = Tick(self.cycle, self.cycle * self.period_ns / 1e9, late / 1e9, self.overruns)
         if late >= self.period_ns:

@@ -9,6 +9,8 @@
         cpu: -1                  # CPU to pin the loop to; -1 = any
         lock_memory: false       # mlockall(MCL_CURRENT | MCL_FUTURE)
         timer_slack_ns: 1        # prctl(PR_SET_TIMERSLACK)
+        spin_us: 0               # us before each deadline spent polling the clock instead of sleeping
+                                 # (hides the wake-up latency; costs spin_us / period of a CPU)
       watchdog:
         stale_cycles: 3          # a control-cycle feedback frame (MotorFb, EncoderFb) missing this many
                                  # cycles in a row is stale -> fault; slower frames (ClutchFb,
@@ -47,6 +49,7 @@ class RealtimeConfig:
     cpu: int = -1
     lock_memory: bool = False
     timer_slack_ns: int = 1
+    spin_us: int = 0
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,7 @@ def load_service(sec: Section) -> ServiceConfig:
         cpu=rt.number("cpu", -1, integer=True, lo=-1, fallback=-1),
         lock_memory=rt.boolean("lock_memory", False),
         timer_slack_ns=rt.number("timer_slack_ns", 1, integer=True, positive=True, fallback=1),
+        spin_us=rt.number("spin_us", 0, integer=True, nonneg=True, hi=10000, fallback=0),
     )
     rt.finish()
     wd = sec.section("watchdog", required=False)
@@ -124,6 +128,9 @@ def load_service(sec: Section) -> ServiceConfig:
         derivative_tau=sec.number("derivative_tau", 0.01, nonneg=True, hi=10.0),
         sync=sec.boolean("sync", False),
     )
+    if rate_ok and realtime.spin_us * 1e-6 >= 0.5 / rate_hz:
+        rt.problems.add(rt.key("spin_us"), realtime.spin_us,
+                        f"must be under half the control period ({0.5e6 / rate_hz:g} us at rate_hz {rate_hz:g})")
     if rate_ok and cfg.watchdog.lost_time < 2.0 / cfg.rate_hz:
         wd.problems.add(wd.key("lost_time"), cfg.watchdog.lost_time,
                          f"must be at least two control periods ({2e3 / cfg.rate_hz:g} ms at rate_hz {cfg.rate_hz:g})")
