@@ -216,14 +216,15 @@ class FakeDrive:
 class FakeRig:
     """Service in lockstep against the scripted FakeDrive."""
 
-    def __init__(self, cfg, reference=None, **kwargs):
+    def __init__(self, cfg, reference=None, telemetry=None, **kwargs):
         ch = channel("fake")
         self.cfg = cfg
         self.fake = FakeDrive(cfg, ch)
         self.bus = can.Bus(interface="virtual", channel=ch)
-        self.tel = MemoryTelemetry()
+        self.tel = telemetry if telemetry is not None else MemoryTelemetry()
+        kwargs.setdefault("clock", "lockstep")
         self.svc = Service(cfg, self.bus, reference if reference is not None else ConstantReference(0.0),
-                           clock="lockstep", telemetry=self.tel, **kwargs)
+                           telemetry=self.tel, **kwargs)
         self.svc.start()
 
     def step(self, n: int = 1, **frames) -> None:

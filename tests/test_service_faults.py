@@ -406,3 +406,82 @@ def test_lockstep_runs_are_identical():
             rig.close()
     for c in cols:
         assert (out[0][c] == out[1][c]).all() or (math.isnan(out[0][c]).all() and math.isnan(out[1][c]).all()), c
+
+
+def test_open_loop_scenario_bypasses_the_strategy():
+    """Fact: an open-loop scenario drives the motor torque and the clutch coupling directly through CAN: the
+    torque command is the scenario's, the coil current the clutch map's inverse of its coupling."""
+    scn = scenario("fig3-5")
+    rig = Rig(config(), scn)
+    try:
+        rig.step(300)
+        d = rig.tel.columns_dict()
+        running = d["state"] == float(State.RUNNING)
+        assert running.sum() > 250
+        k = int(max(i for i in range(len(running)) if running[i]))
+        assert rig.cmds[k].tau_m_cmd == pytest.approx(1.0, abs=1e-3)
+        assert d["i_cmd"][k] == pytest.approx(rig.svc.cmap.for_coupling(0.05, 0.0), abs=1e-3)
+    finally:
+        rig.close()
+
+
+def test_telemetry_is_flushed_on_a_fault(tmp_path):
+    """Fact: streamed CSV telemetry is on disk up to the cycle of a trip at the moment the fault latches (the
+    transition flushes it), even with a flush interval longer than the run."""
+    from hil.analysis.telemetry import read_csv
+    from hil.service.telemetry import CsvTelemetry
+
+    path = str(tmp_path / "t.csv")
+    r = FakeRig(config(), ConstantReference(10.0), telemetry=CsvTelemetry(path, flush_rows=100_000))
+    try:
+        r.to_running()
+        r.step(20, w_m=5.0, w_f=5.0)
+        r.step(1, w_m=600.0)  # overspeed: trips this cycle
+        tel = read_csv(path)
+        assert len(tel["t"]) == r.svc.cycles_run - 1  # every row before the trip cycle's own row
+        assert tel["state"][-1] == float(State.RUNNING)
+    finally:
+        r.close()
+    assert len(read_csv(path)["t"]) == r.svc.cycles_run
+
+
+def test_raw_can_log_records_both_directions(tmp_path):
+    """Fact: with a CAN recorder the service writes every frame it received and sent (decodable with the
+    project's checks: no failures)."""
+    from hil.protocol.recording import CanRecorder, decode_log
+
+    path = str(tmp_path / "run.log")
+    rec = CanRecorder(path)
+    rig = Rig(config(), scenario(RUN_30), can_log=rec)
+    try:
+        rig.step(50)
+    finally:
+        rig.close()
+    frames = list(decode_log(path))
+    names = {f.name for f in frames}
+    assert {"MotorFb", "EncoderFb", "ClutchFb", "Sync", "DriveCmd", "StateRequest", "CtrlHeartbeat"} <= names
+    assert sum(1 for f in frames if f.name == "DriveCmd") >= 50
+    assert all(f.failure is None for f in frames if f.name in ("MotorFb", "DriveCmd"))
+
+
+def test_wall_clock_sync_option_sends_one_sync_per_cycle():
+    """Fact: with service.sync the wall-clock service starts each cycle with a Sync carrying its cycle number."""
+    from hil.service.clock import Tick
+
+    r = FakeRig(config({"sync": True}), ConstantReference(0.0), clock="wall")
+    try:
+        ep = r.fake.ep
+        for k in range(5):
+            r.fake.frames(sync=False)
+            r.svc.cycle(Tick(k, k * 1e-3, 0.0, 0))
+        seen = []
+        while True:
+            msg = r.fake.bus.recv(0)
+            if msg is None:
+                break
+            p = ep.check(msg)
+            if isinstance(p, M.Sync):
+                seen.append(p.cycle)
+        assert seen == [0, 1, 2, 3, 4]
+    finally:
+        r.close()

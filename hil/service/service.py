@@ -28,6 +28,17 @@ One cycle:
   state), DriveCmd last (it closes the cycle's answer in lockstep);
 * housekeeping (after the command is out): telemetry row, sd_notify watchdog, periodic timing line.
 
+Telemetry (one row per cycle, ``COLUMNS``): the contract's columns first, then ``EXTRA_COLUMNS``. Speeds,
+tau_m (what the driver reports delivering) and i_clutch are the controller's measurements (latest good
+frames); tau_cmd is the strategy's demand before any limit (outside RUNNING: the ramp value), tau_out and
+i_cmd what was sent; T_c is the clutch law at the measured current and slip (a stuck friction clutch: the
+rigid-body torque from the load, within its capacity); E, P_motor, P_load, P_clutch from the measured
+w_m, w_f by model.md (w_o and s by Willis, as hil.model.equations.powers); P_fw = -J_f w_f dw_f/dt with a
+first-order filtered (service.derivative_tau) difference of the measured w_f; T_L is the scenario's load
+when the reference is a scenario, else the strategy's load estimate T_hat (nan when none). Then state,
+fault, the drivers' states, message ages (cycles since the last good frame), E2E failures so far, the
+cycle number, wake-up lateness, read / update / write times (s) and overruns.
+
 Faults and the cause that must be gone before a reset is accepted:
 
     STALE_FEEDBACK  a watched message missing for its limit      every watched message fresh
@@ -131,7 +142,7 @@ class RunSummary:
     t: float  # service time at the end, s
     wall: float  # s
     overruns: int
-    state: str
+    state: str  # the state the run ended in (close() then stops a RUNNING service: drivers disabled)
     fault: str
     reason: str  # why the run ended
     timing: str  # the timing report line
@@ -343,6 +354,7 @@ class Service:
         self._wd_next = 0.0
         self.started = False
         self.closed = False
+        self._run_state: State | None = None
         self.end_reason = ""
 
     @property
@@ -375,6 +387,7 @@ class Service:
             return
         self.started = True
         self.telemetry.open(self.columns)
+        self.times.summary()  # the first numpy percentile call is slow (lazy set-up): not inside the loop
         log.info("service: %s clock, %g Hz, strategy %s, reference %s, enable %s, clutch safe state %s",
                  self.mode, 1.0 / self.period, "open loop" if self.open_loop else self.strategy_name,
                  self.reference.describe(), self.enable_mode, self.cfg.clutch.safe_state)
@@ -388,6 +401,9 @@ class Service:
             self.end_reason = reason
         if not self.closed:
             self.closed = True
+            self._run_state = self.sm.state  # the summary reports the state the run ended in
+            if self.sm.state == State.RUNNING:
+                self.sm.stop(f"service exit: {self.end_reason or 'closed'}")
             self._final_frames()
             self.telemetry.flush()
             self.telemetry.close()
@@ -401,8 +417,9 @@ class Service:
         return self.summary()
 
     def summary(self) -> RunSummary:
+        state = self._run_state if self._run_state is not None else self.state
         return RunSummary(self.mode, self.cycles_run, self.t, self.perf() - self._first_wall, self.overruns,
-                          self.state.name, self.fault.name, self.end_reason or "running",
+                          state.name, self.fault.name, self.end_reason or "running",
                           self.times.report(self.overruns),
                           [(a.name, b.name, r) for a, b, r in self.sm.transitions], self.rx.totals(),
                           self.send_errors, self.telemetry.rows)
@@ -583,6 +600,10 @@ class Service:
     def _driver_cause(self, running: bool) -> str:
         """A driver in FAULT, the encoder node not OK, a measurement not available."""
         m, e, c = self.mfb, self.efb, self.cfb
+        if (m is not None and m.motor_state != DriverState.FAULT and m.w_m == m.w_m
+                and c is not None and c.clutch_state != DriverState.FAULT and c.i_clutch == c.i_clutch
+                and e is not None and e.encoder_status == EncoderStatus.OK and e.w_f == e.w_f and e.w_o == e.w_o):
+            return ""  # the hot path: all present and healthy
         out = []
         if m is not None:
             if m.motor_state == DriverState.FAULT:
@@ -1061,7 +1082,8 @@ class Service:
             nt.watchdog()
             self._wd_next = now + nt.watchdog_interval
         if self.cycles_run >= self._log_next:
-            if self.cycles_run > 1:
+            if self.cycles_run > 1 and log.isEnabledFor(logging.INFO):
+                # about 0.3 ms once per log_every, after this cycle's command is out
                 log.info("timing (last %d cycles): %s", self.log_every,
                          self.times.report(self.overruns, last=self.log_every))
             self._log_next = self.cycles_run + self.log_every
@@ -1134,7 +1156,7 @@ class Service:
         rt = self.realtime
         for problem in setup_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.timer_slack_ns):
             log.warning("realtime: %s", problem)
-        clock = WallClock(self.period)
+        clock = WallClock(self.period, spin=getattr(rt, "spin_us", 0) * 1e-6)
         self.notifier.ready(f"{self.sm.state.name}: wall clock {1.0 / self.period:g} Hz")
         with GcPause():
             clock.start()
