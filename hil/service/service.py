@@ -318,7 +318,8 @@ class Service:
         self.syncs_skipped = 0
         self._last_sync_wall = self.perf()
         self._first_wall = self.perf()
-        self._e2e: deque[int] = deque()
+        # cycles of the latest E2E failures: e2e_errors of them decide the window rule (bounded memory)
+        self._e2e: deque[int] = deque(maxlen=max(1, self.wd.e2e_errors))
         self.e2e_failures = 0
         self.send_errors = 0
         self._send_fail_cycles = 0
