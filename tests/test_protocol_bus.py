@@ -194,3 +194,23 @@ def test_socketcand_client_opens():  # pragma: no cover - needs a socketcand dae
     """Fact: the socketcand client connects to a daemon on 127.0.0.1 (IPv4)."""
     with open_bus(CanConfig(interface="socketcand", channel="vcan0")) as bus:
         assert bus is not None
+
+
+def test_drain_returns_every_frame_behind_a_filtered_one():
+    """A software-filtered bus: drain() must not stop at the first frame its filters drop."""
+    import can
+
+    from hil.protocol.bus import drain, filters_for
+
+    rx = can.Bus(interface="virtual", channel="drain-filter-test")
+    tx = can.Bus(interface="virtual", channel="drain-filter-test")
+    try:
+        rx.set_filters(filters_for([0x180]))
+        for frame_id in (0x100, 0x180, 0x100, 0x180):
+            tx.send(can.Message(arbitration_id=frame_id, data=b"\x00", is_extended_id=False))
+        got = drain(rx)
+        assert [m.arbitration_id for m in got] == [0x180, 0x180]
+        assert drain(rx) == []
+    finally:
+        rx.shutdown()
+        tx.shutdown()

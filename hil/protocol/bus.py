@@ -87,14 +87,29 @@ def open_bus(cfg: CanConfig, receive_ids: Iterable[int] | None = None, **overrid
 
 
 def drain(bus: can.BusABC, limit: int = 10_000) -> list[can.Message]:
-    """Every frame waiting in the RX queue, without blocking (``recv(timeout=0)``)."""
+    """Every frame waiting in the RX queue that passes the bus's receive filters, without blocking.
+
+    ``bus.recv(0)`` is not enough where python-can applies the filters in software (virtual, remote,
+    ...): it returns None at the first frame the filters drop, although more may wait behind it. So
+    this reads with the bus's own non-blocking ``_recv_internal(0)`` and applies its filters itself
+    (python-can's BusABC contract), falling back to ``recv(0)`` for a bus without them."""
     out = []
-    recv = bus.recv
+    internal = getattr(bus, "_recv_internal", None)
+    matches = getattr(bus, "_matches_filters", None)
+    if internal is None or matches is None:
+        recv = bus.recv
+        for _ in range(limit):
+            msg = recv(0)
+            if msg is None:
+                break
+            out.append(msg)
+        return out
     for _ in range(limit):
-        msg = recv(0)
+        msg, filtered = internal(timeout=0)
         if msg is None:
             break
-        out.append(msg)
+        if filtered or matches(msg):
+            out.append(msg)
     return out
 
 
