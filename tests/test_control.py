@@ -122,6 +122,29 @@ def test_predictive_demand_within_bounds_at_every_step(runs, name, scenario):
         assert runs(name, scenario, "baseline").metrics["violation_indicator"] > 0.1
 
 
+def test_predictive_does_not_run_away_on_the_power_limit_after_an_overload():
+    """An overload (12.75 N m for 0.45 s, beyond torque_max 7.2) followed by a load (4.5 N m) that the motor
+    can carry only below power_max / 4.5 = 333 rad/s: the predictive strategy must not release the coupling
+    and let the motor race to where its power limit leaves less torque than the load (it then sits there,
+    the drive losing momentum for good: the exp6 robustness-sweep runaway at load amplitude +50 %). It
+    keeps the motor at or near the corner speed power_max / torque_max while overloaded, below the speed
+    that carries the load afterwards, and recovers the reference, as the baseline does."""
+    cfg = load_config(config_path("paper-viscous"))
+    scn = parse_scenario({"name": "overload-then-load", "duration": 2.0, "initial": {"w_m": 40.0, "w_f": 40.0},
+                          "reference": 40.0,
+                          "load": {"table": [[0.0, 1.5], [0.1, 1.5], [0.2, 12.75], [0.6, 12.75], [0.8, 4.5]]}})
+    m = cfg.motor
+    pred = simulate(cfg, scn, "predictive")
+    tel = pred.telemetry
+    after = tel["t"] >= 0.8
+    assert np.all(np.abs(tel["w_m"][after]) * 4.5 < m.power_max)  # the torque limit covers the load
+    assert tel["w_m"].max() <= 1.1 * m.power_max / m.torque_max
+    assert np.all(np.abs(tel["e"][tel["t"] >= 1.9]) <= 1.0)  # recovered (before the fix: -220 rad/s)
+    assert np.all(tel["status"] == STATUSES.index("ok"))
+    base = simulate(cfg, scn, "baseline").metrics
+    assert base["max_abs_error"] > pred.metrics["max_abs_error"]  # the exchange still helps
+
+
 class _FailingSolver:
     """Wraps the real solver and corrupts its result the way a test asks."""
 

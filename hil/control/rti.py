@@ -18,9 +18,19 @@ c_lo <= c_k <= c_hi (the coupling range, or the fixed coupling with exchange: of
               + r_tau (tau_k - tau_qs,k)^2 + r_c (c_k - c0)^2      inputs (tau_qs: quasi-stationary torque)
               + r_dtau (tau_k - tau_k-1)^2 + r_dc (c_k - c_k-1)^2    input rates (k = 0: from the applied)
               + w_heat h c_k s_k+1^2                                clutch heat (c s^2 over the stage)
-              + w_over max(|w_m,k+1| - speed_limit, 0)^2 ]          soft motor speed bound
+              + w_over max(|w_m,k+1| - w_lim, 0)^2 ]                soft motor speed bound
     + w_V E(x_N - x*)                                               terminal: the energy function of
                                                                     energy shaping about the steady state
+
+The soft speed bound w_lim = min(speed_limit, P_max / tau_need) follows the power limit: tau_need =
+min(tau_max, (1 + load_margin) (|T_hat + friction at x*| + |L* - L_0| / (N h)) / eta), the torque the
+steady state needs plus the torque that restores its momentum L* within the horizon (L = J_m w_m + J_f
+w_f + J_o w_o changes only by tau_e - T_L - friction), or all of torque_max (the corner speed P_max /
+tau_max) when that is more. The hard torque bound is the power limit at the linearisation's predicted
+speeds, which the QP treats as fixed, and the horizon (100 ms) is far shorter than a recovery: without
+this bound the optimizer released the coupling under an overload and let the motor race to where its
+power limit leaves less than the load, and the drive then lost momentum for good (the exp6 sweep at
+load amplitude +50 %).
 
 The step linearises at the previous solution shifted by one control period (a fraction 1/stage_periods
 of a stage: the warm start), condenses in O(N^2) (stage Jacobians A_k, B_k by CasADi AD of one RK4
@@ -64,7 +74,8 @@ RK4_RATE = 2.5  # bound on rate * h of one RK4 substep (stability to 2.78 on the
 CFLAGS = ("-O2", "-fPIC", "-shared")
 # the options that enter the step as numbers (after the model's Params.scalar_names())
 OPTION_NAMES = ("stage", "shift", "tracking", "terminal", "torque", "coupling", "torque_rate", "coupling_rate",
-                "clutch_heat", "terminal_energy", "overspeed", "speed_limit", "regularization", "stick_floor")
+                "clutch_heat", "terminal_energy", "overspeed", "speed_limit", "load_margin", "regularization",
+                "stick_floor")
 
 
 @dataclass(frozen=True)
@@ -101,7 +112,7 @@ def theta_vector(plant: Plant, pc: PredictiveConfig, slip_floor: float) -> np.nd
     opts = {"stage": plant.dt * pc.stage_periods, "shift": 1.0 / pc.stage_periods,
             "regularization": pc.regularization,
             "stick_floor": slip_floor if plant.p.clutch == "friction" else 0.0,
-            "speed_limit": plant.speed_limit}
+            "speed_limit": plant.speed_limit, "load_margin": pc.load_margin}
     opts.update({k: getattr(w, k) for k in OPTION_NAMES if hasattr(w, k)})
     return np.array([float(getattr(pm, k)) for k in Params.scalar_names()] + [float(opts[k]) for k in OPTION_NAMES])
 
@@ -166,6 +177,29 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     e_c = ca.DM([[0.0, 0.0, 1.0]]) if lag else None
     J_total = pm.J_m + pm.J_f + pm.J_o
     acc_max = pm.tau_max / J_total
+    # the steady state x* at the last reference value, the load estimate and the base coupling c0 (model.md's
+    # steady state with friction: T_c = (Q_f + b Q_o)|_{T_c=0} / a, s* = T_c / c0,
+    # x* = (w_ref - (b/a) s*, w_ref + s*)); a friction clutch emulating c0 sticks (s* = 0) while
+    # c0 * slip_floor carries T_c. The terminal cost is about it.
+    wN = wref[N - 1]
+    q_m, q_f, q_o = eq.generalized_forces(pm, ops, wN, wN, 0.0, 0.0, T_hat)
+    T_ss = (q_f + pm.b * q_o) / pm.a
+    s_ss = T_ss / ops.fmax(c_ref, 1e-6)
+    s_ss = ops.if_else(ops.fabs(T_ss) <= c_ref * o.stick_floor, 0.0, s_ss)
+    x_ss = ca.vertcat(wN - pm.b / pm.a * s_ss, wN + s_ss)
+    # the soft motor speed bound follows the power limit: at most the speed up to which the motor can still
+    # deliver the torque the drive needs (after mesh losses, with a margin), or all of torque_max when it
+    # needs more (the corner speed P_max / tau_max). Needed: the load estimate and friction at the steady
+    # state (model.md: tau_m = T_L) plus the torque that restores the momentum x* has within the horizon
+    # (L = J_m w_m + J_f w_f + J_o w_o; the drive's momentum changes only by tau_e - T_L - friction).
+    # Beyond that speed each rad/s costs deliverable torque, so the drive loses momentum faster than the
+    # load alone takes it; a coupling released to let the motor race is not taken back within the horizon
+    # and the motor ends on its power limit below the load (the runaway of the robustness sweep).
+    L0 = pm.J_m * x0[0] + pm.J_f * x0[1] + pm.J_o * eq.output_speed(pm, x0[0], x0[1])
+    L_ss = pm.J_m * x_ss[0] + pm.J_f * x_ss[1] + pm.J_o * wN
+    tau_need = ops.fabs(q_m + q_f + q_o) + ops.fabs(L_ss - L0) / (N * hs)
+    tau_need = ops.fmin(pm.tau_max, (1 + o.load_margin) * tau_need / pm.eta)
+    w_lim = ops.fmin(o.speed_limit, pm.P_max / ops.fmax(tau_need, 1e-9))
 
     xs, As, Bs, lbs, ubs = [x0], [], [], [], []
     for k in range(N):
@@ -209,9 +243,9 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
             vs[k] = Jh.T * Juh
             addH(ic, ic, Juh * Juh)
             gv[ic] += Juh * r_h
-        # overspeed: a soft bound |w_m| <= speed_limit (hinge residual, zero inside)
-        over = ops.fmax(xn[0] - o.speed_limit, 0.0) + ops.fmin(xn[0] + o.speed_limit, 0.0)
-        active = ops.if_else(ops.fabs(xn[0]) > o.speed_limit, 1.0, 0.0)
+        # overspeed: a soft bound |w_m| <= w_lim (hinge residual, zero inside)
+        over = ops.fmax(xn[0] - w_lim, 0.0) + ops.fmin(xn[0] + w_lim, 0.0)
+        active = ops.if_else(ops.fabs(xn[0]) > w_lim, 1.0, 0.0)
         s_o = ca.sqrt(o.overspeed)
         r_o = s_o * over
         Jo = ca.horzcat(s_o * active, 0, *pad)
@@ -238,16 +272,7 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
                 gv[a_] += wt * d
                 gv[b_] -= wt * d
 
-    # terminal cost: the energy function of energy shaping, w_V E(x_N - x*), about the steady state x* at
-    # the last reference value, the load estimate and the base coupling c0 (model.md's steady state with
-    # friction: T_c = (Q_f + b Q_o)|_{T_c=0} / a, s* = T_c / c0, x* = (w_ref - (b/a) s*, w_ref + s*));
-    # a friction clutch emulating c0 sticks (s* = 0) while c0 * slip_floor carries T_c.
-    wN = wref[N - 1]
-    _, q_f, q_o = eq.generalized_forces(pm, ops, wN, wN, 0.0, 0.0, T_hat)
-    T_ss = (q_f + pm.b * q_o) / pm.a
-    s_ss = T_ss / ops.fmax(c_ref, 1e-6)
-    s_ss = ops.if_else(ops.fabs(T_ss) <= c_ref * o.stick_floor, 0.0, s_ss)
-    x_ss = ca.vertcat(wN - pm.b / pm.a * s_ss, wN + s_ss)
+    # terminal cost: the energy function of energy shaping, w_V E(x_N - x*), about the steady state x*
     M = ca.SX(nx, nx)
     M[0, 0] = pm.J_m + pm.a * pm.a * pm.J_o
     M[0, 1] = M[1, 0] = pm.a * pm.b * pm.J_o

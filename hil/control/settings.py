@@ -37,7 +37,11 @@ Every key has a default, so a config without a `control:` section runs energy sh
                                  #   mismatch, e.g. a stuck friction clutch); 0 = off
         integral_band: 2.0       # rad/s: integrate only while |e| is below this
         integral_limit: 5.0      # rad/s: bound of the reference correction
-        speed_fraction: 0.9      # soft motor speed bound = this * motor.speed_max
+        speed_fraction: 0.9      # soft motor speed bound = this * motor.speed_max, lowered to where the
+                                 #   power limit leaves the torque the load estimate needs (see load_margin)
+        load_margin: 0.1         # the soft speed bound is at most power_max / min(torque_max, (1 +
+                                 #   load_margin) * the steady torque of the load estimate and friction /
+                                 #   efficiency): the motor is kept where it can still carry the load
         preview: true            # use the reference's preview when the source gives one
         time_budget: 0.0005      # s: a solve slower than this is "late" (checked only with a clock,
                                  #   i.e. in the real-time service; never in simulation)
@@ -115,6 +119,7 @@ class PredictiveConfig:
     integral_band: float = 2.0
     integral_limit: float = 5.0
     speed_fraction: float = 0.9
+    load_margin: float = 0.1
     preview: bool = True
     time_budget: float = 5e-4
     kkt_tol: float = 1e-4
@@ -209,6 +214,7 @@ def _predictive(sec: Section) -> PredictiveConfig:
         integral_band=sec.number("integral_band", d.integral_band, positive=True),
         integral_limit=sec.number("integral_limit", d.integral_limit, nonneg=True),
         speed_fraction=sec.number("speed_fraction", d.speed_fraction, positive=True, hi=1.0),
+        load_margin=sec.number("load_margin", d.load_margin, nonneg=True, hi=10.0),
         preview=sec.boolean("preview", d.preview),
         time_budget=sec.number("time_budget", d.time_budget, positive=True, hi=10.0),
         kkt_tol=sec.number("kkt_tol", d.kkt_tol, positive=True, hi=1.0),
