@@ -207,6 +207,32 @@ def test_sweep_worst_case_is_the_same_serially_and_in_parallel(cfg):
     assert serial.worst["A"]["peak_tau_cmd"]["point"]["load_amplitude"] == 0.5
 
 
+def test_sweep_shares_one_predictive_solver_per_structure_over_the_grid(cfg, monkeypatch):
+    """The predictive solver is keyed by (N, substeps, coil lag, compile mode) only, the model's numbers
+    being run-time parameters: the whole default grid of exp6 needs one, built once before the tasks run,
+    in the config's compile mode unless the sweep is told otherwise."""
+    import importlib
+
+    from hil.control import rti
+
+    sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
+
+    scn = load_scenario(scenario_path("exp6"))
+    pts = sw.grid(sw.default_axes())
+    tasks = [sw.SweepTask(k, cfg, scn, v, tuple(sorted(p.items()))) for k, p in enumerate(pts) for v in scn.compare]
+    keys = {sw.solver_structure(t) for t in tasks} - {None}
+    assert keys == {(20, 2, True, "off")}  # cfg: compile off; None = the config's mode
+    assert {sw.solver_structure(replace(t, predictive_compile="auto")) for t in tasks} - {None} \
+        == {(20, 2, True, "auto")}
+    built = []
+    real = rti.solver_function
+    monkeypatch.setattr(rti, "solver_function", lambda *key: built.append(key) or real(*key))
+    solvers = sw.warm_up(tasks)
+    assert built == [(20, 2, True, "off")]
+    assert solvers == [{"horizon": 20, "substeps": 2, "coil_lag": True, "compile": "off", "compiled": False,
+                        "note": "compile: off", "tasks": 2 * len(pts)}]
+
+
 # --- analysis on logs, CLI ---------------------------------------------------------------------------------
 def test_plots_and_report_work_on_a_telemetry_csv(cfg, tmp_path):
     pytest.importorskip("matplotlib")

@@ -836,14 +836,29 @@ _FOCUS_METRICS = {
 }
 
 
+def _solver_sentence(solvers: Sequence[dict]) -> str:
+    """How the sweep ran the predictive solver (hil.bench.sweep.warm_up's record)."""
+    if not solvers:
+        return "No predictive run on the grid."
+    parts = []
+    for s in solvers:
+        what = (f"N {s['horizon']}, {s['substeps']} RK4 substeps a stage"
+                + (", coil lag" if s["coil_lag"] else "") + f": {s['tasks']} runs")
+        if s["compiled"]:
+            parts.append(f"{what}, one compiled solver shared by all of them")
+        else:
+            parts.append(f"{what}, evaluated in process ({s['note']})")
+    return ("The predictive solver is keyed by its structure only (the model's numbers and the weights are "
+            "run-time parameters), built once before the grid runs: " + "; ".join(parts) + ".")
+
+
 def _sweep_section(res: ExperimentsResult, cfg: Config) -> list[str]:
     sw = res.sweep
     L = ["## Robustness sweep", ""]
     L.append(f"Scenario `{sw.scenario}` (Experiment 6), every configuration at each of {len(sw.points)} grid points "
              f"({sw.wall:.1f} s). Axes (relative changes): "
              + "; ".join(f"{a.name} ({a.what}) {', '.join(f'{100 * x:+.0f} %' for x in a.levels)}" for a in sw.axes)
-             + ". The predictive solver is evaluated in process on the grid (its generated code embeds the plant's "
-               "numbers: compiling it per grid point would cost about 15 s each).")
+             + ". " + _solver_sentence(sw.solvers))
     L.append("")
     L.append("Worst case over the grid (and where it occurs):")
     L.append("")

@@ -20,6 +20,14 @@ Tasks are small picklable objects run by a module-level function, so a cluster e
 distributed's ``Client.get_executor()``, for example) runs large grids unchanged; results are keyed by
 grid index, so the worst case does not depend on the order in which tasks finish. Ties go to the first
 grid point in grid order.
+
+The predictive strategy runs in the config's compile mode (control.predictive.compile) by default. Its
+generated solver (``hil.control.rti.solver_function``) is keyed only by its structure: horizon N, RK4
+substeps per stage and the coil-lag state; the model's numbers and the weights are its run-time input
+``theta``, so one compiled solver serves every grid point of that structure (the substeps follow the
+stiffness of the point's coupling range and inertias, so a grid may need a few). ``sweep`` builds (and
+compiles, when the cache lacks it) each distinct solver once in this process before the tasks start
+(``warm_up``), so parallel workers load it from the cache instead of compiling it side by side.
 """
 
 from __future__ import annotations
@@ -137,7 +145,7 @@ class SweepTask:
     point: tuple[tuple[str, float], ...]
     backend: str = "offline"
     duration_scale: float = 1.0
-    predictive_compile: str | None = "off"
+    predictive_compile: str | None = None  # None: the config's compile mode
 
 
 def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
@@ -151,6 +159,37 @@ def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
     return task.index, task.variant.label, {k: r.metrics.get(k) for k in keep}
 
 
+def solver_structure(task: SweepTask) -> tuple[int, int, bool, str] | None:
+    """(N, substeps, coil lag, compile mode): the key of the predictive solver a task runs
+    (``hil.control.rti.solver_function``), None for other strategies."""
+    if task.variant.strategy != "predictive":
+        return None
+    from hil.bench.runner import variant_config
+    from hil.control.common import control_config, resolve_plant
+    from hil.control.rti import stage_substeps, uses_coil_lag
+
+    cfg, _ = apply_point(task.cfg, task.scn, dict(task.point))
+    vcfg = variant_config(cfg, task.variant, task.predictive_compile)
+    plant = resolve_plant(vcfg, vcfg.simulation.dt)
+    pc = control_config(vcfg).predictive
+    return pc.horizon, stage_substeps(plant, pc), uses_coil_lag(plant, pc), pc.compile
+
+
+def warm_up(tasks: Sequence[SweepTask]) -> list[dict[str, Any]]:
+    """Build (and compile, when the mode asks for it and the cache lacks it) each distinct predictive solver
+    of the tasks once in this process; what was built (structure, compiled or not, the library or why not)."""
+    from hil.control.rti import solver_function
+
+    keys = [k for k in (solver_structure(t) for t in tasks) if k is not None]
+    out: list[dict[str, Any]] = []
+    for key in dict.fromkeys(keys):  # distinct, in task order
+        _, _, compiled, note = solver_function(*key)
+        N, nsub, lag, mode = key
+        out.append({"horizon": N, "substeps": nsub, "coil_lag": lag, "compile": mode, "compiled": compiled,
+                    "note": note, "tasks": keys.count(key)})
+    return out
+
+
 @dataclass
 class SweepResult:
     axes: tuple[Axis, ...]
@@ -160,6 +199,7 @@ class SweepResult:
     scenario: str = ""
     wall: float = 0.0
     worst: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    solvers: list[dict[str, Any]] = field(default_factory=list)  # the predictive solvers (see warm_up)
 
     def __post_init__(self) -> None:
         if not self.worst:
@@ -188,7 +228,7 @@ class SweepResult:
     def to_json(self) -> dict:
         return {"scenario": self.scenario, "wall": self.wall,
                 "axes": [{"name": a.name, "levels": list(a.levels), "what": a.what} for a in self.axes],
-                "points": self.points, "worst": self.worst, "metrics": self.metrics}
+                "points": self.points, "worst": self.worst, "metrics": self.metrics, "solvers": self.solvers}
 
 
 def _num(v: Any) -> float:
@@ -268,12 +308,13 @@ def execute(fn: Callable, tasks: Sequence[Any], executor: Executor | None = None
 def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Sequence[Mapping[str, float]] | None = None,
           *, axes: Sequence[Axis] | None = None, executor: Executor | None = None, jobs: int | None = None,
           progress: Callable[[Any, Any], None] | None = None, backend: str = "offline", duration_scale: float = 1.0,
-          predictive_compile: str | None = "off") -> SweepResult:
+          predictive_compile: str | None = None) -> SweepResult:
     """Run every variant at every grid point; the worst case per variant (see the module docstring).
 
-    predictive_compile: the predictive strategy's compile mode for the grid runs. Its generated solver
-    embeds the plant's numbers, so each grid point would compile anew (about 15 s each with gcc);
-    "off" (default) evaluates it in process (about 3x slower per cycle, no compile). None: the config's.
+    predictive_compile: the predictive strategy's compile mode for the grid runs (auto | on | off); None
+    (default): the config's. The solver is keyed by its structure only (the plant's numbers are run-time
+    parameters), so a compiled one is built once per structure, here, before the tasks start, and
+    shared by every grid point; "off" evaluates it in process (no compile, several times slower a cycle).
     """
     import time
 
@@ -286,9 +327,10 @@ def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Seque
                        predictive_compile)
              for k, p in enumerate(points) for j, v in enumerate(variants)]
     start = time.perf_counter()
+    solvers = warm_up(tasks)
     results = execute(run_task, tasks, executor, jobs, progress)
     metrics: dict[str, list] = {lab: [None] * len(points) for lab in labels}
     for index, label, m in results:
         metrics[label][index // len(variants)] = m
     return SweepResult(axes=axes, points=points, labels=labels, metrics=metrics, scenario=scn.name,
-                       wall=time.perf_counter() - start)
+                       wall=time.perf_counter() - start, solvers=solvers)
