@@ -45,19 +45,14 @@ Only the structure (N, substeps, coil-lag state) is fixed in the Function; the m
 all weights are its input ``theta``, so one compiled step serves every config of that structure (the
 bench's robustness sweeps need no recompilation). It is generated as C and compiled with the system
 compiler when present, linked with the daqp library of the CasADi wheel, and cached under
-``hil.model.integrator.cache_dir()`` keyed by the generated source, the CasADi version and the flags;
+``hil.codegen.cache_dir()`` keyed by the generated source, the CasADi version and the flags;
 otherwise CasADi evaluates the same Function in process. Called through ``Function.buffer()`` (about
 1 us of call overhead): buffers bound once, parameters written in place.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,11 +62,12 @@ from hil.control.common import Plant
 from hil.control.settings import PredictiveConfig
 from hil.errors import HilError
 from hil.model import Params, equations as eq
-from hil.model.integrator import cache_dir, stiffness_rate
+from hil.codegen import CompileError, build_external, compile_disabled
+from hil.model.integrator import stiffness_rate
 
 NPAR_FIXED = 7  # T_hat, tau_bias, c_ref, tau_prev, c_prev, c_lo, c_hi; then w_ref at the N stage ends
 RK4_RATE = 2.5  # bound on rate * h of one RK4 substep (stability to 2.78 on the real axis)
-CFLAGS = ("-O2", "-fPIC", "-shared")
+CFLAGS = ("-O2", "-fPIC", "-shared")  # build flags of the step (hil.codegen)
 # the options that enter the step as numbers (after the model's Params.scalar_names())
 OPTION_NAMES = ("stage", "shift", "tracking", "terminal", "torque", "coupling", "torque_rate", "coupling_rate",
                 "clutch_heat", "terminal_energy", "overspeed", "speed_limit", "load_margin", "regularization",
@@ -358,43 +354,20 @@ def _casadi_paths():
 def compile_step(fun, mode: str = "auto"):
     """(function, compiled: bool, note). mode: auto (compile when gcc and the daqp library are there;
     env HIL_NO_COMPILE=1 disables), on (required: HilError otherwise), off (in-process evaluation)."""
-    import casadi as ca
 
     if mode == "off":
         return fun, False, "compile: off"
-    if mode == "auto" and os.environ.get("HIL_NO_COMPILE", "") in ("1", "true", "yes"):
+    if mode == "auto" and compile_disabled():
         return fun, False, "HIL_NO_COMPILE set"
-    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
     inc, lib, root = _casadi_paths()
-
-    def give_up(why: str):
-        if mode == "on":
-            raise HilError(f"control.predictive.compile = on: {why}")
-        return fun, False, why
-
-    if cc is None:
-        return give_up("no C compiler (gcc/cc) found")
     link = [str(lib)] if lib.exists() else [f"-L{root}", "-ldaqp", f"-Wl,-rpath,{root}"]
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
-        cg.add(fun)
-        source = Path(cg.generate(tmp + os.sep)).read_bytes()
-    key = hashlib.sha256(source + ca.__version__.encode() + " ".join(CFLAGS + tuple(link)).encode()).hexdigest()[:16]
-    out = cache_dir() / f"{fun.name()}_{key}.so"
-    if not out.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            c_file = Path(tmp) / f"{fun.name()}.c"
-            c_file.write_bytes(source)
-            so_tmp = Path(tmp) / "out.so"
-            res = subprocess.run([cc, *CFLAGS, str(c_file), f"-I{inc}", "-o", str(so_tmp), *link, "-lm"],
-                                 capture_output=True, text=True)
-            if res.returncode != 0:
-                return give_up(f"compiling {fun.name()} failed: {res.stderr.strip()[:300]}")
-            tmp_target = out.with_suffix(f".{os.getpid()}.tmp")
-            shutil.copyfile(so_tmp, tmp_target)
-            os.replace(tmp_target, out)  # atomic: parallel runs never load a half-written library
-    return ca.external(fun.name(), str(out)), True, str(out)
+    try:
+        ext = build_external(fun, CFLAGS, [f"-I{inc}", *link])
+    except CompileError as exc:
+        if mode == "on":
+            raise HilError(f"control.predictive.compile = on: {exc}") from None
+        return fun, False, str(exc)
+    return ext, True, "compiled"
 
 
 _CACHE: dict[tuple, tuple] = {}

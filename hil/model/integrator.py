@@ -38,17 +38,12 @@ The substep is generated as C and compiled with the system compiler when one is 
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from hil.codegen import CompileError, build_external, compile_disabled
 from hil.model import equations as eq
 from hil.model.params import Params
 
@@ -227,51 +222,19 @@ def sample_aux(p, ops, x, T_L):
 
 
 # --- compilation and caching -----------------------------------------------------------------------
-def cache_dir() -> Path:
-    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(root) / "flywheel-hil"
-
-
 def compile_function(fun, compile: bool | None = None):
-    """Return fun as a compiled external when a C compiler is present (cached), else fun itself.
+    """fun as a compiled external when a C compiler is present (cached, see hil.codegen), else fun itself.
 
     compile: None = when possible (env HIL_NO_COMPILE=1 disables), True = required, False = never.
     """
-    import casadi as ca
-
-    if compile is None:
-        compile = os.environ.get("HIL_NO_COMPILE", "") not in ("1", "true", "yes")
-        required = False
-    else:
-        required = compile
-    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if not compile or cc is None:
-        if required:
-            raise RuntimeError("no C compiler found to compile the model step")
+    if compile is False or (compile is None and compile_disabled()):
         return fun
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
-        cg.add(fun)
-        src_path = Path(cg.generate(tmp + os.sep))
-        source = src_path.read_bytes()
-    key = hashlib.sha256(source + ca.__version__.encode()).hexdigest()[:16]
-    out = cache_dir() / f"{fun.name()}_{key}.so"
-    if not out.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            c_file = Path(tmp) / f"{fun.name()}.c"
-            c_file.write_bytes(source)
-            so_tmp = Path(tmp) / "out.so"
-            res = subprocess.run([cc, "-O3", "-fPIC", "-shared", str(c_file), "-o", str(so_tmp), "-lm"],
-                                 capture_output=True, text=True)
-            if res.returncode != 0:
-                if required:
-                    raise RuntimeError(f"compiling {fun.name()} failed: {res.stderr.strip()[:500]}")
-                return fun
-            tmp_target = out.with_suffix(f".{os.getpid()}.tmp")
-            shutil.copyfile(so_tmp, tmp_target)
-            os.replace(tmp_target, out)  # atomic: parallel runs never load a half-written library
-    return ca.external(fun.name(), str(out))
+    try:
+        return build_external(fun)
+    except CompileError:
+        if compile:
+            raise
+        return fun
 
 
 _KERNELS: dict[tuple, tuple] = {}
