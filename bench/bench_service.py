@@ -1,7 +1,8 @@
 """The controller service on the wall clock at 1 kHz against the virtual hardware in another process.
 
     python bench/bench_service.py [--seconds 60] [--strategies energy_shaping,predictive] [--fifo both|on|off]
-                                  [--priority 80] [--cpu -1] [--spin-us 0] [--lock-memory] [--sim-fifo] [--config C] [--out DIR]
+                                  [--priority 80] [--cpu -1] [--spin-us 0] [--lock-memory] [--sim-fifo]
+                                  [--config C] [--out DIR]
 
 For every strategy x scheduling combination: ``firmware-sim --serve-remote 0 --clock realtime`` (its own
 process, python-can-remote on 127.0.0.1, frames at their DBC rates), then ``hil run`` (its own process,

@@ -11,9 +11,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from conftest import config_path, edited, scenario_path
+from conftest import edited, scenario_path
 from hil.bench.runner import BenchRun, run, variant_config
-from hil.config import load_config, parse_config
+from hil.config import parse_config
 from hil.errors import HilError
 from hil.scenario import Variant, load_scenario
 

@@ -12,15 +12,13 @@ import threading
 import time
 
 import can
-import pytest
-import yaml
 from conftest import ROOT, edited
 from test_service_fakes import channel, config
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
 from hil.service.reference import ConstantReference
 from hil.service.service import Service, StopFlag
-from hil.service.state import Fault, State
+from hil.service.state import State
 from hil.service.telemetry import MemoryTelemetry
 
 ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -28,8 +26,9 @@ ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPAT
 
 def test_wall_clock_lost_time_ends_in_the_safe_state():
     """Fact: on the wall clock a cycle waking later than watchdog.lost_time (here one 250 ms stall inside the
-    strategy, lost_time 100 ms: above what a loaded shared VM stalls by itself) latches INTERNAL: the torque command is zero from the next cycle on (no ramp: the time is
-    lost), the clutch released, SAFE_STOP; the virtual hardware runs in real time in a thread."""
+    strategy, lost_time 100 ms: above what a loaded shared VM stalls by itself) latches INTERNAL: the
+    torque command is zero from the next cycle on (no ramp: the time is lost), the clutch released,
+    SAFE_STOP; the virtual hardware runs in real time in a thread."""
     from firmware_sim.hardware import VirtualHardware
     from firmware_sim.runtime import StopFlag as HwStop, run_realtime
     from firmware_sim.transport import open_bus

@@ -71,7 +71,8 @@ def _quiet_logs() -> None:
 
 
 def run_can(cfg: Config, scn: Scenario, strategy: str, *, mode: str = "lockstep", can_log: str | None = None,
-            channel: str | None = None, truth: bool = True, quiet: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+            channel: str | None = None, truth: bool = True,
+            quiet: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Run scn with `strategy` through the service and the virtual hardware; (telemetry, info)."""
     if mode not in MODES:
         raise HilError(f"can mode {mode!r}: must be one of {', '.join(MODES)}")
@@ -152,7 +153,8 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
     return data, info
 
 
-def _run_realtime(cfg: Config, scn: Scenario, strategy: str, can_log: str | None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+def _run_realtime(cfg: Config, scn: Scenario, strategy: str,
+                  can_log: str | None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     from dataclasses import replace
 
     from hil.protocol.bus import open_bus
@@ -182,7 +184,8 @@ def _run_realtime(cfg: Config, scn: Scenario, strategy: str, can_log: str | None
                 break
         if url is None:
             err = proc.stderr.read() if proc.poll() is not None else ""
-            raise HilError(f"can realtime: firmware-sim did not come up ({err.strip().splitlines()[-1] if err.strip() else 'no ready line'})")
+            last = err.strip().splitlines()[-1] if err.strip() else "no ready line"
+            raise HilError(f"can realtime: firmware-sim did not come up ({last})")
         bus = open_bus(replace(cfg.can, interface="remote", channel=url))
         tel = MemoryTelemetry(block=int(duration * cfg.service.rate_hz) + 64)
         svc = Service(cfg, bus, ScenarioReference(scn), strategy=strategy, clock="lockstep", telemetry=tel)

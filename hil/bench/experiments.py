@@ -36,7 +36,7 @@ import numpy as np
 from hil.analysis.metrics import CONTRACT_METRICS, moving_rms
 from hil.analysis.report import (Finding, findings_summary, fmt, image, metrics_table, render_findings,
                                  TABLE_METRICS)
-from hil.bench.runner import BenchRun, control_of, run, scaled
+from hil.bench.runner import BenchRun, control_of, run
 from hil.config import Config, load_config
 from hil.errors import HilError
 from hil.scenario import Scenario, Variant, load_scenario
@@ -433,7 +433,7 @@ CLAIMS: dict[str, Callable[[Ctx], list[Finding]]] = {
 def claims_sweep(sw, cfg: Config, variants: Sequence[Variant], w_ref_scale: float) -> list[Finding]:
     src = "paper, robustness"
     ctx = Ctx(experiment(SWEEP_EXPERIMENT), cfg, tuple(variants), {})
-    A, Boff, B = ctx.find("baseline"), ctx.find("predictive", False), ctx.find("predictive", True)
+    A, B = ctx.find("baseline"), ctx.find("predictive", True)
     out = []
     if not B:
         return [_missing("robustness of the full strategy", "predictive (exchange on) entry", src)]
@@ -796,7 +796,8 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
         if er.analyses == e.key or e.key == "exp1":
             L.append(metrics_table({lab: r.metrics for lab, r in er.runs.items()}, TABLE_METRICS, BEST))
         else:
-            L.append(metrics_table({lab: r.metrics for lab, r in er.runs.items()}, _FOCUS_METRICS.get(e.key, CONTRACT_METRICS), BEST))
+            L.append(metrics_table({lab: r.metrics for lab, r in er.runs.items()},
+                                   _FOCUS_METRICS.get(e.key, CONTRACT_METRICS), BEST))
             L.append("")
             L.append(f"(Selected rows; the full table is under Experiment {experiment(er.analyses).number}.)")
         L.append("")
