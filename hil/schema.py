@@ -7,6 +7,7 @@ all problems of a file at once. Unknown keys are problems too (``Section.finish`
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, Callable, Iterable
 
 import yaml
@@ -16,11 +17,28 @@ from hil.errors import ConfigError
 _MISSING = object()
 
 
+class _Loader(yaml.SafeLoader):
+    """yaml.SafeLoader (no object tags) reading floats as YAML 1.2 does: PyYAML's YAML 1.1 rules take
+    `1e-4` (no dot) for a string, which a user writing an inertia would never expect."""
+
+
+_Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                |[-+]?\.(?:inf|Inf|INF)
+                |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
 def load_yaml(path: str, what: str = "file") -> Any:
     """Load YAML safely (no object tags); a parse error becomes one ConfigError line."""
     try:
         with open(path, encoding="utf-8") as fh:
-            return yaml.safe_load(fh)
+            return yaml.load(fh, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
     except FileNotFoundError:
         raise ConfigError([f"{path}: no such {what}"]) from None
     except IsADirectoryError:
@@ -60,15 +78,19 @@ class Problems:
 class Section:
     """Typed access to one mapping; records a problem instead of raising, returns a fallback."""
 
-    def __init__(self, data: Any, path: str, problems: Problems):
+    def __init__(self, data: Any, path: str, problems: Problems, absent: bool = False):
         self.path = path
         self.problems = problems
         self.used: set[str] = set()
+        # absent: the section itself is missing or malformed (already reported): its keys are not
+        # reported one by one as well
+        self.absent = absent
         if data is None:
             data = {}
         if not isinstance(data, dict):
             problems.add(path or "(top level)", data, "must be a mapping")
             data = {}
+            self.absent = True
         self.data: dict = data
 
     def key(self, name: str) -> str:
@@ -82,16 +104,17 @@ class Section:
         if name in self.data:
             return self.data[name]
         if default is _MISSING:
-            self.problems.add(self.key(name), _MISSING, "is required")
+            if not self.absent:
+                self.problems.add(self.key(name), _MISSING, "is required")
             return _MISSING
         return default
 
     def section(self, name: str, required: bool = True) -> "Section":
         self.used.add(name)
         if name not in self.data:
-            if required:
+            if required and not self.absent:
                 self.problems.add(self.key(name), _MISSING, "section is required")
-            return Section({}, self.key(name), self.problems)
+            return Section({}, self.key(name), self.problems, absent=required)
         return Section(self.data[name], self.key(name), self.problems)
 
     def number(

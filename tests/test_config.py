@@ -106,3 +106,25 @@ def test_missing_file_is_one_line(tmp_path):
     res = subprocess.run([sys.executable, "-m", "hil.cli", "check-config", str(tmp_path / "nope.yaml")],
                          capture_output=True, text=True)
     assert res.returncode != 0 and "no such config file" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_exponent_without_a_dot_is_a_number(tmp_yaml):
+    """YAML 1.1 would read 1e-4 as a string; a user writing an inertia means the number."""
+    data = raw_config()
+    text = yaml_text(data).replace("motor: 0.00015", "motor: 1.5e-4")
+    assert "1.5e-4" in text
+    cfg = load_config(tmp_yaml(text))
+    assert cfg.inertia.motor == 1.5e-4
+
+
+def test_a_missing_section_is_one_line_not_one_per_key():
+    data = {k: v for k, v in raw_config().items() if k != "motor"}
+    assert _problems(data) == ["x.yaml: motor: section is required"]
+    data = {**raw_config(), "gear": 5}
+    assert _problems(data) == ["x.yaml: gear = 5: must be a mapping"]
+
+
+def yaml_text(data):
+    import yaml
+
+    return yaml.safe_dump(data)
