@@ -116,9 +116,14 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
             extra_cols = TRUE_COLUMNS
             plant = hw.plant
 
+            states: list = []
+            nan = float("nan")
+
             def extra():
-                tr = plant.truth()
-                return (tr.w_m, tr.w_f, tr.w_o, tr.tau_m, tr.i_clutch, tr.T_c, tr.T_L, tr.E)
+                # the plant's state at this row (step() gives a new array each period, so no copy);
+                # the derived true values are computed for all rows at once after the run
+                states.append((plant.x, plant.t))
+                return (nan,) * len(TRUE_COLUMNS)
 
         tel = MemoryTelemetry(block=n + 8)
         svc = Service(cfg, svc_bus, ScenarioReference(scn), strategy=strategy, clock="lockstep", telemetry=tel,
@@ -145,12 +150,33 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
         hw_bus.shutdown()
         svc_bus.shutdown()
     data = tel.columns_dict()
+    if truth and states:
+        data.update(_true_columns(hw.plant, states, len(data["t"])))
     st = hw.stats()
     info = {"mode": "lockstep", "cycles": summary.cycles, "loop_wall": wall, "missed_syncs": missed,
             "state": summary.state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
             "frames_received_hw": st.received, "commands": st.commands, "e2e": summary.e2e,
             "transitions": len(summary.transitions), "can_log": can_log or ""}
     return data, info
+
+
+def _true_columns(plant, states: list, rows: int) -> dict[str, np.ndarray]:
+    """TRUE_COLUMNS from the plant states recorded with each telemetry row (vectorised, hil.model)."""
+    from hil.model import equations as eq
+    from hil.model.integrator import IX, sample_aux
+
+    x = np.array([s[0] for s in states[:rows]]).T
+    t = np.array([s[1] for s in states[:rows]])
+    T_L = np.asarray(plant._sample(t), dtype=float)
+    p = plant.p
+    w_m, w_f = x[IX["w_m"]], x[IX["w_f"]]
+    _, _, T_c, _, _ = sample_aux(p, eq.NUMPY, x, T_L)
+    cols = (w_m, w_f, eq.output_speed(p, w_m, w_f), x[IX["tau_m"]], x[IX["i_clutch"]], T_c, T_L,
+            eq.kinetic_energy(p, w_m, w_f))
+    out = {name: np.full(rows, np.nan) for name in TRUE_COLUMNS}
+    for name, col in zip(TRUE_COLUMNS, cols):
+        out[name][: len(col)] = col
+    return out
 
 
 def _run_realtime(cfg: Config, scn: Scenario, strategy: str,
