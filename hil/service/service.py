@@ -63,7 +63,6 @@ import logging
 import math
 import queue
 import time
-from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -254,8 +253,6 @@ class Service:
         from hil.control.common import control_config
 
         self.slip_floor = control_config(cfg).slip_floor
-        self._tx = tuple(float(v) for v in self.p.table_x)
-        self._ty = tuple(float(v) for v in self.p.table_y)
 
         # freshness: control-cycle frames after stale_cycles, slower ones after can.timeout()
         can_cfg = cfg.can
@@ -1090,35 +1087,21 @@ class Service:
             self._log_next = self.cycles_run + self.log_every
 
     def _clutch_torque(self, i: float, s: float, w_m: float, w_f: float, tau_m: float, T_L: float) -> float:
-        """T_c from the measured coil current and slip by the model's law; a stuck friction clutch (|s| under
-        the slip floor) carries the rigid-body torque T_stick (from the load when known), within its capacity."""
+        """T_c from the measured coil current and slip by the model's law (hil.model.equations); a stuck
+        friction clutch (|s| under the slip floor) carries the rigid-body torque T_stick (from the load when
+        known), within its capacity."""
         if i != i or s != s:
             return NAN
-        kind = self.cmap.kind
         p = self.p
-        y = self._table(i)  # = equations.clutch_capacity(p, FLOAT, i), by bisection
-        if kind == "viscous":
-            return y * s
-        if kind == "mr":
-            return y * math.tanh(s / p.s_eps) + p.c_v * s
-        cap = y
+        if self.cmap.kind != "friction":
+            return eq.clutch_torque_smooth(p, eq.FLOAT, i, s)
+        cap = eq.clutch_capacity(p, eq.FLOAT, i)
         if abs(s) >= self.slip_floor:
             return math.copysign(cap, s)
         if T_L != T_L:
             return NAN
         _, T_stick = eq.locked(p, eq.FLOAT, w_m, w_f, tau_m, T_L)
         return cap if T_stick > cap else (-cap if T_stick < -cap else T_stick)
-
-    def _table(self, i: float) -> float:
-        """The clutch table value at current i: piecewise linear, held outside (equations.table_value)."""
-        xs, ys = self._tx, self._ty
-        if i <= xs[0]:
-            return ys[0]
-        if i >= xs[-1]:
-            return ys[-1]
-        k = bisect_right(xs, i)
-        x0 = xs[k - 1]
-        return ys[k - 1] + (ys[k] - ys[k - 1]) * (i - x0) / (xs[k] - x0)
 
     # ------------------------------------------------------------------------------------------------
     # the blocking loops
