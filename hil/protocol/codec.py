@@ -608,12 +608,7 @@ class Receiver:
             else:
                 return self._fail(rx, "out_of_range", name, f"raw {r} outside [{lo}, {hi}]")
             values.append(v)
-        payload = rx.cls(*values)
-        rx.ok += 1
-        rx.consecutive_bad = 0
-        rx.latest = payload
-        rx.last_timestamp = msg.timestamp
-        return payload
+        return self._accept(rx, msg, values)
 
     def _check_cantools(self, rx: _Rx, msg: can.Message) -> Payload | None:
         """The rest of ``check`` for a message without a compiled layout: cantools unpacks, same checks."""
@@ -635,6 +630,11 @@ class Receiver:
             else:
                 return self._fail(rx, "out_of_range", name, f"raw {r} outside [{lo}, {hi}]")
             values.append(v)
+        return self._accept(rx, msg, values)
+
+    @staticmethod
+    def _accept(rx: _Rx, msg: can.Message, values: list) -> Payload:
+        """A frame that passed every check: its payload becomes the message's latest."""
         payload = rx.cls(*values)
         rx.ok += 1
         rx.consecutive_bad = 0
