@@ -25,15 +25,18 @@ ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPAT
 
 
 def test_wall_clock_lost_time_ends_in_the_safe_state():
-    """Fact: on the wall clock a cycle waking later than watchdog.lost_time (here one 250 ms stall inside the
-    strategy, lost_time 100 ms: above what a loaded shared VM stalls by itself) latches INTERNAL: the
+    """Fact: on the wall clock a cycle waking later than watchdog.lost_time (here one 1.2 s stall inside the
+    strategy, lost_time 0.8 s: above what a loaded shared VM stalls by itself, 222 ms seen) latches INTERNAL: the
     torque command is zero from the next cycle on (no ramp: the time is lost), the clutch released,
     SAFE_STOP; the virtual hardware runs in real time in a thread."""
     from firmware_sim.hardware import VirtualHardware
     from firmware_sim.runtime import StopFlag as HwStop, run_realtime
     from firmware_sim.transport import open_bus
 
-    cfg = config({"watchdog.lost_time": 0.1, "watchdog.stale_cycles": 100})
+    # stale_cycles above the injected stall: a whole-process stall starves the feedback as well, and this test is
+    # about the lost time being noticed (the hardware thread's own watchdog trips meanwhile; the service's
+    # lost-time check comes first in the cycle after the stall)
+    cfg = config({"watchdog.lost_time": 0.8, "watchdog.stale_cycles": 10000})
     ch = channel("wall")
     hw_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
     svc_bus = can.Bus(interface="virtual", channel=ch)
@@ -49,14 +52,14 @@ def test_wall_clock_lost_time_ends_in_the_safe_state():
     def slow_once(fb, ref, t):
         calls[0] += 1
         if calls[0] == 150:
-            time.sleep(0.25)
+            time.sleep(1.2)
         return update(fb, ref, t)
 
     svc.strategy.update = slow_once
     stop = StopFlag()
     th.start()
     try:
-        timer = threading.Timer(1.2, stop.set, args=("test over",))
+        timer = threading.Timer(2.0, stop.set, args=("test over",))
         timer.start()
         summary = svc.run(stop)
         timer.cancel()
@@ -69,7 +72,7 @@ def test_wall_clock_lost_time_ends_in_the_safe_state():
     assert calls[0] >= 150
     d = tel.columns_dict()
     k = next(i for i, s in enumerate(d["state"]) if s >= float(State.FAULT))
-    assert d["late"][k] > 0.1
+    assert d["late"][k] > 0.8
     assert all(v == 0.0 for v in d["tau_out"][k:])
     assert d["tau_out"][k - 1] != 0.0
     assert d["overruns"][k] >= 100
@@ -90,8 +93,11 @@ def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
     """Fact: `hil run` against firmware-sim in another process (python-can-remote on 127.0.0.1), SIGTERM while
     running -> the torque ramps to zero, exit status 0, and the telemetry CSV holds one complete row for every
     cycle the service reports (contract columns first, last row torque 0, not RUNNING)."""
-    # a shared VM without SCHED_FIFO stalls either process now and then: this test is about the exit path
-    cfg_file = tmp_yaml(edited(service={"watchdog": {"stale_cycles": 100, "lost_time": 1.0}}))
+    # a shared VM stalls both processes together now and then (222 ms seen in CI): then feedback is truly missing
+    # for that long and every watchdog would rightly trip. This test is about the exit path, so each watchdog
+    # (the service's and the drivers') is set far above any stall
+    cfg_file = tmp_yaml(edited(service={"watchdog": {"stale_cycles": 10000, "lost_time": 10.0}},
+                               drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
     sim, url = _start_firmware(cfg_file)
     csv_path = str(tmp_path / "run.csv")
     try:
