@@ -2,6 +2,7 @@
 
     python bench/bench_service.py [--seconds 60] [--strategies energy_shaping,predictive] [--fifo both|on|off]
                                   [--priority 80] [--cpu -1] [--spin-us 0] [--lock-memory] [--sim-fifo]
+                                  [--sim-cpu -1]
                                   [--config C] [--out DIR]
 
 For every strategy x scheduling combination: ``firmware-sim --serve-remote 0 --clock realtime`` (its own
@@ -83,12 +84,16 @@ def us(triple) -> str:
     return " / ".join(f"{x * 1e6:7.1f}" for x in triple)
 
 
-def start_sim(cfg_file: str, scn_file: str, sim_fifo: int) -> tuple[subprocess.Popen, str]:
+def start_sim(cfg_file: str, scn_file: str, sim_fifo: int, sim_cpu: int = -1) -> tuple[subprocess.Popen, str]:
     cmd = [sys.executable, "-m", "firmware_sim.cli", "--config", cfg_file, "--scenario", scn_file, "--serve-remote",
            "0", "--clock", "realtime", "--forever", "-q"]
     if sim_fifo:
         cmd = ["chrt", "-f", str(sim_fifo)] + cmd
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
+    # real drivers are other devices: pinned to another CPU the simulator neither preempts the service nor
+    # evicts its caches (the predictive solve is about 1.5x slower on a cache the other process used)
+    pin = (lambda: os.sched_setaffinity(0, {sim_cpu})) if sim_cpu >= 0 else None
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
+                            preexec_fn=pin)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -104,7 +109,7 @@ def start_sim(cfg_file: str, scn_file: str, sim_fifo: int) -> tuple[subprocess.P
 def run_one(args, cfg_file: str, scn_file: str, strategy: str, fifo: bool, out_dir: str) -> dict:
     prio = args.priority if fifo else 0
     sim_prio = max(1, args.priority - 10) if (fifo and args.sim_fifo) else 0
-    sim, url = start_sim(cfg_file, scn_file, sim_prio)
+    sim, url = start_sim(cfg_file, scn_file, sim_prio, args.sim_cpu)
     tag = f"{strategy}-{'fifo' if fifo else 'other'}"
     csv_path = os.path.join(out_dir, f"{tag}.csv")
     cmd = [sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--scenario", scn_file, "--strategy", strategy,
@@ -139,7 +144,7 @@ def run_one(args, cfg_file: str, scn_file: str, strategy: str, fifo: bool, out_d
         "strategy": strategy, "sched": (f"SCHED_FIFO {prio}" if prio else "SCHED_OTHER")
         + (" mlock" if fifo and args.lock_memory else "") + (f" spin {args.spin_us}" if args.spin_us else ""),
         "cpu": args.cpu,
-        "sim_sched": f"SCHED_FIFO {sim_prio}" if sim_prio else "SCHED_OTHER",
+        "sim_sched": f"SCHED_FIFO {sim_prio}" if sim_prio else "SCHED_OTHER", "sim_cpu": args.sim_cpu,
         "seconds": args.seconds, "cycles": int(len(tel["t"])), "cycles_running": int(running.sum()),
         "overruns": int(tel["overruns"][-1]) if len(tel["t"]) else 0,
         "late": stats(late), "read": stats(tr), "update": stats(tu), "write": stats(tw), "rw": stats(tr + tu + tw),
@@ -160,6 +165,8 @@ def main() -> int:
     ap.add_argument("--spin-us", type=int, default=0, help="busy-wait tail before each deadline, us (default 0)")
     ap.add_argument("--lock-memory", action="store_true", help="FIFO runs: mlockall the service too")
     ap.add_argument("--sim-fifo", action="store_true", help="FIFO runs: the simulator at priority - 10 too")
+    ap.add_argument("--sim-cpu", type=int, default=-1,
+                    help="pin the simulator process to this CPU (default: no pinning; use another CPU than --cpu)")
     ap.add_argument("--config", default=os.path.join(ROOT, "configs", "paper-viscous.yaml"))
     ap.add_argument("--out", help="folder for the telemetry CSVs and results.json (default: a temp folder)")
     args = ap.parse_args()
