@@ -19,7 +19,9 @@ One cycle:
 * read: drain the RX queue with ``recv(timeout=0)`` (no thread), E2E-check and decode every frame
   (``Receiver.check``: a bad frame is counted, never used), note which messages came fresh;
 * monitor: staleness per message, E2E failures in a window, driver states and faults, overspeed,
-  Willis plausibility, lost time; a fault latches (StateMachine.trip);
+  Willis plausibility, lost time; a fault latches (StateMachine.trip). The drive as seen from the bus
+  and the checks on it are ``hil.service.monitor.FeedbackMonitor``; which check trips which fault in
+  which state is decided here (``_monitor``);
 * update: in RUNNING with the drivers enabled, the strategy (or an open-loop scenario) on the measured
   speeds; otherwise the torque command ramps to zero within ``safe_stop.torque_ramp`` (at once after
   lost time) and the clutch takes ``clutch.safe_state``;
@@ -63,7 +65,6 @@ import logging
 import math
 import queue
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -95,6 +96,7 @@ from hil.protocol.messages import (
     unwrap_cycle,
 )
 from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
+from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
 from hil.service.settings import ServiceConfig
@@ -105,8 +107,6 @@ from hil.service.timing import CycleTimes
 log = logging.getLogger("hil.service")
 
 NAN = math.nan
-FEEDBACK = ("MotorFb", "EncoderFb", "ClutchFb")
-E2E_KINDS = frozenset(("crc", "counter_repeat", "counter_jump", "wrong_length", "out_of_range"))
 SEND_FAILURES_TO_TRIP = 3
 WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
 STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
@@ -155,19 +155,6 @@ class RunSummary:
         return (f"{self.mode}: {self.cycles} cycles ({self.t:.3f} s) in {self.wall:.3f} s wall ({rate}); "
                 f"final state {self.state}" + (f" fault {self.fault}" if self.fault != "NONE" else "")
                 + f"; ended: {self.reason}")
-
-
-class _Watch:
-    """Freshness of one received message: the cycle of its last good frame."""
-
-    __slots__ = ("name", "limit", "ok", "fresh_cycle", "heard")
-
-    def __init__(self, name: str, limit: int):
-        self.name = name
-        self.limit = limit  # cycles without a good frame that make it stale
-        self.ok = 0  # Receiver.ok_count at the last cycle
-        self.fresh_cycle = 0  # cycle of the last good frame (valid once heard)
-        self.heard = False
 
 
 def _nonblocking_recv(bus: can.BusABC) -> Callable[[], can.Message | None]:
@@ -254,22 +241,6 @@ class Service:
 
         self.slip_floor = control_config(cfg).slip_floor
 
-        # freshness: control-cycle frames after stale_cycles, slower ones after can.timeout()
-        can_cfg = cfg.can
-        overrides = dict(can_cfg.timeouts)
-        watched = FEEDBACK + (("SupervisorRef",) if self.supervisor_source else ())
-        self.watch: dict[str, _Watch] = {}
-        for name in watched:
-            spec = self.codec.spec(name)
-            if name in overrides:
-                seconds = overrides[name]
-            elif spec.control_cycle:
-                seconds = wd.stale_cycles * period
-            else:
-                seconds = max(wd.stale_cycles * period, can_cfg.timeout(spec, period))
-            self.watch[name] = _Watch(name, max(1, int(math.ceil(seconds / period - 1e-9))))
-        self._watch_list = tuple(self.watch.values())
-
         def cycles(seconds: float) -> int:
             return max(1, int(math.ceil(seconds / period - 1e-9)))
 
@@ -296,6 +267,11 @@ class Service:
         self._recv0 = _nonblocking_recv(bus)
         self._init_runtime()
 
+    @property
+    def e2e_failures(self) -> int:
+        """Frames refused for an E2E reason (CRC, counter, length, range) so far."""
+        return self.mon.e2e_failures
+
     # ------------------------------------------------------------------------------------------------
     # state
 
@@ -304,10 +280,8 @@ class Service:
         self.t = 0.0
         self.cycles_run = 0
         self.overruns = 0
-        self.mfb: MotorFb | None = None
-        self.efb: EncoderFb | None = None
-        self.cfb: ClutchFb | None = None
-        self.sref: SupervisorRef | None = None
+        # the drive as seen from the bus: latest good feedback frames, freshness, E2E window, Willis count
+        self.mon = FeedbackMonitor(self.cfg, self.wd, self.codec, self.rx, self.period, self.supervisor_source)
         self._sup_request = SupervisorRequest.NONE
         self._sync_full: int | None = None
         self._sync_new = False
@@ -315,9 +289,6 @@ class Service:
         self.syncs_skipped = 0
         self._last_sync_wall = self.perf()
         self._first_wall = self.perf()
-        # cycles of the latest E2E failures: e2e_errors of them decide the window rule (bounded memory)
-        self._e2e: deque[int] = deque(maxlen=max(1, self.wd.e2e_errors))
-        self.e2e_failures = 0
         self.send_errors = 0
         self._send_fail_cycles = 0
         self._send_failed = False
@@ -331,7 +302,6 @@ class Service:
         self._enable_deadline = 0
         self._clutch_deadline = 0
         self._init_cycle: int | None = None
-        self._willis_count = 0
         self._reset_req = False
         self._reset_deadline: int | None = None
         self._run_req = False
@@ -390,7 +360,7 @@ class Service:
                  self.mode, 1.0 / self.period, "open loop" if self.open_loop else self.strategy_name,
                  self.reference.describe(), self.enable_mode, self.cfg.clutch.safe_state)
         log.info("state INIT: bus up, config valid, waiting to hear from every driver (%s)",
-                 ", ".join(self.watch))
+                 ", ".join(self.mon.watch))
         self._first_wall = self._last_sync_wall = self.perf()
 
     def close(self, reason: str = "") -> RunSummary:
@@ -473,7 +443,7 @@ class Service:
             self.syncs_skipped += cycle - self.cycle_no - 1
         self.cycle_no = cycle
         self.t = t = round(cycle * self.period, 12)
-        self._refresh(cycle)
+        self.mon.refresh(cycle)
         t1 = perf()
         # monitor + update
         self._monitor(cycle, late, tick)
@@ -510,19 +480,16 @@ class Service:
         payload = rx.check(msg)
         if payload is None:
             f = rx.last_failure
-            if f is not before and f is not None and f.kind in E2E_KINDS:
-                self.e2e_failures += 1
-                self._e2e.append(self.cycle_no + 1)
-                if self.e2e_failures == 1 or self.e2e_failures % 1000 == 0:
-                    log.warning("E2E: %s %s %s (%d bad frames so far)", f.frame, f.kind, f.detail, self.e2e_failures)
+            if f is not before:
+                self.mon.bad_frame(self.cycle_no + 1, f)
             return
         cls = payload.__class__
         if cls is MotorFb:
-            self.mfb = payload
+            self.mon.mfb = payload
         elif cls is EncoderFb:
-            self.efb = payload
+            self.mon.efb = payload
         elif cls is ClutchFb:
-            self.cfb = payload
+            self.mon.cfb = payload
         elif cls is Sync:
             if self.mode == "lockstep":
                 prev = self._sync_full
@@ -539,7 +506,7 @@ class Service:
         req = frame.supervisor_request
         prev = self._sup_request
         self._sup_request = req
-        self.sref = frame
+        self.mon.sref = frame
         if self.supervisor_source:
             self.reference.on_frame(frame)
         if req != prev:
@@ -551,87 +518,12 @@ class Service:
             elif req == SupervisorRequest.STOP:
                 self.request_stop("SupervisorRef STOP")
 
-    def _refresh(self, cycle: int) -> None:
-        ok_count = self.rx.ok_count
-        for w in self._watch_list:
-            n = ok_count(w.name)
-            if n != w.ok:
-                w.ok = n
-                w.fresh_cycle = cycle
-                w.heard = True
-
-    def _age(self, w: _Watch, cycle: int) -> int:
-        return cycle - w.fresh_cycle if w.heard else 10 ** 9
-
     # --- monitor ------------------------------------------------------------------------------------
 
-    def _stale(self, cycle: int) -> str:
-        for w in self._watch_list:
-            if not w.heard or cycle - w.fresh_cycle >= w.limit:
-                break
-        else:
-            return ""
-        out = []
-        for w in self._watch_list:
-            age = cycle - w.fresh_cycle if w.heard else None
-            if age is None:
-                out.append(f"{w.name} never received")
-            elif age >= w.limit:
-                out.append(f"{w.name} missing for {age} cycles (limit {w.limit})")
-        return "; ".join(out)
-
-    def _e2e_cause(self, cycle: int) -> str:
-        q = self._e2e
-        lo = cycle - self.wd.e2e_window + 1
-        while q and q[0] < lo:
-            q.popleft()
-        if not q:
-            return ""
-        if len(q) >= self.wd.e2e_errors:
-            return f"{len(q)} bad frames within {self.wd.e2e_window} cycles (limit {self.wd.e2e_errors})"
-        bad = self.rx.faulted()
-        if bad:
-            return (f"{', '.join(bad)}: {self.rx.fault_threshold} bad frames in a row "
-                    f"(can.e2e_fault_threshold)")
-        return ""
-
-    def _driver_cause(self, running: bool) -> str:
-        """A driver in FAULT, the encoder node not OK, a measurement not available."""
-        m, e, c = self.mfb, self.efb, self.cfb
-        if (m is not None and m.motor_state != DriverState.FAULT and m.w_m == m.w_m
-                and c is not None and c.clutch_state != DriverState.FAULT and c.i_clutch == c.i_clutch
-                and e is not None and e.encoder_status == EncoderStatus.OK and e.w_f == e.w_f and e.w_o == e.w_o):
-            return ""  # the hot path: all present and healthy
-        out = []
-        if m is not None:
-            if m.motor_state == DriverState.FAULT:
-                out.append(f"MotorDriver FAULT ({m.motor_fault.name})")
-            elif m.w_m != m.w_m:
-                out.append("MotorFb w_m not available")
-        if c is not None:
-            if c.clutch_state == DriverState.FAULT:
-                out.append(f"ClutchDriver FAULT ({c.clutch_fault.name})")
-            elif c.i_clutch != c.i_clutch:
-                out.append("ClutchFb i_clutch not available")
-        if e is not None:
-            if e.encoder_status != EncoderStatus.OK:
-                out.append(f"Encoder {e.encoder_status.name}")
-            elif e.w_f != e.w_f or e.w_o != e.w_o:
-                out.append("EncoderFb speed not available")
-        return "; ".join(out)
-
-    def _willis_residual(self) -> float:
-        m, e = self.mfb, self.efb
-        if m is None or e is None:
-            return 0.0
-        r = e.w_o - (self.p.a * m.w_m + self.p.b * e.w_f)
-        if r != r:
-            return 0.0
-        lim = self.wd.willis_tolerance + 0.02 * abs(e.w_o)
-        return r if abs(r) > lim else 0.0
-
     def _monitor(self, cycle: int, late: float, tick: Tick | None) -> None:
+        """The policy: which check trips which fault, in which state (the checks: FeedbackMonitor)."""
         sm = self.sm
+        mon = self.mon
         st = sm.state
         latched = st == State.FAULT or st == State.SAFE_STOP
         # lost time (wall clock): the cycle woke far too late
@@ -643,21 +535,18 @@ class Service:
             self._trip(Fault.BUS, f"CAN send failing for {self._send_fail_cycles} cycles")
             return
         # Willis count runs in every state, so a reset sees the present residual
-        if self._willis_residual():
-            self._willis_count += 1
-        else:
-            self._willis_count = 0
+        mon.count_willis()
         if latched:
             self._reset_progress(cycle)
             return
         if st == State.INIT:
             if self._init_cycle is None:
                 self._init_cycle = cycle
-            e2e = self._e2e_cause(cycle)
+            e2e = mon.e2e_cause(cycle)
             if e2e:
                 self._trip(Fault.E2E, e2e)
                 return
-            why = self._not_ready()
+            why = mon.not_ready(cycle)
             if not why:
                 sm.drivers_ready("every driver heard from and READY, encoder OK")
                 st = sm.state
@@ -667,53 +556,32 @@ class Service:
                     self._trip(fault, f"not ready within ready_timeout {self.wd.ready_timeout:g} s: {why}")
                 return
         # READY / RUNNING: every check (E2E first: bad frames also make a message stale)
-        e2e = self._e2e_cause(cycle)
+        e2e = mon.e2e_cause(cycle)
         if e2e:
             self._trip(Fault.E2E, e2e)
             return
-        stale = self._stale(cycle)
+        stale = mon.stale(cycle)
         if stale:
             self._trip(Fault.STALE_FEEDBACK, stale)
             return
-        drv = self._driver_cause(st == State.RUNNING)
+        drv = mon.driver_cause()
         if not drv:
             drv = self._driver_state_cause(cycle, st)
         if drv:
             self._trip(Fault.DRIVER_FAULT, drv)
             return
-        w_m = self.mfb.w_m
+        w_m = mon.mfb.w_m
         if abs(w_m) > self.w_trip:
             self._trip(Fault.OVERSPEED, f"|w_m| = {abs(w_m):.2f} rad/s > {self.w_trip:.2f} rad/s "
                                         f"({self.wd.overspeed:g} x motor.speed_max)")
             return
-        if self._willis_count >= self.wd.willis_cycles:
-            m, e = self.mfb, self.efb
-            self._trip(Fault.WILLIS, f"w_o = {e.w_o:.2f} rad/s but a w_m + b w_f = "
-                                     f"{self.p.a * m.w_m + self.p.b * e.w_f:.2f} rad/s for {self._willis_count} "
-                                     f"cycles (tolerance {self.wd.willis_tolerance:g} rad/s + 2 %)")
-            return
-
-    def _not_ready(self) -> str:
-        missing = [w.name for w in self._watch_list if not w.heard]
-        if missing:
-            return "not heard from " + ", ".join(missing)
-        cause = self._driver_cause(False)
-        if cause:
-            return cause
-        m, c = self.mfb, self.cfb
-        waiting = []
-        if m.motor_state not in (DriverState.READY, DriverState.ENABLED):
-            waiting.append(f"MotorDriver {m.motor_state.name}")
-        if c.clutch_state not in (DriverState.READY, DriverState.ENABLED):
-            waiting.append(f"ClutchDriver {c.clutch_state.name}")
-        if waiting:
-            return ", ".join(waiting)
-        stale = self._stale(self.cycle_no)
-        return stale
+        willis = mon.willis_cause()
+        if willis:
+            self._trip(Fault.WILLIS, willis)
 
     def _driver_state_cause(self, cycle: int, st: State) -> str:
         """What the drivers must report in READY / RUNNING (state, not only fault bits)."""
-        m, c = self.mfb, self.cfb
+        m, c = self.mon.mfb, self.mon.cfb
         ms, cs = m.motor_state, c.clutch_state
         if st == State.READY:
             if ms == DriverState.DISABLED:
@@ -777,17 +645,18 @@ class Service:
         """The cause of the latched fault (or of any other fault condition) that is still present; the
         drivers' own latched faults are handled by the reset's FAULT_RESET."""
         cycle = self.cycle_no
+        mon = self.mon
         out = []
-        stale = self._stale(cycle)
+        stale = mon.stale(cycle)
         if stale:
             out.append(stale)
-        e2e = self._e2e_cause(cycle)
+        e2e = mon.e2e_cause(cycle)
         if e2e:
             out.append("E2E " + e2e)
-        m, e = self.mfb, self.efb
+        m, e = mon.mfb, mon.efb
         if m is not None and m.w_m == m.w_m and abs(m.w_m) > self.w_clear:
             out.append(f"|w_m| = {abs(m.w_m):.2f} rad/s above motor.speed_max {self.w_clear:g}")
-        if self._willis_residual():
+        if mon.willis_residual():
             out.append("Willis residual beyond tolerance")
         if e is not None and e.encoder_status == EncoderStatus.FAULT:
             out.append("Encoder FAULT")
@@ -796,14 +665,6 @@ class Service:
         if self._send_failed:
             out.append("CAN send failing")
         return "; ".join(out)
-
-    def _drivers_in_fault(self) -> list[str]:
-        out = []
-        if self.mfb is not None and self.mfb.motor_state == DriverState.FAULT:
-            out.append("MotorDriver")
-        if self.cfb is not None and self.cfb.clutch_state == DriverState.FAULT:
-            out.append("ClutchDriver")
-        return out
 
     def _requests_in(self, cycle: int) -> None:
         sm = self.sm
@@ -815,10 +676,10 @@ class Service:
                 cause = self._own_cause()
                 if cause:
                     sm.reset(cause)  # refused, logged
-                elif self._drivers_in_fault():
+                elif self.mon.drivers_in_fault():
                     self._reset_deadline = cycle + self.reset_cycles
                     log.info("%s: FAULT_RESET to %s, verifying within %g s", source,
-                             ", ".join(self._drivers_in_fault()), self.wd.reset_timeout)
+                             ", ".join(self.mon.drivers_in_fault()), self.wd.reset_timeout)
                 else:
                     self._accept_reset(cycle)
         if self._run_req:
@@ -839,7 +700,8 @@ class Service:
     def _reset_progress(self, cycle: int) -> None:
         if self._reset_deadline is None:
             return
-        if not self._drivers_in_fault() and self._fresh_after_reset():
+        # every driver frame used for the verification came after the FAULT_RESET request went out
+        if not self.mon.drivers_in_fault() and self.mon.fresh_since(self._req_cycle):
             cause = self._own_cause()
             if cause:
                 self._reset_deadline = None
@@ -848,18 +710,12 @@ class Service:
             self._accept_reset(cycle)
         elif cycle >= self._reset_deadline:
             self._reset_deadline = None
-            still = self._driver_cause(False) or ", ".join(self._drivers_in_fault())
+            still = self.mon.driver_cause() or ", ".join(self.mon.drivers_in_fault())
             self.sm.reset(f"{still} after FAULT_RESET (reset_timeout {self.wd.reset_timeout:g} s)")
-
-    def _fresh_after_reset(self) -> bool:
-        # every driver frame used for the verification came after the FAULT_RESET request went out
-        sent = self._req_cycle
-        return all(w.fresh_cycle > sent for w in self._watch_list if w.name in ("MotorFb", "ClutchFb"))
 
     def _accept_reset(self, cycle: int) -> None:
         self._reset_deadline = None
-        self._e2e.clear()
-        self._willis_count = 0
+        self.mon.clear_after_reset()
         self._lost_time = False
         self._send_fail_cycles = 0
         if self.sm.reset(None):
@@ -871,8 +727,8 @@ class Service:
     def _stop_driving(self, immediate: bool) -> None:
         self.driving = False
         self.enabling = False
-        if self.cfb is not None:
-            self._i_hold = self.cfb.i_clutch
+        if self.mon.cfb is not None:
+            self._i_hold = self.mon.cfb.i_clutch
         n = self.ramp_cycles
         if immediate or n == 0:
             self.tau_out = 0.0
@@ -882,7 +738,7 @@ class Service:
 
     def _update(self, cycle: int, t: float) -> Command | None:
         sm = self.sm
-        if self.enabling and sm.state == State.RUNNING and self.mfb.motor_state == DriverState.ENABLED:
+        if self.enabling and sm.state == State.RUNNING and self.mon.mfb.motor_state == DriverState.ENABLED:
             self.enabling = False
             self.driving = True
             self.strategy.reset()
@@ -912,7 +768,7 @@ class Service:
             self.i_out = 0.0
 
     def _drive(self, cycle: int, t: float) -> Command | None:
-        m, e, c = self.mfb, self.efb, self.cfb
+        m, e, c = self.mon.mfb, self.mon.efb, self.mon.cfb
         w_m, w_f, w_o = m.w_m, e.w_f, e.w_o
         p = self.p
         s = p.a * (w_f - w_m)
@@ -926,7 +782,7 @@ class Service:
                     i_sp = self.cmap.for_coupling(coupling, s)
             else:
                 per = self.period
-                ws = self.watch
+                ws = self.mon.watch
                 fb = Feedback(w_m, w_f, w_o, c.i_clutch,
                               (cycle - ws["MotorFb"].fresh_cycle) * per, (cycle - ws["EncoderFb"].fresh_cycle) * per,
                               (cycle - ws["EncoderFb"].fresh_cycle) * per, (cycle - ws["ClutchFb"].fresh_cycle) * per)
@@ -955,7 +811,7 @@ class Service:
 
     def _wanted_requests(self) -> tuple[int, int]:
         st = self.sm.state
-        m, c = self.mfb, self.cfb
+        m, c = self.mon.mfb, self.mon.cfb
         if st == State.RUNNING:
             req = (DriverRequest.ENABLE, DriverRequest.ENABLE)
         else:
@@ -966,7 +822,7 @@ class Service:
             creq = DriverRequest.ENABLE if clutch_on else DriverRequest.READY
             req = (mreq, creq)
         if self._reset_deadline is not None:
-            faulted = self._drivers_in_fault()
+            faulted = self.mon.drivers_in_fault()
             req = (DriverRequest.FAULT_RESET if "MotorDriver" in faulted else req[0],
                    DriverRequest.FAULT_RESET if "ClutchDriver" in faulted else req[1])
         return req
@@ -1021,7 +877,7 @@ class Service:
     def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
                       tw: float, now: float) -> None:
         p = self.p
-        m, e, c = self.mfb, self.efb, self.cfb
+        m, e, c = self.mon.mfb, self.mon.efb, self.mon.cfb
         w_m = m.w_m if m is not None else NAN
         tau_m = m.tau_m if m is not None else NAN
         w_f = e.w_f if e is not None else NAN
@@ -1063,14 +919,14 @@ class Service:
             P_fw = -p.J_f * w_f * self._dwf
         else:
             E = P_motor = P_load = P_clutch = P_fw = NAN
-        ws = self.watch
+        mon = self.mon
         row = (t, w_ref, w_m, w_f, w_o, tau_cmd, tau_m, c_cmd, self.i_out, i_cl, T_c, T_L, E, P_motor, P_load,
                P_clutch, P_fw,
                w_ref - w_o, s, T_hat, self.tau_out, status, solve, float(self.sm.state), float(self.sm.fault),
                float(m.motor_state) if m is not None else NAN, float(c.clutch_state) if c is not None else NAN,
                float(e.encoder_status) if e is not None else NAN,
-               self._age(ws["MotorFb"], cycle), self._age(ws["EncoderFb"], cycle), self._age(ws["ClutchFb"], cycle),
-               self.e2e_failures, cycle, late, tr, tu, tw, self.overruns)
+               mon.age("MotorFb", cycle), mon.age("EncoderFb", cycle), mon.age("ClutchFb", cycle),
+               mon.e2e_failures, cycle, late, tr, tu, tw, self.overruns)
         if self.extra is not None:
             row = row + tuple(self.extra())
         self.telemetry.row(row)

@@ -1,0 +1,120 @@
+"""The service's picture of the drive (hil.service.monitor.FeedbackMonitor) on its own: freshness limits per
+message, the E2E window, the Willis residual and the driver checks, with a counting fake receiver and
+no bus (the monitor does no I/O)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from types import SimpleNamespace
+
+from test_service_fakes import config
+
+from hil.model import Params
+from hil.protocol import messages as M
+from hil.protocol.codec import get_codec
+from hil.service.monitor import NEVER, FeedbackMonitor
+
+DT = 1e-3
+
+
+class FakeReceiver:
+    """ok_count per message name, as hil.protocol.codec.Receiver reports it."""
+
+    fault_threshold = 10
+
+    def __init__(self):
+        self.ok = Counter()
+        self.bad: list[str] = []
+
+    def ok_count(self, name: str) -> int:
+        return self.ok[name]
+
+    def faulted(self) -> list[str]:
+        return self.bad
+
+
+def monitor(**watchdog):
+    cfg = config({f"watchdog.{k}": v for k, v in watchdog.items()})
+    rx = FakeReceiver()
+    mon = FeedbackMonitor(cfg, cfg.service.watchdog, get_codec(None), rx, DT)
+    return cfg, rx, mon
+
+
+def heard(rx, mon, cycle, names=("MotorFb", "EncoderFb", "ClutchFb")):
+    for n in names:
+        rx.ok[n] += 1
+    mon.refresh(cycle)
+
+
+def test_control_cycle_message_goes_stale_after_stale_cycles_and_clutch_after_its_own_period():
+    """Fact: MotorFb and EncoderFb (sent every control cycle) are stale after watchdog.stale_cycles cycles
+    without a good frame; ClutchFb (10 ms in drive.dbc) only after can.timeout_cycles of its own period."""
+    cfg, rx, mon = monitor(stale_cycles=3)
+    assert "never received" in mon.stale(0) and mon.age("MotorFb", 0) == NEVER
+    heard(rx, mon, 0)
+    assert mon.stale(2) == ""
+    assert mon.stale(3) == "MotorFb missing for 3 cycles (limit 3); EncoderFb missing for 3 cycles (limit 3)"
+    limit = mon.watch["ClutchFb"].limit
+    assert limit > 3 and limit == round(cfg.can.timeout(get_codec(None).spec("ClutchFb"), DT) / DT)
+    heard(rx, mon, 3, ("MotorFb", "EncoderFb"))
+    assert mon.stale(limit - 1) == "MotorFb missing for %d cycles (limit 3); EncoderFb missing for %d cycles " \
+        "(limit 3)" % (limit - 4, limit - 4)
+    assert "ClutchFb missing" in mon.stale(limit)
+
+
+def test_e2e_window_counts_only_e2e_kinds_and_forgets_old_failures():
+    """Fact: e2e_errors E2E failures within e2e_window cycles are a cause; an unknown id is not an E2E
+    failure; failures older than the window are forgotten."""
+    _, rx, mon = monitor(e2e_errors=3, e2e_window=10)
+    crc = SimpleNamespace(kind="crc", frame="MotorFb", detail="bad CRC")
+    mon.bad_frame(0, SimpleNamespace(kind="unknown_id", frame="0x7ff", detail=""))
+    assert mon.e2e_failures == 0
+    for c in (1, 2):
+        mon.bad_frame(c, crc)
+    assert mon.e2e_cause(2) == ""
+    mon.bad_frame(5, crc)
+    assert mon.e2e_cause(5) == "3 bad frames within 10 cycles (limit 3)"
+    assert mon.e2e_cause(11) == ""  # cycle 1 left the window: two remain
+    assert mon.e2e_failures == 3
+    rx.bad = ["DriveCmd"]
+    assert "DriveCmd: 10 bad frames in a row" in mon.e2e_cause(11)
+
+
+def test_willis_residual_needs_a_mismatch_beyond_tolerance_for_willis_cycles():
+    """Fact: w_o = a w_m + b w_f within willis_tolerance + 2 % |w_o| is plausible; a mismatch beyond it
+    (a slipping gear or a broken encoder) becomes a cause after willis_cycles consecutive cycles."""
+    cfg, rx, mon = monitor(willis_tolerance=1.0, willis_cycles=3)
+    p = Params.from_config(cfg)
+    w_m, w_f = 100.0, 40.0
+    w_o = p.a * w_m + p.b * w_f
+    mon.mfb = M.MotorFb(M.DriverState.ENABLED, w_m, 0.0)
+    mon.efb = M.EncoderFb(M.EncoderStatus.OK, w_f, w_o + 0.9 + 0.02 * abs(w_o))
+    for _ in range(5):
+        mon.count_willis()
+    assert mon.willis_residual() == 0.0 and mon.willis_cause() == ""
+    mon.efb = M.EncoderFb(M.EncoderStatus.OK, w_f, w_o + 1.1 + 0.02 * abs(w_o))
+    mon.count_willis()
+    mon.count_willis()
+    assert mon.willis_residual() > 1.0 and mon.willis_cause() == ""
+    mon.count_willis()
+    assert "for 3 cycles (tolerance 1 rad/s + 2 %)" in mon.willis_cause()
+    mon.clear_after_reset()
+    assert mon.willis_cause() == ""
+
+
+def test_driver_checks_name_the_driver_and_the_missing_measurement():
+    """Fact: a driver in FAULT is named with its fault code, a not-available (SNA, NaN) speed is a cause,
+    and INIT waits for both drivers to report READY."""
+    _, rx, mon = monitor()
+    heard(rx, mon, 0)
+    mon.mfb = M.MotorFb(M.DriverState.FAULT, 0.0, 0.0, M.MotorFault.OVERSPEED)
+    mon.cfb = M.ClutchFb(M.DriverState.READY, 0.0)
+    mon.efb = M.EncoderFb(M.EncoderStatus.OK, float("nan"), 0.0)
+    cause = mon.driver_cause()
+    assert "MotorDriver FAULT (OVERSPEED)" in cause and "EncoderFb speed not available" in cause
+    assert mon.drivers_in_fault() == ["MotorDriver"]
+    mon.mfb = M.MotorFb(M.DriverState.DISABLED, 0.0, 0.0)
+    mon.efb = M.EncoderFb(M.EncoderStatus.OK, 0.0, 0.0)
+    assert mon.driver_cause() == "" and mon.not_ready(1) == "MotorDriver DISABLED"
+    mon.mfb = M.MotorFb(M.DriverState.READY, 0.0, 0.0)
+    assert mon.not_ready(1) == ""
