@@ -305,3 +305,34 @@ def test_systemd_unit_has_the_realtime_and_notify_settings():
                        .replace("$HIL_ARGS", env.get("HIL_ARGS", "")))
     args = build_parser().parse_args(argv[1:])
     assert args.command == "run" and args.supervisor and args.telemetry
+
+
+def test_measured_terms_follow_the_model_from_measured_speeds():
+    """Fact: the telemetry's physics columns are model.md's terms at the measured speeds: E the kinetic
+    energy, P_load = T_L w_o with w_o by Willis, P_fw -> -J_f w_f dw_f/dt once the derivative filter has
+    settled on a constant flywheel deceleration; a stuck friction clutch carries the rigid-body torque,
+    never more than its capacity at the measured current."""
+    from hil.model import Params, equations as eq
+    from hil.service.telemetry import MeasuredTerms
+
+    cfg = parse_config(edited("paper-viscous"), source="paper-viscous.yaml")
+    p = Params.from_config(cfg)
+    dt, tau = 1e-3, 0.01
+    terms = MeasuredTerms(p, "viscous", 1.0, dt, tau)
+    dwf = -20.0  # rad/s^2: the flywheel gives energy away
+    for k in range(200):  # 20 filter time constants
+        w_m, w_f = 100.0, 80.0 + dwf * k * dt
+        T_c, E, P_motor, P_load, P_clutch, P_fw = terms.of(w_m, w_f, 0.5, 1.0, p.a * (w_f - w_m), 0.3)
+    assert E == pytest.approx(eq.kinetic_energy(p, w_m, w_f), rel=1e-12)
+    assert P_load == pytest.approx(0.3 * (p.a * w_m + p.b * w_f), rel=1e-12)
+    assert P_motor == pytest.approx(0.5 * w_m)
+    assert P_fw == pytest.approx(-p.J_f * w_f * dwf, rel=1e-6)
+    fr = parse_config(edited("friction-plate"), source="friction-plate.yaml")
+    pf = Params.from_config(fr)
+    stuck = MeasuredTerms(pf, "friction", 1.0, dt, tau)
+    cap = eq.clutch_capacity(pf, eq.FLOAT, 0.2)
+    T_low = stuck.clutch_torque(pf.i_max, 0.0, 50.0, 50.0, 0.5, 0.1)
+    _, T_stick = eq.locked(pf, eq.FLOAT, 50.0, 50.0, 0.5, 0.1)
+    assert T_low == pytest.approx(T_stick)
+    assert abs(stuck.clutch_torque(0.2, 0.0, 50.0, 50.0, 5.0, 20.0)) == pytest.approx(cap)
+    assert math.isnan(stuck.clutch_torque(float("nan"), 0.0, 50.0, 50.0, 0.5, 0.1))

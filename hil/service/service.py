@@ -75,7 +75,7 @@ from hil.config import Config
 from hil.control.loop import clutch_map, make_strategy
 from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import HilError
-from hil.model import Params, equations as eq
+from hil.model import Params
 from hil.protocol.codec import get_codec
 from hil.protocol.messages import (
     ClutchFb,
@@ -101,7 +101,7 @@ from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
 from hil.service.settings import ServiceConfig
 from hil.service.state import Fault, State, StateMachine
-from hil.service.telemetry import NullTelemetry, TelemetrySink
+from hil.service.telemetry import MeasuredTerms, NullTelemetry, TelemetrySink
 from hil.service.timing import CycleTimes
 
 log = logging.getLogger("hil.service")
@@ -252,7 +252,6 @@ class Service:
         self.req_every = max(1, int(round((self.codec.spec("StateRequest").cycle_time or 0.1) / period)))
         self.log_every = max(1, int(round(sc.log_every / period)))
         self.flush_every = max(1, int(round(sc.flush_every / period)))
-        self.dwf_alpha = period / (sc.derivative_tau + period)
 
         # the state machine; every transition is one log line (state.py), flushes telemetry, tells systemd
         self.sm = StateMachine(on_transition=self._on_transition)
@@ -312,8 +311,7 @@ class Service:
         self._hb_cycle = -10 ** 9
         self._hb_dirty = True
         self._lost_time = False
-        self._dwf = 0.0
-        self._wf_prev = NAN
+        self.terms = MeasuredTerms(self.p, self.cmap.kind, self.slip_floor, self.period, self.sc.derivative_tau)
         self._i_hold = 0.0
         self._last_cmd: Command | None = None
         self._w_ref = NAN
@@ -904,21 +902,7 @@ class Service:
         T_L = ref.load(cycle)
         if T_L != T_L:
             T_L = T_hat
-        T_c = self._clutch_torque(i_cl, s, w_m, w_f, tau_m, T_L)
-        ok = w_m == w_m and w_f == w_f
-        if ok:
-            # model.md's terms (as equations.powers): w_o and s by Willis from the measured w_m, w_f
-            E = eq.kinetic_energy(p, w_m, w_f)
-            P_motor = tau_m * w_m
-            P_load = T_L * eq.output_speed(p, w_m, w_f)
-            P_clutch = (T_c if T_c == T_c else 0.0) * s
-            wp = self._wf_prev
-            if wp == wp:
-                self._dwf += self.dwf_alpha * ((w_f - wp) / self.period - self._dwf)
-            self._wf_prev = w_f
-            P_fw = -p.J_f * w_f * self._dwf
-        else:
-            E = P_motor = P_load = P_clutch = P_fw = NAN
+        T_c, E, P_motor, P_load, P_clutch, P_fw = self.terms.of(w_m, w_f, tau_m, i_cl, s, T_L)
         mon = self.mon
         row = (t, w_ref, w_m, w_f, w_o, tau_cmd, tau_m, c_cmd, self.i_out, i_cl, T_c, T_L, E, P_motor, P_load,
                P_clutch, P_fw,
@@ -941,23 +925,6 @@ class Service:
                 log.info("timing (last %d cycles): %s", self.log_every,
                          self.times.report(self.overruns, last=self.log_every))
             self._log_next = self.cycles_run + self.log_every
-
-    def _clutch_torque(self, i: float, s: float, w_m: float, w_f: float, tau_m: float, T_L: float) -> float:
-        """T_c from the measured coil current and slip by the model's law (hil.model.equations); a stuck
-        friction clutch (|s| under the slip floor) carries the rigid-body torque T_stick (from the load when
-        known), within its capacity."""
-        if i != i or s != s:
-            return NAN
-        p = self.p
-        if self.cmap.kind != "friction":
-            return eq.clutch_torque_smooth(p, eq.FLOAT, i, s)
-        cap = eq.clutch_capacity(p, eq.FLOAT, i)
-        if abs(s) >= self.slip_floor:
-            return math.copysign(cap, s)
-        if T_L != T_L:
-            return NAN
-        _, T_stick = eq.locked(p, eq.FLOAT, w_m, w_f, tau_m, T_L)
-        return cap if T_stick > cap else (-cap if T_stick < -cap else T_stick)
 
     # ------------------------------------------------------------------------------------------------
     # the blocking loops

@@ -9,10 +9,14 @@ the telemetry contract's columns first (hil.analysis.telemetry.CONTRACT_COLUMNS)
 
 ``MemoryTelemetry`` keeps rows in preallocated numpy blocks (the in-process bench); ``columns()`` gives
 the dict of arrays of ``hil.analysis``.
+
+``MeasuredTerms`` computes the contract's physics columns (T_c, E and the power terms) from the
+controller's measurements, by the model's own equations (hil.model.equations).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Sequence
 
@@ -20,6 +24,56 @@ import numpy as np
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
 from hil.errors import HilError
+from hil.model import Params, equations as eq
+
+NAN = math.nan
+
+
+class MeasuredTerms:
+    """model.md's energy and power terms from measured speeds (as hil.model.equations.powers): w_o and the
+    slip s by Willis from w_m, w_f; T_c by the clutch law at the measured coil current and slip (a stuck
+    friction clutch, |s| under ``slip_floor``: the rigid-body torque T_stick from the load, within its
+    capacity); P_fw = -J_f w_f dw_f/dt with a first-order filtered (time constant ``derivative_tau`` s)
+    difference of w_f. One call per control period (``period`` s), in order: it holds the filter state."""
+
+    def __init__(self, p: Params, clutch_kind: str, slip_floor: float, period: float, derivative_tau: float):
+        self.p = p
+        self.friction = clutch_kind == "friction"
+        self.slip_floor = slip_floor
+        self.period = period
+        self.alpha = period / (derivative_tau + period)
+        self.dwf = 0.0
+        self.wf_prev = NAN
+
+    def of(self, w_m: float, w_f: float, tau_m: float, i: float, s: float, T_L: float) -> tuple[float, ...]:
+        """(T_c, E, P_motor, P_load, P_clutch, P_fw), nan where a measurement is missing."""
+        T_c = self.clutch_torque(i, s, w_m, w_f, tau_m, T_L)
+        if not (w_m == w_m and w_f == w_f):
+            return T_c, NAN, NAN, NAN, NAN, NAN
+        p = self.p
+        E = eq.kinetic_energy(p, w_m, w_f)
+        P_motor = tau_m * w_m
+        P_load = T_L * eq.output_speed(p, w_m, w_f)
+        P_clutch = (T_c if T_c == T_c else 0.0) * s
+        wp = self.wf_prev
+        if wp == wp:
+            self.dwf += self.alpha * ((w_f - wp) / self.period - self.dwf)
+        self.wf_prev = w_f
+        return T_c, E, P_motor, P_load, P_clutch, -p.J_f * w_f * self.dwf
+
+    def clutch_torque(self, i: float, s: float, w_m: float, w_f: float, tau_m: float, T_L: float) -> float:
+        if i != i or s != s:
+            return NAN
+        p = self.p
+        if not self.friction:
+            return eq.clutch_torque_smooth(p, eq.FLOAT, i, s)
+        cap = eq.clutch_capacity(p, eq.FLOAT, i)
+        if abs(s) >= self.slip_floor:
+            return math.copysign(cap, s)
+        if T_L != T_L:
+            return NAN
+        _, T_stick = eq.locked(p, eq.FLOAT, w_m, w_f, tau_m, T_L)
+        return cap if T_stick > cap else (-cap if T_stick < -cap else T_stick)
 
 
 class TelemetrySink:
