@@ -233,6 +233,32 @@ def test_sweep_shares_one_predictive_solver_per_structure_over_the_grid(cfg, mon
                         "note": "compile: off", "tasks": 2 * len(pts)}]
 
 
+def test_can_backend_warm_up_builds_the_solver_of_the_service_rate(cfg, monkeypatch):
+    """Fact: on the CAN backend the strategy runs at service.rate_hz, not simulation.dt; the warm-up builds
+    that solver structure (here 250 Hz: a 4x longer stage needs 5 RK4 substeps, not 2), so parallel workers
+    find it built instead of compiling it side by side."""
+    import importlib
+
+    import hil.control.rti as rti
+    from hil.bench.experiments import RunTask, _warm_up
+
+    sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
+    from hil.control import make_strategy
+
+    slow = replace(cfg, service=replace(cfg.service, rate_hz=250.0))
+    scn = load_scenario(scenario_path("exp6"))
+    pred = [v for v in scn.compare if v.strategy == "predictive"]
+    can = [sw.SweepTask(0, slow, scn, v, (), backend="can") for v in pred]
+    assert {sw.solver_structure(t) for t in can} == {(20, 5, True, "off")}
+    assert {sw.solver_structure(replace(t, backend="offline")) for t in can} == {(20, 2, True, "off")}
+    built = []
+    real = rti.solver_function
+    monkeypatch.setattr(rti, "solver_function", lambda *key: built.append(key) or real(*key))
+    _warm_up(slow, [RunTask(slow, scn, v, "can", 1.0) for v in pred])
+    assert set(built) == {(20, 5, True, "off")}
+    assert make_strategy(slow, 1.0 / 250.0, "predictive").solver.layout.substeps == 5
+
+
 # --- analysis on logs, CLI ---------------------------------------------------------------------------------
 def test_plots_and_report_work_on_a_telemetry_csv(cfg, tmp_path):
     pytest.importorskip("matplotlib")

@@ -556,7 +556,7 @@ def _slug(text: str) -> str:
 def _warm_up(cfg: Config, tasks: Sequence[RunTask]) -> None:
     """Build (and compile, when the config asks for it and the cache lacks it) each distinct predictive
     solver once here, so parallel workers load it from the cache instead of compiling it side by side."""
-    from hil.bench.runner import variant_config
+    from hil.bench.runner import control_period, variant_config
     from hil.control import make_strategy
 
     seen = []
@@ -564,11 +564,12 @@ def _warm_up(cfg: Config, tasks: Sequence[RunTask]) -> None:
         if t.variant.strategy != "predictive":
             continue
         vcfg = variant_config(t.cfg, t.variant)
-        key = (vcfg.control, vcfg.inertia, vcfg.friction, vcfg.clutch)
+        dt = control_period(vcfg, t.backend)  # the solver's structure depends on the period it runs at
+        key = (vcfg.control, vcfg.inertia, vcfg.friction, vcfg.clutch, dt)
         if key in seen:
             continue
         seen.append(key)
-        make_strategy(vcfg, vcfg.simulation.dt, "predictive")
+        make_strategy(vcfg, dt, "predictive")
 
 
 def run_experiments(config: str | None = None, out: str | None = None, *, quick: bool = False,

@@ -56,6 +56,14 @@ def control_of(cfg: Config):
     return cfg.control if cfg.control is not None else ControlConfig()
 
 
+def control_period(cfg: Config, backend: str = "offline") -> float:
+    """The control period a run of this backend uses (s): the simulation's dt offline, the service's period
+    (service.rate_hz) on the CAN backend, where the virtual hardware steps at the service's rate."""
+    if backend == "can":
+        return 1.0 / float(getattr(cfg.service, "rate_hz", 1000.0))
+    return cfg.simulation.dt
+
+
 def variant_config(cfg: Config, variant: Variant | None, predictive_compile: str | None = None) -> Config:
     """The config with the variant's control overrides (exchange, fixed coupling) and, when given, the
     predictive strategy's compile mode (auto | on | off)."""

@@ -164,13 +164,13 @@ def solver_structure(task: SweepTask) -> tuple[int, int, bool, str] | None:
     (``hil.control.rti.solver_function``), None for other strategies."""
     if task.variant.strategy != "predictive":
         return None
-    from hil.bench.runner import variant_config
+    from hil.bench.runner import control_period, variant_config
     from hil.control.common import control_config, resolve_plant
     from hil.control.rti import stage_substeps, uses_coil_lag
 
     cfg, _ = apply_point(task.cfg, task.scn, dict(task.point))
     vcfg = variant_config(cfg, task.variant, task.predictive_compile)
-    plant = resolve_plant(vcfg, vcfg.simulation.dt)
+    plant = resolve_plant(vcfg, control_period(vcfg, task.backend))
     pc = control_config(vcfg).predictive
     return pc.horizon, stage_substeps(plant, pc), uses_coil_lag(plant, pc), pc.compile
 
