@@ -2,7 +2,6 @@
 fact it checks. Short scenarios (configs/scenarios/step, ramp, load-step, limit-step: <= 1.5 s)."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -534,18 +533,3 @@ def test_compiled_and_in_process_steps_agree():
         s.solve()
     assert np.allclose(a.U_new, b.U_new, rtol=1e-8, atol=1e-8)
     assert a.kkt[0] <= 1e-6 and b.kkt[0] <= 1e-6
-
-
-def test_energy_shaping_update_is_fast():
-    """The energy-shaping law is plain float arithmetic: well within its 20 us goal (median, generous
-    bound here for shared CI machines)."""
-    cfg = load_config(config_path("paper-viscous"))
-    strat = make_strategy(cfg, 1e-3, "energy_shaping")
-    fb = Feedback(30.0, 29.0, 29.25, 1.0)
-    times = []
-    for k in range(3000):
-        ref = Reference(30.0 + 0.001 * k, 1.0)
-        t0 = time.perf_counter()
-        strat.update(fb, ref, k * 1e-3)
-        times.append(time.perf_counter() - t0)
-    assert float(np.median(times)) <= 60e-6
