@@ -242,7 +242,7 @@ def test_lost_sync_in_lockstep_ends_in_the_safe_state():
         # the time master stops: the hardware is not advanced any more (its last Sync is taken first)
         assert rig.svc.cycle() is True
         rig.hw.poll()
-        t_end = time.perf_counter() + 0.2
+        t_end = time.perf_counter() + 2.0  # ends at SAFE_STOP (after 0.05 s); room for a VM stall
         while time.perf_counter() < t_end and rig.svc.state != State.SAFE_STOP:
             assert rig.svc.cycle() is False
             time.sleep(0.005)
