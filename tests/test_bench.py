@@ -89,6 +89,22 @@ def test_can_bench_run_matches_simulate_within_encoder_quantisation(cfg, strateg
     assert can_run.info["state"] == "RUNNING" and can_run.info["missed_syncs"] == 0
 
 
+def test_can_bench_predictive_carries_the_stale_coil_current_forward(cfg):
+    """Fact: ClutchFb comes every 10 ms, the coil follows within 5 ms (paper-viscous); the predictive
+    strategy carries the measured current forward through the coil model to now, so through CAN it holds
+    exp6's overload as offline does: max |w_ref - w_o_true| under 3 rad/s (taking the 10 ms old current
+    as the present one made the coupling chatter between its bounds: 8.3 rad/s)."""
+    _can_ready()
+    from hil.sim import simulate
+
+    scn = load_scenario(scenario_path("exp6"))
+    v = Variant("predictive", "predictive")
+    can_run = run(cfg, scn, v, backend="can")
+    assert can_run.info["state"] == "RUNNING"
+    assert can_run.metrics["max_abs_error_true"] < 3.0
+    assert simulate(cfg, scn, strategy="predictive").metrics["max_abs_error"] < 3.0
+
+
 def sim_rms(tel):
     return float(np.sqrt(np.mean((tel["w_ref"] - tel["w_o"]) ** 2)))
 

@@ -533,3 +533,25 @@ def test_compiled_and_in_process_steps_agree():
         s.solve()
     assert np.allclose(a.U_new, b.U_new, rtol=1e-8, atol=1e-8)
     assert a.kkt[0] <= 1e-6 and b.kkt[0] <= 1e-6
+
+
+def test_predictive_carries_a_stale_coil_current_forward_through_the_coil_model():
+    """Fact: a coil current measured n periods ago under a held setpoint is, now, setpoint + (i0 -
+    setpoint) exp(-n dt / coil_tau) (first-order lag) unless the slew limit binds, then it moved by
+    coil_slew n dt at most; age 0 or no measurement (NaN) is taken as it is."""
+    cfg = parse_config(edited("mr-servo", control={"predictive.compile": "off"}), "mr-servo")
+    dt = 1e-3
+    s = Predictive(cfg, dt)
+    p = s.p
+    assert s._coil_now(0.3, 0.004) == 0.3  # no setpoints asked yet: nothing to carry it with
+    s.i_asked.extend([1.2] * 10)
+    assert s._coil_now(0.3, 0.0) == 0.3 and math.isnan(s._coil_now(math.nan, 0.005))
+    i0, sp, n = 1.0, 1.2, 8
+    band = p.slew * dt if p.slew > 0 else math.inf
+    assert band * n > sp - i0  # the slew limit does not bind here
+    assert s._coil_now(i0, n * dt) == pytest.approx(sp + (i0 - sp) * math.exp(-n * dt / p.tau_coil), rel=1e-12)
+    slow = Predictive(parse_config(edited("mr-servo", control={"predictive.compile": "off"},
+                                          clutch={"coil_slew": 20.0}), "mr-servo, slew 20 A/s"), dt)
+    slow.i_asked.extend([p.i_max] * 10)
+    # each period the lag would add (i_max - i) (1 - exp(-dt / coil_tau)) > 0.02 A: the slew band binds
+    assert slow._coil_now(0.0, 10 * dt) == pytest.approx(20.0 * 10 * dt, rel=1e-12)

@@ -22,13 +22,22 @@ Per cycle:
    is warm-started from the fallback command (a late but valid solution is kept as the warm start);
 5. the applied command goes to the estimator (the observer needs the torque that acts).
 
-Without an injected clock (simulation) no time is measured, so runs are bit-identical. The measurement
-ages of the feedback are not used (no delay compensation): the service decides what is too old.
+Without an injected clock (simulation) no time is measured, so runs are bit-identical.
+
+Feedback ages: the coil current's is used, the speeds' are not (they come every cycle, 0-1 period old).
+ClutchFb comes every 10 ms while the coil follows its setpoint within 5-30 ms, so the current measured
+``age_i`` s ago is carried forward to now through the coil model (first-order lag clutch.coil_tau, slew
+limit clutch.coil_slew, [0, current_max], as hil.model's actuator) driven by the current setpoints this
+strategy's couplings asked for since (ClutchMap.for_coupling at the slip of their cycle, as the service
+sends them; at most MAX_AGE_CYCLES of them). Taking the stale current as the present one made the
+predictive strategy chatter between its coupling bounds at twice the ClutchFb period through the CAN path
+(exp6 overload, paper-viscous: max |e| 9.3 rad/s against 1.0 offline). The service decides what is too old.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Callable
 
 from hil.config import Config
@@ -40,6 +49,7 @@ from hil.control.types import FAILED, LATE, OK, REJECTED, Command, Feedback, Ref
 
 NAN = math.nan
 BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations up to 1e-6)
+MAX_AGE_CYCLES = 64  # the longest coil-current age carried forward (ClutchFb's 10 ms period: 10 at 1 kHz)
 
 
 class Predictive(Strategy):
@@ -69,6 +79,10 @@ class Predictive(Strategy):
             self.c_lo = self.c_hi = plant.c_fixed
         self.c_ref = self.fallback.c0 if plant.exchange else plant.c_fixed
         self.c_act_lo, self.c_act_hi = plant.c_min, plant.c_max
+        p = self.p
+        # the coil over one control period (hil.model's actuator): lag factor and slew band
+        self.coil_decay = math.exp(-self.dt / p.tau_coil) if p.tau_coil > 0 else 0.0
+        self.coil_band = p.slew * self.dt if p.slew > 0 else math.inf
         self.reset()
 
     @property
@@ -83,6 +97,7 @@ class Predictive(Strategy):
         self.c_prev = self.c_ref
         self.r_int = 0.0
         self._warm = False
+        self.i_asked: deque[float] = deque(maxlen=MAX_AGE_CYCLES)  # current setpoints since, newest last
 
     def stats(self) -> dict[str, int]:
         return {**self.counters, "bad_feedback": self.fallback.est.bad}
@@ -91,6 +106,23 @@ class Predictive(Strategy):
         U = self.solver.U
         U[0::2] = tau
         U[1::2] = c
+
+    def _coil_now(self, i: float, age: float) -> float:
+        """The coil current measured ``age`` s ago carried forward, period by period, through the coil
+        model driven by the setpoints asked for since (NaN stays NaN: no measurement)."""
+        n = int(age / self.dt + 0.5)  # the setpoints of the cycles since the sample acted on the coil
+        hist = self.i_asked
+        if n <= 0 or not hist or i != i:
+            return i
+        n = min(n, len(hist))
+        a, band, i_max = self.coil_decay, self.coil_band, self.p.i_max
+        for k in range(len(hist) - n, len(hist)):
+            sp = hist[k]
+            nxt = sp + (i - sp) * a
+            d = nxt - i
+            i = i + (band if d > band else (-band if d < -band else d))
+            i = 0.0 if i < 0.0 else (i_max if i > i_max else i)
+        return i
 
     def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
         w, dw, preview = reference_parts(ref)
@@ -133,7 +165,8 @@ class Predictive(Strategy):
         x0[1] = w_f
         if self.lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
             # realises a huge T_cap / |s|, far stiffer than the prediction's stage integration allows)
-            c_act = self.cmap.coupling_of(fb.i_clutch, self.p.a * (w_f - w_m))
+            slip = self.p.a * (w_f - w_m)
+            c_act = self.cmap.coupling_of(self._coil_now(fb.i_clutch, fb.age_i), slip)
             if not c_act >= self.c_act_lo:  # also NaN (no valid current measurement): the applied one
                 c_act = self.c_act_lo if c_act < self.c_act_lo else self.c_prev
             x0[2] = self.c_act_hi if c_act > self.c_act_hi else c_act
@@ -175,4 +208,6 @@ class Predictive(Strategy):
             tau, c = tau_fb, c_fb
         est.applied(tau, w_m)
         self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
+        if self.lag:
+            self.i_asked.append(self.cmap.for_coupling(c, self.p.a * (w_f - w_m)))
         return Command(tau_m=tau, coupling=c, e=est.e, T_hat=est.T_hat, status=status, solve_time=solve_time)
