@@ -170,6 +170,10 @@ def main() -> int:
     ap.add_argument("--config", default=os.path.join(ROOT, "configs", "paper-viscous.yaml"))
     ap.add_argument("--out", help="folder for the telemetry CSVs and results.json (default: a temp folder)")
     args = ap.parse_args()
+    usable = sorted(os.sched_getaffinity(0))
+    for flag, cpu in (("--cpu", args.cpu), ("--sim-cpu", args.sim_cpu)):
+        if cpu >= 0 and cpu not in usable:
+            ap.error(f"{flag} {cpu}: not a CPU this process may use ({', '.join(map(str, usable))})")
     out_dir = args.out or tempfile.mkdtemp(prefix="bench-service-")
     os.makedirs(out_dir, exist_ok=True)
     with open(args.config) as fh:

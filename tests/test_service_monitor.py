@@ -36,7 +36,7 @@ class FakeReceiver:
 def monitor(**watchdog):
     cfg = config({f"watchdog.{k}": v for k, v in watchdog.items()})
     rx = FakeReceiver()
-    mon = FeedbackMonitor(cfg, cfg.service.watchdog, get_codec(None), rx, DT)
+    mon = FeedbackMonitor(cfg, Params.from_config(cfg), cfg.service.watchdog, get_codec(None), rx, DT)
     return cfg, rx, mon
 
 

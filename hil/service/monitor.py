@@ -44,11 +44,11 @@ class Watch:
 class FeedbackMonitor:
     """The latest good feedback frames and their freshness, E2E failures in a window, Willis residual."""
 
-    def __init__(self, cfg: Config, wd: WatchdogConfig, codec, receiver, period: float, supervisor: bool = False):
+    def __init__(self, cfg: Config, p: Params, wd: WatchdogConfig, codec, receiver, period: float,
+                 supervisor: bool = False):
         self.wd = wd
         self.rx = receiver
-        p = Params.from_config(cfg)
-        self.a, self.b = p.a, p.b
+        self.a, self.b = p.a, p.b  # Willis: w_o = a w_m + b w_f
         overrides = dict(cfg.can.timeouts)
         self.watch: dict[str, Watch] = {}
         for name in FEEDBACK + (("SupervisorRef",) if supervisor else ()):

@@ -280,7 +280,7 @@ class Service:
         self.cycles_run = 0
         self.overruns = 0
         # the drive as seen from the bus: latest good feedback frames, freshness, E2E window, Willis count
-        self.mon = FeedbackMonitor(self.cfg, self.wd, self.codec, self.rx, self.period, self.supervisor_source)
+        self.mon = FeedbackMonitor(self.cfg, self.p, self.wd, self.codec, self.rx, self.period, self.supervisor_source)
         self._sup_request = SupervisorRequest.NONE
         self._sync_full: int | None = None
         self._sync_new = False
