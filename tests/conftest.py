@@ -1,5 +1,6 @@
 import copy
 import os
+import sysconfig
 
 import pytest
 import yaml
@@ -8,6 +9,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = os.path.join(ROOT, "configs")
 SCENARIOS = os.path.join(CONFIGS, "scenarios")
 PAIRS = ("paper-viscous", "mr-servo", "friction-plate")
+
+
+def console_script(name: str) -> str:
+    """The path of an installed console script in this interpreter's own scripts folder: a test must not
+    depend on the venv's bin being on PATH (CI and a new user do not put it there)."""
+    path = os.path.join(sysconfig.get_path("scripts"), name)
+    assert os.path.exists(path), f"console script {name} not installed next to this interpreter ({path})"
+    return path
 
 
 def config_path(name: str) -> str:

@@ -12,7 +12,7 @@ import sys
 
 import can
 import pytest
-from conftest import config_path
+from conftest import config_path, console_script
 from test_firmware_client import ScriptedClient, latest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -123,6 +123,7 @@ def test_bad_fault_is_one_line_and_exit_2(tmp_path):
 
 
 def test_console_script_is_installed():
-    """Fact: the console command `firmware-sim` exists and answers --help."""
-    res = subprocess.run(["firmware-sim", "--help"], capture_output=True, text=True, timeout=30)
+    """Fact: the console command `firmware-sim` is installed in the interpreter's scripts folder and answers
+    --help (found without the venv on PATH)."""
+    res = subprocess.run([console_script("firmware-sim"), "--help"], capture_output=True, text=True, timeout=30)
     assert res.returncode == 0 and "--serve-remote" in res.stdout
