@@ -18,21 +18,14 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 import time
 from typing import Any
 
-EXIT_USER_ERROR = 2
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(EXIT_USER_ERROR)
+from hil.cli_common import Parser, run_reporting, setup_logging
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="firmware-sim", description=__doc__.splitlines()[0])
+    p = Parser(prog="firmware-sim", description=__doc__.splitlines()[0])
     p.add_argument("--config", required=True, help="YAML config of the motor/clutch pair (its drivers: section too)")
     p.add_argument("--scenario", help="YAML scenario: load, initial speeds, faults")
     p.add_argument("--clock", choices=("lockstep", "realtime"), help="time mode (default: from service.clock)")
@@ -57,27 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _setup_logging(args: Any) -> None:
-    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(asctime)s.%(msecs)03d firmware-sim: %(message)s", "%H:%M:%S"))
-    root = logging.getLogger("firmware_sim")
-    root.handlers[:] = [handler]
-    root.setLevel(level)
-    root.propagate = False
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    _setup_logging(args)
-    from hil.errors import HilError
-
-    try:
-        return _run(args)
-    except HilError as exc:
-        for line in getattr(exc, "problems", None) or [str(exc)]:
-            sys.stderr.write(f"firmware-sim: {line}\n")
-        return EXIT_USER_ERROR
+    setup_logging("firmware_sim", "firmware-sim", verbose=args.verbose, quiet=args.quiet)
+    return run_reporting("firmware-sim", lambda: _run(args))
 
 
 def _rx_ids(cfg: Any) -> list[int]:

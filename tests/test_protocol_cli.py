@@ -8,7 +8,7 @@ import pytest
 
 from conftest import config_path, edited
 from hil.cli import main
-from hil.protocol import cli as dbc_cli
+from hil.commands import dbc as dbc_cli
 from hil.protocol import messages as M
 from hil.protocol.busload import bus_load
 from hil.protocol.codec import get_codec

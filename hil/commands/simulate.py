@@ -1,10 +1,9 @@
-"""`hil simulate` and `hil check-config`."""
+"""`hil simulate`: one scenario on the model alone (no CAN): telemetry.csv, metrics.json, a metrics table."""
 
 from __future__ import annotations
 
 import json
 import os
-import sys
 
 from hil.errors import HilError
 
@@ -34,21 +33,6 @@ def _simulate(args) -> int:
     return 0
 
 
-def _check_config(args) -> int:
-    from hil.config import check_config
-
-    bad = 0
-    for path in args.files:
-        problems = check_config(path)
-        if problems:
-            bad += 1
-            for line in problems:
-                print(line, file=sys.stderr)
-        else:
-            print(f"{path}: ok")
-    return 1 if bad else 0
-
-
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="run a scenario on the model alone (no CAN)")
     p.add_argument("--config", required=True, help="YAML config of a motor/clutch pair")
@@ -58,6 +42,3 @@ def register(sub) -> None:
 
     p.add_argument("--strategy", choices=STRATEGIES, help="closed-loop strategy (overrides scenario and config)")
     p.set_defaults(func=_simulate)
-    c = sub.add_parser("check-config", help="validate config files: one line per problem")
-    c.add_argument("files", nargs="+", metavar="FILE")
-    c.set_defaults(func=_check_config)

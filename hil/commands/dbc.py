@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import math
 from enum import IntEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hil.protocol.busload import BUS_LOAD_LIMIT, bus_load
-from hil.protocol.codec import Codec, get_codec
-from hil.protocol.errors import ProtocolError
-from hil.protocol.fit import config_problems, control_rate
-from hil.protocol.settings import CanConfig
+if TYPE_CHECKING:
+    from hil.protocol.codec import Codec
+    from hil.protocol.settings import CanConfig
+
+REQUIRES = ("hil.protocol",)
 
 
 def register(subparsers: Any) -> None:
@@ -34,6 +34,8 @@ def _fmt_ms(seconds: float | None) -> str:
 
 
 def _listing(codec: Codec, can_cfg: CanConfig, rate: float, source: str) -> list[str]:
+    from hil.protocol.busload import BUS_LOAD_LIMIT, bus_load
+
     load = bus_load(codec, can_cfg.bitrate, rate)
     lines = [f"{source}: {len(codec.messages)} messages; nodes: {', '.join(codec.nodes)}",
              "E2E: AUTOSAR profile 2 on every frame (byte 0 CRC8-H2F, byte 1 bits 0-3 counter)", ""]
@@ -88,6 +90,11 @@ def _decode(codec: Codec, path: str, can_cfg: CanConfig) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.protocol.codec import get_codec
+    from hil.protocol.errors import ProtocolError
+    from hil.protocol.fit import config_problems, control_rate
+    from hil.protocol.settings import CanConfig
+
     cfg = None
     can_cfg = CanConfig()
     source = "defaults"

@@ -16,24 +16,17 @@ from __future__ import annotations
 
 import logging
 import signal
-import sys
 from dataclasses import replace
 from typing import Any
 
+from hil.cli_common import EXIT_FAULT_LATCHED, setup_logging
 from hil.errors import ConfigError, HilError
 
-EXIT_FAULT_LATCHED = 3
+REQUIRES = ("hil.service",)
 
 
 def _setup_logging(args: Any) -> None:
-    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(asctime)s.%(msecs)03d hil: %(message)s", "%H:%M:%S"))
-    for name in ("hil",):
-        lg = logging.getLogger(name)
-        lg.handlers[:] = [handler]
-        lg.setLevel(level)
-        lg.propagate = False
+    setup_logging("hil", "hil", verbose=args.verbose, quiet=args.quiet)
 
 
 def _reference(args: Any, cfg: Any):

@@ -1,0 +1,72 @@
+"""The command line: subcommands found in hil/commands/, one module each; shared parser and error report."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+import hil.commands
+from hil.cli import build_parser, main
+
+COMMAND = '''
+REQUIRES = {requires!r}
+
+
+def register(sub):
+    p = sub.add_parser("{name}", help="a test command")
+    p.add_argument("--n", type=int, required=True)
+    p.set_defaults(func=lambda args: args.n)
+'''
+
+
+@pytest.fixture
+def extra_commands(tmp_path, monkeypatch):
+    """A second folder of command modules on hil.commands' search path (as if the files were in it)."""
+    def add(name: str, requires: tuple[str, ...] = ()) -> None:
+        (tmp_path / f"{name}.py").write_text(COMMAND.format(name=name, requires=requires))
+
+    monkeypatch.setattr(hil.commands, "__path__", [*hil.commands.__path__, str(tmp_path)])
+    return add
+
+
+def test_the_shipped_commands_are_found_in_the_folder():
+    """Fact: every module of hil/commands/ registers its subcommand (the names users and systemd rely on)."""
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert set(sub.choices) == {"bench", "check-config", "dbc", "experiments", "run", "simulate"}
+
+
+def test_adding_a_command_is_adding_one_file(extra_commands):
+    """Fact: a new module in the commands folder is a new subcommand, without editing any list; its exit
+    status is the command's return value."""
+    extra_commands("hello_cmd")
+    assert main(["hello_cmd", "--n", "7"]) == 7
+
+
+def test_a_command_whose_subsystem_is_absent_is_skipped(extra_commands, capsys):
+    """Fact: a command module whose REQUIRES names a subsystem not installed on this PC is not registered
+    (the rest of `hil` works); asking for it is a one-line argument error, exit 2."""
+    extra_commands("needs_missing", requires=("no_such_subsystem_here",))
+    extra_commands("needs_present", requires=("hil.model",))
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert "needs_missing" not in sub.choices and "needs_present" in sub.choices
+    with pytest.raises(SystemExit) as exc:
+        main(["needs_missing", "--n", "1"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "invalid choice: 'needs_missing'" in err[0]
+
+
+@pytest.mark.parametrize("argv, prefix", [
+    ([sys.executable, "-m", "hil.cli", "simulate", "--config", "/nonexistent.yaml", "--scenario", "x", "--out", "o"],
+     "hil simulate: "),
+    ([sys.executable, "-m", "firmware_sim.cli", "--config", "/nonexistent.yaml"], "firmware-sim: "),
+])
+def test_both_programs_report_a_user_error_in_one_line(argv, prefix):
+    """Fact: `hil` and `firmware-sim` share the error report: a missing config file is one stderr line naming
+    the file, exit 2, no traceback."""
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert lines[0].startswith(prefix) and "/nonexistent.yaml" in lines[0]
