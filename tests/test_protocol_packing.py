@@ -49,7 +49,7 @@ def test_every_message_of_the_dbc_has_a_compiled_layout(codec):
             f = layout.field(sig.name)
             assert (f.start, f.length, f.signed) == (sig.start, sig.length, sig.is_signed)
         sender, receiver = codec.sender(), codec.receiver()
-        assert sender._tx[spec.payload].rows is not None and receiver._rx[spec.frame_id].rows is not None
+        assert sender._tx[spec.payload].fields is not None and receiver._rx[spec.frame_id].fields is not None
 
 
 def test_layout_packs_and_unpacks_like_cantools_over_the_full_bit_range(codec):
@@ -114,7 +114,7 @@ def test_fast_encode_equals_cantools_scaled_encode_over_every_signals_range(code
     rng = random.Random(11)
     for spec in codec.messages.values():
         fast, slow = Sender([spec]), Sender(cantools_path([spec]))
-        assert fast._tx[spec.payload].rows is not None and slow._tx[spec.payload].rows is None
+        assert fast._tx[spec.payload].fields is not None and slow._tx[spec.payload].fields is None
         samples = {s.name: physical_samples(s, rng, 400) for s in spec.signals}
         n = max(len(v) for v in samples.values())
         for k in range(n):
@@ -249,7 +249,7 @@ def test_an_sna_value_that_does_not_fit_its_bits_keeps_cantools_error(tmp_path):
     signed 16-bit signal) is not masked into the frame: that message keeps the cantools path and its error."""
     codec = Codec(dbc_path=_variant(tmp_path, "VAL_ 384 w_m -32768 \"SNA\" ;", "VAL_ 384 w_m 40000 \"SNA\" ;"))
     tx = codec.sender("MotorDriver")
-    assert codec.spec("MotorFb").layout is not None and tx._tx[M.MotorFb].rows is None
+    assert codec.spec("MotorFb").layout is not None and tx._tx[M.MotorFb].fields is None
     with pytest.raises(FrameError, match="MotorFb: cantools:"):
         tx.encode(M.MotorFb(w_m=math.nan))
-    assert codec.sender("Encoder")._tx[M.EncoderFb].rows is not None
+    assert codec.sender("Encoder")._tx[M.EncoderFb].fields is not None

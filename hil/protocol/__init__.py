@@ -3,7 +3,10 @@
 Modules (imported one by one; this package imports nothing, so reading a config stays cheap):
 
     messages   typed payloads (dataclasses) and enums of every DBC message
-    codec      get_codec(), Codec.endpoint(node) -> Endpoint(encode, check); Sender, Receiver, RxStats
+    codec      get_codec(), Codec.endpoint(node) -> Endpoint(encode, check): the compiled DBC and its node views
+    spec       MessageSpec, SignalSpec (the DBC compiled), physical <-> raw conversion (to_word, from_word)
+    sender     Sender.encode: range checks, alive counter, CRC
+    receiver   Receiver.check: CRC, counter, length, ranges, per-kind counts (RxStats, Failure)
     packing    compile_layout(): shift-and-mask packer of a cantools Message (the codec's hot path)
     e2e        AUTOSAR E2E profile 2: CRC8-H2F, data id lists, failure kinds
     bus        open_bus(can_cfg, receive_ids), RemoteBridge (python-can-remote on 127.0.0.1; .clients), drain()

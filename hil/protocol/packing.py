@@ -11,7 +11,7 @@ bit, counted from bit 0 of byte 0), in two's complement when signed. So
     unpack:  raw = ((W >> s) & (2**L - 1)), sign-extended for signed signals
 
 which is what cantools computes with bitstruct, for a fraction of the time. Raw values only: the
-codec (``hil.protocol.codec``) does scaling, ranges, enums and SNA, and it keeps cantools as the
+codec (``hil.protocol.spec``) does scaling, ranges, enums and SNA, and it keeps cantools as the
 reference and as the fallback.
 
 ``compile_layout`` refuses (``Unsupported``, with the reason) what this arithmetic does not cover:
