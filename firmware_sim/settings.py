@@ -48,6 +48,7 @@ from typing import Any
 from hil.config import Config, parse_config
 from hil.errors import ConfigError
 from hil.schema import Problems, Section, load_yaml
+from hil.shipped import resolve
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,8 @@ def drivers_of(cfg: Config) -> DriversConfig:
 
 def load(path: str) -> tuple[Config, DriversConfig]:
     """Load one config file: the Config (by hil.config) and its `drivers:` section (by this module).
-    Problems of both are reported together, one line each."""
+    Problems of both are reported together, one line each. ``path``: a file or a shipped config's name."""
+    path = resolve("config", path)
     data = load_yaml(path, "config file")
     raw = None
     if isinstance(data, dict) and "drivers" in data:

@@ -13,6 +13,7 @@ from typing import Any
 
 from hil.errors import ConfigError
 from hil.schema import Problems, Section, load_yaml
+from hil.shipped import resolve
 
 CLUTCH_TYPES = ("viscous", "mr", "friction")
 # The current-to-torque table each clutch type needs, and what its y values are.
@@ -233,7 +234,8 @@ def parse_config(data: Any, source: str = "") -> Config:
 
 
 def load_config(path: str) -> Config:
-    """Load and validate one YAML config file."""
+    """Load and validate one YAML config file: a path, or the name of a shipped one (``hil.shipped.resolve``)."""
+    path = resolve("config", path)
     return parse_config(load_yaml(path, "config file"), source=str(path))
 
 

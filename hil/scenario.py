@@ -36,6 +36,7 @@ import numpy as np
 
 from hil.errors import ScenarioError
 from hil.schema import _MISSING, Problems, Section, load_yaml
+from hil.shipped import resolve
 
 
 class Signal:
@@ -306,4 +307,6 @@ def _parse_compare(top: Section, problems: Problems, open_loop: bool) -> tuple[V
 
 
 def load_scenario(path: str) -> Scenario:
+    """Load and validate one YAML scenario file: a path, or the name of a shipped one (``hil.shipped.resolve``)."""
+    path = resolve("scenario", path)
     return parse_scenario(load_yaml(path, "scenario file"), source=str(path))

@@ -109,7 +109,8 @@ def test_codec_refuses_a_dbc_that_disagrees_with_the_code(tmp_path, old, new, wo
 
 
 def test_find_dbc(tmp_path, monkeypatch):
-    """Fact: an explicit path wins, then $HIL_DBC, then the checkout's dbc/drive.dbc; a missing file is an error."""
+    """Fact: an explicit path wins, then $HIL_DBC, then the shipped drive.dbc (package data hil.dbc, the
+    repository's dbc/drive.dbc); a missing file is an error."""
     assert find_dbc().samefile(DBC)
     monkeypatch.setenv("HIL_DBC", str(tmp_path / "none.dbc"))
     with pytest.raises(ProtocolError, match="HIL_DBC"):

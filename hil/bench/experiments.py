@@ -28,7 +28,6 @@ import os
 import re
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -40,8 +39,8 @@ from hil.bench.runner import BenchRun, control_of, run
 from hil.config import Config, load_config
 from hil.errors import HilError
 from hil.scenario import Scenario, Variant, load_scenario
+from hil.shipped import DEFAULT_CONFIG, shipped, shipped_dir, shown
 
-ROOT = Path(__file__).resolve().parents[2]
 QUICK_SCALE = 0.5  # --quick: each experiment (and the sweep's scenario) cut to half its duration
 RMS_WINDOW = 1.0  # s, the moving-RMS window T of experiment 2
 
@@ -55,21 +54,13 @@ BEST = {"rms_error": "min", "max_abs_error": "min", "settling_time": "min", "pea
 
 
 def default_config_path() -> str:
-    """The embedded default: the shipped paper-like drive (configs/paper-viscous.yaml of this checkout,
-    else of the working directory)."""
-    for base in (ROOT, Path.cwd()):
-        p = base / "configs" / "paper-viscous.yaml"
-        if p.exists():
-            return str(p)
-    raise HilError("no --config given and the embedded default configs/paper-viscous.yaml was not found")
+    """The embedded default: the shipped paper-like drive (configs/paper-viscous.yaml, package data)."""
+    return str(shipped("config", DEFAULT_CONFIG))
 
 
 def default_scenario_dir() -> str:
-    for base in (ROOT, Path.cwd()):
-        p = base / "configs" / "scenarios"
-        if (p / "exp1.yaml").exists():
-            return str(p)
-    raise HilError("the experiment scenarios configs/scenarios/exp1.yaml .. exp6.yaml were not found")
+    """The shipped scenarios (configs/scenarios/, package data): exp1.yaml .. exp6.yaml among them."""
+    return str(shipped_dir("scenario"))
 
 
 # --- experiments --------------------------------------------------------------------------------------
@@ -738,23 +729,12 @@ def _variant_text(v: Variant, cfg: Config) -> str:
     return text
 
 
-def _shown_path(path: str) -> str:
-    """A path relative to the checkout when it lies inside it (the report reads the same on every machine)."""
-    if not path:
-        return ""
-    p = Path(path).resolve()
-    try:
-        return str(p.relative_to(ROOT))
-    except ValueError:
-        return str(path)
-
-
 def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
     L: list[str] = []
     L.append(f"# The paper's experiments on `{cfg.name}`")
     L.append("")
     n_runs = sum(len(er.runs) for er in res.experiments if er.analyses == er.exp.key)
-    L.append(f"Config `{_shown_path(res.config)}`; backend `{res.backend}` "
+    L.append(f"Config `{shown(res.config)}`; backend `{res.backend}` "
              + ("(the model alone, `hil.sim`: no CAN, no encoders)" if res.backend == "offline" else
                 "(the controller service and the virtual hardware over CAN, lockstep)")
              + f"; durations x{res.duration_scale:g}" + (" (--quick)" if res.quick else "")
@@ -785,7 +765,7 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
         e = er.exp
         L.append(f"## Experiment {e.number}: {e.title} (paper {e.figure})")
         L.append("")
-        L.append(f"Scenario `{_shown_path(er.scenario.source) or er.scenario.name}`: {e.focus}.")
+        L.append(f"Scenario `{shown(er.scenario.source) or er.scenario.name}`: {e.focus}.")
         if er.analyses != e.key:
             L.append(f"It analyses the run of Experiment {experiment(er.analyses).number} (same scenario content; "
                      "run once).")

@@ -24,7 +24,8 @@ def register(subparsers: Any) -> None:
                     "With --decode, decode a recorded CAN log (.blf .asc .log ...) with the project's checks.",
     )
     p.add_argument("--config", "-c", metavar="C", help="motor/clutch config (YAML); default: built-in defaults")
-    p.add_argument("--dbc", metavar="PATH", help="DBC file (default: the config's can.dbc, else dbc/drive.dbc)")
+    p.add_argument("--dbc", metavar="PATH",
+                   help="DBC file (default: the config's can.dbc, else $HIL_DBC, else the shipped drive.dbc)")
     p.add_argument("--decode", metavar="LOG", help="decode a recorded CAN log instead of listing the messages")
     p.set_defaults(func=run)
 

@@ -1,25 +1,23 @@
 """Where the DBC is and how it is read: one cantools load per file and process.
 
-Lookup order of ``find_dbc``: an explicit path, then ``$HIL_DBC``, then the checkout's
-``dbc/drive.dbc`` (next to the ``hil`` package), then ``<prefix>/share/flywheel-hil/dbc/drive.dbc``
-(where a wheel install would put the data file).
+Lookup order of ``find_dbc``: an explicit path, then ``$HIL_DBC``, then the shipped ``drive.dbc`` (the
+repository's ``dbc/drive.dbc``, installed as package data ``hil.dbc``: see ``hil.shipped``).
 """
 
 from __future__ import annotations
 
 import functools
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
 import cantools
 
+from hil.errors import HilError
 from hil.protocol.errors import ProtocolError
+from hil.shipped import DEFAULT_DBC, shipped
 
 ENV_VAR = "HIL_DBC"
-REPO_DBC = Path(__file__).resolve().parents[2] / "dbc" / "drive.dbc"
-INSTALLED_DBC = Path(sys.prefix) / "share" / "flywheel-hil" / "dbc" / "drive.dbc"
 
 
 def find_dbc(path: str | os.PathLike[str] | None = None) -> Path:
@@ -35,10 +33,10 @@ def find_dbc(path: str | os.PathLike[str] | None = None) -> Path:
         if not p.is_file():
             raise ProtocolError(f"{ENV_VAR}={env}: no such DBC file")
         return p
-    for p in (REPO_DBC, INSTALLED_DBC):
-        if p.is_file():
-            return p
-    raise ProtocolError(f"drive.dbc not found (looked at {REPO_DBC} and {INSTALLED_DBC}; set {ENV_VAR})")
+    try:
+        return shipped("dbc", DEFAULT_DBC)
+    except HilError as exc:
+        raise ProtocolError(f"{exc}; set {ENV_VAR} to a DBC file") from None
 
 
 @functools.lru_cache(maxsize=8)
