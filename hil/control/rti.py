@@ -48,6 +48,12 @@ compiler when present, linked with the daqp library of the CasADi wheel, and cac
 ``hil.codegen.cache_dir()`` keyed by the generated source, the CasADi version and the flags;
 otherwise CasADi evaluates the same Function in process. Called through ``Function.buffer()`` (about
 1 us of call overhead): buffers bound once, parameters written in place.
+
+Threads: each ``RtiSolver`` has its own buffer (arguments, results, work vectors); the QP's memory, which
+the generated code keeps in static arrays, is checked out per call under a mutex from a pool of
+``hil.codegen.MAX_THREADS`` (CasADi's thread_safe code generation), and CasADi's in-process evaluation
+checks out a memory per buffer. So solvers of one structure run in several threads at once (a sweep on a
+thread pool) with the serial results bit for bit. One ``RtiSolver`` belongs to one thread at a time.
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ from hil.control.common import Plant
 from hil.control.settings import PredictiveConfig
 from hil.errors import HilError
 from hil.model import Params, equations as eq
-from hil.codegen import CompileError, build_external, compile_disabled
+from hil.codegen import BUILD_LOCK, CompileError, build_external, compile_disabled
 from hil.model.integrator import stiffness_rate
 
 NPAR_FIXED = 7  # T_hat, tau_bias, c_ref, tau_prev, c_prev, c_lo, c_hi; then w_ref at the N stage ends
@@ -374,13 +380,18 @@ _CACHE: dict[tuple, tuple] = {}
 
 
 def solver_function(N: int, nsub: int, lag: bool, compile: str = "auto"):
-    """(function, layout, compiled, note), built (and compiled) once per process per structure."""
+    """(function, layout, compiled, note), built (and compiled) once per process per structure (threads
+    asking at once wait for the one build)."""
     key = (N, nsub, lag, compile)
-    if key not in _CACHE:
-        step, layout = build_step(N, nsub, lag, name=f"hil_rti_n{N}s{nsub}{'l' if lag else ''}")
-        fun, compiled, note = compile_step(step, compile)
-        _CACHE[key] = (fun, layout, compiled, note)
-    return _CACHE[key]
+    found = _CACHE.get(key)
+    if found is not None:
+        return found
+    with BUILD_LOCK:
+        if key not in _CACHE:
+            step, layout = build_step(N, nsub, lag, name=f"hil_rti_n{N}s{nsub}{'l' if lag else ''}")
+            fun, compiled, note = compile_step(step, compile)
+            _CACHE[key] = (fun, layout, compiled, note)
+        return _CACHE[key]
 
 
 class RtiSolver:

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.codegen import CompileError, build_external, compile_disabled
+from hil.codegen import BUILD_LOCK, CompileError, build_external, compile_disabled
 from hil.model import equations as eq
 from hil.model.params import Params
 
@@ -241,33 +241,42 @@ _KERNELS: dict[tuple, tuple] = {}
 
 
 def kernels(p: Params, compile: bool | None = None):
-    """(substep, run chunk) CasADi functions for this clutch type and table length (built once per process)."""
+    """(substep, run chunk) CasADi functions for this clutch type and table length (built once per process;
+    threads asking at once wait for the one build)."""
+    key = (p.clutch, p.n_table, compile)
+    found = _KERNELS.get(key)
+    if found is not None:
+        return found
+    with BUILD_LOCK:
+        if key not in _KERNELS:
+            _KERNELS[key] = _build_kernels(p, compile)
+        return _KERNELS[key]
+
+
+def _build_kernels(p: Params, compile: bool | None):
     import casadi as ca
 
-    key = (p.clutch, p.n_table, compile)
-    if key not in _KERNELS:
-        view, pv = Params.symbolic(p.n_table, p.clutch)
-        ops = eq.casadi_ops()
-        x = ca.SX.sym("x", NX)
-        u = ca.SX.sym("u", 9)
-        h = ca.SX.sym("h")
-        tag = f"{p.clutch}{p.n_table}"
-        x1, crossed = _build_substep(view, ops, x, u, h)
-        if p.clutch != "friction":
-            sub = ca.Function(f"hil_substep_{tag}", [x, pv, u, h], [x1], {"cse": True})
-        else:
-            # the crossing branch is rare and costs twice the plain substep: evaluate it only when taken
-            main = ca.Function(f"hil_main_{tag}", [x, pv, u, h], [x1, crossed], {"cse": True})
-            x1s = ca.SX.sym("x1", NX)
-            fix = ca.Function(f"hil_cross_{tag}", [x, x1s, pv, u, h], [_build_crossing(view, ops, x, x1s, u, h)],
-                              {"cse": True})
-            X, P, U_, H = ca.MX.sym("x", NX), ca.MX.sym("p", pv.numel()), ca.MX.sym("u", 9), ca.MX.sym("h")
-            mx1, mcross = main(X, P, U_, H)
-            out = ca.if_else(mcross, fix(X, mx1, P, U_, H), mx1, True)
-            sub = ca.Function(f"hil_substep_{tag}", [X, P, U_, H], [out])
-        chunk = sub.mapaccum(f"hil_run_{tag}", CHUNK)
-        _KERNELS[key] = (sub, compile_function(chunk, compile))
-    return _KERNELS[key]
+    view, pv = Params.symbolic(p.n_table, p.clutch)
+    ops = eq.casadi_ops()
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", 9)
+    h = ca.SX.sym("h")
+    tag = f"{p.clutch}{p.n_table}"
+    x1, crossed = _build_substep(view, ops, x, u, h)
+    if p.clutch != "friction":
+        sub = ca.Function(f"hil_substep_{tag}", [x, pv, u, h], [x1], {"cse": True})
+    else:
+        # the crossing branch is rare and costs twice the plain substep: evaluate it only when taken
+        main = ca.Function(f"hil_main_{tag}", [x, pv, u, h], [x1, crossed], {"cse": True})
+        x1s = ca.SX.sym("x1", NX)
+        fix = ca.Function(f"hil_cross_{tag}", [x, x1s, pv, u, h], [_build_crossing(view, ops, x, x1s, u, h)],
+                          {"cse": True})
+        X, P, U_, H = ca.MX.sym("x", NX), ca.MX.sym("p", pv.numel()), ca.MX.sym("u", 9), ca.MX.sym("h")
+        mx1, mcross = main(X, P, U_, H)
+        out = ca.if_else(mcross, fix(X, mx1, P, U_, H), mx1, True)
+        sub = ca.Function(f"hil_substep_{tag}", [X, P, U_, H], [out])
+    chunk = sub.mapaccum(f"hil_run_{tag}", CHUNK)
+    return sub, compile_function(chunk, compile)
 
 
 def period_kernel(p: Params, substeps: int, compile: bool | None = None):
@@ -276,20 +285,24 @@ def period_kernel(p: Params, substeps: int, compile: bool | None = None):
     import casadi as ca
 
     key = (p.clutch, p.n_table, compile, "period", substeps)
-    if key not in _KERNELS:
-        sub = kernels(p, compile)[0]
-        n = substeps
-        X, P, U, H = ca.MX.sym("x", NX), ca.MX.sym("p", len(p.vector())), ca.MX.sym("u", 4), ca.MX.sym("h")
-        tau, isp, l0, l1 = U[0], U[1], U[2], U[3]
-        x = X
-        for j in range(n):
-            f0, fm, f1 = j / n, (j + 0.5) / n, (j + 1) / n
-            u9 = ca.vertcat(tau, isp, l0 + (l1 - l0) * f0, tau, isp, l0 + (l1 - l0) * fm,
-                            tau, isp, l0 + (l1 - l0) * f1)
-            x = sub(x, P, u9, H)
-        fun = ca.Function(f"hil_period{n}_{p.clutch}{p.n_table}", [X, P, U, H], [x])
-        _KERNELS[key] = compile_function(fun, compile)
-    return _KERNELS[key]
+    found = _KERNELS.get(key)
+    if found is not None:
+        return found
+    with BUILD_LOCK:
+        if key not in _KERNELS:
+            sub = kernels(p, compile)[0]
+            n = substeps
+            X, P, U, H = ca.MX.sym("x", NX), ca.MX.sym("p", len(p.vector())), ca.MX.sym("u", 4), ca.MX.sym("h")
+            tau, isp, l0, l1 = U[0], U[1], U[2], U[3]
+            x = X
+            for j in range(n):
+                f0, fm, f1 = j / n, (j + 0.5) / n, (j + 1) / n
+                u9 = ca.vertcat(tau, isp, l0 + (l1 - l0) * f0, tau, isp, l0 + (l1 - l0) * fm,
+                                tau, isp, l0 + (l1 - l0) * f1)
+                x = sub(x, P, u9, H)
+            fun = ca.Function(f"hil_period{n}_{p.clutch}{p.n_table}", [X, P, U, H], [x])
+            _KERNELS[key] = compile_function(fun, compile)
+        return _KERNELS[key]
 
 
 @dataclass
