@@ -93,3 +93,53 @@ def test_a_solver_structure_is_built_once_when_threads_ask_at_once(monkeypatch):
         got = [f.result() for f in [ex.submit(ask) for _ in range(4)]]
     assert len(calls) == 1 and all(g[0] is got[0][0] for g in got)
 
+
+def test_the_shared_codecs_decode_helper_is_per_thread(monkeypatch):
+    """Fact: Codec.decode (the stateless check-and-decode of tools, on the process-wide get_codec()) keeps
+    its receiver per thread: two threads decoding good frames with different counters at the same time
+    each get every payload (no counter jump across threads), and one decoding a corrupted frame always gets
+    its own CRC error, however the threads interleave."""
+    import sys
+    import time
+
+    from hil.protocol import codec as codec_mod
+    from hil.protocol.codec import get_codec
+    from hil.protocol.errors import FrameError
+    from hil.protocol.messages import ClutchMode, DriveCmd, MotorMode
+
+    codec = get_codec()
+    cmd = DriveCmd(MotorMode.TORQUE, ClutchMode.CURRENT, 1.5, 0.8)
+    frames = [codec.encode(cmd, counter=c) for c in (3, 11, 7)]
+    frames[2].data[0] ^= 0xFF  # the CRC byte
+    n = 200
+    barrier = threading.Barrier(3)
+    reset = codec_mod.Receiver.reset
+    slow = threading.local()
+
+    def reset_and_yield(self, name=None):  # the worst interleaving: the others run between reset and check
+        reset(self, name)
+        if getattr(slow, "on", False):
+            time.sleep(1e-4)
+
+    monkeypatch.setattr(codec_mod.Receiver, "reset", reset_and_yield)
+
+    def decode_all(msg):
+        slow.on = msg is frames[0]
+        barrier.wait()
+        out = []
+        for _ in range(n if slow.on else 20 * n):  # the others still decode while the slow one does
+            try:
+                out.append(codec.decode(msg).tau_m_cmd)
+            except FrameError as exc:
+                out.append(str(exc))
+        return out
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # the sleeping thread takes the interpreter back at once when it wakes
+    try:
+        with ThreadPoolExecutor(3) as ex:
+            good3, good11, bad = [f.result() for f in [ex.submit(decode_all, m) for m in frames]]
+    finally:
+        sys.setswitchinterval(interval)
+    assert good3 == [1.5] * n and good11 == [1.5] * 20 * n
+    assert len(set(bad)) == 1 and "crc" in bad[0].lower()

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from typing import Any, Iterable
 
 import can
@@ -65,7 +66,7 @@ class Codec:
         if missing:
             raise ProtocolError(f"messages {sorted(missing)} of hil.protocol.messages are not in the DBC")
         self.nodes: tuple[str, ...] = tuple(n.name for n in self.db.nodes)
-        self._tools: tuple[Sender, Receiver] | None = None
+        self._local = threading.local()  # the stateless helpers' Sender/Receiver, one pair per thread
         for s in specs:
             for n in s.senders + s.receivers:
                 if n not in self.nodes:
@@ -126,17 +127,20 @@ class Codec:
 
     # --- stateless helpers (tools, tests) --------------------------------------------------------
 
+    def _tools(self) -> tuple[Sender, Receiver]:
+        tools = getattr(self._local, "tools", None)
+        if tools is None:
+            tools = self._local.tools = (self.sender(), self.receiver())
+        return tools
+
     def encode(self, payload: Payload, counter: int = 0) -> can.Message:
-        """One frame with an explicit counter, no sender state (tools and tests)."""
-        if self._tools is None:
-            self._tools = (self.sender(), self.receiver())
-        return self._tools[0].encode(payload, counter=counter)
+        """One frame with an explicit counter, no sender state (tools and tests; any thread)."""
+        return self._tools()[0].encode(payload, counter=counter)
 
     def decode(self, msg: can.Message) -> Payload:
-        """Check (length, CRC, ranges; no counter history) and decode one frame; FrameError if bad."""
-        if self._tools is None:
-            self._tools = (self.sender(), self.receiver())
-        rx = self._tools[1]
+        """Check (length, CRC, ranges; no counter history) and decode one frame; FrameError if bad (any
+        thread: the shared Codec of get_codec() keeps one Receiver per thread for this)."""
+        rx = self._tools()[1]
         rx.reset()
         rx.last_failure = None
         payload = rx.check(msg)
