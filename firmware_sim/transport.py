@@ -23,7 +23,7 @@ from can.interfaces.virtual import VirtualBus
 from hil.protocol.bus import RemoteBridge
 from hil.protocol.bus import open_bus as _open_bus
 from hil.protocol.errors import BusError
-from hil.protocol.settings import CanConfig
+from hil.settings.can import CanConfig
 
 __all__ = ["BusError", "FastVirtualBus", "RemoteBridge", "bridge_clients", "open_bus"]
 

@@ -1,9 +1,10 @@
 """Configuration of one motor/clutch pair: YAML -> validated, typed, immutable values.
 
 The physical sections (gear, inertia, friction, motor, clutch) are required and in SI units; every
-other section has defaults. Each section that belongs to a subsystem (control, can, service) is read
-by that subsystem's own ``settings`` module, so the rules live next to the code that uses them.
-Every problem names the key, the value and the rule; unknown keys are problems.
+other section has defaults. The other sections (control, can, service) are typed and always present:
+their schemas are the ground-floor modules of ``hil.settings`` (this module imports nothing above it;
+every package above reads the Config, none writes to it). Every problem names the key, the value and
+the rule; unknown keys are problems.
 """
 
 from __future__ import annotations
@@ -14,6 +15,9 @@ from typing import Any
 from hil.errors import ConfigError
 from hil.schema import Problems, Section, load_yaml
 from hil.shipped import resolve
+from hil.settings.can import CanConfig, load_can
+from hil.settings.control import ControlConfig, load_control
+from hil.settings.service import ServiceConfig, load_service
 
 CLUTCH_TYPES = ("viscous", "mr", "friction")
 # The current-to-torque table each clutch type needs, and what its y values are.
@@ -97,10 +101,10 @@ class Config:
     friction: FrictionConfig
     motor: MotorConfig
     clutch: ClutchConfig
-    simulation: SimulationConfig = SimulationConfig()
-    control: Any = None  # hil.control.settings.ControlConfig
-    can: Any = None  # hil.protocol.settings.CanConfig
-    service: Any = None  # hil.service.settings.ServiceConfig
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    can: CanConfig = field(default_factory=CanConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
     # The `drivers:` section belongs to the virtual hardware (firmware_sim.settings validates it); the
     # controller side only passes it through, so one file still configures both.
     drivers: Any = None
@@ -202,10 +206,6 @@ def _simulation(sec: Section) -> SimulationConfig:
 
 def parse_config(data: Any, source: str = "") -> Config:
     """Validate a mapping (already loaded from YAML) into a Config; raise ConfigError with every problem."""
-    from hil.control.settings import load_control
-    from hil.protocol.settings import load_can
-    from hil.service.settings import load_service
-
     problems = Problems(source)
     top = Section(data, "", problems)
     name = top.string("name", "")

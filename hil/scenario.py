@@ -249,7 +249,7 @@ def parse_scenario(data: Any, source: str = "") -> Scenario:
         open_loop = OpenLoop(tau, coupling, clutch_current)
     strategy = top.raw("strategy", None)
     if strategy is not None:
-        from hil.control.settings import STRATEGIES
+        from hil.settings.control import STRATEGIES
 
         if strategy not in STRATEGIES:
             problems.add("strategy", strategy, "must be one of " + ", ".join(STRATEGIES))
@@ -276,7 +276,7 @@ def _on_off(value: Any) -> bool | None:
 
 
 def _parse_compare(top: Section, problems: Problems, open_loop: bool) -> tuple[Variant, ...]:
-    from hil.control.settings import STRATEGIES
+    from hil.settings.control import STRATEGIES
 
     body = top.raw("compare")
     if open_loop:

@@ -412,7 +412,7 @@ def test_settings_docstring_matches_the_defaults():
     """The documented defaults (hil/control/settings.py docstring) are the defaults the code uses."""
     import yaml
 
-    from hil.control import settings
+    from hil.settings import control as settings
 
     doc = settings.__doc__
     block = doc[doc.index("    control:"):]
@@ -432,7 +432,7 @@ def test_condensed_gauss_newton_matches_autodiff(lag):
     CasADi's own Jacobian of the stacked residuals of the cost (the same Gauss-Newton QP)."""
     from hil.control.common import resolve_plant
     from hil.control.rti import NPAR_FIXED, build_linearisation, theta_vector
-    from hil.control.settings import PredictiveConfig
+    from hil.settings.control import PredictiveConfig
 
     cfg = load_config(config_path("mr-servo"))
     plant = resolve_plant(cfg, 1e-3)
@@ -518,7 +518,7 @@ def test_compiled_and_in_process_steps_agree():
     """The generated-C step and CasADi's in-process evaluation of the same Function agree to rounding."""
     from hil.control.common import resolve_plant
     from hil.control.rti import RtiSolver
-    from hil.control.settings import PredictiveConfig
+    from hil.settings.control import PredictiveConfig
 
     plant = resolve_plant(load_config(config_path("paper-viscous")), 1e-3)
     a = RtiSolver(plant, PredictiveConfig(horizon=20, compile="auto"))

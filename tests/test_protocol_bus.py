@@ -19,7 +19,7 @@ from hil.protocol.bus import (RemoteBridge, bus_kwargs, drain, filters_for, open
                               tcp_listening)
 from hil.protocol.codec import get_codec
 from hil.protocol.errors import BusError, ProtocolError
-from hil.protocol.settings import CanConfig
+from hil.settings.can import CanConfig
 
 
 def channel() -> str:
@@ -151,7 +151,7 @@ def test_remote_bridge_carries_frames_between_processes():
             from hil.protocol.bus import open_bus
             from hil.protocol.codec import get_codec
             from hil.protocol.messages import DriveCmd, MotorMode, ClutchMode
-            from hil.protocol.settings import CanConfig
+            from hil.settings.can import CanConfig
             ctrl = get_codec().endpoint("Controller")
             with open_bus(CanConfig(interface="remote", channel={bridge.url!r}), receive_ids=ctrl.rx_ids) as bus:
                 for k in range(5):

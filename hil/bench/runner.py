@@ -51,7 +51,7 @@ class BenchRun:
 
 
 def control_of(cfg: Config):
-    from hil.control.settings import ControlConfig
+    from hil.settings.control import ControlConfig
 
     return cfg.control if cfg.control is not None else ControlConfig()
 

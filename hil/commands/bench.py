@@ -57,7 +57,7 @@ def _bench(args) -> int:
 
 def register(sub) -> None:
     from hil.bench.runner import BACKENDS
-    from hil.control.settings import STRATEGIES
+    from hil.settings.control import STRATEGIES
 
     b = sub.add_parser("bench", help="one scenario through a backend (default: CAN, lockstep) -> telemetry, metrics")
     b.add_argument("--config", help="YAML config (default: the embedded configs/paper-viscous.yaml)")

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from hil.protocol.codec import Codec
-    from hil.protocol.settings import CanConfig
+    from hil.settings.can import CanConfig
 
 REQUIRES = ("hil.protocol",)
 
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.protocol.codec import get_codec
     from hil.protocol.errors import ProtocolError
     from hil.protocol.fit import config_problems, control_rate
-    from hil.protocol.settings import CanConfig
+    from hil.settings.can import CanConfig
 
     cfg = None
     can_cfg = CanConfig()

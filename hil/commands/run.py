@@ -164,7 +164,7 @@ def _run(args: Any) -> int:
 
 
 def register(sub) -> None:
-    from hil.control.settings import STRATEGIES
+    from hil.settings.control import STRATEGIES
 
     p = sub.add_parser("run", help="run the controller service on a CAN bus (fixed rate, state machine, watchdogs)",
                        description=__doc__.splitlines()[0])

@@ -38,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--config", required=True, help="YAML config of a motor/clutch pair")
     p.add_argument("--scenario", required=True, help="YAML scenario")
     p.add_argument("--out", required=True, help="output folder for telemetry.csv and metrics.json")
-    from hil.control.settings import STRATEGIES
+    from hil.settings.control import STRATEGIES
 
     p.add_argument("--strategy", choices=STRATEGIES, help="closed-loop strategy (overrides scenario and config)")
     p.set_defaults(func=_simulate)

@@ -10,7 +10,7 @@
 
 from hil.control.clutch_map import ClutchMap
 from hil.control.loop import closed_loop, clutch_map, make_strategy
-from hil.control.settings import STRATEGIES, ControlConfig
+from hil.settings.control import STRATEGIES, ControlConfig
 from hil.control.types import STATUSES, Command, Feedback, Reference, Strategy
 
 __all__ = ["closed_loop", "make_strategy", "clutch_map", "ClutchMap", "Feedback", "Reference", "Command",

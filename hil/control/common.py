@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass
 
 from hil.config import Config
-from hil.control.settings import ControlConfig
+from hil.settings.control import ControlConfig
 from hil.errors import ConfigError
 from hil.model import Params, equations as eq
 

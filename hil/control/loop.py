@@ -16,7 +16,7 @@ import numpy as np
 from hil.config import Config
 from hil.control.clutch_map import ClutchMap
 from hil.control.common import control_config
-from hil.control.settings import STRATEGIES
+from hil.settings.control import STRATEGIES
 from hil.control.types import STATUSES, Feedback, Reference, Strategy
 from hil.errors import HilError
 from hil.model import RunResult, equations as eq

@@ -65,7 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.control.common import Plant
-from hil.control.settings import PredictiveConfig
+from hil.settings.control import PredictiveConfig
 from hil.errors import HilError
 from hil.model import Params, equations as eq
 from hil.codegen import BUILD_LOCK, CompileError, build_external, compile_disabled

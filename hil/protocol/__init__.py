@@ -13,5 +13,4 @@ Modules (imported one by one; this package imports nothing, so reading a config 
     busload    frame_bits(), bus_load(): worst-case stuffed load of every frame at its rate
     fit        config_problems(): does a motor/clutch config fit the DBC's ranges and the bus budget
     recording  CanRecorder (python-can formats by suffix), exit_on_signals(), read_log(), decode_log()
-    settings   the `can:` config section (CanConfig)
 """

@@ -25,7 +25,7 @@ from typing import Any, Iterable
 import can
 
 from hil.protocol.errors import BusError, ProtocolError
-from hil.protocol.settings import CanConfig, is_loopback
+from hil.settings.can import CanConfig, is_loopback
 
 STANDARD_MASK = 0x7FF
 

@@ -19,7 +19,7 @@ from collections import deque
 from hil.config import Config
 from hil.model import Params
 from hil.protocol.messages import ClutchFb, DriverState, EncoderFb, EncoderStatus, MotorFb, SupervisorRef
-from hil.service.settings import WatchdogConfig
+from hil.settings.service import WatchdogConfig
 
 log = logging.getLogger("hil.service")
 

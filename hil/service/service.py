@@ -99,7 +99,7 @@ from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
 from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
-from hil.service.settings import ServiceConfig
+from hil.settings.service import ServiceConfig
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import MeasuredTerms, NullTelemetry, TelemetrySink
 from hil.service.timing import CycleTimes
