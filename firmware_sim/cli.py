@@ -60,7 +60,7 @@ def _rx_ids(cfg: Any) -> list[int]:
     """The frame ids the drivers and the encoder node receive (the bus's receive filter)."""
     from hil.protocol.codec import get_codec
 
-    codec = get_codec(getattr(cfg.can, "dbc", "") or None)
+    codec = get_codec(cfg.can.dbc or None)
     return sorted(s.frame_id for s in codec.received_by("MotorDriver", "ClutchDriver", "Encoder"))
 
 
@@ -79,7 +79,7 @@ def _run(args: Any) -> int:
     cfg, drivers = settings.load(args.config)
     scn = load_scenario(args.scenario) if args.scenario else None
     faults = parse_faults(scn.faults, scn.source) if scn is not None else ()
-    clock = args.clock or ("realtime" if getattr(cfg.service, "clock", "lockstep") == "wall" else "lockstep")
+    clock = args.clock or ("realtime" if cfg.service.clock == "wall" else "lockstep")
     for name in ("duration", "command_timeout"):
         value = getattr(args, name)
         if value is not None and not value >= 0:

@@ -68,7 +68,7 @@ class VirtualHardware:
         self.bus = bus
         self.lockstep = lockstep
         self.drivers = drivers if drivers is not None else drivers_of(cfg)
-        self.period = float(period) if period else 1.0 / float(getattr(cfg.service, "rate_hz", 1000.0))
+        self.period = float(period) if period else cfg.service.period
         if faults is None:
             faults = parse_faults(getattr(scenario, "faults", ()) or (), getattr(scenario, "source", ""))
         self.schedule = FaultSchedule(faults, self.period)
@@ -76,8 +76,7 @@ class VirtualHardware:
             load = scenario.load
         if initial is None:
             initial = tuple(getattr(scenario, "initial", (0.0, 0.0)))
-        dbc = getattr(getattr(cfg, "can", None), "dbc", "") or None
-        self.codec = codec if codec is not None else get_codec(dbc)
+        self.codec = codec if codec is not None else get_codec(cfg.can.dbc or None)
         self.listener = listener
         self.transitions: list[Transition] = []
         self.record = record
@@ -95,10 +94,9 @@ class VirtualHardware:
                                    w_range=efb.signal("w_f").maximum)
         self._nodes = {"MotorDriver": self.motor, "ClutchDriver": self.clutch, "Encoder": self.encoder}
         self._new_senders()
-        can_cfg = getattr(cfg, "can", None)
         self.rx = self.codec.receiver("MotorDriver", "ClutchDriver", "Encoder",
-                                      max_delta_counter=int(getattr(can_cfg, "e2e_max_delta_counter", 1)),
-                                      fault_threshold=int(getattr(can_cfg, "e2e_fault_threshold", 3)))
+                                      max_delta_counter=cfg.can.e2e_max_delta_counter,
+                                      fault_threshold=cfg.can.e2e_fault_threshold)
         self._cmd_ids = {self.codec.spec(n).frame_id for n in COMMAND_MESSAGES}
         self._name_of = {s.frame_id: s.name for s in self.codec.messages.values()}
         self._data_ids = {s.name: s.data_ids for s in self.codec.messages.values()}

@@ -13,6 +13,8 @@ from hil.protocol import messages as M
 from hil.protocol.busload import bus_load
 from hil.protocol.codec import get_codec
 from hil.protocol.recording import CanRecorder
+from hil.settings.can import CanConfig
+from hil.settings.service import ServiceConfig
 
 
 def run_dbc(argv: list[str]) -> int:
@@ -31,7 +33,7 @@ def test_listing_shows_every_message_with_cycle_senders_and_load(capsys):
         line = next(line for line in out.splitlines() if f" {spec.name} " in line)
         assert f"0x{spec.frame_id:03x}" in line and spec.senders[0] in line
     assert "0x100  DriveCmd" in out and "1 ms *" in out and "11.50%" in out
-    total = 100 * bus_load(get_codec()).fraction
+    total = 100 * bus_load(get_codec(), CanConfig().bitrate, ServiceConfig().rate_hz).fraction
     assert f"{total:.1f} %" in out and "-> ok" in out
 
 

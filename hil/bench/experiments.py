@@ -35,7 +35,7 @@ import numpy as np
 from hil.analysis.metrics import CONTRACT_METRICS, moving_rms
 from hil.analysis.report import (Finding, findings_summary, fmt, image, metrics_table, render_findings,
                                  TABLE_METRICS)
-from hil.bench.runner import BenchRun, control_of, run
+from hil.bench.runner import BenchRun, run
 from hil.config import Config, load_config
 from hil.errors import HilError
 from hil.scenario import Scenario, Variant, load_scenario
@@ -117,7 +117,7 @@ class Ctx:
     runs: dict[str, BenchRun]
 
     def exchange(self, v: Variant) -> bool:
-        return control_of(self.cfg).exchange if v.exchange is None else v.exchange
+        return self.cfg.control.exchange if v.exchange is None else v.exchange
 
     def find(self, strategy: str, exchange: bool | None = None) -> str | None:
         for v in self.variants:
@@ -717,7 +717,7 @@ def _json_default(o: Any):
 
 
 def _variant_text(v: Variant, cfg: Config) -> str:
-    cc = control_of(cfg)
+    cc = cfg.control
     ex = cc.exchange if v.exchange is None else v.exchange
     text = f"`{v.strategy}`"
     if v.strategy == "baseline" or not ex:

@@ -50,24 +50,18 @@ class BenchRun:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def control_of(cfg: Config):
-    from hil.settings.control import ControlConfig
-
-    return cfg.control if cfg.control is not None else ControlConfig()
-
-
 def control_period(cfg: Config, backend: str = "offline") -> float:
     """The control period a run of this backend uses (s): the simulation's dt offline, the service's period
     (service.rate_hz) on the CAN backend, where the virtual hardware steps at the service's rate."""
     if backend == "can":
-        return 1.0 / float(getattr(cfg.service, "rate_hz", 1000.0))
+        return cfg.service.period
     return cfg.simulation.dt
 
 
 def variant_config(cfg: Config, variant: Variant | None, predictive_compile: str | None = None) -> Config:
     """The config with the variant's control overrides (exchange, fixed coupling) and, when given, the
     predictive strategy's compile mode (auto | on | off)."""
-    cc = control_of(cfg)
+    cc = cfg.control
     changes: dict[str, Any] = {}
     if variant is not None:
         if variant.exchange is not None:
@@ -84,7 +78,7 @@ def variant_config(cfg: Config, variant: Variant | None, predictive_compile: str
 
 
 def default_variant(cfg: Config, scn: Scenario) -> Variant:
-    name = scn.strategy or control_of(cfg).strategy
+    name = scn.strategy or cfg.control.strategy
     return Variant(label=name, strategy=name)
 
 

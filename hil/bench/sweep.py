@@ -165,13 +165,13 @@ def solver_structure(task: SweepTask) -> tuple[int, int, bool, str] | None:
     if task.variant.strategy != "predictive":
         return None
     from hil.bench.runner import control_period, variant_config
-    from hil.control.common import control_config, resolve_plant
+    from hil.control.common import resolve_plant
     from hil.control.rti import stage_substeps, uses_coil_lag
 
     cfg, _ = apply_point(task.cfg, task.scn, dict(task.point))
     vcfg = variant_config(cfg, task.variant, task.predictive_compile)
     plant = resolve_plant(vcfg, control_period(vcfg, task.backend))
-    pc = control_config(vcfg).predictive
+    pc = vcfg.control.predictive
     return pc.horizon, stage_substeps(plant, pc), uses_coil_lag(plant, pc), pc.compile
 
 

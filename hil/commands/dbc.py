@@ -93,22 +93,24 @@ def _decode(codec: Codec, path: str, can_cfg: CanConfig) -> int:
 def run(args: argparse.Namespace) -> int:
     from hil.protocol.codec import get_codec
     from hil.protocol.errors import ProtocolError
-    from hil.protocol.fit import config_problems, control_rate
+    from hil.protocol.fit import config_problems
     from hil.settings.can import CanConfig
+    from hil.settings.service import ServiceConfig
 
     cfg = None
-    can_cfg = CanConfig()
+    can_cfg = CanConfig()  # without --config: the `can:` and `service:` defaults
+    rate = ServiceConfig().rate_hz
     source = "defaults"
     if args.config:
         from hil.config import load_config
 
         cfg = load_config(args.config)
-        can_cfg = cfg.can or CanConfig()
+        can_cfg = cfg.can
+        rate = cfg.service.rate_hz
         source = args.config
     codec = get_codec(args.dbc or can_cfg.dbc or None)
     if args.decode:
         return _decode(codec, args.decode, can_cfg)
-    rate = control_rate(cfg) if cfg is not None else 1000.0
     from hil.protocol.dbc import find_dbc
 
     dbc_name = str(find_dbc(args.dbc or can_cfg.dbc or None))

@@ -13,7 +13,7 @@ step is rejected.
 from __future__ import annotations
 
 from hil.config import Config
-from hil.control.common import control_config, reference_parts, resolve_plant, torque_limit
+from hil.control.common import reference_parts, resolve_plant, torque_limit
 from hil.control.types import LAW, Command, Feedback, Reference, Strategy
 
 
@@ -22,7 +22,7 @@ class Baseline(Strategy):
 
     def __init__(self, cfg: Config, dt: float):
         self.plant = resolve_plant(cfg, dt)
-        bc = control_config(cfg).baseline
+        bc = cfg.control.baseline
         J, w = self.plant.J_total, bc.bandwidth
         self.kp = 2.0 * w * J if bc.kp is None else bc.kp
         self.ki = w * w * J if bc.ki is None else bc.ki

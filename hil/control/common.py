@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 from hil.config import Config
-from hil.settings.control import ControlConfig
 from hil.errors import ConfigError
 from hil.model import Params, equations as eq
 
@@ -49,13 +48,9 @@ class Plant:
     speed_limit: float  # rad/s, the motor speed the predictive strategy keeps below (soft)
 
 
-def control_config(cfg: Config) -> ControlConfig:
-    return cfg.control if cfg.control is not None else ControlConfig()
-
-
 def resolve_plant(cfg: Config, dt: float) -> Plant:
     """Plant constants; raises ConfigError naming the key when control settings contradict the clutch."""
-    cc = control_config(cfg)
+    cc = cfg.control
     p = Params.from_config(cfg)
     c_min, c_max = cfg.clutch.coupling_min, cfg.clutch.coupling_max
     c_fixed = c_max if cc.fixed_coupling is None else cc.fixed_coupling

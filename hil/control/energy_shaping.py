@@ -41,7 +41,7 @@ from __future__ import annotations
 import numpy as np
 
 from hil.config import Config
-from hil.control.common import Estimator, clamp, control_config, reference_parts, resolve_plant
+from hil.control.common import Estimator, clamp, reference_parts, resolve_plant
 from hil.control.types import LAW, Command, Feedback, Reference, Strategy
 from hil.model import Params, equations as eq
 
@@ -66,7 +66,7 @@ class EnergyShaping(Strategy):
     name = "energy_shaping"
 
     def __init__(self, cfg: Config, dt: float):
-        cc = control_config(cfg)
+        cc = cfg.control
         self.plant = plant = resolve_plant(cfg, dt)
         ec = cc.energy_shaping
         self.p = plant.p

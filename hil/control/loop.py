@@ -15,7 +15,6 @@ import numpy as np
 
 from hil.config import Config
 from hil.control.clutch_map import ClutchMap
-from hil.control.common import control_config
 from hil.settings.control import STRATEGIES
 from hil.control.types import STATUSES, Feedback, Reference, Strategy
 from hil.errors import HilError
@@ -30,7 +29,7 @@ def make_strategy(cfg: Config, dt: float, name: str | None = None,
     clock: a monotonic clock in s (e.g. time.perf_counter) for the predictive strategy's time budget; None
     (simulation) disables the lateness check so runs stay deterministic.
     """
-    name = name or control_config(cfg).strategy
+    name = name or cfg.control.strategy
     if name == "baseline":
         from hil.control.baseline import Baseline
 
@@ -49,7 +48,7 @@ def make_strategy(cfg: Config, dt: float, name: str | None = None,
 def clutch_map(cfg: Config) -> ClutchMap:
     from hil.model import Params
 
-    return ClutchMap(Params.from_config(cfg), control_config(cfg).slip_floor)
+    return ClutchMap(Params.from_config(cfg), cfg.control.slip_floor)
 
 
 def closed_loop(cfg: Config, scn, integ, N: int, strategy: str | Strategy | None = None) -> dict[str, np.ndarray]:

@@ -42,7 +42,7 @@ from typing import Callable
 
 from hil.config import Config
 from hil.control.clutch_map import ClutchMap
-from hil.control.common import control_config, reference_parts, torque_limit
+from hil.control.common import reference_parts, torque_limit
 from hil.control.energy_shaping import EnergyShaping
 from hil.control.rti import RtiSolver
 from hil.control.types import FAILED, LATE, OK, REJECTED, Command, Feedback, Reference, Strategy
@@ -57,7 +57,7 @@ class Predictive(Strategy):
 
     def __init__(self, cfg: Config, dt: float, clock: Callable[[], float] | None = None,
                  solver: RtiSolver | None = None):
-        cc = control_config(cfg)
+        cc = cfg.control
         self.fallback = EnergyShaping(cfg, dt)
         self.plant = plant = self.fallback.plant
         self.p = plant.p

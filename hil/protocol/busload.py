@@ -71,7 +71,7 @@ class BusLoad:
         raise KeyError(name)
 
 
-def bus_load(codec: Codec, bitrate: int = 1_000_000, control_rate_hz: float = 1000.0) -> BusLoad:
+def bus_load(codec: Codec, bitrate: int, control_rate_hz: float) -> BusLoad:
     """Worst-case load of every message of the DBC at its rate."""
     frames = []
     for spec in sorted(codec.messages.values(), key=lambda s: s.frame_id):

@@ -13,8 +13,8 @@ a config (a bigger motor, a faster encoder, a higher control rate) needs a new D
 from __future__ import annotations
 
 import math
-from typing import Any
 
+from hil.config import Config
 from hil.protocol.busload import BUS_LOAD_LIMIT, BusLoad, bus_load
 from hil.protocol.codec import Codec
 
@@ -22,15 +22,10 @@ OVERSPEED_MARGIN = 1.2
 RESOLUTION_FRACTION = 0.01
 
 
-def control_rate(cfg: Any) -> float:
-    service = getattr(cfg, "service", None)
-    return float(getattr(service, "rate_hz", 1000.0) or 1000.0)
-
-
-def config_problems(cfg: Any, codec: Codec, load: BusLoad | None = None) -> list[str]:
-    """One line per way ``cfg`` (a hil.config.Config) does not fit the DBC; empty if it fits."""
+def config_problems(cfg: Config, codec: Codec, load: BusLoad | None = None) -> list[str]:
+    """One line per way ``cfg`` does not fit the DBC; empty if it fits."""
     out: list[str] = []
-    rate = control_rate(cfg)
+    rate = cfg.service.rate_hz
     motor, clutch = cfg.motor, cfg.clutch
 
     def within(key: str, value: float, frame: str, signal: str) -> None:
@@ -58,7 +53,7 @@ def config_problems(cfg: Any, codec: Codec, load: BusLoad | None = None) -> list
         within("clutch.current_max", clutch.current_max, frame, signal)
         fine("clutch.current_max", clutch.current_max, frame, signal, RESOLUTION_FRACTION * clutch.current_max,
              "1 % of current_max")
-    load = load or bus_load(codec, cfg.can.bitrate if cfg.can else 1_000_000, rate)
+    load = load or bus_load(codec, cfg.can.bitrate, rate)
     if not load.ok:
         out.append(f"service.rate_hz = {rate:g}: worst-case bus load {100 * load.fraction:.1f} % of "
                    f"{load.bitrate / 1000:g} kbit/s exceeds {100 * BUS_LOAD_LIMIT:.0f} %")

@@ -99,7 +99,6 @@ from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
 from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
-from hil.settings.service import ServiceConfig
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import MeasuredTerms, NullTelemetry, TelemetrySink
 from hil.service.timing import CycleTimes
@@ -203,7 +202,7 @@ class Service:
                  telemetry: TelemetrySink | None = None, can_log: Any = None, notifier: Notifier | None = None,
                  extra_columns: Sequence[str] = (), extra: Callable[[], Sequence[float]] | None = None,
                  perf: Callable[[], float] = time.perf_counter, realtime: Any = None):
-        sc: ServiceConfig = cfg.service if cfg.service is not None else ServiceConfig()
+        sc = cfg.service
         self.cfg = cfg
         self.sc = sc
         self.bus = bus
@@ -237,9 +236,7 @@ class Service:
         self.safe_hold = cfg.clutch.safe_state == "hold"
         self.w_trip = wd.overspeed * cfg.motor.speed_max
         self.w_clear = cfg.motor.speed_max
-        from hil.control.common import control_config
-
-        self.slip_floor = control_config(cfg).slip_floor
+        self.slip_floor = cfg.control.slip_floor
 
         def cycles(seconds: float) -> int:
             return max(1, int(math.ceil(seconds / period - 1e-9)))
@@ -963,7 +960,7 @@ class Service:
         rt = self.realtime
         for problem in setup_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.timer_slack_ns):
             log.warning("realtime: %s", problem)
-        clock = WallClock(self.period, spin=getattr(rt, "spin_us", 0) * 1e-6)
+        clock = WallClock(self.period, spin=rt.spin_us * 1e-6)
         self.notifier.ready(f"{self.sm.state.name}: wall clock {1.0 / self.period:g} Hz")
         with GcPause():
             clock.start()
