@@ -20,6 +20,7 @@ from hil.settings.control import ControlConfig, load_control
 from hil.settings.service import ServiceConfig, load_service
 
 CLUTCH_TYPES = ("viscous", "mr", "friction")
+SAFE_STATES = ("release", "hold")
 # The current-to-torque table each clutch type needs, and what its y values are.
 CLUTCH_TABLE = {
     "viscous": ("coupling_table", "coupling c(i), N m s/rad"),
@@ -60,7 +61,7 @@ class GearConfig:
 class FrictionConfig:
     viscous: Triple  # N m s/rad
     coulomb: Triple  # N m
-    smooth_speed: float  # rad/s, the w_eps of sg(w) = tanh(w / w_eps)
+    smooth_speed: float = 0.01  # rad/s, the w_eps of sg(w) = tanh(w / w_eps)
 
 
 @dataclass(frozen=True)
@@ -69,22 +70,22 @@ class MotorConfig:
     power_max: float  # W
     speed_max: float  # rad/s
     torque_constant: float  # N m / A
-    current_loop_tau: float  # s, 0 = ideal actuator
-    encoder_cpr: int  # counts per revolution
+    current_loop_tau: float = 0.0  # s, 0 = ideal actuator
+    encoder_cpr: int = 4096  # counts per revolution
 
 
 @dataclass(frozen=True)
 class ClutchConfig:
     type: str  # viscous | mr | friction
     current_max: float  # A
-    coil_tau: float  # s, 0 = ideal
-    coil_slew: float  # A/s, 0 = unlimited
     coupling_min: float  # N m s/rad
     coupling_max: float  # N m s/rad
     table: tuple[tuple[float, float], ...]  # (current A, value of CLUTCH_TABLE[type])
+    coil_tau: float = 0.0  # s, 0 = ideal
+    coil_slew: float = 0.0  # A/s, 0 = unlimited
     viscosity: float = 0.0  # mr: post-yield viscous term c_v, N m s/rad
-    slip_smooth: float = 1.0  # mr: s_eps of tanh(s / s_eps), rad/s
-    safe_state: str = "release"  # what the clutch does in a safe stop: release | hold
+    slip_smooth: float = 1.0  # mr (required there): s_eps of tanh(s / s_eps), rad/s; unused by the others
+    safe_state: str = "release"  # what the clutch does in a safe stop: SAFE_STATES
 
 
 @dataclass(frozen=True)
@@ -129,19 +130,21 @@ def _gear(sec: Section) -> GearConfig:
 
 
 def _motor(sec: Section) -> MotorConfig:
+    d = MotorConfig  # the class: its field defaults (the required fields have none)
     m = MotorConfig(
         torque_max=sec.number("torque_max", positive=True),
         power_max=sec.number("power_max", positive=True),
         speed_max=sec.number("speed_max", positive=True),
         torque_constant=sec.number("torque_constant", positive=True),
-        current_loop_tau=sec.number("current_loop_tau", 0.0, nonneg=True, hi=1.0),
-        encoder_cpr=sec.number("encoder_cpr", 4096, integer=True, positive=True, fallback=4096),
+        current_loop_tau=sec.number("current_loop_tau", d.current_loop_tau, nonneg=True, hi=1.0),
+        encoder_cpr=sec.number("encoder_cpr", d.encoder_cpr, integer=True, positive=True),
     )
     sec.finish()
     return m
 
 
 def _clutch(sec: Section) -> ClutchConfig:
+    d = ClutchConfig  # the class: its field defaults (the required fields have none)
     ctype = sec.choice("type", CLUTCH_TYPES)
     i_max = sec.number("current_max", positive=True)
     cmin = sec.number("coupling_min", nonneg=True, fallback=0.0)
@@ -169,21 +172,21 @@ def _clutch(sec: Section) -> ClutchConfig:
         if other_type != ctype and sec.has(other_key):
             sec.raw(other_key)
             sec.problems.add(sec.key(other_key), sec.data[other_key], f"belongs to clutch type {other_type}, not {ctype}")
-    viscosity, slip_smooth = 0.0, 1.0
+    viscosity, slip_smooth = d.viscosity, d.slip_smooth
     if ctype == "mr":
-        viscosity = sec.number("viscosity", 0.0, nonneg=True, fallback=0.0)
+        viscosity = sec.number("viscosity", d.viscosity, nonneg=True)
         slip_smooth = sec.number("slip_smooth", positive=True)
     c = ClutchConfig(
         type=ctype,
         current_max=i_max,
-        coil_tau=sec.number("coil_tau", 0.0, nonneg=True, hi=10.0, fallback=0.0),
-        coil_slew=sec.number("coil_slew", 0.0, nonneg=True, fallback=0.0),
+        coil_tau=sec.number("coil_tau", d.coil_tau, nonneg=True, hi=10.0),
+        coil_slew=sec.number("coil_slew", d.coil_slew, nonneg=True),
         coupling_min=cmin,
         coupling_max=cmax,
         table=table,
         viscosity=viscosity,
         slip_smooth=slip_smooth,
-        safe_state=sec.choice("safe_state", ("release", "hold"), "release"),
+        safe_state=sec.choice("safe_state", SAFE_STATES, d.safe_state),
     )
     sec.finish()
     return c
@@ -196,9 +199,10 @@ def _interp(x: float, table: tuple[tuple[float, float], ...]) -> float:
 
 
 def _simulation(sec: Section) -> SimulationConfig:
+    d = SimulationConfig()
     s = SimulationConfig(
-        dt=sec.number("dt", 1e-3, positive=True, hi=0.1),
-        substeps=sec.number("substeps", 0, integer=True, nonneg=True, hi=10000, fallback=0),
+        dt=sec.number("dt", d.dt, positive=True, hi=0.1),
+        substeps=sec.number("substeps", d.substeps, integer=True, nonneg=True, hi=10000),
     )
     sec.finish()
     return s
@@ -215,7 +219,7 @@ def parse_config(data: Any, source: str = "") -> Config:
     friction = FrictionConfig(
         viscous=_triple(fr.section("viscous"), positive=False),
         coulomb=_triple(fr.section("coulomb"), positive=False),
-        smooth_speed=fr.number("smooth_speed", 0.01, positive=True),
+        smooth_speed=fr.number("smooth_speed", FrictionConfig.smooth_speed, positive=True),
     )
     fr.finish()
     motor = _motor(top.section("motor"))

@@ -2,6 +2,11 @@
 
 Every problem is recorded as one line ``key.path = value: rule`` and reading goes on, so a user sees
 all problems of a file at once. Unknown keys are problems too (``Section.finish``).
+
+Defaults are written once, as the field defaults of the section's dataclass; a reader passes them
+(``sec.number("rate_hz", d.rate_hz, ...)`` with ``d = ServiceConfig()``) together with the rule. A bad
+value records its problem and reads as the default (a required one as ``fallback``), so the checks that
+follow still see a sensible number; the problems then stop the load.
 """
 
 from __future__ import annotations
@@ -128,8 +133,13 @@ class Section:
         hi: float | None = None,
         lo_open: bool = False,
         integer: bool = False,
-        fallback: float = 1.0,
+        fallback: float | None = None,
     ) -> float:
+        """A number within the rule; absent: ``default`` (none: required). What a bad or missing value
+        reads as: ``fallback``, else the default, else 1."""
+        if fallback is None:
+            ok = isinstance(default, (int, float)) and not isinstance(default, bool)
+            fallback = default if ok else 1.0
         value = self.raw(name, default)
         if value is _MISSING:
             return fallback

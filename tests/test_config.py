@@ -128,3 +128,27 @@ def yaml_text(data):
     import yaml
 
     return yaml.safe_dump(data)
+
+
+@pytest.mark.parametrize("module, section, loader, default", [
+    ("hil.settings.control", "control", "load_control", "ControlConfig"),
+    ("hil.settings.can", "can", "load_can", "CanConfig"),
+    ("hil.settings.service", "service", "load_service", "ServiceConfig"),
+])
+def test_settings_docstrings_match_the_defaults(module, section, loader, default):
+    """Fact: the documented defaults (the YAML block of each hil.settings module's docstring) are the
+    dataclass's field defaults, the one place each default is written."""
+    import importlib
+
+    import yaml
+
+    from hil.schema import Problems, Section
+
+    mod = importlib.import_module(module)
+    doc = mod.__doc__
+    block = doc[doc.index(f"    {section}:"):].split("\n\n")[0]
+    data = yaml.safe_load("\n".join(line[4:] for line in block.splitlines()))
+    probs = Problems("doc")
+    parsed = getattr(mod, loader)(Section(data[section], section, probs))
+    assert probs.lines == []
+    assert parsed == getattr(mod, default)()

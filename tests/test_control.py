@@ -408,23 +408,6 @@ def test_control_settings_defaults_and_errors():
         make_strategy(off, 1e-3, "baseline")
 
 
-def test_settings_docstring_matches_the_defaults():
-    """The documented defaults (hil/control/settings.py docstring) are the defaults the code uses."""
-    import yaml
-
-    from hil.settings import control as settings
-
-    doc = settings.__doc__
-    block = doc[doc.index("    control:"):]
-    data = yaml.safe_load("\n".join(line[4:] for line in block.splitlines()))
-    from hil.schema import Problems, Section
-
-    probs = Problems("doc")
-    parsed = settings.load_control(Section(data["control"], "control", probs))
-    assert probs.lines == []
-    assert parsed == settings.ControlConfig()
-
-
 # --- the predictive step itself ---------------------------------------------------------------------
 @pytest.mark.parametrize("lag", (False, True))
 def test_condensed_gauss_newton_matches_autodiff(lag):

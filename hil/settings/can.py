@@ -88,17 +88,18 @@ def _resolve_dbc(path: str, source: str) -> str:
 def load_can(sec: Section) -> CanConfig:
     import can
 
+    d = CanConfig()
     explicit = frozenset(k for k in sec.data if isinstance(k, str))
-    interface = sec.string("interface", "virtual")
+    interface = sec.string("interface", d.interface)
     if interface in UNSAFE_INTERFACES:
         sec.check(False, "interface", interface, UNSAFE_INTERFACES[interface])
     else:
         sec.check(interface in can.VALID_INTERFACES, "interface", interface,
                   "must be a python-can interface: " + ", ".join(sorted(can.VALID_INTERFACES - set(UNSAFE_INTERFACES))))
-    channel_value = sec.raw("channel", "hil0")
+    channel_value = sec.raw("channel", d.channel)
     if isinstance(channel_value, bool) or not isinstance(channel_value, (str, int)):
         sec.check(False, "channel", channel_value, "must be a string or an integer")
-        channel_value = "hil0"
+        channel_value = d.channel
     channel = str(channel_value)
     if interface == "remote":
         url = urlsplit(channel if "://" in channel else "ws://" + channel)
@@ -106,14 +107,14 @@ def load_can(sec: Section) -> CanConfig:
                      "for interface remote must be ws://127.0.0.1:PORT/ (python-can-remote server)"):
             sec.check(is_loopback(url.hostname or ""), "channel", channel,
                       "the remote server must be on a loopback address (127.0.0.1, ::1)")
-    bitrate = sec.number("bitrate", 1_000_000, integer=True, lo=10_000, hi=MAX_CLASSIC_BITRATE, fallback=1_000_000)
-    fd = sec.boolean("fd", False)
+    bitrate = sec.number("bitrate", d.bitrate, integer=True, lo=10_000, hi=MAX_CLASSIC_BITRATE)
+    fd = sec.boolean("fd", d.fd)
     sec.check(not fd, "fd", fd, "CAN FD is not supported: drive.dbc defines classic CAN frames")
-    host = sec.string("host", "127.0.0.1")
+    host = sec.string("host", d.host)
     if interface == "socketcand" or sec.has("host"):
         sec.check(is_loopback(host), "host", host, "must be a loopback address (127.0.0.1, ::1, localhost)")
-    port = sec.number("port", 29536, integer=True, lo=1, hi=65535, fallback=29536)
-    dbc = _resolve_dbc(sec.string("dbc", ""), sec.problems.source)
+    port = sec.number("port", d.port, integer=True, lo=1, hi=65535)
+    dbc = _resolve_dbc(sec.string("dbc", d.dbc), sec.problems.source)
     if dbc:
         sec.check(os.path.isfile(dbc), "dbc", dbc, "no such DBC file")
     timeouts = _timeouts(sec, dbc)
@@ -121,15 +122,17 @@ def load_can(sec: Section) -> CanConfig:
         interface=interface,
         channel=channel,
         bitrate=int(bitrate),
-        config_context=sec.string("config_context", ""),
-        receive_own_messages=sec.boolean("receive_own_messages", False),
+        config_context=sec.string("config_context", d.config_context),
+        receive_own_messages=sec.boolean("receive_own_messages", d.receive_own_messages),
         fd=False,
         host=host,
         port=int(port),
         dbc=dbc,
-        e2e_max_delta_counter=int(sec.number("e2e_max_delta_counter", 1, integer=True, lo=1, hi=14, fallback=1)),
-        e2e_fault_threshold=int(sec.number("e2e_fault_threshold", 3, integer=True, lo=1, hi=1000, fallback=3)),
-        timeout_cycles=int(sec.number("timeout_cycles", 3, integer=True, lo=1, hi=1000, fallback=3)),
+        e2e_max_delta_counter=int(sec.number("e2e_max_delta_counter", d.e2e_max_delta_counter, integer=True, lo=1,
+                                             hi=14)),
+        e2e_fault_threshold=int(sec.number("e2e_fault_threshold", d.e2e_fault_threshold, integer=True, lo=1,
+                                           hi=1000)),
+        timeout_cycles=int(sec.number("timeout_cycles", d.timeout_cycles, integer=True, lo=1, hi=1000)),
         timeouts=timeouts,
         explicit=explicit,
     )

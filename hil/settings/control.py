@@ -204,10 +204,9 @@ def _weights(sec: Section) -> PredictiveWeights:
 def _predictive(sec: Section) -> PredictiveConfig:
     d = PredictiveConfig()
     cfg = PredictiveConfig(
-        horizon=sec.number("horizon", d.horizon, integer=True, lo=1, hi=200, fallback=d.horizon),
-        stage_periods=sec.number("stage_periods", d.stage_periods, integer=True, lo=1, hi=1000,
-                                 fallback=d.stage_periods),
-        substeps=sec.number("substeps", d.substeps, integer=True, nonneg=True, hi=100, fallback=0),
+        horizon=sec.number("horizon", d.horizon, integer=True, lo=1, hi=200),
+        stage_periods=sec.number("stage_periods", d.stage_periods, integer=True, lo=1, hi=1000),
+        substeps=sec.number("substeps", d.substeps, integer=True, nonneg=True, hi=100),
         sign_smoothing=sec.number("sign_smoothing", d.sign_smoothing, positive=True),
         coil_lag=sec.boolean("coil_lag", d.coil_lag),
         integral=sec.number("integral", d.integral, nonneg=True, hi=1e4),
@@ -230,7 +229,7 @@ def load_control(sec: Section) -> ControlConfig:
     d = ControlConfig()
     cfg = ControlConfig(
         strategy=sec.choice("strategy", STRATEGIES, d.strategy),
-        exchange=_on_off(sec, "exchange", True),
+        exchange=_on_off(sec, "exchange", d.exchange),
         fixed_coupling=_optional(sec, "fixed_coupling", nonneg=True),
         slip_floor=sec.number("slip_floor", d.slip_floor, positive=True),
         observer=_observer(sec.section("observer", required=False)),

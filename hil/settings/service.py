@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 
 from hil.schema import Section
 
+CLOCKS = ("wall", "lockstep")
+ENABLE_MODES = ("auto", "command")
 
 @dataclass(frozen=True)
 class RealtimeConfig:
@@ -86,47 +88,50 @@ class ServiceConfig:
 
 
 def load_service(sec: Section) -> ServiceConfig:
+    d = ServiceConfig()
     rt = sec.section("realtime", required=False)
+    r = d.realtime
     realtime = RealtimeConfig(
-        priority=rt.number("priority", 0, integer=True, nonneg=True, hi=99, fallback=0),
-        cpu=rt.number("cpu", -1, integer=True, lo=-1, fallback=-1),
-        lock_memory=rt.boolean("lock_memory", False),
-        timer_slack_ns=rt.number("timer_slack_ns", 1, integer=True, positive=True, fallback=1),
-        spin_us=rt.number("spin_us", 0, integer=True, nonneg=True, hi=10000, fallback=0),
+        priority=rt.number("priority", r.priority, integer=True, nonneg=True, hi=99),
+        cpu=rt.number("cpu", r.cpu, integer=True, lo=-1),
+        lock_memory=rt.boolean("lock_memory", r.lock_memory),
+        timer_slack_ns=rt.number("timer_slack_ns", r.timer_slack_ns, integer=True, positive=True),
+        spin_us=rt.number("spin_us", r.spin_us, integer=True, nonneg=True, hi=10000),
     )
     rt.finish()
     wd = sec.section("watchdog", required=False)
+    w = d.watchdog
     watchdog = WatchdogConfig(
-        stale_cycles=wd.number("stale_cycles", 3, integer=True, positive=True, hi=10000, fallback=3),
-        e2e_errors=wd.number("e2e_errors", 5, integer=True, positive=True, fallback=5),
-        e2e_window=wd.number("e2e_window", 100, integer=True, positive=True, fallback=100),
-        overspeed=wd.number("overspeed", 1.05, lo=0.5, hi=2.0),
-        willis_tolerance=wd.number("willis_tolerance", 5.0, positive=True),
-        willis_cycles=wd.number("willis_cycles", 5, integer=True, positive=True, fallback=5),
-        ready_timeout=wd.number("ready_timeout", 2.0, positive=True),
-        lockstep_timeout=wd.number("lockstep_timeout", 0.5, positive=True, hi=3600.0),
-        lost_time=wd.number("lost_time", 0.01, positive=True, hi=60.0),
-        enable_timeout=wd.number("enable_timeout", 0.1, positive=True, hi=60.0),
-        reset_timeout=wd.number("reset_timeout", 0.1, positive=True, hi=60.0),
+        stale_cycles=wd.number("stale_cycles", w.stale_cycles, integer=True, positive=True, hi=10000),
+        e2e_errors=wd.number("e2e_errors", w.e2e_errors, integer=True, positive=True),
+        e2e_window=wd.number("e2e_window", w.e2e_window, integer=True, positive=True),
+        overspeed=wd.number("overspeed", w.overspeed, lo=0.5, hi=2.0),
+        willis_tolerance=wd.number("willis_tolerance", w.willis_tolerance, positive=True),
+        willis_cycles=wd.number("willis_cycles", w.willis_cycles, integer=True, positive=True),
+        ready_timeout=wd.number("ready_timeout", w.ready_timeout, positive=True),
+        lockstep_timeout=wd.number("lockstep_timeout", w.lockstep_timeout, positive=True, hi=3600.0),
+        lost_time=wd.number("lost_time", w.lost_time, positive=True, hi=60.0),
+        enable_timeout=wd.number("enable_timeout", w.enable_timeout, positive=True, hi=60.0),
+        reset_timeout=wd.number("reset_timeout", w.reset_timeout, positive=True, hi=60.0),
     )
     wd.finish()
     ss = sec.section("safe_stop", required=False)
-    torque_ramp = ss.number("torque_ramp", 0.002, nonneg=True, hi=10.0)
+    torque_ramp = ss.number("torque_ramp", d.torque_ramp, nonneg=True, hi=10.0)
     ss.finish()
     n_problems = len(sec.problems.lines)
-    rate_hz = sec.number("rate_hz", 1000.0, positive=True, hi=20000.0, fallback=1000.0)
+    rate_hz = sec.number("rate_hz", d.rate_hz, positive=True, hi=20000.0)
     rate_ok = len(sec.problems.lines) == n_problems
     cfg = ServiceConfig(
         rate_hz=rate_hz,
-        clock=sec.choice("clock", ("wall", "lockstep"), "wall"),
-        enable=sec.choice("enable", ("auto", "command"), "auto"),
+        clock=sec.choice("clock", CLOCKS, d.clock),
+        enable=sec.choice("enable", ENABLE_MODES, d.enable),
         realtime=realtime,
         watchdog=watchdog,
         torque_ramp=torque_ramp,
-        log_every=sec.number("log_every", 1.0, positive=True),
-        flush_every=sec.number("flush_every", 0.1, positive=True, hi=60.0),
-        derivative_tau=sec.number("derivative_tau", 0.01, nonneg=True, hi=10.0),
-        sync=sec.boolean("sync", False),
+        log_every=sec.number("log_every", d.log_every, positive=True),
+        flush_every=sec.number("flush_every", d.flush_every, positive=True, hi=60.0),
+        derivative_tau=sec.number("derivative_tau", d.derivative_tau, nonneg=True, hi=10.0),
+        sync=sec.boolean("sync", d.sync),
     )
     if rate_ok and realtime.spin_us * 1e-6 >= 0.5 / rate_hz:
         rt.problems.add(rt.key("spin_us"), realtime.spin_us,
