@@ -5,9 +5,9 @@ bus, and steps the same model as ``hil simulate`` with the torque and coil curre
 
 One process, lockstep (a bench; deterministic, as fast as the CPU allows)::
 
-    from firmware_sim import VirtualHardware, load
-    cfg, drivers = load("configs/paper-viscous.yaml")          # Config + its drivers: section
-    hw = VirtualHardware(cfg, bus, scenario, drivers=drivers)  # bus: can.Bus(interface="virtual", ...)
+    from firmware_sim import VirtualHardware
+    cfg = load_config("configs/paper-viscous.yaml")  # hil.config: its drivers: section is cfg.drivers
+    hw = VirtualHardware(cfg, bus, scenario)         # bus: can.Bus(interface="virtual", ...)
     hw.start()              # cycle 0: MotorFb, EncoderFb, ClutchFb, then Sync(cycle=0)
     for k in range(n):
         controller.cycle()  # reads the feedback and the Sync, sends StateRequest/DriveCmd
@@ -18,7 +18,8 @@ Own process: ``firmware-sim --config C [--scenario S] --serve-remote PORT`` (pyt
 on 127.0.0.1 sharing the simulator's virtual channel), or ``--interface socketcan --channel vcan0``;
 ``--clock lockstep|realtime``. Loops: ``runtime.run_lockstep`` / ``runtime.run_realtime``.
 
-Modules: settings (the `drivers:` section), faults (the scenario's `faults:` list), encoder, drivers
+The `drivers:` section's schema is hil.settings.drivers (read with the config by hil.config).
+Modules: faults (the scenario's `faults:` list), encoder, drivers
 (pure state machines), plant, hardware (VirtualHardware), runtime (loops, signals), transport (buses),
 cli (``firmware-sim``).
 """
@@ -27,11 +28,9 @@ from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transit
 from firmware_sim.faults import Fault, FaultSchedule, parse_faults
 from firmware_sim.hardware import HardwareStats, VirtualHardware
 from firmware_sim.plant import Plant, Truth
-from firmware_sim.settings import DriversConfig, drivers_of, load, parse_drivers
 
 __all__ = [
     "ClutchDriver",
-    "DriversConfig",
     "EncoderNode",
     "Fault",
     "FaultSchedule",
@@ -41,8 +40,5 @@ __all__ = [
     "Transition",
     "Truth",
     "VirtualHardware",
-    "drivers_of",
-    "load",
-    "parse_drivers",
     "parse_faults",
 ]

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from firmware_sim.encoder import Encoder
-from firmware_sim.settings import ClutchDriverConfig, MotorDriverConfig
+from hil.settings.drivers import ClutchDriverConfig, MotorDriverConfig
 from hil.config import ClutchConfig, MotorConfig
 from hil.protocol.messages import (
     ClutchFault,

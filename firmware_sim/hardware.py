@@ -31,7 +31,6 @@ import can
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
 from firmware_sim.faults import Fault, FaultSchedule, parse_faults
 from firmware_sim.plant import Plant, Truth
-from firmware_sim.settings import DriversConfig, drivers_of
 from hil.config import Config
 from hil.protocol import e2e
 from hil.protocol.codec import Codec, get_codec
@@ -59,7 +58,7 @@ class VirtualHardware:
     """The drivers, the encoder node and the plant of one drive, speaking drive.dbc on a bus."""
 
     def __init__(self, cfg: Config, bus: can.BusABC | None = None, scenario: Any = None, *,
-                 drivers: DriversConfig | None = None, faults: Iterable[Fault] | None = None,
+                 faults: Iterable[Fault] | None = None,
                  lockstep: bool = True, period: float | None = None, codec: Codec | None = None,
                  load: Callable[[float], float] | None = None, initial: tuple[float, float] | None = None,
                  compile: bool | None = None, listener: Callable[[Transition], None] | None = None,
@@ -67,7 +66,7 @@ class VirtualHardware:
         self.cfg = cfg
         self.bus = bus
         self.lockstep = lockstep
-        self.drivers = drivers if drivers is not None else drivers_of(cfg)
+        self.drivers = cfg.drivers
         self.period = float(period) if period else cfg.service.period
         if faults is None:
             faults = parse_faults(getattr(scenario, "faults", ()) or (), getattr(scenario, "source", ""))

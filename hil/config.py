@@ -1,7 +1,7 @@
 """Configuration of one motor/clutch pair: YAML -> validated, typed, immutable values.
 
 The physical sections (gear, inertia, friction, motor, clutch) are required and in SI units; every
-other section has defaults. The other sections (control, can, service) are typed and always present:
+other section has defaults. The other sections (control, can, service, drivers) are typed and always present:
 their schemas are the ground-floor modules of ``hil.settings`` (this module imports nothing above it;
 every package above reads the Config, none writes to it). Every problem names the key, the value and
 the rule; unknown keys are problems.
@@ -17,6 +17,7 @@ from hil.schema import Problems, Section, load_yaml
 from hil.shipped import resolve
 from hil.settings.can import CanConfig, load_can
 from hil.settings.control import ControlConfig, load_control
+from hil.settings.drivers import DriversConfig, load_drivers
 from hil.settings.service import ServiceConfig, load_service
 
 CLUTCH_TYPES = ("viscous", "mr", "friction")
@@ -106,9 +107,7 @@ class Config:
     control: ControlConfig = field(default_factory=ControlConfig)
     can: CanConfig = field(default_factory=CanConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
-    # The `drivers:` section belongs to the virtual hardware (firmware_sim.settings validates it); the
-    # controller side only passes it through, so one file still configures both.
-    drivers: Any = None
+    drivers: DriversConfig = field(default_factory=DriversConfig)  # the drives' own settings (hil.settings.drivers)
     source: str = field(default="", compare=False)
 
 
@@ -228,9 +227,7 @@ def parse_config(data: Any, source: str = "") -> Config:
     control = load_control(top.section("control", required=False))
     can = load_can(top.section("can", required=False))
     service = load_service(top.section("service", required=False))
-    drivers = top.raw("drivers", None)
-    if drivers is not None and not isinstance(drivers, dict):
-        problems.add("drivers", drivers, "must be a mapping")
+    drivers = load_drivers(top.section("drivers", required=False), motor.encoder_cpr, clutch.safe_state)
     top.finish()
     problems.raise_if_any()
     return Config(name or source, gear, inertia, friction, motor, clutch, simulation, control, can, service,

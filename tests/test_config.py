@@ -152,3 +152,23 @@ def test_settings_docstrings_match_the_defaults(module, section, loader, default
     parsed = getattr(mod, loader)(Section(data[section], section, probs))
     assert probs.lines == []
     assert parsed == getattr(mod, default)()
+
+
+def test_drivers_docstring_matches_the_defaults():
+    """Fact: the documented `drivers:` values are DriversConfig's defaults, with the two that follow the
+    physical sections resolved (encoder.cpr 0 = motor.encoder_cpr, safe_reaction = clutch.safe_state)."""
+    import yaml
+
+    from hil.schema import Problems, Section
+    from hil.settings import drivers
+
+    doc = drivers.__doc__
+    block = doc[doc.index("    drivers:"):].split("\n\n")[0]
+    data = yaml.safe_load("\n".join(line[4:] for line in block.splitlines()))
+    probs = Problems("doc")
+    parsed = drivers.load_drivers(Section(data["drivers"], "drivers", probs), 4096, "release")
+    assert probs.lines == []
+    d = drivers.DriversConfig()
+    assert parsed == dataclasses.replace(d, clutch=dataclasses.replace(d.clutch, safe_reaction="release"),
+                                         encoder=dataclasses.replace(d.encoder, cpr=4096))
+    assert sorted(data["drivers"]) == ["clutch", "encoder", "lockstep", "motor"]

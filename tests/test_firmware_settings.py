@@ -1,5 +1,6 @@
-"""The simulator's own settings (`drivers:` section) and the scenario's `faults:` list: documented
-defaults, every problem one line naming the key; plus the pure cores (encoder, plant) on their own."""
+"""The drivers' settings (`drivers:` section, read with the config by hil.config) and the scenario's
+`faults:` list: documented defaults, every problem one line naming the key; plus the pure cores (encoder,
+plant) on their own."""
 
 from __future__ import annotations
 
@@ -13,8 +14,7 @@ from conftest import SCENARIOS, config_path, edited, raw_config
 from firmware_sim.encoder import Encoder
 from firmware_sim.faults import KINDS, parse_faults
 from firmware_sim.plant import Plant
-from firmware_sim.settings import drivers_of, load, parse_drivers
-from hil.config import load_config, parse_config
+from hil.config import check_config, load_config, parse_config
 from hil.errors import ConfigError, ScenarioError
 from hil.model import Integrator, Params
 from hil.scenario import load_scenario
@@ -24,32 +24,35 @@ def test_defaults_are_the_documented_ones():
     """Fact: without a drivers: section the documented defaults apply; the encoder CPR and the clutch's
     safe reaction default to the config's motor.encoder_cpr and clutch.safe_state."""
     cfg = load_config(config_path("paper-viscous"))
-    d = drivers_of(cfg)
+    d = cfg.drivers
     assert (d.motor.watchdog_timeout, d.motor.overspeed, d.motor.e2e_errors, d.motor.speed_window) == (0.02, 1.2, 5, 1)
     assert (d.clutch.watchdog_timeout, d.clutch.open_coil_time, d.clutch.thermal.limit) == (0.05, 0.02, 130.0)
     assert d.encoder.cpr == cfg.motor.encoder_cpr
     assert d.clutch.safe_reaction == cfg.clutch.safe_state
     hold = parse_config(edited(clutch={"safe_state": "hold"}))
-    assert drivers_of(hold).clutch.safe_reaction == "hold"
+    assert hold.drivers.clutch.safe_reaction == "hold"
 
 
 def test_drivers_section_through_the_config_file(tmp_yaml):
-    """Fact: a drivers: section in the config file is read both through hil.config (passed through) and
-    by firmware_sim.settings.load, with the same result."""
+    """Fact: a drivers: section in the config file is read by hil.config with the rest of the file (typed:
+    Config.drivers), the same from the file as from the mapping."""
     data = edited(drivers={"motor.watchdog_timeout": 0.1, "encoder.cpr": 1024, "clutch.thermal.limit": 150})
     path = tmp_yaml(data)
-    cfg, d = load(path)
+    d = load_config(path).drivers
     assert (d.motor.watchdog_timeout, d.encoder.cpr, d.clutch.thermal.limit) == (0.1, 1024, 150.0)
-    assert drivers_of(load_config(path)) == d
+    assert parse_config(data).drivers == d
 
 
 def test_every_problem_names_its_key(tmp_yaml):
-    """Fact: config and drivers problems come together, one line each, naming key, value and rule."""
+    """Fact: config and drivers problems come together, one line each, naming key, value and rule (from
+    the loader and from `hil check-config`'s check_config alike)."""
     data = edited(drivers={"motor.watchdog_timeout": 0, "motor.overspeed": 0.9, "clutch.thermal.limit": 10,
                            "encoder.speed_window": 1.5, "lockstep.bogus": 1}, motor={"torque_max": -1})
+    path = tmp_yaml(data)
     with pytest.raises(ConfigError) as exc:
-        load(tmp_yaml(data))
+        load_config(path)
     lines = exc.value.problems
+    assert check_config(path) == lines
     expected = ["motor.torque_max = -1: must be > 0",
                 "drivers.motor.watchdog_timeout = 0: must be > 0",
                 "drivers.motor.overspeed = 0.9: must be > 1",
@@ -63,8 +66,7 @@ def test_every_problem_names_its_key(tmp_yaml):
 
 def test_drivers_must_be_a_mapping():
     with pytest.raises(ConfigError, match="drivers = 3: must be a mapping"):
-        cfg = parse_config(raw_config())
-        parse_drivers(3, cfg)
+        parse_config({**raw_config(), "drivers": 3})
 
 
 def test_fault_kinds_and_their_errors():

@@ -1,0 +1,165 @@
+"""The `drivers:` section of a config: how the virtual drivers and encoders behave (all keys optional).
+
+    drivers:
+      motor:
+        watchdog_timeout: 0.02     # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched)
+        overspeed: 1.2             # trip OVERSPEED at this multiple of motor.speed_max (speed estimate)
+        speed_limit_band: 0.05     # torque folds back linearly to 0 over the last 5 % below speed_max
+                                   #   (only torque that drives the rotor faster; braking stays)
+        overcurrent: 1.25          # trip OVERCURRENT at this multiple of torque_max / torque_constant
+        e2e_errors: 5              # bad frames (CRC, counter, length, range) of DriveCmd/StateRequest ...
+        e2e_window: 0.1            # ... within this many seconds -> E2E fault; cleared after a window
+                                   #   without one
+        speed_window: 1            # periods of the encoder count difference of the speed estimate
+      clutch:
+        watchdog_timeout: 0.05     # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched)
+        safe_reaction: release     # on a fault: release (current 0) | hold (keep the present current);
+                                   #   default: clutch.safe_state
+        overcurrent: 1.1           # trip OVERCURRENT above this multiple of clutch.current_max
+        open_coil_time: 0.02       # s of measured current below open_coil_fraction of the setpoint ...
+        open_coil_fraction: 0.1
+        open_coil_min: 0.05        # ... for setpoints of at least this many A -> OPEN_COIL
+        e2e_errors: 5
+        e2e_window: 0.1
+        thermal:                   # first-order coil heating, dT/dt = (rise (i/i_max)^2 - (T - ambient)) / tau
+          time_constant: 300.0     # s
+          rise_rated: 80.0         # K above ambient with current_max held
+          ambient: 25.0            # deg C
+          limit: 130.0             # deg C -> OVERTEMP (insulation class B)
+          hysteresis: 10.0         # K: the cause is gone below limit - hysteresis
+      encoder:
+        cpr: 0                     # counts per revolution of the w_f and w_o encoders; 0 = motor.encoder_cpr
+        speed_window: 1            # periods of the count difference
+      lockstep:
+        command_timeout: 1.0       # wall s a cross-process lockstep run waits for the controller's
+                                   #   DriveCmd after a Sync before stepping without it (0 = forever)
+
+The schema is here, in hil, and ``hil.config`` reads it with the rest of the file (``Config.drivers``,
+typed, always present), although the virtual hardware (``firmware_sim``) is what plays these values:
+the controller PC, where ``firmware_sim`` is absent, still validates the whole file (``hil
+check-config``) and one file configures both sides; and the controller must know the drives' own
+limits and estimators (its watchdogs sit inside their command timeouts, its speed estimate needs their
+encoder resolution and speed window). ``firmware_sim`` imports this module, never the reverse.
+
+Two defaults come from the physical sections, as rules of the reader: ``encoder.cpr`` 0 is
+``motor.encoder_cpr`` and ``clutch.safe_reaction`` defaults to ``clutch.safe_state``; a loaded Config
+has both resolved.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hil.schema import Section
+
+SAFE_REACTIONS = ("release", "hold")
+
+
+@dataclass(frozen=True)
+class MotorDriverConfig:
+    watchdog_timeout: float = 0.02
+    overspeed: float = 1.2
+    speed_limit_band: float = 0.05
+    overcurrent: float = 1.25
+    e2e_errors: int = 5
+    e2e_window: float = 0.1
+    speed_window: int = 1
+
+
+@dataclass(frozen=True)
+class ThermalConfig:
+    time_constant: float = 300.0
+    rise_rated: float = 80.0
+    ambient: float = 25.0
+    limit: float = 130.0
+    hysteresis: float = 10.0
+
+
+@dataclass(frozen=True)
+class ClutchDriverConfig:
+    watchdog_timeout: float = 0.05
+    safe_reaction: str = ""  # "" = clutch.safe_state (resolved by the reader)
+    overcurrent: float = 1.1
+    open_coil_time: float = 0.02
+    open_coil_fraction: float = 0.1
+    open_coil_min: float = 0.05
+    e2e_errors: int = 5
+    e2e_window: float = 0.1
+    thermal: ThermalConfig = field(default_factory=ThermalConfig)
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    cpr: int = 0  # 0 = motor.encoder_cpr (resolved by the reader)
+    speed_window: int = 1
+
+
+@dataclass(frozen=True)
+class LockstepConfig:
+    command_timeout: float = 1.0
+
+
+@dataclass(frozen=True)
+class DriversConfig:
+    motor: MotorDriverConfig = field(default_factory=MotorDriverConfig)
+    clutch: ClutchDriverConfig = field(default_factory=ClutchDriverConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    lockstep: LockstepConfig = field(default_factory=LockstepConfig)
+
+
+def load_drivers(sec: Section, encoder_cpr: int, safe_state: str) -> DriversConfig:
+    """Validate a `drivers:` section (problems recorded in ``sec.problems``); ``encoder_cpr`` and
+    ``safe_state`` (motor.encoder_cpr, clutch.safe_state) resolve the two defaults that follow them."""
+    d = DriversConfig()
+    m = sec.section("motor", required=False)
+    md = d.motor
+    motor = MotorDriverConfig(
+        watchdog_timeout=m.number("watchdog_timeout", md.watchdog_timeout, positive=True, hi=60.0),
+        overspeed=m.number("overspeed", md.overspeed, lo=1.0, lo_open=True, hi=10.0),
+        speed_limit_band=m.number("speed_limit_band", md.speed_limit_band, positive=True, hi=1.0),
+        overcurrent=m.number("overcurrent", md.overcurrent, positive=True, hi=100.0),
+        e2e_errors=m.number("e2e_errors", md.e2e_errors, integer=True, positive=True, hi=100000),
+        e2e_window=m.number("e2e_window", md.e2e_window, positive=True, hi=3600.0),
+        speed_window=m.number("speed_window", md.speed_window, integer=True, positive=True, hi=1000),
+    )
+    m.finish()
+    c = sec.section("clutch", required=False)
+    cd = d.clutch
+    th = c.section("thermal", required=False)
+    td = cd.thermal
+    thermal = ThermalConfig(
+        time_constant=th.number("time_constant", td.time_constant, positive=True),
+        rise_rated=th.number("rise_rated", td.rise_rated, nonneg=True),
+        ambient=th.number("ambient", td.ambient, lo=-60.0, hi=200.0),
+        limit=th.number("limit", td.limit, lo=-60.0, hi=400.0),
+        hysteresis=th.number("hysteresis", td.hysteresis, nonneg=True, hi=200.0),
+    )
+    th.check(thermal.limit > thermal.ambient, "limit", th.data.get("limit", thermal.limit),
+             f"must be above drivers.clutch.thermal.ambient ({thermal.ambient:g})")
+    th.finish()
+    clutch = ClutchDriverConfig(
+        watchdog_timeout=c.number("watchdog_timeout", cd.watchdog_timeout, positive=True, hi=60.0),
+        safe_reaction=c.choice("safe_reaction", SAFE_REACTIONS, cd.safe_reaction or safe_state),
+        overcurrent=c.number("overcurrent", cd.overcurrent, lo=1.0, lo_open=True, hi=100.0),
+        open_coil_time=c.number("open_coil_time", cd.open_coil_time, positive=True, hi=60.0),
+        open_coil_fraction=c.number("open_coil_fraction", cd.open_coil_fraction, positive=True, hi=1.0),
+        open_coil_min=c.number("open_coil_min", cd.open_coil_min, positive=True),
+        e2e_errors=c.number("e2e_errors", cd.e2e_errors, integer=True, positive=True, hi=100000),
+        e2e_window=c.number("e2e_window", cd.e2e_window, positive=True, hi=3600.0),
+        thermal=thermal,
+    )
+    c.finish()
+    e = sec.section("encoder", required=False)
+    ed = d.encoder
+    cpr = e.number("cpr", ed.cpr, integer=True, nonneg=True, hi=1 << 30)
+    encoder = EncoderConfig(
+        cpr=int(cpr) or encoder_cpr,
+        speed_window=e.number("speed_window", ed.speed_window, integer=True, positive=True, hi=1000),
+    )
+    e.finish()
+    ls = sec.section("lockstep", required=False)
+    lockstep = LockstepConfig(command_timeout=ls.number("command_timeout", d.lockstep.command_timeout, nonneg=True,
+                                                        hi=3600.0))
+    ls.finish()
+    sec.finish()
+    return DriversConfig(motor, clutch, encoder, lockstep)
