@@ -37,7 +37,7 @@ def test_predictive_solvers_in_two_threads_give_the_serial_results(mode):
     two threads produce the serial trajectories bit for bit (before: one static daqp memory, shared)."""
     from hil.control.common import resolve_plant
     from hil.control.rti import RtiSolver
-    from hil.control.settings import PredictiveConfig
+    from hil.settings.control import PredictiveConfig
 
     plant = resolve_plant(load_config(config_path("paper-viscous")), 1e-3)
     pc = PredictiveConfig(horizon=20, compile=mode)
