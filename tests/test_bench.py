@@ -123,7 +123,8 @@ def test_can_bench_run_is_deterministic_and_records_the_bus(cfg, tmp_path):
 
 # --- the experiments ---------------------------------------------------------------------------------------
 def test_every_experiment_runs_shortened_and_the_report_is_written(cfg_file, tmp_path):
-    from hil.bench.experiments import EXPERIMENTS, run_experiments
+    from hil.bench.catalog import EXPERIMENTS
+    from hil.bench.experiments import run_experiments
 
     out = tmp_path / "exp"
     err = io.StringIO()
@@ -153,7 +154,8 @@ def test_every_experiment_runs_shortened_and_the_report_is_written(cfg_file, tmp
 
 def test_verdicts_follow_the_metrics(cfg):
     """A claim's verdict is computed: the same check turns with the numbers."""
-    from hil.bench.experiments import Ctx, claims_exp1, claims_exp6, experiment
+    from hil.bench.catalog import experiment
+    from hil.bench.claims import Ctx, claims_exp1, claims_exp6
 
     scn = load_scenario(scenario_path("exp1"))
 
@@ -229,6 +231,7 @@ def test_sweep_shares_one_predictive_solver_per_structure_over_the_grid(cfg, mon
     in the config's compile mode unless the sweep is told otherwise."""
     import importlib
 
+    from hil.bench.warmup import solver_structure, warm_up
     from hil.control import rti
 
     sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
@@ -236,14 +239,14 @@ def test_sweep_shares_one_predictive_solver_per_structure_over_the_grid(cfg, mon
     scn = load_scenario(scenario_path("exp6"))
     pts = sw.grid(sw.default_axes())
     tasks = [sw.SweepTask(k, cfg, scn, v, tuple(sorted(p.items()))) for k, p in enumerate(pts) for v in scn.compare]
-    keys = {sw.solver_structure(t) for t in tasks} - {None}
+    keys = {solver_structure(*t.solver_run()) for t in tasks} - {None}
     assert keys == {(20, 2, True, "off")}  # cfg: compile off; None = the config's mode
-    assert {sw.solver_structure(replace(t, predictive_compile="auto")) for t in tasks} - {None} \
+    assert {solver_structure(*replace(t, predictive_compile="auto").solver_run()) for t in tasks} - {None} \
         == {(20, 2, True, "auto")}
     built = []
     real = rti.solver_function
     monkeypatch.setattr(rti, "solver_function", lambda *key: built.append(key) or real(*key))
-    solvers = sw.warm_up(tasks)
+    solvers = warm_up(t.solver_run() for t in tasks)
     assert built == [(20, 2, True, "off")]
     assert solvers == [{"horizon": 20, "substeps": 2, "coil_lag": True, "compile": "off", "compiled": False,
                         "note": "compile: off", "tasks": 2 * len(pts)}]
@@ -256,7 +259,8 @@ def test_can_backend_warm_up_builds_the_solver_of_the_service_rate(cfg, monkeypa
     import importlib
 
     import hil.control.rti as rti
-    from hil.bench.experiments import RunTask, _warm_up
+    from hil.bench.experiments import RunTask
+    from hil.bench.warmup import solver_structure, warm_up
 
     sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
     from hil.control import make_strategy
@@ -265,12 +269,12 @@ def test_can_backend_warm_up_builds_the_solver_of_the_service_rate(cfg, monkeypa
     scn = load_scenario(scenario_path("exp6"))
     pred = [v for v in scn.compare if v.strategy == "predictive"]
     can = [sw.SweepTask(0, slow, scn, v, (), backend="can") for v in pred]
-    assert {sw.solver_structure(t) for t in can} == {(20, 5, True, "off")}
-    assert {sw.solver_structure(replace(t, backend="offline")) for t in can} == {(20, 2, True, "off")}
+    assert {solver_structure(*t.solver_run()) for t in can} == {(20, 5, True, "off")}
+    assert {solver_structure(*replace(t, backend="offline").solver_run()) for t in can} == {(20, 2, True, "off")}
     built = []
     real = rti.solver_function
     monkeypatch.setattr(rti, "solver_function", lambda *key: built.append(key) or real(*key))
-    _warm_up(slow, [RunTask(slow, scn, v, "can", 1.0) for v in pred])
+    warm_up(t.solver_run() for t in [RunTask(slow, scn, v, "can", 1.0) for v in pred])
     assert set(built) == {(20, 5, True, "off")}
     assert make_strategy(slow, 1.0 / 250.0, "predictive").solver.layout.substeps == 5
 

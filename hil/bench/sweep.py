@@ -27,20 +27,22 @@ substeps per stage and the coil-lag state; the model's numbers and the weights a
 ``theta``, so one compiled solver serves every grid point of that structure (the substeps follow the
 stiffness of the point's coupling range and inertias, so a grid may need a few). ``sweep`` builds (and
 compiles, when the cache lacks it) each distinct solver once in this process before the tasks start
-(``warm_up``), so parallel workers load it from the cache instead of compiling it side by side.
+(``hil.bench.warmup``), so parallel workers load it from the cache instead of compiling it side by side;
+the tasks run through ``hil.bench.parallel.execute``.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import os
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from hil.bench.parallel import execute
+from hil.bench.warmup import warm_up
 from hil.config import Config
 from hil.errors import HilError
 from hil.scenario import Scenario, Signal, Variant
@@ -147,6 +149,11 @@ class SweepTask:
     duration_scale: float = 1.0
     predictive_compile: str | None = None  # None: the config's compile mode
 
+    def solver_run(self):
+        """The run as the predictive warm-up sees it (hil.bench.warmup.Run): the point's config."""
+        cfg, _ = apply_point(self.cfg, self.scn, dict(self.point))
+        return cfg, self.variant, self.backend, self.predictive_compile
+
 
 def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
     """One grid point of one configuration (module level: picklable for any executor)."""
@@ -158,36 +165,6 @@ def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
     keep = KEPT_METRICS + tuple(k for k in TRUE_METRICS if k in r.metrics)
     return task.index, task.variant.label, {k: r.metrics.get(k) for k in keep}
 
-
-def solver_structure(task: SweepTask) -> tuple[int, int, bool, str] | None:
-    """(N, substeps, coil lag, compile mode): the key of the predictive solver a task runs
-    (``hil.control.rti.solver_function``), None for other strategies."""
-    if task.variant.strategy != "predictive":
-        return None
-    from hil.bench.runner import control_period, variant_config
-    from hil.control.common import resolve_plant
-    from hil.control.rti import stage_substeps, uses_coil_lag
-
-    cfg, _ = apply_point(task.cfg, task.scn, dict(task.point))
-    vcfg = variant_config(cfg, task.variant, task.predictive_compile)
-    plant = resolve_plant(vcfg, control_period(vcfg, task.backend))
-    pc = vcfg.control.predictive
-    return pc.horizon, stage_substeps(plant, pc), uses_coil_lag(plant, pc), pc.compile
-
-
-def warm_up(tasks: Sequence[SweepTask]) -> list[dict[str, Any]]:
-    """Build (and compile, when the mode asks for it and the cache lacks it) each distinct predictive solver
-    of the tasks once in this process; what was built (structure, compiled or not, the library or why not)."""
-    from hil.control.rti import solver_function
-
-    keys = [k for k in (solver_structure(t) for t in tasks) if k is not None]
-    out: list[dict[str, Any]] = []
-    for key in dict.fromkeys(keys):  # distinct, in task order
-        _, _, compiled, note = solver_function(*key)
-        N, nsub, lag, mode = key
-        out.append({"horizon": N, "substeps": nsub, "coil_lag": lag, "compile": mode, "compiled": compiled,
-                    "note": note, "tasks": keys.count(key)})
-    return out
 
 
 @dataclass
@@ -256,55 +233,6 @@ def worst_case(points: Sequence[Mapping[str, float]],
     return out
 
 
-def default_jobs() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def process_pool(jobs: int | None = None) -> ProcessPoolExecutor:
-    """A process pool of `jobs` workers (default: the CPUs this process may use), spawned fresh (no fork
-    of a process holding CasADi objects)."""
-    import multiprocessing
-
-    return ProcessPoolExecutor(max_workers=jobs or default_jobs(), mp_context=multiprocessing.get_context("spawn"))
-
-
-def execute(fn: Callable, tasks: Sequence[Any], executor: Executor | None = None, jobs: int | None = None,
-            progress: Callable[[Any, Any], None] | None = None) -> list[Any]:
-    """fn over tasks: serially in this process when jobs == 1 (or a single task) and no executor is given,
-    else on the executor (default: a process pool of `jobs` workers, shut down afterwards). Results in
-    task order; progress(task, result) after each."""
-    from concurrent.futures import as_completed
-
-    results: list[Any] = [None] * len(tasks)
-    if executor is None and ((jobs or default_jobs()) <= 1 or len(tasks) <= 1):
-        for k, t in enumerate(tasks):
-            results[k] = fn(t)
-            if progress:
-                progress(t, results[k])
-        return results
-    own = executor is None
-    ex = process_pool(jobs) if own else executor
-    try:
-        futs = {ex.submit(fn, t): k for k, t in enumerate(tasks)}
-        for fut in as_completed(futs):
-            k = futs[fut]
-            results[k] = fut.result()
-            if progress:
-                progress(tasks[k], results[k])
-    except BaseException:
-        if own:
-            ex.shutdown(wait=False, cancel_futures=True)
-            own = False
-        raise
-    finally:
-        if own:
-            ex.shutdown(wait=True)
-    return results
-
-
 def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Sequence[Mapping[str, float]] | None = None,
           *, axes: Sequence[Axis] | None = None, executor: Executor | None = None, jobs: int | None = None,
           progress: Callable[[Any, Any], None] | None = None, backend: str = "offline", duration_scale: float = 1.0,
@@ -327,7 +255,7 @@ def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Seque
                        predictive_compile)
              for k, p in enumerate(points) for j, v in enumerate(variants)]
     start = time.perf_counter()
-    solvers = warm_up(tasks)
+    solvers = warm_up(t.solver_run() for t in tasks)
     results = execute(run_task, tasks, executor, jobs, progress)
     metrics: dict[str, list] = {lab: [None] * len(points) for lab in labels}
     for index, label, m in results:

@@ -16,7 +16,7 @@ def _bench(args) -> int:
     from hil.analysis.metrics import format_table
     from hil.analysis.telemetry import write_csv
     from hil.bench.runner import run
-    from hil.bench.experiments import default_config_path
+    from hil.bench.catalog import default_config_path
     from hil.config import load_config
     from hil.scenario import Variant, load_scenario
 

@@ -11,7 +11,8 @@ REQUIRES = ("hil.bench",)
 
 
 def _experiments(args) -> int:
-    from hil.bench.experiments import run_experiments, summary_text
+    from hil.bench.experiments import run_experiments
+    from hil.bench.paper_report import summary_text
 
     if args.jobs is not None and args.jobs < 1:
         raise HilError(f"--jobs {args.jobs}: must be >= 1")
