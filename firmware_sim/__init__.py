@@ -19,20 +19,20 @@ on 127.0.0.1 sharing the simulator's virtual channel), or ``--interface socketca
 ``--clock lockstep|realtime``. Loops: ``runtime.run_lockstep`` / ``runtime.run_realtime``.
 
 The `drivers:` section's schema is hil.settings.drivers (read with the config by hil.config).
-Modules: faults (the scenario's `faults:` list), encoder, drivers
+The `faults:` list's schema is hil.scenario (FaultInjection, read with the scenario).
+Modules: faults (the schedule of the scenario's faults), encoder, drivers
 (pure state machines), plant, hardware (VirtualHardware), runtime (loops, signals), transport (buses),
 cli (``firmware-sim``).
 """
 
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
-from firmware_sim.faults import Fault, FaultSchedule, parse_faults
+from firmware_sim.faults import FaultSchedule
 from firmware_sim.hardware import HardwareStats, VirtualHardware
 from firmware_sim.plant import Plant, Truth
 
 __all__ = [
     "ClutchDriver",
     "EncoderNode",
-    "Fault",
     "FaultSchedule",
     "HardwareStats",
     "MotorDriver",
@@ -40,5 +40,4 @@ __all__ = [
     "Transition",
     "Truth",
     "VirtualHardware",
-    "parse_faults",
 ]

@@ -67,7 +67,6 @@ def _rx_ids(cfg: Any) -> list[int]:
 def _run(args: Any) -> int:
     import can
 
-    from firmware_sim.faults import parse_faults
     from firmware_sim.hardware import VirtualHardware
     from firmware_sim.runtime import StopFlag, install_signal_handlers, run_lockstep, run_realtime
     from firmware_sim.transport import RemoteBridge, bridge_clients, open_bus
@@ -78,7 +77,7 @@ def _run(args: Any) -> int:
     log = logging.getLogger("firmware_sim")
     cfg = load_config(args.config)
     scn = load_scenario(args.scenario) if args.scenario else None
-    faults = parse_faults(scn.faults, scn.source) if scn is not None else ()
+    faults = scn.faults if scn is not None else ()
     clock = args.clock or ("realtime" if cfg.service.clock == "wall" else "lockstep")
     for name in ("duration", "command_timeout"):
         value = getattr(args, name)
@@ -103,7 +102,7 @@ def _run(args: Any) -> int:
             log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")
 
     recorder = can.Logger(args.can_log) if args.can_log else None
-    hw = VirtualHardware(cfg, bus, scn, faults=faults, lockstep=(clock == "lockstep"))
+    hw = VirtualHardware(cfg, bus, scn, lockstep=(clock == "lockstep"))
     if recorder is not None:
         lockstep = clock == "lockstep"
 

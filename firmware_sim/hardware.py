@@ -22,16 +22,17 @@ with ``receive``: the pure core, for tests.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
-from firmware_sim.faults import Fault, FaultSchedule, parse_faults
+from firmware_sim.faults import FaultSchedule
 from firmware_sim.plant import Plant, Truth
 from hil.config import Config
+from hil.scenario import FaultInjection, Scenario
 from hil.protocol import e2e
 from hil.protocol.codec import Codec, get_codec
 from hil.protocol.messages import CtrlHeartbeat, DriveCmd, StateRequest, Sync
@@ -57,8 +58,7 @@ class HardwareStats:
 class VirtualHardware:
     """The drivers, the encoder node and the plant of one drive, speaking drive.dbc on a bus."""
 
-    def __init__(self, cfg: Config, bus: can.BusABC | None = None, scenario: Any = None, *,
-                 faults: Iterable[Fault] | None = None,
+    def __init__(self, cfg: Config, bus: can.BusABC | None = None, scenario: Scenario | None = None, *,
                  lockstep: bool = True, period: float | None = None, codec: Codec | None = None,
                  load: Callable[[float], float] | None = None, initial: tuple[float, float] | None = None,
                  compile: bool | None = None, listener: Callable[[Transition], None] | None = None,
@@ -68,13 +68,11 @@ class VirtualHardware:
         self.lockstep = lockstep
         self.drivers = cfg.drivers
         self.period = float(period) if period else cfg.service.period
-        if faults is None:
-            faults = parse_faults(getattr(scenario, "faults", ()) or (), getattr(scenario, "source", ""))
-        self.schedule = FaultSchedule(faults, self.period)
+        self.schedule = FaultSchedule(scenario.faults if scenario is not None else (), self.period)
         if load is None and scenario is not None:
             load = scenario.load
         if initial is None:
-            initial = tuple(getattr(scenario, "initial", (0.0, 0.0)))
+            initial = scenario.initial if scenario is not None else Scenario.initial
         self.codec = codec if codec is not None else get_codec(cfg.can.dbc or None)
         self.listener = listener
         self.transitions: list[Transition] = []
@@ -105,7 +103,7 @@ class VirtualHardware:
         self._pending_tx: list[tuple[int, can.Message]] = []
         self._pending_rx: list[tuple[int, can.Message]] = []
         self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
-        self._off: dict[str, Fault] = {}  # nodes powered off by a silence/restart fault
+        self._off: dict[str, FaultInjection] = {}  # nodes powered off by a silence/restart fault
         self.cycle = 0
         self.started = False
         self.commands = 0

@@ -24,17 +24,53 @@ on the same reference and load; ``hil simulate`` ignores the list)::
 Each entry: ``strategy`` (required, one of hil.control's), ``label`` (default: the strategy, plus
 "exchange off"; unique), ``exchange`` (on | off; default: the config's control.exchange) and
 ``fixed_coupling`` (N m s/rad, the held coupling of baseline and of exchange: off; default: the config's).
+
+A scenario may inject faults (``faults:``, a list; the virtual hardware, firmware_sim, applies them; the
+schema is here so that a scenario is validated whole wherever it is read). Every fault has a kind and a
+time window [start, end) in simulated seconds (start default 0, end default: the end of the run). The
+kinds and their own keys:
+
+    {kind: drop,           message: M, every: 1, probability: 1.0, seed: 0}
+        frames of M are lost on the bus: every n-th frame of the window, each of those with the given
+        probability (seeded, reproducible). Sent frames still advance the sender's alive counter.
+    {kind: delay,          message: M, delay: S}
+        frames of M arrive S seconds late (rounded to whole control periods, at least one); order kept.
+    {kind: corrupt_crc,    message: M, every: 1}
+        the E2E CRC byte of every n-th frame of M is wrong (receivers count a crc failure).
+    {kind: freeze_counter, message: M}
+        the alive counter of M stays at its value at the window start (CRC valid): receivers see
+        repeated counters.
+    {kind: stick_encoder,  channel: w_m | w_f | w_o}
+        the encoder's count stops (the speed estimate goes to 0), status stays OK: a silent failure;
+        counting resumes from the frozen count after the window (an incremental encoder: counts lost).
+    {kind: lose_encoder,   channel: w_m | w_f | w_o}
+        the encoder signal is lost: the channel's speed is SNA; w_f/w_o: EncoderFb.encoder_status FAULT;
+        w_m: the motor driver latches ENCODER.
+    {kind: silence,        node: MotorDriver | ClutchDriver | Encoder | TimeMaster, restart: false}
+        the node sends nothing. restart: true = the node loses power for the window (no torque / no coil
+        current, ignores frames) and boots again at its end (DISABLED, counters from 0, encoder INIT).
+    {kind: driver_fault,   node: MotorDriver | ClutchDriver, fault: CODE}
+        the driver detects fault CODE (a name of MotorFault / ClutchFault, not NONE) while the window
+        lasts: it latches it, and a reset clears it only after the window.
+    {kind: open_coil}
+        the clutch coil is disconnected: its current collapses to 0; the clutch driver latches OPEN_COIL
+        once it has commanded current without seeing it for drivers.clutch.open_coil_time.
+
+M is a message the virtual hardware sends (MotorFb, EncoderFb, ClutchFb, Sync) or receives
+(DriveCmd, StateRequest): on a received message the fault acts as if on the bus before the drivers.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from hil.errors import ScenarioError
+from hil.protocol.messages import ClutchFault, MotorFault
 from hil.schema import _MISSING, Problems, Section, load_yaml
 from hil.shipped import resolve
 
@@ -210,6 +246,104 @@ class Variant:
     fixed_coupling: float | None = None  # N m s/rad; None: the config's control.fixed_coupling
 
 
+# --- faults: ----------------------------------------------------------------------------------------
+SENT_MESSAGES = ("MotorFb", "EncoderFb", "ClutchFb", "Sync")
+RECEIVED_MESSAGES = ("DriveCmd", "StateRequest")
+MESSAGES = SENT_MESSAGES + RECEIVED_MESSAGES
+CHANNELS = ("w_m", "w_f", "w_o")
+NODES = ("MotorDriver", "ClutchDriver", "Encoder", "TimeMaster")
+DRIVER_NODES = ("MotorDriver", "ClutchDriver")
+MESSAGE_KINDS = ("drop", "delay", "corrupt_crc", "freeze_counter")
+KINDS = MESSAGE_KINDS + ("stick_encoder", "lose_encoder", "silence", "driver_fault", "open_coil")
+NODE_FAULTS = {"MotorDriver": MotorFault, "ClutchDriver": ClutchFault}
+
+
+@dataclass(frozen=True)
+class FaultInjection:
+    """One entry of the scenario's `faults:` list (see the module docstring), validated."""
+
+    kind: str
+    start: float  # s
+    end: float  # s (inf: to the end of the run)
+    message: str = ""  # message kinds
+    channel: str = ""  # encoder kinds
+    node: str = ""  # silence, driver_fault
+    code: int = 0  # driver_fault: the fault code (MotorFault / ClutchFault value)
+    every: int = 1  # drop, corrupt_crc
+    probability: float = 1.0  # drop
+    seed: int = 0  # drop
+    delay: float = 0.0  # delay, s
+    restart: bool = False  # silence
+    index: int = 0  # position in the scenario's list (for messages)
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.end
+
+    def describe(self) -> str:
+        what = self.message or self.channel or self.node or ""
+        if self.kind == "driver_fault":
+            what = f"{self.node} {NODE_FAULTS[self.node](self.code).name}"
+        end = "end" if math.isinf(self.end) else f"{self.end:g} s"
+        return f"faults[{self.index}] {self.kind} {what} [{self.start:g} s, {end})".replace("  ", " ")
+
+
+def parse_faults(raw: Iterable[Any], source: str = "", problems: Problems | None = None) -> tuple[FaultInjection, ...]:
+    """Validate the scenario's raw `faults:` list: ScenarioError with one line per problem, naming the key
+    (into ``problems`` instead, when given: the scenario's own, raised with its other problems)."""
+    own = problems is None
+    problems = Problems(source, ScenarioError) if problems is None else problems
+    out = []
+    for k, item in enumerate(raw or ()):
+        if not isinstance(item, dict):
+            problems.add(f"faults[{k}]", item, "must be a mapping with a kind: " + ", ".join(KINDS))
+            continue
+        f = _parse_one(Section(item, f"faults[{k}]", problems), k)
+        if f is not None:
+            out.append(f)
+    if own:
+        problems.raise_if_any()
+    return tuple(out)
+
+
+def _parse_one(sec: Section, index: int) -> FaultInjection | None:
+    kind = sec.raw("kind")
+    if kind is _MISSING:
+        return None  # recorded as required
+    if kind not in KINDS:
+        sec.problems.add(sec.key("kind"), kind, "must be one of " + ", ".join(KINDS))
+        return None
+    start = sec.number("start", 0.0, nonneg=True)
+    end_raw = sec.raw("end", None)
+    end = math.inf
+    if end_raw is not None:
+        end = sec.number("end", positive=True)
+        sec.check(end > start, "end", end_raw, f"must be after start ({start:g} s)")
+    f: dict[str, Any] = {"kind": kind, "start": start, "end": end, "index": index}
+    if kind in MESSAGE_KINDS:
+        f["message"] = sec.choice("message", MESSAGES)
+    if kind in ("drop", "corrupt_crc"):
+        f["every"] = int(sec.number("every", 1, integer=True, positive=True, fallback=1))
+    if kind == "drop":
+        f["probability"] = sec.number("probability", 1.0, lo=0.0, lo_open=True, hi=1.0)
+        f["seed"] = int(sec.number("seed", 0, integer=True, nonneg=True, fallback=0))
+    if kind == "delay":
+        f["delay"] = sec.number("delay", positive=True, hi=60.0, fallback=0.001)
+    if kind in ("stick_encoder", "lose_encoder"):
+        f["channel"] = sec.choice("channel", CHANNELS)
+    if kind == "silence":
+        f["node"] = sec.choice("node", NODES)
+        f["restart"] = sec.boolean("restart", False)
+    if kind == "driver_fault":
+        node = sec.choice("node", DRIVER_NODES)
+        f["node"] = node
+        codes = [m.name for m in NODE_FAULTS[node] if m.name != "NONE"]
+        name = sec.choice("fault", codes)
+        f["code"] = int(NODE_FAULTS[node][name])
+    sec.finish()
+    return FaultInjection(**f)
+
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -219,7 +353,7 @@ class Scenario:
     open_loop: OpenLoop | None = None
     strategy: str | None = None  # closed loop: which strategy (None = the config's)
     initial: tuple[float, float] = (0.0, 0.0)  # (w_m, w_f) at t = 0, rad/s
-    faults: tuple[dict, ...] = ()  # fault injections, validated by the virtual hardware that applies them
+    faults: tuple[FaultInjection, ...] = ()  # fault injections (the virtual hardware applies them)
     source: str = ""
     compare: tuple[Variant, ...] = ()  # the configurations an experiment compares (bench); empty: none
 
@@ -257,9 +391,10 @@ def parse_scenario(data: Any, source: str = "") -> Scenario:
     initial = (init.number("w_m", 0.0), init.number("w_f", 0.0))
     init.finish()
     faults = top.raw("faults", [])
-    if not isinstance(faults, list) or not all(isinstance(f, dict) for f in faults):
+    if not isinstance(faults, list):
         problems.add("faults", faults, "must be a list of mappings")
         faults = []
+    faults = parse_faults(faults, source, problems)
     compare = _parse_compare(top, problems, open_loop is not None) if top.has("compare") else ()
     top.finish()
     problems.raise_if_any()

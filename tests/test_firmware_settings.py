@@ -12,12 +12,11 @@ import pytest
 from conftest import SCENARIOS, config_path, edited, raw_config
 
 from firmware_sim.encoder import Encoder
-from firmware_sim.faults import KINDS, parse_faults
 from firmware_sim.plant import Plant
 from hil.config import check_config, load_config, parse_config
 from hil.errors import ConfigError, ScenarioError
 from hil.model import Integrator, Params
-from hil.scenario import load_scenario
+from hil.scenario import KINDS, FaultInjection, load_scenario, parse_faults, parse_scenario
 
 
 def test_defaults_are_the_documented_ones():
@@ -107,12 +106,24 @@ def test_fault_kinds_and_their_errors():
 
 
 def test_shipped_fault_scenarios_are_valid():
-    """Fact: every configs/scenarios/fw-*.yaml loads and its faults validate."""
+    """Fact: every configs/scenarios/fw-*.yaml loads, its faults validated with it (typed)."""
     names = [n for n in os.listdir(SCENARIOS) if n.startswith("fw-") and n.endswith(".yaml")]
     assert names
     for n in names:
         scn = load_scenario(os.path.join(SCENARIOS, n))
-        parse_faults(scn.faults, scn.source)
+        assert all(isinstance(f, FaultInjection) for f in scn.faults)
+
+
+def test_bad_faults_are_scenario_problems_with_the_others():
+    """Fact: a bad fault entry is one problem line of the scenario reader, reported with the scenario's
+    other problems (whatever command reads the scenario), not later by the virtual hardware."""
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario({"duration": -1, "faults": [{"kind": "delay", "message": "MotorFb", "delay": 0}, 3]}, "s.yaml")
+    lines = exc.value.problems
+    assert len(lines) == 3, lines
+    assert any("duration = -1: must be > 0" in ln for ln in lines)
+    assert any("faults[0].delay = 0: must be > 0" in ln for ln in lines)
+    assert any("faults[1] = 3: must be a mapping" in ln for ln in lines)
 
 
 def test_encoder_estimate_is_the_quantised_mean_speed():
