@@ -71,11 +71,15 @@ def _run(args: Any) -> int:
     from firmware_sim.runtime import StopFlag, install_signal_handlers, run_lockstep, run_realtime
     from firmware_sim.transport import RemoteBridge, bridge_clients, open_bus
     from hil.config import load_config
-    from hil.errors import HilError
+    from hil.errors import ConfigError, HilError
+    from hil.protocol.fit import reference_problems
     from hil.scenario import load_scenario
 
     log = logging.getLogger("firmware_sim")
     cfg = load_config(args.config)
+    problems = reference_problems(cfg.can, cfg.source)
+    if problems:
+        raise ConfigError(problems)
     scn = load_scenario(args.scenario) if args.scenario else None
     faults = scn.faults if scn is not None else ()
     clock = args.clock or ("realtime" if cfg.service.clock == "wall" else "lockstep")

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from hil.errors import ConfigError
 from hil.schema import Problems, Section, load_yaml
 from hil.shipped import resolve
 from hil.settings.can import CanConfig, load_can
@@ -238,12 +237,3 @@ def load_config(path: str) -> Config:
     """Load and validate one YAML config file: a path, or the name of a shipped one (``hil.shipped.resolve``)."""
     path = resolve("config", path)
     return parse_config(load_yaml(path, "config file"), source=str(path))
-
-
-def check_config(path: str) -> list[str]:
-    """All problems of one config file as lines (empty: valid)."""
-    try:
-        load_config(path)
-    except ConfigError as exc:
-        return exc.problems
-    return []

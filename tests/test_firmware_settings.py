@@ -13,7 +13,8 @@ from conftest import SCENARIOS, config_path, edited, raw_config
 
 from firmware_sim.encoder import Encoder
 from firmware_sim.plant import Plant
-from hil.config import check_config, load_config, parse_config
+from hil.commands.check_config import _problems as check_config_problems
+from hil.config import load_config, parse_config
 from hil.errors import ConfigError, ScenarioError
 from hil.model import Integrator, Params
 from hil.scenario import KINDS, FaultInjection, load_scenario, parse_faults, parse_scenario
@@ -44,14 +45,14 @@ def test_drivers_section_through_the_config_file(tmp_yaml):
 
 def test_every_problem_names_its_key(tmp_yaml):
     """Fact: config and drivers problems come together, one line each, naming key, value and rule (from
-    the loader and from `hil check-config`'s check_config alike)."""
+    the loader and from `hil check-config` alike)."""
     data = edited(drivers={"motor.watchdog_timeout": 0, "motor.overspeed": 0.9, "clutch.thermal.limit": 10,
                            "encoder.speed_window": 1.5, "lockstep.bogus": 1}, motor={"torque_max": -1})
     path = tmp_yaml(data)
     with pytest.raises(ConfigError) as exc:
         load_config(path)
     lines = exc.value.problems
-    assert check_config(path) == lines
+    assert check_config_problems(path) == lines
     expected = ["motor.torque_max = -1: must be > 0",
                 "drivers.motor.watchdog_timeout = 0: must be > 0",
                 "drivers.motor.overspeed = 0.9: must be > 1",

@@ -59,7 +59,6 @@ def test_defaults_without_a_can_section():
         ({"interface": "remote", "channel": "ws://10.0.0.5:54701/"}, "can.channel", "loopback"),
         ({"interface": "remote", "channel": "hil0"}, "can.channel", "ws://127.0.0.1:PORT/"),
         ({"interface": "socketcand", "host": "192.168.1.2"}, "can.host", "loopback"),
-        ({"timeouts": {"MotorFbb": 0.01}}, "can.timeouts.MotorFbb", "not a message of the DBC"),
         ({"timeouts": {"MotorFb": -1}}, "can.timeouts.MotorFb", "must be > 0"),
         ({"e2e_max_delta_counter": 15}, "can.e2e_max_delta_counter", "<= 14"),
         ({"dbc": "nowhere.dbc"}, "can.dbc", "no such DBC file"),

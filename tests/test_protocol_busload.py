@@ -68,3 +68,30 @@ def test_config_problems_name_the_key():
     for key in ("motor.torque_max = 50", "motor.speed_max", "motor.encoder_cpr", "clutch.current_max",
                 "service.rate_hz = 2000"):
         assert key in text, text
+
+
+def test_message_names_the_dbc_lacks_name_the_key(tmp_yaml):
+    """Fact: a can.timeouts entry naming a message the DBC does not have is one line naming the key, the
+    value and the rule, wherever the config meets the DBC: `hil check-config`, the fit check of `hil run`
+    and `hil dbc`, the service (and the config reader alone, which does not read the DBC, accepts it)."""
+    import can as pycan
+
+    from conftest import edited
+    from hil.commands.check_config import _problems
+    from hil.config import parse_config
+    from hil.errors import ConfigError
+    from hil.protocol.fit import reference_problems
+    from hil.service.reference import ConstantReference
+    from hil.service.service import Service
+
+    data = edited(can={"timeouts": {"MotorFbb": 0.01, "ClutchFb": 0.05}})
+    path = tmp_yaml(data)
+    cfg = parse_config(data, source=path)
+    line = f"{path}: can.timeouts.MotorFbb = 0.01: not a message of the DBC: "
+    assert len(reference_problems(cfg.can, path)) == 1 and reference_problems(cfg.can, path)[0].startswith(line)
+    assert _problems(path) == reference_problems(cfg.can, path)
+    assert [p for p in config_problems(cfg, get_codec()) if "timeouts" in p][0].startswith(line[len(path) + 2:])
+    with pycan.Bus(interface="virtual", channel="fit-names") as bus, pytest.raises(ConfigError) as exc:
+        Service(cfg, bus, ConstantReference(0.0), clock="lockstep")
+    assert exc.value.problems[0].startswith(line)
+    assert reference_problems(parse_config(edited(can={"timeouts": {"ClutchFb": 0.05}})).can) == []

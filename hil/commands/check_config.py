@@ -7,12 +7,23 @@ import sys
 from hil.cli_common import EXIT_OK, EXIT_PROBLEMS
 
 
-def _check_config(args) -> int:
-    from hil.config import check_config
+def _problems(path: str) -> list[str]:
+    """The config reader's problems, then the names the file uses that its DBC lacks (hil.protocol.fit)."""
+    from hil.config import load_config
+    from hil.errors import ConfigError
+    from hil.protocol.fit import reference_problems
 
+    try:
+        cfg = load_config(path)
+    except ConfigError as exc:
+        return exc.problems
+    return reference_problems(cfg.can, cfg.source)
+
+
+def _check_config(args) -> int:
     bad = 0
     for path in args.files:
-        problems = check_config(path)
+        problems = _problems(path)
         if problems:
             bad += 1
             for line in problems:

@@ -7,7 +7,9 @@ a config (a bigger motor, a faster encoder, a higher control rate) needs a new D
 - speed: OVERSPEED_MARGIN x speed_max within w_m (an overspeed must still be measurable), resolution
   finer than the encoder's speed quantum at the control rate, 2 pi / (encoder_cpr x period);
 - clutch: current_max within i_clutch_cmd and i_clutch, resolution <= 1 % of current_max;
-- bus: worst-case load at the configured bitrate and control rate <= 50 %.
+- bus: worst-case load at the configured bitrate and control rate <= 50 %;
+- names: every message the config names (``can.timeouts``) is one of the DBC's (``reference_problems``;
+  the config reader, at the ground floor, does not read the DBC).
 """
 
 from __future__ import annotations
@@ -17,14 +19,36 @@ import math
 from hil.config import Config
 from hil.protocol.busload import BUS_LOAD_LIMIT, BusLoad, bus_load
 from hil.protocol.codec import Codec
+from hil.schema import Problems
+from hil.settings.can import CanConfig
 
 OVERSPEED_MARGIN = 1.2
 RESOLUTION_FRACTION = 0.01
 
 
+def reference_problems(can: CanConfig, source: str = "") -> list[str]:
+    """One line per name in the `can:` section the DBC does not have (can.timeouts), or the DBC that does
+    not load; as the config reader words a problem (``source: key = value: rule``)."""
+    if not can.timeouts:
+        return []
+    from hil.protocol.dbc import load_database
+
+    problems = Problems(source)
+    try:
+        names = {m.name for m in load_database(can.dbc or None).messages}
+    except Exception as exc:  # the DBC itself is broken: one problem line
+        problems.add("can.dbc", can.dbc or "(default)", str(exc))
+        return problems.lines
+    for name, seconds in can.timeouts:
+        if name not in names:
+            problems.add(f"can.timeouts.{name}", seconds, "not a message of the DBC: " + ", ".join(sorted(names)))
+    return problems.lines
+
+
 def config_problems(cfg: Config, codec: Codec, load: BusLoad | None = None) -> list[str]:
-    """One line per way ``cfg`` does not fit the DBC; empty if it fits."""
-    out: list[str] = []
+    """One line per way ``cfg`` does not fit the DBC (the names it uses, the ranges, the bus load); empty
+    if it fits."""
+    out: list[str] = reference_problems(cfg.can)
     rate = cfg.service.rate_hz
     motor, clutch = cfg.motor, cfg.clutch
 

@@ -74,9 +74,10 @@ from hil.analysis.telemetry import CONTRACT_COLUMNS
 from hil.config import Config
 from hil.control.loop import clutch_map, make_strategy
 from hil.control.types import STATUSES, Command, Feedback
-from hil.errors import HilError
+from hil.errors import ConfigError, HilError
 from hil.model import Params
 from hil.protocol.codec import get_codec
+from hil.protocol.fit import reference_problems
 from hil.protocol.messages import (
     ClutchFb,
     ClutchMode,
@@ -221,6 +222,9 @@ class Service:
 
         # the protocol: the Controller node's view of drive.dbc, with the config's E2E thresholds
         self.codec = get_codec(cfg.can.dbc or None)
+        problems = reference_problems(cfg.can, cfg.source)
+        if problems:
+            raise ConfigError(problems)
         self.ep = self.codec.endpoint_for(cfg.can, "Controller")
         self.rx = self.ep.receiver
         self.encode = self.ep.encode

@@ -117,7 +117,7 @@ def load_can(sec: Section) -> CanConfig:
     dbc = _resolve_dbc(sec.string("dbc", d.dbc), sec.problems.source)
     if dbc:
         sec.check(os.path.isfile(dbc), "dbc", dbc, "no such DBC file")
-    timeouts = _timeouts(sec, dbc)
+    timeouts = _timeouts(sec)
     cfg = CanConfig(
         interface=interface,
         channel=channel,
@@ -140,25 +140,13 @@ def load_can(sec: Section) -> CanConfig:
     return cfg
 
 
-def _timeouts(sec: Section, dbc: str) -> tuple[tuple[str, float], ...]:
+def _timeouts(sec: Section) -> tuple[tuple[str, float], ...]:
+    """(message name, seconds); whether the DBC has those messages is the protocol's check
+    (hil.protocol.fit.reference_problems): this reader does not read the DBC."""
     table = sec.section("timeouts", required=False)
-    if not table.data:
-        table.finish()
-        return ()
-    names: set[str] | None = None
-    if not dbc or os.path.isfile(dbc):
-        try:
-            from hil.protocol.dbc import load_database
-
-            names = {m.name for m in load_database(dbc or None).messages}
-        except Exception as exc:  # the DBC itself is broken: one problem line, then go on
-            sec.check(False, "dbc", dbc or "(default)", str(exc))
     out = []
     for name in list(table.data):
         seconds = table.number(str(name), positive=True, hi=60.0)
-        if names is not None and name not in names:
-            table.check(False, str(name), table.data[name], "not a message of the DBC: " + ", ".join(sorted(names)))
-            continue
         out.append((str(name), float(seconds)))
     table.finish()
     return tuple(out)
