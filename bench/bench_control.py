@@ -81,14 +81,15 @@ class Timed(Strategy):
 def run(cfg, name: str, cycles: int) -> tuple[np.ndarray, dict, str]:
     dt = cfg.simulation.dt
     t0 = time.perf_counter()
-    strat = make_strategy(cfg, dt, name)
+    p = Params.from_config(cfg)
+    strat = make_strategy(cfg, dt, name, p=p)
     build = time.perf_counter() - t0
     note = ""
     if name == "predictive":
         s = strat.solver
         note = f"compiled={s.compiled}, build {build:.1f} s"
     scn = parse_scenario(dict(SCENARIO, duration=cycles * dt), "bench")
-    integ = Integrator(Params.from_config(cfg), dt, cfg.simulation.substeps)
+    integ = Integrator(p, dt, cfg.simulation.substeps)
     timed = Timed(strat, cycles)
     closed_loop(cfg, scn, integ, 50, timed)  # warm-up: first-touch costs, caches
     timed.ns[:] = 0

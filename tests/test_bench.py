@@ -264,6 +264,7 @@ def test_can_backend_warm_up_builds_the_solver_of_the_service_rate(cfg, monkeypa
 
     sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
     from hil.control import make_strategy
+    from hil.model import Params
 
     slow = replace(cfg, service=replace(cfg.service, rate_hz=250.0))
     scn = load_scenario(scenario_path("exp6"))
@@ -276,7 +277,7 @@ def test_can_backend_warm_up_builds_the_solver_of_the_service_rate(cfg, monkeypa
     monkeypatch.setattr(rti, "solver_function", lambda *key: built.append(key) or real(*key))
     warm_up(t.solver_run() for t in [RunTask(slow, scn, v, "can", 1.0) for v in pred])
     assert set(built) == {(20, 5, True, "off")}
-    assert make_strategy(slow, 1.0 / 250.0, "predictive").solver.layout.substeps == 5
+    assert make_strategy(slow, 1.0 / 250.0, "predictive", p=Params.from_config(slow)).solver.layout.substeps == 5
 
 
 # --- analysis on logs, CLI ---------------------------------------------------------------------------------

@@ -167,9 +167,10 @@ def test_fallback_to_energy_shaping_when_the_solver_fails(mode, status):
     """A failed QP (KKT residual), a non-finite or an out-of-bounds result is never applied: that cycle
     applies the energy-shaping law's command and the failure is counted; the loop still tracks."""
     cfg = load_config(config_path("paper-viscous"))
-    good = Predictive(cfg, 1e-3)
-    bad = Predictive(cfg, 1e-3, solver=_FailingSolver(good.solver, mode))
-    shadow = EnergyShaping(cfg, 1e-3)
+    p = Params.from_config(cfg)
+    good = Predictive(cfg, 1e-3, p=p)
+    bad = Predictive(cfg, 1e-3, solver=_FailingSolver(good.solver, mode), p=p)
+    shadow = EnergyShaping(cfg, 1e-3, p=p)
     scn = load_scenario(scenario_path("step"))
     res = simulate(cfg, scn, bad)
     tel = res.telemetry
@@ -189,13 +190,13 @@ def test_late_solve_falls_back_and_is_counted_only_with_a_clock():
     command, counted. Without a clock (simulation) no time is measured: no lateness, deterministic."""
     cfg = load_config(config_path("paper-viscous"))
     ticks = iter(range(10 ** 9))
-    slow = Predictive(cfg, 1e-3, clock=lambda: next(ticks) * 1e-3)  # every solve "takes" 1 ms
+    slow = Predictive(cfg, 1e-3, clock=lambda: next(ticks) * 1e-3, p=Params.from_config(cfg))  # a solve "takes" 1 ms
     fb, ref = Feedback(10.0, 10.0, 10.0, 1.0), Reference(12.0, 0.0)
     cmds = [slow.update(fb, ref, k * 1e-3) for k in range(5)]
     assert [c.status for c in cmds] == ["late"] * 5
     assert slow.stats()["late"] == slow.stats()["fallbacks"] == 5
     assert all(c.solve_time == pytest.approx(1e-3) for c in cmds)
-    free = Predictive(cfg, 1e-3)
+    free = Predictive(cfg, 1e-3, p=Params.from_config(cfg))
     assert all(free.update(fb, ref, k * 1e-3).status == "ok" for k in range(5))
     assert math.isnan(free.update(fb, ref, 0.005).solve_time)
 
@@ -213,7 +214,7 @@ def _quantised_run(name, scenario, strategy, cpr=4096):
     dt = 1e-3
     N = int(round(scn.duration / dt))
     integ = Integrator(p, dt)
-    strat, cmap = make_strategy(cfg, dt, strategy), clutch_map(cfg)
+    strat, cmap = make_strategy(cfg, dt, strategy, p=p), clutch_map(cfg, p)
     H = strat.preview_periods
     w_ref = scn.reference(np.arange(N + 2 + H) * dt)
     load = scn.load(np.arange(N + 1) * dt)
@@ -257,7 +258,8 @@ def test_a_non_finite_measurement_is_not_taken(strategy):
     stays finite and within bounds, the bad sample is counted, and the next good sample goes on as if
     the bad one had not been there (the observer's state is not poisoned)."""
     cfg = load_config(config_path("paper-viscous"))
-    a, b = make_strategy(cfg, 1e-3, strategy), make_strategy(cfg, 1e-3, strategy)
+    p = Params.from_config(cfg)
+    a, b = make_strategy(cfg, 1e-3, strategy, p=p), make_strategy(cfg, 1e-3, strategy, p=p)
     good = [Feedback(20.0 + 0.1 * k, 19.0 + 0.05 * k, 19.3 + 0.06 * k, 1.0) for k in range(40)]
     for k, fb in enumerate(good):
         ref = Reference(25.0, 0.0)
@@ -325,7 +327,7 @@ def test_energy_function_never_increases_above_the_passivity_coupling():
     sampled closed-loop run from a state with both tracking error and slip."""
     cfg = _ideal()
     p = Params.from_config(cfg)
-    strat = make_strategy(cfg, 1e-3, "energy_shaping")
+    strat = make_strategy(cfg, 1e-3, "energy_shaping", p=p)
     assert strat.passive and strat.c0 == pytest.approx(passivity_coupling(p, strat.k_w))
     scn = parse_scenario({"name": "reg", "duration": 0.5, "reference": 30.0, "load": 0.0,
                           "initial": {"w_m": 50.0, "w_f": 20.0}})
@@ -405,7 +407,7 @@ def test_control_settings_defaults_and_errors():
         assert key in text
     off = parse_config(edited("paper-viscous", control={"fixed_coupling": 5.0}), "c.yaml")
     with pytest.raises(ConfigError, match=r"control.fixed_coupling = 5: must be within"):
-        make_strategy(off, 1e-3, "baseline")
+        make_strategy(off, 1e-3, "baseline", p=Params.from_config(off))
 
 
 # --- the predictive step itself ---------------------------------------------------------------------
@@ -418,7 +420,7 @@ def test_condensed_gauss_newton_matches_autodiff(lag):
     from hil.settings.control import PredictiveConfig
 
     cfg = load_config(config_path("mr-servo"))
-    plant = resolve_plant(cfg, 1e-3)
+    plant = resolve_plant(cfg, 1e-3, p=Params.from_config(cfg))
     pc = PredictiveConfig(horizon=6)
     lin, lay = build_linearisation(6, 2, lag, name="t_rti")
     theta = theta_vector(plant, pc, 1.0)
@@ -503,7 +505,8 @@ def test_compiled_and_in_process_steps_agree():
     from hil.control.rti import RtiSolver
     from hil.settings.control import PredictiveConfig
 
-    plant = resolve_plant(load_config(config_path("paper-viscous")), 1e-3)
+    cfg = load_config(config_path("paper-viscous"))
+    plant = resolve_plant(cfg, 1e-3, p=Params.from_config(cfg))
     a = RtiSolver(plant, PredictiveConfig(horizon=20, compile="auto"))
     if not a.compiled:
         pytest.skip(f"no compiled step here: {a.note}")
@@ -524,7 +527,7 @@ def test_predictive_carries_a_stale_coil_current_forward_through_the_coil_model(
     coil_slew n dt at most; age 0 or no measurement (NaN) is taken as it is."""
     cfg = parse_config(edited("mr-servo", control={"predictive.compile": "off"}), "mr-servo")
     dt = 1e-3
-    s = Predictive(cfg, dt)
+    s = Predictive(cfg, dt, p=Params.from_config(cfg))
     p = s.p
     assert s._coil_now(0.3, 0.004) == 0.3  # no setpoints asked yet: nothing to carry it with
     s.i_asked.extend([1.2] * 10)
@@ -533,8 +536,9 @@ def test_predictive_carries_a_stale_coil_current_forward_through_the_coil_model(
     band = p.slew * dt if p.slew > 0 else math.inf
     assert band * n > sp - i0  # the slew limit does not bind here
     assert s._coil_now(i0, n * dt) == pytest.approx(sp + (i0 - sp) * math.exp(-n * dt / p.tau_coil), rel=1e-12)
-    slow = Predictive(parse_config(edited("mr-servo", control={"predictive.compile": "off"},
-                                          clutch={"coil_slew": 20.0}), "mr-servo, slew 20 A/s"), dt)
+    slew = parse_config(edited("mr-servo", control={"predictive.compile": "off"}, clutch={"coil_slew": 20.0}),
+                        "mr-servo, slew 20 A/s")
+    slow = Predictive(slew, dt, p=Params.from_config(slew))
     slow.i_asked.extend([p.i_max] * 10)
     # each period the lag would add (i_max - i) (1 - exp(-dt / coil_tau)) > 0.02 A: the slew band binds
     assert slow._coil_now(0.0, 10 * dt) == pytest.approx(20.0 * 10 * dt, rel=1e-12)

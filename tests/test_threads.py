@@ -39,7 +39,10 @@ def test_predictive_solvers_in_two_threads_give_the_serial_results(mode):
     from hil.control.rti import RtiSolver
     from hil.settings.control import PredictiveConfig
 
-    plant = resolve_plant(load_config(config_path("paper-viscous")), 1e-3)
+    from hil.model import Params
+
+    cfg = load_config(config_path("paper-viscous"))
+    plant = resolve_plant(cfg, 1e-3, p=Params.from_config(cfg))
     pc = PredictiveConfig(horizon=20, compile=mode)
     n = 400 if mode == "auto" else 60
     serial = [_solve_chain(RtiSolver(plant, pc), w0, n) for w0 in (20.0, 35.0)]

@@ -32,9 +32,10 @@ def solver_structure(cfg: Config, variant: Variant, backend: str,
         return None
     from hil.control.common import resolve_plant
     from hil.control.rti import stage_substeps, uses_coil_lag
+    from hil.model import Params
 
     vcfg = variant_config(cfg, variant, predictive_compile)
-    plant = resolve_plant(vcfg, control_period(vcfg, backend))
+    plant = resolve_plant(vcfg, control_period(vcfg, backend), p=Params.from_config(vcfg))
     pc = vcfg.control.predictive
     return pc.horizon, stage_substeps(plant, pc), uses_coil_lag(plant, pc), pc.compile
 

@@ -1,9 +1,10 @@
 """Controllers behind one interface (see hil.control.types): baseline, energy_shaping, predictive.
 
     from hil.control import make_strategy, Feedback, Reference
-    strat = make_strategy(cfg, dt=1e-3)            # the config's control.strategy
+    p = Params.from_config(cfg)                    # hil.model: built once, passed down
+    strat = make_strategy(cfg, dt=1e-3, p=p)       # the config's control.strategy
     cmd = strat.update(Feedback(w_m, w_f, w_o, i_clutch), Reference(w_ref), t)
-    i_sp = clutch_map(cfg).current(cmd, slip)       # coupling (or torque) demand -> coil current
+    i_sp = clutch_map(cfg, p).current(cmd, slip)    # coupling (or torque) demand -> coil current
 
 ``closed_loop`` is the closed-loop run of ``hil simulate`` (hil.sim calls it).
 """

@@ -15,13 +15,14 @@ from __future__ import annotations
 from hil.config import Config
 from hil.control.common import reference_parts, resolve_plant, torque_limit
 from hil.control.types import LAW, Command, Feedback, Reference, Strategy
+from hil.model import Params
 
 
 class Baseline(Strategy):
     name = "baseline"
 
-    def __init__(self, cfg: Config, dt: float):
-        self.plant = resolve_plant(cfg, dt)
+    def __init__(self, cfg: Config, dt: float, *, p: Params):
+        self.plant = resolve_plant(cfg, dt, p=p)
         bc = cfg.control.baseline
         J, w = self.plant.J_total, bc.bandwidth
         self.kp = 2.0 * w * J if bc.kp is None else bc.kp

@@ -48,10 +48,10 @@ class Plant:
     speed_limit: float  # rad/s, the motor speed the predictive strategy keeps below (soft)
 
 
-def resolve_plant(cfg: Config, dt: float) -> Plant:
-    """Plant constants; raises ConfigError naming the key when control settings contradict the clutch."""
+def resolve_plant(cfg: Config, dt: float, *, p: Params) -> Plant:
+    """Plant constants (``p``: the model parameters of ``cfg``, built once by the caller); raises
+    ConfigError naming the key when control settings contradict the clutch."""
     cc = cfg.control
-    p = Params.from_config(cfg)
     c_min, c_max = cfg.clutch.coupling_min, cfg.clutch.coupling_max
     c_fixed = c_max if cc.fixed_coupling is None else cc.fixed_coupling
     if not c_min <= c_fixed <= c_max:

@@ -65,9 +65,9 @@ def energy_rate_form(p: Params, k_w: float, c: float) -> np.ndarray:
 class EnergyShaping(Strategy):
     name = "energy_shaping"
 
-    def __init__(self, cfg: Config, dt: float):
+    def __init__(self, cfg: Config, dt: float, *, p: Params):
         cc = cfg.control
-        self.plant = plant = resolve_plant(cfg, dt)
+        self.plant = plant = resolve_plant(cfg, dt, p=p)
         ec = cc.energy_shaping
         self.p = plant.p
         self.k_w = ec.bandwidth * plant.J_total if ec.k_w is None else ec.k_w

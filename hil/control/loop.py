@@ -18,13 +18,14 @@ from hil.control.clutch_map import ClutchMap
 from hil.settings.control import STRATEGIES
 from hil.control.types import STATUSES, Feedback, Reference, Strategy
 from hil.errors import HilError
-from hil.model import RunResult, equations as eq
+from hil.model import Params, RunResult, equations as eq
 from hil.model.integrator import IX, sample_aux
 
 
 def make_strategy(cfg: Config, dt: float, name: str | None = None,
-                  clock: Callable[[], float] | None = None) -> Strategy:
-    """The strategy `name` (default: the config's control.strategy) for control period dt (s).
+                  clock: Callable[[], float] | None = None, *, p: Params) -> Strategy:
+    """The strategy `name` (default: the config's control.strategy) for control period dt (s), on the
+    model parameters ``p`` (``Params.from_config(cfg)``, built once by the caller and passed down).
 
     clock: a monotonic clock in s (e.g. time.perf_counter) for the predictive strategy's time budget; None
     (simulation) disables the lateness check so runs stay deterministic.
@@ -33,22 +34,20 @@ def make_strategy(cfg: Config, dt: float, name: str | None = None,
     if name == "baseline":
         from hil.control.baseline import Baseline
 
-        return Baseline(cfg, dt)
+        return Baseline(cfg, dt, p=p)
     if name == "energy_shaping":
         from hil.control.energy_shaping import EnergyShaping
 
-        return EnergyShaping(cfg, dt)
+        return EnergyShaping(cfg, dt, p=p)
     if name == "predictive":
         from hil.control.predictive import Predictive
 
-        return Predictive(cfg, dt, clock=clock)
+        return Predictive(cfg, dt, clock=clock, p=p)
     raise HilError(f"strategy {name!r}: must be one of {', '.join(STRATEGIES)}")
 
 
-def clutch_map(cfg: Config) -> ClutchMap:
-    from hil.model import Params
-
-    return ClutchMap(Params.from_config(cfg), cfg.control.slip_floor)
+def clutch_map(cfg: Config, p: Params) -> ClutchMap:
+    return ClutchMap(p, cfg.control.slip_floor)
 
 
 def closed_loop(cfg: Config, scn, integ, N: int, strategy: str | Strategy | None = None) -> dict[str, np.ndarray]:
@@ -61,8 +60,8 @@ def closed_loop(cfg: Config, scn, integ, N: int, strategy: str | Strategy | None
         strat = strategy
         strat.reset()
     else:
-        strat = make_strategy(cfg, dt, strategy or scn.strategy)
-    cmap = clutch_map(cfg)
+        strat = make_strategy(cfg, dt, strategy or scn.strategy, p=p)
+    cmap = clutch_map(cfg, p)
     a, b = p.a, p.b
     t = np.round(np.arange(N + 1) * dt, 12)
     H = strat.preview_periods

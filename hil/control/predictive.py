@@ -46,6 +46,7 @@ from hil.control.common import reference_parts, torque_limit
 from hil.control.energy_shaping import EnergyShaping
 from hil.control.rti import RtiSolver
 from hil.control.types import FAILED, LATE, OK, REJECTED, Command, Feedback, Reference, Strategy
+from hil.model import Params
 
 NAN = math.nan
 BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations up to 1e-6)
@@ -56,9 +57,9 @@ class Predictive(Strategy):
     name = "predictive"
 
     def __init__(self, cfg: Config, dt: float, clock: Callable[[], float] | None = None,
-                 solver: RtiSolver | None = None):
+                 solver: RtiSolver | None = None, *, p: Params):
         cc = cfg.control
-        self.fallback = EnergyShaping(cfg, dt)
+        self.fallback = EnergyShaping(cfg, dt, p=p)
         self.plant = plant = self.fallback.plant
         self.p = plant.p
         self.pc = pc = cc.predictive

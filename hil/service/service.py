@@ -231,9 +231,9 @@ class Service:
 
         # the control
         self.p = Params.from_config(cfg)
-        self.strategy = make_strategy(cfg, period, strategy, clock=perf if self.mode == "wall" else None)
+        self.strategy = make_strategy(cfg, period, strategy, clock=perf if self.mode == "wall" else None, p=self.p)
         self.strategy_name = strategy or getattr(self.strategy, "name", "strategy")
-        self.cmap = clutch_map(cfg)
+        self.cmap = clutch_map(cfg, self.p)
         reference.prepare(period, self.strategy.preview_periods)
         self.open_loop = reference.is_open_loop
         self.supervisor_source = isinstance(reference, SupervisorReference)
