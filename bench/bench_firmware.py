@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import statistics
 import subprocess
 import sys
@@ -39,6 +38,7 @@ sys.path.insert(0, ROOT)
 import can  # noqa: E402
 
 from hil.config import load_config  # noqa: E402
+from hil.bench.firmware_process import start_firmware_sim  # noqa: E402
 from hil.protocol.codec import get_codec  # noqa: E402
 from hil.protocol.messages import ClutchMode, DriveCmd, DriverRequest, MotorMode, StateRequest, Sync  # noqa: E402
 
@@ -145,12 +145,9 @@ def _percentiles(xs: list[float]) -> str:
 def latency(n: int) -> None:
     print(f"\n2. command-to-feedback latency across processes (python-can-remote on 127.0.0.1), {n} cycles")
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--config",
-                             os.path.join(ROOT, "configs", "paper-viscous.yaml"), "--serve-remote", "0",
-                             "--clock", "lockstep", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
-    url = re.search(r"ws://\S+/", proc.stdout.readline()).group(0)
-    bus = can.Bus(interface="remote", channel=url)
+    sim = start_firmware_sim(os.path.join(ROOT, "configs", "paper-viscous.yaml"), "--serve-remote", "0",
+                             "--clock", "lockstep", "--quiet", env=env, cwd=ROOT)
+    bus = can.Bus(interface="remote", channel=sim.url)
     ctl = get_codec().endpoint("Controller")
     sync_id, fb_id = get_codec().spec("Sync").frame_id, get_codec().spec("MotorFb").frame_id
     lat, t_cmd, syncs = [], None, 0
@@ -174,8 +171,7 @@ def latency(n: int) -> None:
                 syncs += 1
     finally:
         bus.shutdown()
-        proc.terminate()
-        proc.communicate(timeout=10)
+        sim.stop(timeout=10)
     print(f"  DriveCmd -> MotorFb of the step that used it:  {_percentiles(lat)}")
 
     echo = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True, env=env, cwd=ROOT)

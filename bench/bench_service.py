@@ -29,7 +29,6 @@ import json
 import os
 import platform
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -42,7 +41,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from hil.analysis.telemetry import read_csv  # noqa: E402
+from hil.bench.firmware_process import FirmwareSimProcess, start_firmware_sim  # noqa: E402
 from hil.control.types import STATUSES  # noqa: E402
+from hil.errors import HilError  # noqa: E402
 
 ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
 SCENARIO = {
@@ -84,32 +85,23 @@ def us(triple) -> str:
     return " / ".join(f"{x * 1e6:7.1f}" for x in triple)
 
 
-def start_sim(cfg_file: str, scn_file: str, sim_fifo: int, sim_cpu: int = -1) -> tuple[subprocess.Popen, str]:
-    cmd = [sys.executable, "-m", "firmware_sim.cli", "--config", cfg_file, "--scenario", scn_file, "--serve-remote",
-           "0", "--clock", "realtime", "--forever", "-q"]
-    if sim_fifo:
-        cmd = ["chrt", "-f", str(sim_fifo)] + cmd
+def start_sim(cfg_file: str, scn_file: str, sim_fifo: int, sim_cpu: int = -1) -> FirmwareSimProcess:
     # real drivers are other devices: pinned to another CPU the simulator neither preempts the service nor
     # evicts its caches (the predictive solve is about 1.5x slower on a cache the other process used)
     pin = (lambda: os.sched_setaffinity(0, {sim_cpu})) if sim_cpu >= 0 else None
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
-                            preexec_fn=pin)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        m = re.search(r"(ws://127\.0\.0\.1:\d+/)", line)
-        if m:
-            return proc, m.group(1)
-    proc.kill()
-    raise SystemExit(f"firmware-sim did not start: {proc.stderr.read()[-2000:]}")
+    try:
+        return start_firmware_sim(cfg_file, "--scenario", scn_file, "--serve-remote", "0", "--clock", "realtime",
+                                  "--forever", "-q", prefix=["chrt", "-f", str(sim_fifo)] if sim_fifo else (),
+                                  env=ENV, cwd=ROOT, preexec_fn=pin)
+    except HilError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def run_one(args, cfg_file: str, scn_file: str, strategy: str, fifo: bool, out_dir: str) -> dict:
     prio = args.priority if fifo else 0
     sim_prio = max(1, args.priority - 10) if (fifo and args.sim_fifo) else 0
-    sim, url = start_sim(cfg_file, scn_file, sim_prio, args.sim_cpu)
+    sim = start_sim(cfg_file, scn_file, sim_prio, args.sim_cpu)
+    url = sim.url
     tag = f"{strategy}-{'fifo' if fifo else 'other'}"
     csv_path = os.path.join(out_dir, f"{tag}.csv")
     cmd = [sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--scenario", scn_file, "--strategy", strategy,
@@ -126,11 +118,7 @@ def run_one(args, cfg_file: str, scn_file: str, strategy: str, fifo: bool, out_d
         proc = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=args.seconds + 120)
         wall = time.monotonic() - t0
     finally:
-        sim.send_signal(signal.SIGTERM)
-        try:
-            sim.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            sim.kill()
+        sim.stop(timeout=20)
     if proc.returncode not in (0, 3):
         raise SystemExit(f"hil run failed ({proc.returncode}): {proc.stderr[-2000:]}")
     tel = read_csv(csv_path)

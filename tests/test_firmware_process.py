@@ -15,19 +15,14 @@ import pytest
 from conftest import config_path, console_script
 from test_firmware_client import ScriptedClient, latest
 
+from hil.bench.firmware_process import start_firmware_sim
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _start(*args: str) -> tuple[subprocess.Popen, str]:
-    cmd = [sys.executable, "-m", "firmware_sim.cli", "--config", config_path("paper-viscous"), *args]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    m = re.search(r"ws://127\.0\.0\.1:\d+/", line)
-    if m is None:
-        proc.kill()
-        out, err = proc.communicate(timeout=10)
-        pytest.fail(f"no ready line: {line!r} {err[-500:]}")
-    return proc, m.group(0)
+    sim = start_firmware_sim(config_path("paper-viscous"), *args, cwd=ROOT)
+    return sim.proc, sim.url
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

@@ -16,6 +16,7 @@ from conftest import ROOT, edited
 from test_service_fakes import channel, config
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
+from hil.bench.firmware_process import start_firmware_sim
 from hil.service.reference import ConstantReference
 from hil.service.service import Service, StopFlag
 from hil.service.state import State
@@ -80,13 +81,9 @@ def test_wall_clock_lost_time_ends_in_the_safe_state():
 
 
 def _start_firmware(cfg_file: str):
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--config", cfg_file, "--serve-remote", "0",
-                             "--clock", "realtime", "--forever", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=ENV, cwd=ROOT)
-    line = proc.stdout.readline()
-    assert "ready" in line, line + proc.stderr.read()
-    url = line.split(" on ")[1].split(",")[0].strip()
-    return proc, url
+    sim = start_firmware_sim(cfg_file, "--serve-remote", "0", "--clock", "realtime", "--forever", "-q", env=ENV,
+                             cwd=ROOT)
+    return sim, sim.url
 
 
 def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
@@ -118,8 +115,7 @@ def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
-        sim.send_signal(signal.SIGTERM)
-        sim.communicate(timeout=20)
+        sim.stop(timeout=20)
     assert proc.returncode == 0, err
     summary = [ln for ln in out.splitlines() if ln.startswith("wall:")][0]
     cycles = int(summary.split()[1])

@@ -10,10 +10,11 @@ Modes:
   commands) and ``hw.poll(); hw.advance()`` (the drivers take the commands, the plant steps one period,
   feedback and the next Sync go out). Deterministic, as fast as the CPU allows.
 * ``realtime``: the virtual hardware in its own process (``firmware-sim --clock realtime --sync
-  --serve-remote 0``: real time, a Sync every period, python-can-remote on 127.0.0.1), the service here
-  following the Sync frames over the remote bus. The plant runs from the config and scenario *files*
-  (in-memory overrides other than the control section do not reach it); its clock starts when the
-  service connects. Timing is real: a late cycle shows up as a late command, as on the drive PC.
+  --serve-remote 0``, started by ``hil.bench.firmware_process``: real time, a Sync every period,
+  python-can-remote on 127.0.0.1), the service here following the Sync frames over the remote bus. The
+  plant runs from the config and scenario *files* (in-memory overrides other than the control section do
+  not reach it); its clock starts when the service connects. Timing is real: a late cycle shows up as a
+  late command, as on the drive PC.
 
 Telemetry: the service's rows (the contract's columns, speeds as the controller measured them; see
 hil.service.service.COLUMNS), plus, in lockstep, the plant's true values at the same instant as
@@ -24,9 +25,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import re
-import subprocess
-import sys
 import time
 from typing import Any
 
@@ -183,6 +181,7 @@ def _run_realtime(cfg: Config, scn: Scenario, strategy: str,
                   can_log: str | None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     from dataclasses import replace
 
+    from hil.bench.firmware_process import start_firmware_sim
     from hil.protocol.bus import open_bus
 
     Service, ScenarioReference, MemoryTelemetry = _service_api()
@@ -191,28 +190,15 @@ def _run_realtime(cfg: Config, scn: Scenario, strategy: str,
         raise HilError("can realtime: the virtual hardware runs in its own process from the config and scenario "
                        "files: give both as files")
     duration = scn.duration
-    cmd = [sys.executable, "-m", "firmware_sim.cli", "--config", cfg.source, "--scenario", scn.source,
-           "--clock", "realtime", "--sync", "--serve-remote", "0", "--duration", f"{duration + 1.0:g}", "-q"]
-    if can_log:
-        cmd += ["--can-log", can_log]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    args = ["--scenario", scn.source, "--clock", "realtime", "--sync", "--serve-remote", "0",
+            "--duration", f"{duration + 1.0:g}", "-q"] + (["--can-log", can_log] if can_log else [])
+    try:
+        sim = start_firmware_sim(cfg.source, *args, timeout=30.0)
+    except HilError as exc:
+        raise HilError(f"can realtime: {exc}") from None
     bus = None
     try:
-        url = None
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            m = re.search(r"(ws://127\.0\.0\.1:\d+/)", line)
-            if m:
-                url = m.group(1)
-                break
-        if url is None:
-            err = proc.stderr.read() if proc.poll() is not None else ""
-            last = err.strip().splitlines()[-1] if err.strip() else "no ready line"
-            raise HilError(f"can realtime: firmware-sim did not come up ({last})")
-        bus = open_bus(replace(cfg.can, interface="remote", channel=url))
+        bus = open_bus(replace(cfg.can, interface="remote", channel=sim.url))
         tel = MemoryTelemetry(block=int(duration * cfg.service.rate_hz) + 64)
         svc = Service(cfg, bus, ScenarioReference(scn), strategy=strategy, clock="lockstep", telemetry=tel)
         start = time.perf_counter()
@@ -221,11 +207,7 @@ def _run_realtime(cfg: Config, scn: Scenario, strategy: str,
     finally:
         if bus is not None:
             bus.shutdown()
-        try:
-            proc.terminate()
-            proc.wait(timeout=10)
-        except Exception:  # pragma: no cover - best effort
-            proc.kill()
+        sim.stop(timeout=10.0)
     data = tel.columns_dict()
     info = {"mode": "realtime", "cycles": summary.cycles, "loop_wall": wall, "state": summary.state,
             "fault": summary.fault, "e2e": summary.e2e, "first_cycle": int(data["cycle"][0]) if len(data["t"]) else -1,
