@@ -3,9 +3,9 @@ drive.dbc frames with E2E on an in-process virtual bus, lockstep at 1 kHz) in si
 second, per strategy; (2) the wall time of `hil experiments` (the six experiments and the robustness
 sweep) on N worker processes.
 
-    python bench/bench_bench.py                      # CAN speed, then the --quick set and the full set
-    python bench/bench_bench.py --skip-full          # CAN speed and the --quick set only
-    python bench/bench_bench.py --can-only --runs 5
+    python benchmarks/bench_bench.py                      # CAN speed, then the --quick set and the full set
+    python benchmarks/bench_bench.py --skip-full          # CAN speed and the --quick set only
+    python benchmarks/bench_bench.py --can-only --runs 5
 
 Goal (1): >= 10x real time at 1 kHz. The loop timed is the lockstep loop alone (service.cycle(),
 hw.poll(), hw.advance() per period, telemetry in memory), after a warm-up run that builds the strategy;

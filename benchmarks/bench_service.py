@@ -1,6 +1,6 @@
 """The controller service on the wall clock at 1 kHz against the virtual hardware in another process.
 
-    python bench/bench_service.py [--seconds 60] [--strategies energy_shaping,predictive] [--fifo both|on|off]
+    python benchmarks/bench_service.py [--seconds 60] [--strategies energy_shaping,predictive] [--fifo both|on|off]
                                   [--priority 80] [--cpu -1] [--spin-us 0] [--lock-memory] [--sim-fifo]
                                   [--sim-cpu -1]
                                   [--config C] [--out DIR]

@@ -1,6 +1,6 @@
 """Benchmark: latency of one strategy update (the controller's "update" phase) along a closed loop.
 
-    python bench/bench_control.py [--config configs/paper-viscous.yaml] [--cycles 3000] [--horizons 10,20,40]
+    python benchmarks/bench_control.py [--config configs/paper-viscous.yaml] [--cycles 3000] [--horizons 10,20,40]
 
 Each strategy runs the same closed loop on the model (hil simulate's loop, 1 kHz): a quasi-periodic
 speed reference with steps of the load, so the predictive QP's active set keeps changing. Only the

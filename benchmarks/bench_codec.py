@@ -1,6 +1,6 @@
 """Codec time per control cycle: every command encoded + every feedback frame checked and decoded.
 
-    python bench/bench_codec.py [--cycles 20000] [--repeat 3]
+    python benchmarks/bench_codec.py [--cycles 20000] [--repeat 3]
 
 Three views of one cycle, each timed per cycle with perf_counter_ns (gc disabled while timing):
 

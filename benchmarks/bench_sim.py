@@ -1,7 +1,7 @@
 """Benchmark: simulated seconds per wall second of `hil simulate` on the Figure 3-5 scenario (1 kHz
 telemetry), per clutch type, with the compiled kernel and with CasADi's in-process evaluation.
 
-    python bench/bench_sim.py [--runs 15]
+    python benchmarks/bench_sim.py [--runs 15]
 
 Goal: >= 200x real time on one core. Times one process's simulate() call (model + telemetry + metrics,
 not the CSV write), after a warm-up run that also builds/compiles the kernel. Figures from a shared,

@@ -1,6 +1,6 @@
 """Benchmark of the virtual hardware (firmware_sim).
 
-    python bench/bench_firmware.py [--seconds 5] [--runs 3] [--latency-cycles 3000] [--no-latency]
+    python benchmarks/bench_firmware.py [--seconds 5] [--runs 3] [--latency-cycles 3000] [--no-latency]
 
 1. Lockstep speed at 1 kHz, in simulated seconds per wall second (goal >= 20x), per motor/clutch pair:
    * core:      the hardware alone (drivers, encoders, plant, feedback encoded with E2E), no bus:
