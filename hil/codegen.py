@@ -5,6 +5,12 @@ cached under ``$XDG_CACHE_HOME/flywheel-hil`` (default ``~/.cache/flywheel-hil``
 source, the CasADi version and the compiler flags, and written atomically so parallel processes never
 load a half-written file. ``HIL_NO_COMPILE=1`` asks callers to evaluate in process instead.
 
+A cache folder that cannot be written (a service user without a home, ProtectHome=yes, a read-only
+mount) is one behaviour: a file already there is still used; a new build goes to one private temp folder
+per process (removed at exit) with one warning line, so the process runs but compiles again next time;
+with no writable temp folder either, ``CompileError`` (the callers evaluate in process, or refuse in one
+line where compiling was required). ``hil build`` fills the cache ahead; ``builds()`` says what was built.
+
 Threads: a generated function that calls a function with memory of its own (the predictive step's daqp
 QP) keeps that memory in static arrays, checked out per call. It is generated with CasADi's
 ``thread_safe`` option (a mutex around checkout/release) and compiled with ``MAX_THREADS`` memories, so
@@ -18,12 +24,16 @@ file is written under a name unique to the writing thread, so builds never colli
 
 from __future__ import annotations
 
+import atexit
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
 import tempfile
 import threading
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -33,13 +43,88 @@ THREAD_FLAGS = ("-pthread", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
 BUILD_LOCK = threading.RLock()  # one build at a time per process (the callers' caches check under it too)
 
 
+_log = logging.getLogger("hil.codegen")
+
+
 class CompileError(Exception):
-    """The function could not be compiled here (no compiler, or the compiler failed)."""
+    """The function could not be compiled here (no compiler, the compiler failed, nowhere to write)."""
+
+
+@dataclass(frozen=True)
+class Built:
+    """One compiled function this process loaded: ``compiled`` False = taken from the cache; ``kept`` False =
+    compiled into the private temp folder (lost at exit)."""
+
+    name: str
+    path: str
+    compiled: bool
+    seconds: float
+    kept: bool
+
+
+_BUILDS: list[Built] = []
+_compiles = 0  # compiler runs started in this process (read without the lock: one int)
+_private: Path | None = None  # this process's fallback folder (created under BUILD_LOCK)
+
+
+def compiles() -> int:
+    """How many compiler runs this process has started (one goes on while the count is ahead of ``builds()``)."""
+    return _compiles
+
+
+def builds() -> list[Built]:
+    """Every function loaded by ``build_external`` in this process so far, in order."""
+    with BUILD_LOCK:
+        return list(_BUILDS)
 
 
 def cache_dir() -> Path:
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(root) / "flywheel-hil"
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:  # e.g. EACCES on a folder of the path
+        return False
+
+
+def _unwritable(folder: Path) -> str | None:
+    """None when folder is (made) a folder this process can write a file in, else why not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        return exc.strerror or type(exc).__name__
+    return None
+
+
+def cache_problem() -> str | None:
+    """None when the compile cache can be written (created if need be), else why not (one phrase)."""
+    return _unwritable(cache_dir())
+
+
+def build_dir() -> tuple[Path, bool]:
+    """Where a new compiled file goes: (cache_dir(), True), or when that cannot be written this process's
+    private temp folder and False (one warning line, the first time). CompileError when neither can be."""
+    global _private
+    folder = cache_dir()
+    why = _unwritable(folder)
+    if why is None:
+        return folder, True
+    with BUILD_LOCK:
+        if _private is None:
+            try:
+                _private = Path(tempfile.mkdtemp(prefix="flywheel-hil-"))
+            except OSError as exc:
+                raise CompileError(f"nowhere to write compiled code: compile cache {folder} ({why}), temp folder "
+                                   f"({exc.strerror or exc})") from None
+            atexit.register(shutil.rmtree, str(_private), True)
+            _log.warning("compile cache %s not writable (%s): compiling into %s for this process only; set "
+                         "XDG_CACHE_HOME to a writable folder, or run `hil build` ahead", folder, why, _private)
+        return _private, False
 
 
 def compile_disabled() -> bool:
@@ -61,15 +146,24 @@ def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[
         raise CompileError("no C compiler (gcc/cc) found")
     name = fun.name()
     cflags = (*cflags, *THREAD_FLAGS)
-    with BUILD_LOCK, tempfile.TemporaryDirectory() as tmp:
+    try:
+        work = tempfile.TemporaryDirectory(prefix="flywheel-hil-build-")
+    except OSError as exc:  # no usable temp folder at all
+        raise CompileError(f"nowhere to generate {name}: no writable temp folder ({exc.strerror or exc})") from None
+    with BUILD_LOCK, work as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "thread_safe": True})
         cg.add(fun)
         source = Path(cg.generate(tmp + os.sep)).read_bytes()
         flags = " ".join((*cflags, *extra)).encode()
         key = hashlib.sha256(source + ca.__version__.encode() + flags).hexdigest()[:16]
-        out = cache_dir() / f"{name}_{key}.so"
-        if not out.exists():
-            out.parent.mkdir(parents=True, exist_ok=True)
+        file = f"{name}_{key}.so"
+        out, kept, compiled, t0 = cache_dir() / file, True, False, time.perf_counter()
+        if not _is_file(out):  # a file already in the cache is used even where the cache is read-only
+            folder, kept = build_dir()
+            out = folder / file
+        if not _is_file(out):
+            global _compiles
+            _compiles += 1
             c_file = Path(tmp) / f"{name}.c"
             c_file.write_bytes(source)
             so_tmp = Path(tmp) / "out.so"
@@ -78,6 +172,14 @@ def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[
             if res.returncode != 0:
                 raise CompileError(f"compiling {name} failed: {res.stderr.strip()[:300]}")
             tmp_target = out.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
-            shutil.copyfile(so_tmp, tmp_target)
-            os.replace(tmp_target, out)
-        return ca.external(name, str(out))
+            try:
+                shutil.copyfile(so_tmp, tmp_target)
+                os.replace(tmp_target, out)
+            except OSError as exc:  # e.g. the disk filled up: no half-written file is ever loaded
+                tmp_target.unlink(missing_ok=True)
+                raise CompileError(f"writing {out} failed: {exc.strerror or exc}") from None
+            compiled = True
+            _log.info("compiled %s in %.1f s: %s", name, time.perf_counter() - t0, out)
+        ext = ca.external(name, str(out))
+        _BUILDS.append(Built(name, str(out), compiled, time.perf_counter() - t0, kept))
+        return ext

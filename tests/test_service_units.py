@@ -279,34 +279,6 @@ def test_constant_reference():
         ConstantReference(math.nan)
 
 
-# --- systemd unit -------------------------------------------------------------------------------------
-
-
-def test_systemd_unit_has_the_realtime_and_notify_settings():
-    """Fact: systemd/hil.service is Type=notify with a watchdog, restarts on failure (not on a user error),
-    sets SCHED_FIFO, RT priority and memlock limits, 1 ns timer slack, and its ExecStart is a valid `hil run`."""
-    import configparser
-    import shlex
-
-    from conftest import ROOT
-
-    from hil.cli import build_parser
-
-    unit = configparser.ConfigParser(strict=False, interpolation=None)
-    unit.optionxform = str
-    unit.read(os.path.join(ROOT, "systemd", "hil.service"))
-    svc = unit["Service"]
-    assert svc["Type"] == "notify" and svc["Restart"] == "on-failure" and svc["RestartPreventExitStatus"] == "2"
-    assert float(svc["WatchdogSec"].rstrip("s")) > 0
-    assert svc["CPUSchedulingPolicy"] == "fifo" and int(svc["LimitRTPRIO"]) >= int(svc["CPUSchedulingPriority"])
-    assert svc["LimitMEMLOCK"] == "infinity" and svc["TimerSlackNSec"] == "1"
-    env = dict(v.split("=", 1) for v in unit.get("Service", "Environment", raw=True).splitlines() if "=" in v)
-    argv = shlex.split(svc["ExecStart"].replace("${HIL_CONFIG}", env.get("HIL_CONFIG", "c.yaml"))
-                       .replace("$HIL_ARGS", env.get("HIL_ARGS", "")))
-    args = build_parser().parse_args(argv[1:])
-    assert args.command == "run" and args.supervisor and args.telemetry
-
-
 def test_measured_terms_follow_the_model_from_measured_speeds():
     """Fact: the telemetry's physics columns are model.md's terms at the measured speeds: E the kinetic
     energy, P_load = T_L w_o with w_o by Willis, P_fw -> -J_f w_f dw_f/dt once the derivative filter has

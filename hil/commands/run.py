@@ -92,6 +92,20 @@ def _config(args: Any):
     return cfg
 
 
+def _build_ahead(cfg: Any, strategy: str, notifier: Any, log: logging.Logger) -> None:
+    """Before the bus is opened: build (or load from the compile cache) what the strategy needs, telling
+    systemd to extend the start timeout meanwhile (a cold predictive solver: 15-35 s; `hil build` ahead)."""
+    from hil import codegen
+    from hil.control.loop import build_for_run
+
+    before = codegen.compiles()
+    with notifier.extending_start(f"building the compiled code of {strategy} (first start; `hil build` ahead)",
+                                  needed=lambda: codegen.compiles() > before):
+        (report,) = build_for_run(cfg, [strategy])  # each compile is one log line (hil.codegen)
+    if report.note:
+        log.info("%s: %s", strategy, report.note)
+
+
 def _run(args: Any) -> int:
     _setup_logging(args)
     log = logging.getLogger("hil.service")
@@ -112,6 +126,8 @@ def _run(args: Any) -> int:
     from hil.service.service import Service, StopFlag
     from hil.service.telemetry import CsvTelemetry, NullTelemetry
 
+    notifier = Notifier()  # (an error before the loop ends the process: its socket closes with it)
+    _build_ahead(cfg, args.strategy or cfg.control.strategy, notifier, log)
     ep_ids = get_codec(cfg.can.dbc or None).endpoint_for(cfg.can, "Controller").rx_ids
     telemetry = CsvTelemetry(args.telemetry, flush_rows=max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz)))) \
         if args.telemetry else NullTelemetry()
@@ -120,7 +136,6 @@ def _run(args: Any) -> int:
     # recv(0) stops at the first dropped frame, so every frame is read and the Receiver ignores the others
     receive_ids = ep_ids if cfg.can.interface == "socketcan" else None
     bus = open_bus(cfg.can, receive_ids=receive_ids)
-    notifier = Notifier()
     stop = StopFlag()
     try:
         svc = Service(cfg, bus, reference, strategy=args.strategy, telemetry=telemetry, can_log=recorder,

@@ -9,7 +9,9 @@ the values at the coming period ends (a scenario knows its future).
 
 from __future__ import annotations
 
-from typing import Callable
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -44,6 +46,34 @@ def make_strategy(cfg: Config, dt: float, name: str | None = None,
 
         return Predictive(cfg, dt, clock=clock, p=p)
     raise HilError(f"strategy {name!r}: must be one of {', '.join(STRATEGIES)}")
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What constructing one strategy built: the compiled functions it loaded (hil.codegen.Built, compiled
+    now or taken from the cache) and, where one was evaluated in process instead, why (``note``)."""
+
+    strategy: str
+    built: tuple
+    note: str
+    seconds: float
+
+
+def build_for_run(cfg: Config, names: Sequence[str]) -> list[BuildReport]:
+    """Build ahead every compiled function the strategies ``names`` need at the service's control period
+    (``hil build``, and ``hil run`` before it opens the bus): each strategy is constructed as the service
+    does, so the process-wide caches (and the compile cache) then hold what the service will ask for."""
+    from hil import codegen
+
+    p = Params.from_config(cfg)
+    out = []
+    for name in names:
+        seen, t0 = len(codegen.builds()), time.perf_counter()
+        strategy = make_strategy(cfg, cfg.service.period, name, p=p)
+        solver = getattr(strategy, "solver", None)  # the predictive strategy's RtiSolver
+        note = "" if solver is None or solver.compiled else f"evaluated in process ({solver.note})"
+        out.append(BuildReport(name, tuple(codegen.builds()[seen:]), note, time.perf_counter() - t0))
+    return out
 
 
 def clutch_map(cfg: Config, p: Params) -> ClutchMap:
