@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import time
 from typing import Any
 
 from hil.cli_common import Parser, run_reporting, setup_logging
@@ -43,8 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--command-timeout", type=float,
                    help="lockstep: wall s to wait for a DriveCmd before stepping without (0: forever; default "
                         "drivers.lockstep.command_timeout)")
-    p.add_argument("--can-log", metavar="FILE", help="record every frame sent and received (python-can Logger: "
-                                                     ".asc .blf .log .csv .trc .mf4)")
+    p.add_argument("--can-log", metavar="FILE", help="record every frame sent and received (python-can formats: "
+                                                     ".asc .blf .log .csv .trc; .mf4 with the mdf extra)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings only (no transition lines)")
     return p
@@ -73,6 +72,7 @@ def _run(args: Any) -> int:
     from hil.config import load_config
     from hil.errors import ConfigError, HilError
     from hil.protocol.fit import reference_problems
+    from hil.protocol.recording import CanRecorder, check_log_path
     from hil.scenario import load_scenario
 
     log = logging.getLogger("firmware_sim")
@@ -90,6 +90,8 @@ def _run(args: Any) -> int:
     if args.serve_remote is not None and not 0 <= args.serve_remote <= 65535:
         raise HilError(f"--serve-remote = {args.serve_remote}: must be a port 0..65535")
 
+    if args.can_log:
+        check_log_path(args.can_log)  # before the bus opens: a bad path or a missing extra is one line
     host = None
     if args.serve_remote is not None:
         if args.interface not in (None, "virtual"):
@@ -105,16 +107,17 @@ def _run(args: Any) -> int:
         if (args.interface or cfg.can.interface) == "virtual":
             log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")
 
-    recorder = can.Logger(args.can_log) if args.can_log else None
-    hw = VirtualHardware(cfg, bus, scn, lockstep=(clock == "lockstep"))
+    lockstep = clock == "lockstep"
+    # lockstep: frames at simulated time (+ the recording's epoch); real time: at the wall clock
+    recorder = CanRecorder(args.can_log, simulated=lockstep) if args.can_log else None
+    hw = VirtualHardware(cfg, bus, scn, lockstep=lockstep)
     if recorder is not None:
-        lockstep = clock == "lockstep"
-
-        def tap(msg: can.Message, rx: bool) -> None:
-            stamped = can.Message(timestamp=hw.t if lockstep else time.time(), arbitration_id=msg.arbitration_id,
-                                  is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data, is_rx=rx,
-                                  channel=msg.channel, check=False)
-            recorder.on_message_received(stamped)
+        if lockstep:
+            def tap(msg: can.Message, rx: bool) -> None:
+                recorder.write_at(hw.t, msg, tx=not rx)
+        else:
+            def tap(msg: can.Message, rx: bool) -> None:
+                recorder.write(msg, tx=not rx)
 
         hw.tap = tap
     duration = args.duration
@@ -144,7 +147,7 @@ def _run(args: Any) -> int:
     finally:
         restore()
         if recorder is not None:
-            recorder.stop()  # flushes: nothing recorded is lost on SIGINT/SIGTERM
+            recorder.close()  # flushes: nothing recorded is lost on SIGINT/SIGTERM
         if host is not None:
             host.close()
         bus.shutdown()

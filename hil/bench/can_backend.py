@@ -100,12 +100,10 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
 
             from hil.protocol.recording import CanRecorder
 
-            recorder = CanRecorder(can_log)
+            recorder = CanRecorder(can_log, simulated=True)
 
-            def tap(msg: can.Message, rx: bool) -> None:  # the whole bus, seen from the hardware, simulated time
-                recorder.write(can.Message(timestamp=hw.t, arbitration_id=msg.arbitration_id,
-                                           is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data,
-                                           is_rx=rx, channel=ch, check=False), tx=not rx)
+            def tap(msg: can.Message, rx: bool) -> None:  # the whole bus, seen from the hardware, at simulated
+                recorder.write_at(hw.t, msg, tx=not rx, channel=ch)  # time (hil.protocol.recording: + epoch)
 
             hw.tap = tap
         extra_cols: tuple[str, ...] = ()
@@ -155,6 +153,8 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
             "state": summary.state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
             "frames_received_hw": st.received, "commands": st.commands, "e2e": summary.e2e,
             "transitions": len(summary.transitions), "can_log": can_log or ""}
+    if recorder is not None:  # frame time = can_log_epoch + simulated time (Unix s)
+        info.update(can_log_epoch=recorder.epoch, can_log_frames=recorder.count)
     return data, info
 
 

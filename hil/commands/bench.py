@@ -30,13 +30,22 @@ def _bench(args) -> int:
         os.makedirs(args.out, exist_ok=True)
     except OSError as exc:
         raise HilError(f"--out {args.out}: cannot create the output folder ({exc.strerror})") from None
-    opts = {}
-    if args.backend == "can":
-        opts = {"mode": args.mode, "can_log": os.path.join(args.out, args.can_log) if args.can_log else None}
+
+    def folder(v) -> str:
+        label = v.label if v is not None else "open loop"
+        return args.out if len(variants) == 1 else os.path.join(args.out, label.replace(" ", "_").replace(":", ""))
+
+    if args.can_log and args.backend == "can":
+        from hil.protocol.recording import check_log_path
+
+        check_log_path(os.path.join(args.out, args.can_log))  # before any run: one line (e.g. .mf4 without asammdf)
     for v in variants:
-        r = run(cfg, scn, v, backend=args.backend, duration_scale=args.duration_scale, can_options=opts)
-        sub = args.out if len(variants) == 1 else os.path.join(args.out, r.label.replace(" ", "_").replace(":", ""))
+        sub = folder(v)
         os.makedirs(sub, exist_ok=True)
+        opts = {}
+        if args.backend == "can":  # one log per run, in its folder
+            opts = {"mode": args.mode, "can_log": os.path.join(sub, args.can_log) if args.can_log else None}
+        r = run(cfg, scn, v, backend=args.backend, duration_scale=args.duration_scale, can_options=opts)
         write_csv(os.path.join(sub, "telemetry.csv"), r.telemetry)
         meta = {"config": cfg.source, "scenario": scn.source, "name": scn.name, "strategy": r.strategy,
                 "label": r.label, "backend": r.backend, "wall": r.wall, **{k: v for k, v in r.info.items()
@@ -68,6 +77,8 @@ def register(sub) -> None:
     b.add_argument("--backend", choices=BACKENDS, default="can")
     b.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="can backend: lockstep in this process (default) or real time across processes")
-    b.add_argument("--can-log", metavar="FILE", help="can backend: record the bus to FILE in --out (.blf .asc .log)")
+    b.add_argument("--can-log", metavar="FILE",
+                   help="can backend: record the bus to FILE in --out (.blf .asc .log .csv .trc; .mf4 with the mdf "
+                        "extra); frames at the recording's start + simulated time")
     b.add_argument("--duration-scale", type=float, default=1.0, help="cut the run to this fraction of its duration")
     b.set_defaults(func=_bench)

@@ -121,7 +121,7 @@ def _run(args: Any) -> int:
 
     from hil.protocol.bus import open_bus
     from hil.protocol.codec import get_codec
-    from hil.protocol.recording import CanRecorder
+    from hil.protocol.recording import CanRecorder, check_log_path
     from hil.service.notify import Notifier
     from hil.service.service import Service, StopFlag
     from hil.service.telemetry import CsvTelemetry, NullTelemetry
@@ -129,6 +129,8 @@ def _run(args: Any) -> int:
     notifier = Notifier()  # (an error before the loop ends the process: its socket closes with it)
     _build_ahead(cfg, args.strategy or cfg.control.strategy, notifier, log)
     ep_ids = get_codec(cfg.can.dbc or None).endpoint_for(cfg.can, "Controller").rx_ids
+    if args.can_log:
+        check_log_path(args.can_log)  # before any file is opened: one line (e.g. .mf4 without asammdf)
     telemetry = CsvTelemetry(args.telemetry, flush_rows=max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz)))) \
         if args.telemetry else NullTelemetry()
     recorder = CanRecorder(args.can_log) if args.can_log else None
@@ -196,8 +198,8 @@ def register(sub) -> None:
     p.add_argument("--forever", action="store_true", help="ignore the scenario's duration (hold its last value)")
     p.add_argument("--cycles", type=int, help="stop after this many cycles")
     p.add_argument("--telemetry", metavar="CSV", help="stream one row per cycle to this CSV file")
-    p.add_argument("--can-log", metavar="FILE", help="record every frame (python-can formats by suffix: .blf .asc "
-                                                    ".log .csv .trc)")
+    p.add_argument("--can-log", metavar="FILE", help="record every frame at its bus time (python-can formats by "
+                                                    "suffix: .blf .asc .log .csv .trc; .mf4 with the mdf extra)")
     p.add_argument("--interface", help="python-can interface (default: can.interface)")
     p.add_argument("--channel", help="bus channel (default: can.channel), e.g. ws://127.0.0.1:54701/")
     p.add_argument("--priority", type=int, help="SCHED_FIFO priority 1..99, 0 = normal (default: service.realtime)")

@@ -1,8 +1,30 @@
 """CAN recording and replay with python-can's own log formats (chosen by the file suffix).
 
-    with exit_on_signals(), CanRecorder("run.blf") as rec:     # .blf .asc .log .csv .trc (.mf4 with asammdf)
+    with exit_on_signals(), CanRecorder("run.blf") as rec:     # .blf .asc .log .csv .trc (.mf4: the mdf extra)
         rec(bus_msg)                                           # a received frame
         rec.write(tx_msg, tx=True)                             # a frame this process sent
+    rec = CanRecorder("bench.blf", simulated=True)             # the bench: frames at simulated times
+    rec.write_at(t, msg, tx=True)                              # recorded at rec.epoch + t
+
+Frame times (every format read back with ``can.LogReader`` gives non-decreasing times spanning the run):
+
+* wall clock (``hil run``, default): each frame at its own timestamp (the interface's receive time, Unix
+  seconds; the service stamps what it sends with ``time.time()``); a frame without one (0) at the time
+  it is recorded.
+* simulated (the bench, firmware-sim in lockstep): ``write_at(t, ...)`` records a frame at
+  ``epoch + t``, t the simulated time (s, 0 at the run's start) and ``epoch`` the wall-clock time the
+  recording was opened, rounded up to a whole millisecond (``CanRecorder.epoch``; the bench writes it
+  to metrics.json as ``can_log_epoch``). So the file carries a real date for tools (CANoe, asammdf) and
+  ``timestamp - epoch`` is the simulated time (to 0.3 us); python-can's ASC reader returns times
+  relative to the first frame, which is the simulated time for a bench log (its first frame is at t = 0).
+
+Why not the simulated time as such: python-can's writers treat a small timestamp as "none": BLF keeps no
+start date before 1990 and MF4 stores times relative to the writer's own wall clock, so a log that mixed
+0 (replaced by the wall clock) and simulated times read back with a handful of distinct times (.blf,
+.log) or times about -1.8e9 s apart (.mf4). Both modes record times non-decreasing: a frame stamped
+before the last recorded one (a receive timestamp older than a send stamped since) is recorded at that
+time, as python-can's own .log and .asc writers do; the caller's message is never modified (a copy is
+written when its time changes).
 
 ``CanRecorder`` closes (flushes) its writer on every exit path of the ``with`` block; a BLF file
 holds its last container in memory until then, so a process killed without closing it loses those
@@ -10,13 +32,17 @@ frames. ``exit_on_signals`` turns SIGTERM into ``SystemExit`` (and keeps SIGINT 
 ``KeyboardInterrupt``) in the main thread, so a ``with`` block is also left cleanly on ``kill``.
 
 A ``.log`` file is candump's format and decodes with ``cantools decode dbc/drive.dbc < run.log``;
-any format decodes with ``decode_log`` (the project's own checks: CRC, counter, ranges).
+any format decodes with ``decode_log`` (the project's own checks: CRC, counter, ranges). ``.mf4`` needs
+asammdf, the optional extra ``mdf`` (``pip install '.[mdf]'``: asammdf and pandas, about 140 MB, and
+python-can then imports asammdf at ``import can``, about 0.3 s); without it a .mf4 path is refused in
+one line (``check_log_path``) before anything runs.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
+import math
 import os
 import signal
 import threading
@@ -31,33 +57,73 @@ from hil.protocol.codec import Codec, Failure, Receiver, get_codec
 from hil.protocol.errors import ProtocolError
 
 
-class CanRecorder:
-    """Writes frames to a python-can log file; the format follows the suffix; closes on exit paths."""
+MDF_EXTRA = "the mdf extra: pip install '.[mdf]' in the project folder"  # .mf4 logs need asammdf
 
-    def __init__(self, path: str | os.PathLike[str], channel: str | int | None = None):
-        self.path = Path(path)
-        if not self.path.parent.is_dir():
-            raise ProtocolError(f"{self.path}: directory {self.path.parent} does not exist")
+
+def check_log_path(path: str | os.PathLike[str]) -> Path:
+    """The path of a CAN log to write, or ProtocolError (one line): an existing folder, and asammdf importable
+    for .mf4 (python-can judges the other suffixes when the file is opened)."""
+    p = Path(path)
+    if not p.parent.is_dir():
+        raise ProtocolError(f"{p}: directory {p.parent} does not exist")
+    if p.suffix.lower() == ".mf4" and not mdf_available():
+        raise ProtocolError(f"{p}: .mf4 logs need asammdf, not installed here: install {MDF_EXTRA}")
+    return p
+
+
+def mdf_available() -> bool:
+    """python-can's MF4 writer can work here: it imported asammdf (at ``import can``) without error."""
+    from can.io import mf4
+
+    return getattr(mf4, "asammdf", None) is not None
+
+
+class CanRecorder:
+    """Writes frames to a python-can log file; the format follows the suffix; closes on exit paths.
+    simulated: frames come with simulated times (``write_at``), recorded at ``epoch`` + t."""
+
+    def __init__(self, path: str | os.PathLike[str], channel: str | int | None = None, *, simulated: bool = False):
+        self.path = check_log_path(path)
         try:
             self._writer = can.Logger(str(self.path)) if channel is None else can.Logger(str(self.path), channel=channel)
         except ValueError as exc:  # unknown suffix: python-can's message names the format
             raise ProtocolError(f"{self.path}: {exc}") from None
-        except (OSError, ImportError) as exc:
+        except (OSError, ImportError, NotImplementedError) as exc:  # NotImplementedError: a missing optional package
             raise ProtocolError(f"{self.path}: cannot record ({exc})") from None
+        # after the writer: MF4 stores times relative to the writer's own clock, which then stay >= 0
+        self.epoch: float | None = math.ceil(time.time() * 1000.0) / 1000.0 if simulated else None
         self.count = 0
+        self._last = -math.inf
         self._lock = threading.Lock()
         self._closed = False
         atexit.register(self.close)
 
     def write(self, msg: can.Message, tx: bool = False) -> None:
-        """Record one frame; ``tx`` marks a frame this process sent. A zero timestamp becomes now."""
-        if msg.timestamp == 0.0:
-            msg.timestamp = time.time()
-        if tx:
-            msg.is_rx = False
+        """Record one frame at its own timestamp (wall clock; 0: now); ``tx`` marks a frame this process sent."""
+        if self.epoch is not None:
+            raise ProtocolError(f"{self.path}: a recorder of simulated time takes frames with write_at(t, msg)")
+        self._record(msg, msg.timestamp or time.time(), tx)
+
+    def write_at(self, t: float, msg: can.Message, tx: bool = False, channel: str | int | None = None) -> None:
+        """Record one frame at simulated time t (s), i.e. at ``epoch + t``; ``channel`` replaces the frame's."""
+        if self.epoch is None:
+            raise ProtocolError(f"{self.path}: write_at(t, msg) needs a recorder opened with simulated=True")
+        self._record(msg, self.epoch + t, tx, channel)
+
+    def _record(self, msg: can.Message, ts: float, tx: bool, channel: str | int | None = None) -> None:
         with self._lock:
             if self._closed:
                 raise ProtocolError(f"{self.path}: recorder is closed")
+            if ts < self._last:
+                ts = self._last
+            self._last = ts
+            is_rx = msg.is_rx and not tx
+            if ts != msg.timestamp or is_rx != msg.is_rx or (channel is not None and channel != msg.channel):
+                msg = can.Message(timestamp=ts, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                                  is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                                  channel=msg.channel if channel is None else channel, dlc=msg.dlc, data=msg.data,
+                                  is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
+                                  error_state_indicator=msg.error_state_indicator, check=False)
             self._writer.on_message_received(msg)
             self.count += 1
 
