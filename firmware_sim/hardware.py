@@ -34,6 +34,7 @@ from firmware_sim.plant import Plant, Truth
 from hil.config import Config
 from hil.scenario import FaultInjection, Scenario
 from hil.protocol import e2e
+from hil.protocol.bus import poller
 from hil.protocol.codec import Codec, get_codec
 from hil.protocol.messages import CtrlHeartbeat, DriveCmd, StateRequest, Sync
 
@@ -65,6 +66,7 @@ class VirtualHardware:
                  record: bool = False):
         self.cfg = cfg
         self.bus = bus
+        self._poll = poller(bus) if bus is not None else None  # the project's one non-blocking receive
         self.lockstep = lockstep
         self.drivers = cfg.drivers
         self.period = float(period) if period else cfg.service.period
@@ -145,13 +147,12 @@ class VirtualHardware:
 
     def poll(self) -> int:
         """Consume every frame waiting on the bus (non-blocking); returns how many."""
-        bus = self.bus
-        if bus is None:
+        poll = self._poll
+        if poll is None:
             return 0
         n = 0
-        recv = bus.recv
         while True:
-            msg = recv(0.0)
+            msg = poll()
             if msg is None:
                 return n
             n += 1

@@ -18,9 +18,10 @@ can, else in python-can's ``recv``); frames filtered out never reach the receive
 
 from __future__ import annotations
 
+import queue
 import socket
 import threading
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 import can
 
@@ -28,6 +29,7 @@ from hil.protocol.errors import BusError, ProtocolError
 from hil.settings.can import CanConfig, is_loopback
 
 STANDARD_MASK = 0x7FF
+MAX_DROPPED = 10_000  # frames a poll may skip (dropped by the filters) before it returns None
 
 
 def filters_for(ids: Iterable[int]) -> list[dict[str, Any]]:
@@ -86,30 +88,76 @@ def open_bus(cfg: CanConfig, receive_ids: Iterable[int] | None = None, **overrid
     return bus
 
 
-def drain(bus: can.BusABC, limit: int = 10_000) -> list[can.Message]:
-    """Every frame waiting in the RX queue that passes the bus's receive filters, without blocking.
+def poller(bus: can.BusABC) -> Callable[[], can.Message | None]:
+    """A function returning the next waiting frame that passes the bus's receive filters, or None; it
+    never blocks. The one receive fast path of the project (the service's read, ``drain``, the virtual
+    hardware's poll).
 
     ``bus.recv(0)`` is not enough where python-can applies the filters in software (virtual, remote,
-    ...): it returns None at the first frame the filters drop, although more may wait behind it. So
-    this reads with the bus's own non-blocking ``_recv_internal(0)`` and applies its filters itself
-    (python-can's BusABC contract), falling back to ``recv(0)`` for a bus without them."""
-    out = []
+    ...): it returns None at the first frame the filters drop, although more may wait behind it. So:
+
+    - the in-process virtual bus without filters: its queue is popped directly (an unbounded queue:
+      ``popleft`` of its deque, atomic under the GIL as the senders' append, is the queue's get without
+      its lock and conditions; a bounded one: ``get_nowait``);
+    - a bus with python-can's software filtering: its own non-blocking ``_recv_internal(0)`` with its
+      filters applied here (python-can's BusABC contract);
+    - any other bus (one that overrides ``recv`` itself, as python-can-remote's client): ``recv(0)``
+      (give it kernel or hardware filters, or none).
+    """
+    from can.interfaces.virtual import VirtualBus
+
+    q = getattr(bus, "queue", None)
+    if isinstance(bus, VirtualBus) and isinstance(q, queue.Queue) and not getattr(bus, "_filters", None):
+        if q.maxsize == 0:
+            pop = q.queue.popleft
+
+            def pop0() -> can.Message | None:
+                try:
+                    return pop()
+                except IndexError:
+                    return None
+
+            return pop0
+        get, Empty = q.get_nowait, queue.Empty
+
+        def get0() -> can.Message | None:
+            try:
+                return get()
+            except Empty:
+                return None
+
+        return get0
     internal = getattr(bus, "_recv_internal", None)
     matches = getattr(bus, "_matches_filters", None)
-    if internal is None or matches is None:
+    own = getattr(type(bus), "_recv_internal", None) is not getattr(can.BusABC, "_recv_internal", None)
+    if internal is None or matches is None or not own:
+        # no BusABC filter machinery, or a bus that overrides recv itself (python-can-remote's client:
+        # BusABC's _recv_internal would raise "write only bus")
         recv = bus.recv
-        for _ in range(limit):
-            msg = recv(0)
+        return lambda: recv(0)
+
+    def filtered0() -> can.Message | None:
+        for _ in range(MAX_DROPPED):  # bounded: a flood of frames the filters drop cannot hold the caller
+            msg, filtered = internal(timeout=0)
             if msg is None:
-                break
-            out.append(msg)
-        return out
+                return None
+            if filtered or matches(msg):
+                return msg
+        return None
+
+    return filtered0
+
+
+def drain(bus: can.BusABC, limit: int = 10_000) -> list[can.Message]:
+    """Every frame waiting in the RX queue that passes the bus's receive filters (at most ``limit``),
+    without blocking (``poller``)."""
+    poll = poller(bus)
+    out = []
     for _ in range(limit):
-        msg, filtered = internal(timeout=0)
+        msg = poll()
         if msg is None:
             break
-        if filtered or matches(msg):
-            out.append(msg)
+        out.append(msg)
     return out
 
 

@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -81,22 +80,17 @@ from hil.protocol.fit import reference_problems
 from hil.protocol.messages import (
     ClutchFb,
     ClutchMode,
-    CtrlHeartbeat,
-    DriveCmd,
     DriverRequest,
     DriverState,
     EncoderFb,
     EncoderStatus,
     MotorFb,
     MotorMode,
-    StateRequest,
     SupervisorRef,
     SupervisorRequest,
-    Sync,
-    SYNC_CYCLE_MODULO,
-    unwrap_cycle,
 )
 from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
+from hil.service.link import Link
 from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
@@ -157,44 +151,6 @@ class RunSummary:
                 + f"; ended: {self.reason}")
 
 
-def _nonblocking_recv(bus: can.BusABC) -> Callable[[], can.Message | None]:
-    """A function returning the next waiting frame or None, never blocking.
-
-    ``bus.recv(0)`` on a bus whose receive filters python-can applies in software (virtual, remote, ...)
-    returns None at the first frame the filters drop, even when more frames wait behind it. The
-    in-process virtual bus is therefore read from its queue directly (every frame; the Receiver ignores
-    those not addressed to the controller, cheaper than python-can's filter loop); other buses use
-    ``recv(0)`` (give them kernel or hardware filters, or none)."""
-    from can.interfaces.virtual import VirtualBus
-
-    q = getattr(bus, "queue", None)
-    if isinstance(bus, VirtualBus) and isinstance(q, queue.Queue):
-        if q.maxsize == 0:
-            # unbounded: no sender ever waits for room, so popping the deque under the GIL (an atomic
-            # operation, as the senders' append) is the queue's get without its lock and conditions
-            pop = q.queue.popleft
-
-            def recv0() -> can.Message | None:
-                try:
-                    return pop()
-                except IndexError:
-                    return None
-
-            return recv0
-        get = q.get_nowait
-        Empty = queue.Empty
-
-        def recv0() -> can.Message | None:
-            try:
-                return get()
-            except Empty:
-                return None
-
-        return recv0
-    recv = bus.recv
-    return lambda: recv(0)
-
-
 class Service:
     """The controller service around one python-can bus (owned by the caller)."""
 
@@ -225,9 +181,6 @@ class Service:
         problems = reference_problems(cfg.can, cfg.source)
         if problems:
             raise ConfigError(problems)
-        self.ep = self.codec.endpoint_for(cfg.can, "Controller")
-        self.rx = self.ep.receiver
-        self.encode = self.ep.encode
 
         # the control
         self.p = Params.from_config(cfg)
@@ -249,8 +202,6 @@ class Service:
         self.ready_cycles = cycles(wd.ready_timeout)
         self.enable_cycles = cycles(wd.enable_timeout)
         self.reset_cycles = cycles(wd.reset_timeout)
-        self.hb_every = max(1, int(round((self.codec.spec("CtrlHeartbeat").cycle_time or 0.01) / period)))
-        self.req_every = max(1, int(round((self.codec.spec("StateRequest").cycle_time or 0.1) / period)))
         self.log_every = max(1, int(round(sc.log_every / period)))
         self.flush_every = max(1, int(round(sc.flush_every / period)))
 
@@ -264,7 +215,6 @@ class Service:
         self.extra = extra
         self.columns = COLUMNS + self.extra_columns
 
-        self._recv0 = _nonblocking_recv(bus)
         self._init_runtime()
 
     @property
@@ -281,17 +231,18 @@ class Service:
         self.cycles_run = 0
         self.overruns = 0
         # the drive as seen from the bus: latest good feedback frames, freshness, E2E window, Willis count
-        self.mon = FeedbackMonitor(self.cfg, self.p, self.wd, self.codec, self.rx, self.period, self.supervisor_source)
+        # the CAN link: read / write, frame timing, send failures, the Sync of lockstep
+        self.link = link = Link(self.bus, self.codec, self.cfg.can, self.period, lockstep=self.mode == "lockstep",
+                                can_log=self.can_log)
+        self.rx = link.rx
+        self.mon = mon = FeedbackMonitor(self.cfg, self.p, self.wd, self.codec, self.rx, self.period,
+                                         self.supervisor_source)
+        link.route = {MotorFb: self._take_motor, EncoderFb: self._take_encoder, ClutchFb: self._take_clutch,
+                      SupervisorRef: self._on_supervisor}
+        link.on_bad = lambda failure: mon.bad_frame(self.cycle_no + 1, failure)
         self._sup_request = SupervisorRequest.NONE
-        self._sync_full: int | None = None
-        self._sync_new = False
-        self._sync_ts = 0.0
-        self.syncs_skipped = 0
         self._last_sync_wall = self.perf()
         self._first_wall = self.perf()
-        self.send_errors = 0
-        self._send_fail_cycles = 0
-        self._send_failed = False
         self.tau_out = 0.0  # torque sent in the last DriveCmd
         self.i_out = 0.0
         self.motor_mode = MotorMode.OFF
@@ -307,10 +258,6 @@ class Service:
         self._run_req = False
         self.run_wanted = self.enable_mode == "auto"
         self._stop_reason = ""
-        self._req_sent: tuple[int, int] | None = None
-        self._req_cycle = -10 ** 9
-        self._hb_cycle = -10 ** 9
-        self._hb_dirty = True
         self._lost_time = False
         self.terms = MeasuredTerms(self.p, self.cmap.kind, self.slip_floor, self.period, self.sc.derivative_tau)
         self._i_hold = 0.0
@@ -389,7 +336,7 @@ class Service:
                           state.name, self.fault.name, self.end_reason or "running",
                           self.times.report(self.overruns),
                           [(a.name, b.name, r) for a, b, r in self.sm.transitions], self.rx.totals(),
-                          self.send_errors, self.telemetry.rows)
+                          self.link.send_errors, self.telemetry.rows)
 
     def _final_frames(self) -> None:
         """Torque off and the drivers told to disable (a clutch held in its safe state stays enabled: its
@@ -397,11 +344,7 @@ class Service:
         if self.cycles_run == 0:
             return
         self.tau_out = 0.0
-        clutch_req = DriverRequest.NONE if self.safe_hold else DriverRequest.DISABLE
-        mode = ClutchMode.HOLD if self.safe_hold else ClutchMode.RELEASE
-        self._send(StateRequest(DriverRequest.DISABLE, clutch_req))
-        self._send(CtrlHeartbeat(self.sm.state, self.sm.fault))
-        self._send(DriveCmd(MotorMode.OFF, mode, 0.0, 0.0))
+        self.link.final(self.sm.state, self.sm.fault, self.safe_hold)
 
     # ------------------------------------------------------------------------------------------------
     # the cycle
@@ -418,28 +361,23 @@ class Service:
             raise HilError("wall clock: cycle() needs a tick (WallClock.wait())")
         if not self.started:
             self.start()
+        link = self.link
         if tick is not None and self.sc.sync:
-            self._send(Sync(tick.cycle % SYNC_CYCLE_MODULO))
-        self._read()
+            link.send_sync(tick.cycle)
+        link.read()
         if tick is None:
-            if not self._sync_new:
+            sync = link.take_sync()
+            if sync is None:
                 self._no_sync(t0)
                 return False
-            self._sync_new = False
             self._last_sync_wall = t0
-            cycle = self._sync_full
-            late = 0.0
-            ts = self._sync_ts
-            if ts > 0.0:
-                late = time.time() - ts
-                if late < 0.0 or late > 10.0:
-                    late = 0.0
+            cycle, late = sync
         else:
             cycle = tick.cycle
             late = tick.late
             self.overruns = tick.overruns
         if self.cycle_no >= 0 and cycle > self.cycle_no + 1 and tick is None:
-            self.syncs_skipped += cycle - self.cycle_no - 1
+            link.syncs_skipped += cycle - self.cycle_no - 1
         self.cycle_no = cycle
         self.t = t = round(cycle * self.period, 12)
         self.mon.refresh(cycle)
@@ -458,48 +396,14 @@ class Service:
 
     # --- read ---------------------------------------------------------------------------------------
 
-    def _read(self) -> None:
-        recv = self._recv0
-        take = self._take
-        rec = self.can_log
-        try:
-            for _ in range(2000):
-                msg = recv()
-                if msg is None:
-                    break
-                if rec is not None:
-                    rec(msg)
-                take(msg)
-        except Exception as exc:  # a closed or broken bus: counted, BUS fault after a few cycles
-            self._bus_problem(f"receive failed: {type(exc).__name__}: {exc}")
+    def _take_motor(self, frame: MotorFb) -> None:
+        self.mon.mfb = frame
 
-    def _take(self, msg: can.Message) -> None:
-        rx = self.rx
-        before = rx.last_failure
-        payload = rx.check(msg)
-        if payload is None:
-            f = rx.last_failure
-            if f is not before:
-                self.mon.bad_frame(self.cycle_no + 1, f)
-            return
-        cls = payload.__class__
-        if cls is MotorFb:
-            self.mon.mfb = payload
-        elif cls is EncoderFb:
-            self.mon.efb = payload
-        elif cls is ClutchFb:
-            self.mon.cfb = payload
-        elif cls is Sync:
-            if self.mode == "lockstep":
-                prev = self._sync_full
-                full = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
-                if self._sync_new:
-                    self.syncs_skipped += 1
-                self._sync_full = full
-                self._sync_new = True
-                self._sync_ts = msg.timestamp
-        elif cls is SupervisorRef:
-            self._on_supervisor(payload)
+    def _take_encoder(self, frame: EncoderFb) -> None:
+        self.mon.efb = frame
+
+    def _take_clutch(self, frame: ClutchFb) -> None:
+        self.mon.cfb = frame
 
     def _on_supervisor(self, frame: SupervisorRef) -> None:
         req = frame.supervisor_request
@@ -530,8 +434,9 @@ class Service:
             self._trip(Fault.INTERNAL, f"lost time: woke {late * 1e3:.1f} ms late (lost_time "
                                        f"{self.wd.lost_time * 1e3:g} ms), {tick.overruns} overruns", immediate=True)
             return
-        if self._send_failed and self._send_fail_cycles >= SEND_FAILURES_TO_TRIP and not latched:
-            self._trip(Fault.BUS, f"CAN send failing for {self._send_fail_cycles} cycles")
+        link = self.link
+        if link.failing and link.failing_cycles >= SEND_FAILURES_TO_TRIP and not latched:
+            self._trip(Fault.BUS, f"CAN send failing for {link.failing_cycles} cycles")
             return
         # Willis count runs in every state, so a reset sees the present residual
         mon.count_willis()
@@ -612,18 +517,19 @@ class Service:
 
     def _no_sync(self, now: float) -> None:
         """Lockstep without a Sync in the queue: after lockstep_timeout wall seconds, lost time."""
-        timeout = self.wd.lockstep_timeout if self._sync_full is not None else self.wd.ready_timeout
+        sync_cycle = self.link.sync_cycle
+        timeout = self.wd.lockstep_timeout if sync_cycle is not None else self.wd.ready_timeout
         if now - self._last_sync_wall < timeout:
             return
         st = self.sm.state
         if st in (State.FAULT, State.SAFE_STOP) and self._lost_time:
             return
-        if self._sync_full is None:
+        if sync_cycle is None:
             why = f"no Sync from the time master within ready_timeout {self.wd.ready_timeout:g} s"
             self._trip(Fault.STALE_FEEDBACK, why, immediate=True)
         else:
             why = (f"lost time: no Sync for {now - self._last_sync_wall:.3f} s (lockstep_timeout "
-                   f"{self.wd.lockstep_timeout:g} s) after cycle {self._sync_full}")
+                   f"{self.wd.lockstep_timeout:g} s) after cycle {sync_cycle}")
             if st in (State.FAULT, State.SAFE_STOP):
                 log.warning("%s (already latched %s)", why, self.sm.fault.name)
                 self._stop_driving(True)
@@ -661,7 +567,7 @@ class Service:
             out.append("Encoder FAULT")
         if self.mode == "lockstep" and self._lost_time and self.perf() - self._last_sync_wall > 2 * self.period + 0.05:
             out.append("no Sync")
-        if self._send_failed:
+        if self.link.failing:
             out.append("CAN send failing")
         return "; ".join(out)
 
@@ -700,7 +606,7 @@ class Service:
         if self._reset_deadline is None:
             return
         # every driver frame used for the verification came after the FAULT_RESET request went out
-        if not self.mon.drivers_in_fault() and self.mon.fresh_since(self._req_cycle):
+        if not self.mon.drivers_in_fault() and self.mon.fresh_since(self.link.req_cycle):
             cause = self._own_cause()
             if cause:
                 self._reset_deadline = None
@@ -716,7 +622,7 @@ class Service:
         self._reset_deadline = None
         self.mon.clear_after_reset()
         self._lost_time = False
-        self._send_fail_cycles = 0
+        self.link.reset_failures()
         if self.sm.reset(None):
             self._init_cycle = cycle
             self.strategy.reset()
@@ -827,48 +733,13 @@ class Service:
         return req
 
     def _write(self, cycle: int) -> None:
-        req = self._wanted_requests()
-        if req != self._req_sent or cycle - self._req_cycle >= self.req_every:
-            if self._send(StateRequest(DriverRequest(req[0]), DriverRequest(req[1]))):
-                self._req_sent = req
-                self._req_cycle = cycle
-        if self._hb_dirty or cycle - self._hb_cycle >= self.hb_every:
-            if self._send(CtrlHeartbeat(self.sm.state, self.sm.fault)):
-                self._hb_cycle = cycle
-                self._hb_dirty = False
-        ok = self._send(DriveCmd(self.motor_mode, self.clutch_mode, self.tau_out, self.i_out))
-        if ok:
-            self._send_fail_cycles = 0
-            self._send_failed = False
-        else:
-            self._send_fail_cycles += 1
-            self._send_failed = True
-
-    def _send(self, payload: Any) -> bool:
-        msg = self.encode(payload)
-        try:
-            self.bus.send(msg)
-        except Exception as exc:  # can.CanError, OSError, a closed remote socket, ...
-            self.send_errors += 1
-            if self.send_errors == 1 or self.send_errors % 1000 == 0:
-                log.warning("CAN send failed (%d so far): %s", self.send_errors, exc)
-            return False
-        if self.can_log is not None:
-            msg.timestamp = time.time()
-            self.can_log.write(msg, tx=True)
-        return True
-
-    def _bus_problem(self, why: str) -> None:
-        self.send_errors += 1
-        self._send_failed = True
-        self._send_fail_cycles += 1
-        if self.send_errors == 1 or self.send_errors % 1000 == 0:
-            log.warning("CAN %s", why)
+        self.link.write(cycle, self._wanted_requests(), self.sm.state, self.sm.fault, self.motor_mode,
+                        self.clutch_mode, self.tau_out, self.i_out)
 
     # --- housekeeping -------------------------------------------------------------------------------
 
     def _on_transition(self, old: State, new: State, reason: str) -> None:
-        self._hb_dirty = True
+        self.link.heartbeat_due()
         self.telemetry.flush()
         self.notifier.status(f"{new.name}" + (f" {self.sm.fault.name}" if self.sm.fault != Fault.NONE else "")
                              + f": {reason}")
@@ -986,7 +857,6 @@ class Service:
 
     def _run_lockstep(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
         self.notifier.ready(f"{self.sm.state.name}: lockstep, waiting for Sync")
-        bus = self.bus
         shutdown = 0
         nt = self.notifier
         while True:
@@ -999,25 +869,7 @@ class Service:
                     if self.cycles_run == 0:
                         break
             # wait for the Sync (frames before it are taken as they come); wake to look at the stop flag
-            got = self._sync_new
-            deadline = self.perf() + WAKE
-            while not got:
-                remaining = deadline - self.perf()
-                if remaining <= 0:
-                    break
-                try:
-                    msg = bus.recv(remaining)
-                except Exception as exc:
-                    self._bus_problem(f"receive failed: {type(exc).__name__}: {exc}")
-                    time.sleep(min(remaining, 0.01))
-                    continue
-                if msg is None:
-                    break
-                if self.can_log is not None:
-                    self.can_log(msg)
-                self._take(msg)
-                got = self._sync_new
-            if got:
+            if self.link.wait_sync(WAKE, self.perf):
                 self.cycle()
                 if shutdown:
                     shutdown += 1

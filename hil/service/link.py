@@ -1,0 +1,227 @@
+"""The service's CAN link (ros2_control's hardware interface: read and write): the Controller node's view
+of drive.dbc on one python-can bus.
+
+    link = Link(bus, codec, cfg.can, period, lockstep=True, can_log=rec)
+    link.route = {MotorFb: monitor.take_motor, ...}   # where each good payload goes
+    link.read()                                        # drain the RX queue: E2E-check, decode, route
+    link.write(cycle, requests, state, fault, motor_mode, clutch_mode, tau, i)   # StateRequest, heartbeat, DriveCmd
+    link.final(state, fault, safe_hold)                # the last frames: torque off, drivers disabled
+
+Read: every waiting frame, without blocking and without a thread (``hil.protocol.bus.poller``, the
+project's one receive fast path), at most ``MAX_FRAMES`` a cycle; each checked and decoded by the
+receiver (``Receiver.check``: a bad frame is counted, never used, and its failure handed to
+``on_bad``), each good payload handed to its ``route``. The Sync frame is the link's own (frame timing):
+in lockstep it is the cycle, unwrapped from its 20-bit counter (``sync_new``, ``sync_cycle``, the Syncs
+skipped). A failing receive is a bus problem, counted like a failing send.
+
+Write, in this order: StateRequest (on change and at its DBC cycle time), CtrlHeartbeat (at its cycle time
+and on every change of state: ``heartbeat_due``), DriveCmd last (in lockstep it closes the cycle's
+answer). A send that raises is counted (``send_errors``); ``failing_cycles`` counts the cycles in a row
+whose DriveCmd (or receive) failed: the fault policy's BUS input.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, Callable
+
+import can
+
+from hil.protocol.bus import poller
+from hil.protocol.codec import Codec
+from hil.protocol.messages import (
+    SYNC_CYCLE_MODULO,
+    ClutchMode,
+    CtrlHeartbeat,
+    DriveCmd,
+    DriverRequest,
+    MotorMode,
+    StateRequest,
+    Sync,
+    unwrap_cycle,
+)
+from hil.settings.can import CanConfig
+
+log = logging.getLogger("hil.service")
+
+MAX_FRAMES = 2000  # frames one read takes at most (a flood cannot hold the cycle)
+
+
+class Link:
+    """The Controller node on one python-can bus (owned by the caller)."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, can_cfg: CanConfig, period: float, *, lockstep: bool,
+                 can_log: Any = None):
+        self.bus = bus
+        self.codec = codec
+        ep = codec.endpoint_for(can_cfg, "Controller")
+        self.rx = ep.receiver
+        self.encode = ep.encode
+        self.rx_ids = ep.rx_ids
+        self.lockstep = lockstep
+        self.can_log = can_log
+        self._poll = poller(bus)
+        # where good payloads go (class -> handler) and where refused frames are reported
+        self.route: dict[type, Callable[[Any], None]] = {}
+        self.on_bad: Callable[[Any], None] = lambda failure: None
+        # frame timing of the periodic commands, in cycles
+        self.hb_every = max(1, int(round((codec.spec("CtrlHeartbeat").cycle_time or 0.01) / period)))
+        self.req_every = max(1, int(round((codec.spec("StateRequest").cycle_time or 0.1) / period)))
+        self._req_sent: tuple[int, int] | None = None
+        self.req_cycle = -10 ** 9  # cycle of the last StateRequest sent
+        self._hb_cycle = -10 ** 9
+        self._hb_dirty = True
+        # send failures
+        self.send_errors = 0
+        self.failing_cycles = 0  # cycles in a row with a failing DriveCmd send (or receive)
+        self.failing = False  # the last cycle's DriveCmd (or a receive) failed
+        # lockstep: the Sync frame is the cycle
+        self.sync_cycle: int | None = None  # the latest Sync's cycle, unwrapped
+        self.sync_new = False  # a Sync came since the last cycle took it
+        self.sync_ts = 0.0  # its receive timestamp (time.time() based), 0 if none
+        self.syncs_skipped = 0
+
+    # --- read ---------------------------------------------------------------------------------------
+
+    def read(self) -> None:
+        """Take every waiting frame (at most MAX_FRAMES), never blocking."""
+        poll = self._poll
+        take = self.take
+        rec = self.can_log
+        try:
+            for _ in range(MAX_FRAMES):
+                msg = poll()
+                if msg is None:
+                    break
+                if rec is not None:
+                    rec(msg)
+                take(msg)
+        except Exception as exc:  # a closed or broken bus: counted, BUS fault after a few cycles
+            self.bus_problem(f"receive failed: {type(exc).__name__}: {exc}")
+
+    def take(self, msg: can.Message) -> None:
+        """One received frame: E2E-check and decode; a good payload to its route, a refused one reported."""
+        rx = self.rx
+        before = rx.last_failure
+        payload = rx.check(msg)
+        if payload is None:
+            f = rx.last_failure
+            if f is not before:
+                self.on_bad(f)
+            return
+        cls = payload.__class__
+        if cls is Sync:
+            if self.lockstep:
+                prev = self.sync_cycle
+                if self.sync_new:
+                    self.syncs_skipped += 1
+                self.sync_cycle = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
+                self.sync_new = True
+                self.sync_ts = msg.timestamp
+            return
+        handler = self.route.get(cls)
+        if handler is not None:
+            handler(payload)
+
+    def wait_sync(self, timeout: float, perf: Callable[[], float]) -> bool:
+        """Lockstep: block up to ``timeout`` s for the next Sync (frames before it are taken as they come);
+        True if one came."""
+        got = self.sync_new
+        deadline = perf() + timeout
+        bus = self.bus
+        while not got:
+            remaining = deadline - perf()
+            if remaining <= 0:
+                break
+            try:
+                msg = bus.recv(remaining)
+            except Exception as exc:
+                self.bus_problem(f"receive failed: {type(exc).__name__}: {exc}")
+                time.sleep(min(remaining, 0.01))
+                continue
+            if msg is None:
+                break
+            if self.can_log is not None:
+                self.can_log(msg)
+            self.take(msg)
+            got = self.sync_new
+        return got
+
+    def take_sync(self) -> tuple[int, float] | None:
+        """Lockstep: the new Sync's (cycle, lateness in s from its receive timestamp), once; None if none."""
+        if not self.sync_new:
+            return None
+        self.sync_new = False
+        late = 0.0
+        ts = self.sync_ts
+        if ts > 0.0:
+            late = time.time() - ts
+            if late < 0.0 or late > 10.0:
+                late = 0.0
+        return self.sync_cycle, late
+
+    # --- write --------------------------------------------------------------------------------------
+
+    def heartbeat_due(self) -> None:
+        """Send the heartbeat with the next write (the controller's state changed)."""
+        self._hb_dirty = True
+
+    def write(self, cycle: int, requests: tuple[int, int], state: int, fault: int, motor_mode: MotorMode,
+              clutch_mode: ClutchMode, tau_m: float, i_clutch: float) -> None:
+        """The cycle's frames: StateRequest (on change and every req_every cycles), CtrlHeartbeat (every
+        hb_every cycles and when due), DriveCmd last; its failure is what ``failing`` reports."""
+        send = self.send
+        if requests != self._req_sent or cycle - self.req_cycle >= self.req_every:
+            if send(StateRequest(DriverRequest(requests[0]), DriverRequest(requests[1]))):
+                self._req_sent = requests
+                self.req_cycle = cycle
+        if self._hb_dirty or cycle - self._hb_cycle >= self.hb_every:
+            if send(CtrlHeartbeat(state, fault)):
+                self._hb_cycle = cycle
+                self._hb_dirty = False
+        if send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch)):
+            self.failing_cycles = 0
+            self.failing = False
+        else:
+            self.failing_cycles += 1
+            self.failing = True
+
+    def send_sync(self, cycle: int) -> None:
+        """Wall clock with service.sync: the Sync frame that starts the cycle (the service is the time master)."""
+        self.send(Sync(cycle % SYNC_CYCLE_MODULO))
+
+    def final(self, state: int, fault: int, safe_hold: bool) -> None:
+        """The last frames: torque off and the drivers told to disable (a clutch held in its safe state
+        stays enabled: its own command watchdog then applies its safe reaction)."""
+        clutch_req = DriverRequest.NONE if safe_hold else DriverRequest.DISABLE
+        mode = ClutchMode.HOLD if safe_hold else ClutchMode.RELEASE
+        self.send(StateRequest(DriverRequest.DISABLE, clutch_req))
+        self.send(CtrlHeartbeat(state, fault))
+        self.send(DriveCmd(MotorMode.OFF, mode, 0.0, 0.0))
+
+    def send(self, payload: Any) -> bool:
+        msg = self.encode(payload)
+        try:
+            self.bus.send(msg)
+        except Exception as exc:  # can.CanError, OSError, a closed remote socket, ...
+            self.send_errors += 1
+            if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                log.warning("CAN send failed (%d so far): %s", self.send_errors, exc)
+            return False
+        if self.can_log is not None:
+            msg.timestamp = time.time()
+            self.can_log.write(msg, tx=True)
+        return True
+
+    def bus_problem(self, why: str) -> None:
+        """A receive that failed: counted as a failing cycle (the BUS fault's input) and a send error."""
+        self.send_errors += 1
+        self.failing = True
+        self.failing_cycles += 1
+        if self.send_errors == 1 or self.send_errors % 1000 == 0:
+            log.warning("CAN %s", why)
+
+    def reset_failures(self) -> None:
+        """After an accepted reset: the count of failing cycles starts again."""
+        self.failing_cycles = 0
