@@ -67,12 +67,12 @@ def test_e2e_window_counts_only_e2e_kinds_and_forgets_old_failures():
     failure; failures older than the window are forgotten."""
     _, rx, mon = monitor(e2e_errors=3, e2e_window=10)
     crc = SimpleNamespace(kind="crc", frame="MotorFb", detail="bad CRC")
-    mon.bad_frame(0, SimpleNamespace(kind="unknown_id", frame="0x7ff", detail=""))
+    mon.bad_frame(SimpleNamespace(kind="unknown_id", frame="0x7ff", detail=""), 0)
     assert mon.e2e_failures == 0
     for c in (1, 2):
-        mon.bad_frame(c, crc)
+        mon.bad_frame(crc, c)
     assert mon.e2e_cause(2) == ""
-    mon.bad_frame(5, crc)
+    mon.bad_frame(crc, 5)
     assert mon.e2e_cause(5) == "3 bad frames within 10 cycles (limit 3)"
     assert mon.e2e_cause(11) == ""  # cycle 1 left the window: two remain
     assert mon.e2e_failures == 3
@@ -87,12 +87,12 @@ def test_willis_residual_needs_a_mismatch_beyond_tolerance_for_willis_cycles():
     p = Params.from_config(cfg)
     w_m, w_f = 100.0, 40.0
     w_o = p.a * w_m + p.b * w_f
-    mon.mfb = M.MotorFb(M.DriverState.ENABLED, w_m, 0.0)
-    mon.efb = M.EncoderFb(M.EncoderStatus.OK, w_f, w_o + 0.9 + 0.02 * abs(w_o))
+    mon.take(M.MotorFb(M.DriverState.ENABLED, w_m, 0.0))
+    mon.take(M.EncoderFb(M.EncoderStatus.OK, w_f, w_o + 0.9 + 0.02 * abs(w_o)))
     for _ in range(5):
         mon.count_willis()
     assert mon.willis_residual() == 0.0 and mon.willis_cause() == ""
-    mon.efb = M.EncoderFb(M.EncoderStatus.OK, w_f, w_o + 1.1 + 0.02 * abs(w_o))
+    mon.take(M.EncoderFb(M.EncoderStatus.OK, w_f, w_o + 1.1 + 0.02 * abs(w_o)))
     mon.count_willis()
     mon.count_willis()
     assert mon.willis_residual() > 1.0 and mon.willis_cause() == ""
@@ -107,14 +107,38 @@ def test_driver_checks_name_the_driver_and_the_missing_measurement():
     and INIT waits for both drivers to report READY."""
     _, rx, mon = monitor()
     heard(rx, mon, 0)
-    mon.mfb = M.MotorFb(M.DriverState.FAULT, 0.0, 0.0, M.MotorFault.OVERSPEED)
-    mon.cfb = M.ClutchFb(M.DriverState.READY, 0.0)
-    mon.efb = M.EncoderFb(M.EncoderStatus.OK, float("nan"), 0.0)
+    mon.take(M.MotorFb(M.DriverState.FAULT, 0.0, 0.0, M.MotorFault.OVERSPEED))
+    mon.take(M.ClutchFb(M.DriverState.READY, 0.0))
+    mon.take(M.EncoderFb(M.EncoderStatus.OK, float("nan"), 0.0))
     cause = mon.driver_cause()
     assert "MotorDriver FAULT (OVERSPEED)" in cause and "EncoderFb speed not available" in cause
     assert mon.drivers_in_fault() == ["MotorDriver"]
-    mon.mfb = M.MotorFb(M.DriverState.DISABLED, 0.0, 0.0)
-    mon.efb = M.EncoderFb(M.EncoderStatus.OK, 0.0, 0.0)
+    mon.take(M.MotorFb(M.DriverState.DISABLED, 0.0, 0.0))
+    mon.take(M.EncoderFb(M.EncoderStatus.OK, 0.0, 0.0))
     assert mon.driver_cause() == "" and mon.not_ready(1) == "MotorDriver DISABLED"
-    mon.mfb = M.MotorFb(M.DriverState.READY, 0.0, 0.0)
+    mon.take(M.MotorFb(M.DriverState.READY, 0.0, 0.0))
     assert mon.not_ready(1) == ""
+
+
+def test_observe_returns_the_cycles_health_and_the_feedback_with_ages():
+    """Fact: once per cycle the monitor returns one immutable Health snapshot (checks, reported states,
+    ages in cycles) and the strategies' Feedback: the latest good values, each with the age of its frame
+    in seconds (EncoderFb's for both encoder speeds); before any frame the values are nan and the ages
+    NEVER; a frame that comes later changes the next snapshot, not this one."""
+    _, rx, mon = monitor(stale_cycles=3)
+    h, fb = mon.observe(0)
+    assert h.stale and h.not_ready.startswith("not heard from") and h.age_motor == NEVER
+    assert h.motor_state is None and fb.w_m != fb.w_m and fb.tau_m != fb.tau_m
+    mon.take(M.MotorFb(M.DriverState.READY, 10.0, 1.5))
+    mon.take(M.EncoderFb(M.EncoderStatus.OK, 12.0, 11.0))
+    mon.take(M.ClutchFb(M.DriverState.READY, 0.25))
+    rx.ok.update(("MotorFb", "EncoderFb", "ClutchFb"))
+    h1, fb1 = mon.observe(1)
+    assert h.motor_state is None  # the earlier snapshot is as it was
+    assert (h1.stale, h1.driver, h1.not_ready, h1.e2e, h1.willis) == ("", "", "", "", "")
+    assert (fb1.w_m, fb1.w_f, fb1.w_o, fb1.i_clutch, fb1.tau_m) == (10.0, 12.0, 11.0, 0.25, 1.5)
+    rx.ok.update(("MotorFb",))
+    h3, fb3 = mon.observe(3)
+    assert (h3.age_motor, h3.age_encoder, h3.age_clutch) == (0, 2, 2)
+    assert (fb3.age_m, fb3.age_f, fb3.age_o, fb3.age_i) == (0.0, 2 * DT, 2 * DT, 2 * DT)
+    assert h3.motor_state == M.DriverState.READY and h3.fresh_since(2) is False and h3.fresh_since(0)

@@ -28,8 +28,8 @@ STATUSES = (LAW, OK, FAILED, REJECTED, LATE)
 
 @dataclass(slots=True)
 class Feedback:
-    """What the controller measured this cycle (speeds rad/s, clutch coil current A) and how old each
-    value is (s since it was sampled)."""
+    """What the controller measured this cycle (speeds rad/s, clutch coil current A, the motor torque the
+    driver reports delivering N m) and how old each value is (s since it was sampled)."""
 
     w_m: float  # motor (sun) speed
     w_f: float  # flywheel (ring) speed
@@ -39,6 +39,7 @@ class Feedback:
     age_f: float = 0.0
     age_o: float = 0.0
     age_i: float = 0.0
+    tau_m: float = NAN  # delivered motor torque (nan: not measured, as in simulation)
 
 
 @dataclass(slots=True)

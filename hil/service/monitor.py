@@ -1,9 +1,19 @@
 """What the controller knows of the drive from the bus, and the checks on it.
 
-``FeedbackMonitor`` holds the latest good frame of each feedback message (MotorFb, EncoderFb, ClutchFb),
-when each was last fresh, the recent E2E failures and the Willis residual count. Every check returns ""
-when all is well or one line naming the cause; which check trips which fault, and when, is the service's
-policy (``Service._monitor``), not decided here. Pure bookkeeping: no I/O, no clock (cycles count time).
+``FeedbackMonitor`` owns the latest good frame of each feedback message (MotorFb, EncoderFb, ClutchFb:
+the link hands them in, ``route``), when each was last fresh, the recent E2E failures and the Willis
+residual count. Once per cycle ``observe(cycle)`` returns the cycle's two products:
+
+* ``Health``, one immutable snapshot of every check (each "" when all is well or one line naming the
+  cause), the drivers' reported states and the messages' ages: what the fault policy
+  (``hil.service.safety``) judges; which check trips which fault, and when, is decided there, not here;
+* the typed ``Feedback`` the strategy gets (speeds, coil current, delivered torque, each value's age).
+  It comes from the monitor's ``estimator``: today ``LastGood``, the latest good values as they are,
+  held until the next frame. This is the seam of a model-based estimator (a prediction with the
+  commands sent, corrected by the three encoders, which also bridges missing frames): the same call,
+  other numbers.
+
+Pure bookkeeping: no I/O, no clock (cycles count time).
 
 Freshness: a control-cycle message (MotorFb, EncoderFb) goes stale after ``watchdog.stale_cycles``
 cycles without a good frame; a slower one (ClutchFb, SupervisorRef) after the longer of that and
@@ -15,10 +25,12 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from typing import Any, Callable, NamedTuple
 
 from hil.config import Config
+from hil.control.types import Feedback
 from hil.model import Params
-from hil.protocol.messages import ClutchFb, DriverState, EncoderFb, EncoderStatus, MotorFb, SupervisorRef
+from hil.protocol.messages import ClutchFb, DriverState, EncoderFb, EncoderStatus, MotorFb
 from hil.settings.service import WatchdogConfig
 
 log = logging.getLogger("hil.service")
@@ -26,6 +38,51 @@ log = logging.getLogger("hil.service")
 FEEDBACK = ("MotorFb", "EncoderFb", "ClutchFb")
 E2E_KINDS = frozenset(("crc", "counter_repeat", "counter_jump", "wrong_length", "out_of_range"))
 NEVER = 10 ** 9  # the age of a message never received (cycles)
+NAN = math.nan
+
+
+class Health(NamedTuple):
+    """One cycle's checks of the drive as seen from the bus (immutable; "" = all well, else the cause)."""
+
+    cycle: int
+    e2e: str  # e2e_errors bad frames within e2e_window cycles, or can.e2e_fault_threshold in a row
+    stale: str  # a watched message missing for its limit (or never received)
+    driver: str  # a driver in FAULT, the encoder node not OK, a measurement not available
+    willis: str  # the Willis residual beyond tolerance for willis_cycles cycles
+    willis_off: bool  # the residual is beyond tolerance this cycle
+    not_ready: str  # why INIT cannot go to READY yet
+    motor_state: DriverState | None  # as the latest frames report (None: no frame yet)
+    clutch_state: DriverState | None
+    encoder_status: EncoderStatus | None
+    in_fault: tuple[str, ...]  # the drivers reporting FAULT: "MotorDriver", "ClutchDriver"
+    w_m: float  # the latest MotorFb's speed (nan: none), rad/s: the overspeed check's input
+    age_motor: int  # cycles since the last good frame of MotorFb, EncoderFb, ClutchFb (NEVER: none yet)
+    age_encoder: int
+    age_clutch: int
+    fresh_motor: int  # the cycle of the last good MotorFb / ClutchFb (0 before the first)
+    fresh_clutch: int
+    e2e_failures: int  # frames refused for an E2E reason so far
+
+    def fresh_since(self, cycle: int) -> bool:
+        """Every driver frame (MotorFb, ClutchFb) came after ``cycle``."""
+        return self.fresh_motor > cycle and self.fresh_clutch > cycle
+
+
+class LastGood:
+    """Feedback from the latest good frames as they are: each value held until its next frame, with its
+    age (s since the frame of its cycle). No model: a missing frame is only older, never bridged."""
+
+    def __init__(self, period: float):
+        self.period = period
+
+    def feedback(self, mon: "FeedbackMonitor", cycle: int) -> Feedback:
+        m, e, c = mon.mfb, mon.efb, mon.cfb
+        per = self.period
+        age_e = (cycle - mon.w_encoder.fresh_cycle) * per
+        return Feedback(m.w_m if m is not None else NAN, e.w_f if e is not None else NAN,
+                        e.w_o if e is not None else NAN, c.i_clutch if c is not None else NAN,
+                        (cycle - mon.w_motor.fresh_cycle) * per, age_e, age_e,
+                        (cycle - mon.w_clutch.fresh_cycle) * per, m.tau_m if m is not None else NAN)
 
 
 class Watch:
@@ -61,19 +118,71 @@ class FeedbackMonitor:
                 seconds = max(wd.stale_cycles * period, cfg.can.timeout(spec, period))
             self.watch[name] = Watch(name, max(1, int(math.ceil(seconds / period - 1e-9))))
         self.watches = tuple(self.watch.values())
+        self.w_motor, self.w_encoder, self.w_clutch = (self.watch[n] for n in FEEDBACK)
         self.mfb: MotorFb | None = None
         self.efb: EncoderFb | None = None
         self.cfb: ClutchFb | None = None
-        self.sref: SupervisorRef | None = None
         # cycles of the latest E2E failures: e2e_errors of them decide the window rule (bounded memory)
         self.e2e_recent: deque[int] = deque(maxlen=max(1, wd.e2e_errors))
         self.e2e_failures = 0
         self.willis_count = 0
+        self.cycle = -1  # the last cycle refreshed (a frame refused now counts for the next one)
+        self.estimator = LastGood(period)  # latest frames -> the strategies' Feedback (the estimator's seam)
+        self._route = {MotorFb: self.take_motor, EncoderFb: self.take_encoder, ClutchFb: self.take_clutch}
+
+    # --- the latest frames (from the link) -----------------------------------------------------------
+
+    def take_motor(self, frame: MotorFb) -> None:
+        self.mfb = frame
+
+    def take_encoder(self, frame: EncoderFb) -> None:
+        self.efb = frame
+
+    def take_clutch(self, frame: ClutchFb) -> None:
+        self.cfb = frame
+
+    def take(self, frame: Any) -> None:
+        """Any feedback frame (MotorFb, EncoderFb, ClutchFb)."""
+        self._route[frame.__class__](frame)
+
+    def route(self) -> dict[type, Callable[[Any], None]]:
+        """Where the link hands each good feedback payload."""
+        return dict(self._route)
+
+    # --- once per cycle -------------------------------------------------------------------------------
+
+    def observe(self, cycle: int) -> tuple[Health, Feedback]:
+        """The cycle's freshness and Willis count, then its Health and the strategies' Feedback."""
+        self.refresh(cycle)
+        self.count_willis()
+        return self.health(cycle), self.estimator.feedback(self, cycle)
+
+    def feedback(self, cycle: int) -> Feedback:
+        """The strategies' Feedback at ``cycle`` from the latest frames (the estimator's)."""
+        return self.estimator.feedback(self, cycle)
+
+    def health(self, cycle: int) -> Health:
+        """The checks at ``cycle`` on the latest frames (no bookkeeping: may be asked again)."""
+        m, e, c = self.mfb, self.efb, self.cfb
+        stale = self.stale(cycle)
+        driver = self.driver_cause()
+        wm, we, wc = self.w_motor, self.w_encoder, self.w_clutch
+        return Health(cycle, self.e2e_cause(cycle), stale, driver, self.willis_cause(), bool(self.willis_residual()),
+                      self._not_ready(stale, driver),
+                      m.motor_state if m is not None else None, c.clutch_state if c is not None else None,
+                      e.encoder_status if e is not None else None, tuple(self.drivers_in_fault()),
+                      m.w_m if m is not None else NAN,
+                      cycle - wm.fresh_cycle if wm.heard else NEVER, cycle - we.fresh_cycle if we.heard else NEVER,
+                      cycle - wc.fresh_cycle if wc.heard else NEVER, wm.fresh_cycle, wc.fresh_cycle,
+                      self.e2e_failures)
 
     # --- bookkeeping ---------------------------------------------------------------------------------
 
-    def bad_frame(self, cycle: int, failure) -> None:
-        """A frame the receiver refused (``failure``: its FrameFailure); E2E kinds count, at ``cycle``."""
+    def bad_frame(self, failure, cycle: int | None = None) -> None:
+        """A frame the receiver refused (``failure``: its FrameFailure); E2E kinds count, at ``cycle``
+        (default: the coming one, the last refreshed + 1)."""
+        if cycle is None:
+            cycle = self.cycle + 1
         if failure is not None and failure.kind in E2E_KINDS:
             self.e2e_failures += 1
             self.e2e_recent.append(cycle)
@@ -83,6 +192,7 @@ class FeedbackMonitor:
 
     def refresh(self, cycle: int) -> None:
         """Note which watched messages had a good frame since the last cycle (fresh at ``cycle``)."""
+        self.cycle = cycle
         ok_count = self.rx.ok_count
         for w in self.watches:
             n = ok_count(w.name)
@@ -192,12 +302,14 @@ class FeedbackMonitor:
 
     def not_ready(self, cycle: int) -> str:
         """Why INIT cannot go to READY: a message not heard yet, a driver fault, a driver not READY."""
+        return self._not_ready(self.stale(cycle), self.driver_cause())
+
+    def _not_ready(self, stale: str, driver: str) -> str:
         missing = [w.name for w in self.watches if not w.heard]
         if missing:
             return "not heard from " + ", ".join(missing)
-        cause = self.driver_cause()
-        if cause:
-            return cause
+        if driver:
+            return driver
         m, c = self.mfb, self.cfb
         waiting = []
         if m.motor_state not in (DriverState.READY, DriverState.ENABLED):
@@ -206,4 +318,4 @@ class FeedbackMonitor:
             waiting.append(f"ClutchDriver {c.clutch_state.name}")
         if waiting:
             return ", ".join(waiting)
-        return self.stale(cycle)
+        return stale

@@ -78,20 +78,17 @@ from hil.model import Params
 from hil.protocol.codec import get_codec
 from hil.protocol.fit import reference_problems
 from hil.protocol.messages import (
-    ClutchFb,
     ClutchMode,
     DriverRequest,
     DriverState,
-    EncoderFb,
     EncoderStatus,
-    MotorFb,
     MotorMode,
     SupervisorRef,
     SupervisorRequest,
 )
 from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
 from hil.service.link import Link
-from hil.service.monitor import FeedbackMonitor
+from hil.service.monitor import FeedbackMonitor, Health
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
 from hil.service.state import Fault, State, StateMachine
@@ -237,9 +234,10 @@ class Service:
         self.rx = link.rx
         self.mon = mon = FeedbackMonitor(self.cfg, self.p, self.wd, self.codec, self.rx, self.period,
                                          self.supervisor_source)
-        link.route = {MotorFb: self._take_motor, EncoderFb: self._take_encoder, ClutchFb: self._take_clutch,
-                      SupervisorRef: self._on_supervisor}
-        link.on_bad = lambda failure: mon.bad_frame(self.cycle_no + 1, failure)
+        link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
+        link.on_bad = mon.bad_frame
+        self.h: Health = mon.health(-1)  # the cycle's health and feedback (observe())
+        self.fb: Feedback = mon.feedback(-1)
         self._sup_request = SupervisorRequest.NONE
         self._last_sync_wall = self.perf()
         self._first_wall = self.perf()
@@ -380,7 +378,7 @@ class Service:
             link.syncs_skipped += cycle - self.cycle_no - 1
         self.cycle_no = cycle
         self.t = t = round(cycle * self.period, 12)
-        self.mon.refresh(cycle)
+        self.h, self.fb = self.mon.observe(cycle)
         t1 = perf()
         # monitor + update
         self._monitor(cycle, late, tick)
@@ -396,20 +394,10 @@ class Service:
 
     # --- read ---------------------------------------------------------------------------------------
 
-    def _take_motor(self, frame: MotorFb) -> None:
-        self.mon.mfb = frame
-
-    def _take_encoder(self, frame: EncoderFb) -> None:
-        self.mon.efb = frame
-
-    def _take_clutch(self, frame: ClutchFb) -> None:
-        self.mon.cfb = frame
-
     def _on_supervisor(self, frame: SupervisorRef) -> None:
         req = frame.supervisor_request
         prev = self._sup_request
         self._sup_request = req
-        self.mon.sref = frame
         if self.supervisor_source:
             self.reference.on_frame(frame)
         if req != prev:
@@ -426,7 +414,7 @@ class Service:
     def _monitor(self, cycle: int, late: float, tick: Tick | None) -> None:
         """The policy: which check trips which fault, in which state (the checks: FeedbackMonitor)."""
         sm = self.sm
-        mon = self.mon
+        h = self.h
         st = sm.state
         latched = st == State.FAULT or st == State.SAFE_STOP
         # lost time (wall clock): the cycle woke far too late
@@ -438,19 +426,16 @@ class Service:
         if link.failing and link.failing_cycles >= SEND_FAILURES_TO_TRIP and not latched:
             self._trip(Fault.BUS, f"CAN send failing for {link.failing_cycles} cycles")
             return
-        # Willis count runs in every state, so a reset sees the present residual
-        mon.count_willis()
         if latched:
             self._reset_progress(cycle)
             return
         if st == State.INIT:
             if self._init_cycle is None:
                 self._init_cycle = cycle
-            e2e = mon.e2e_cause(cycle)
-            if e2e:
-                self._trip(Fault.E2E, e2e)
+            if h.e2e:
+                self._trip(Fault.E2E, h.e2e)
                 return
-            why = mon.not_ready(cycle)
+            why = h.not_ready
             if not why:
                 sm.drivers_ready("every driver heard from and READY, encoder OK")
                 st = sm.state
@@ -460,33 +445,29 @@ class Service:
                     self._trip(fault, f"not ready within ready_timeout {self.wd.ready_timeout:g} s: {why}")
                 return
         # READY / RUNNING: every check (E2E first: bad frames also make a message stale)
-        e2e = mon.e2e_cause(cycle)
-        if e2e:
-            self._trip(Fault.E2E, e2e)
+        if h.e2e:
+            self._trip(Fault.E2E, h.e2e)
             return
-        stale = mon.stale(cycle)
-        if stale:
-            self._trip(Fault.STALE_FEEDBACK, stale)
+        if h.stale:
+            self._trip(Fault.STALE_FEEDBACK, h.stale)
             return
-        drv = mon.driver_cause()
+        drv = h.driver
         if not drv:
             drv = self._driver_state_cause(cycle, st)
         if drv:
             self._trip(Fault.DRIVER_FAULT, drv)
             return
-        w_m = mon.mfb.w_m
+        w_m = h.w_m
         if abs(w_m) > self.w_trip:
             self._trip(Fault.OVERSPEED, f"|w_m| = {abs(w_m):.2f} rad/s > {self.w_trip:.2f} rad/s "
                                         f"({self.wd.overspeed:g} x motor.speed_max)")
             return
-        willis = mon.willis_cause()
-        if willis:
-            self._trip(Fault.WILLIS, willis)
+        if h.willis:
+            self._trip(Fault.WILLIS, h.willis)
 
     def _driver_state_cause(self, cycle: int, st: State) -> str:
         """What the drivers must report in READY / RUNNING (state, not only fault bits)."""
-        m, c = self.mon.mfb, self.mon.cfb
-        ms, cs = m.motor_state, c.clutch_state
+        ms, cs = self.h.motor_state, self.h.clutch_state
         if st == State.READY:
             if ms == DriverState.DISABLED:
                 return "MotorDriver dropped to DISABLED"
@@ -524,6 +505,8 @@ class Service:
         st = self.sm.state
         if st in (State.FAULT, State.SAFE_STOP) and self._lost_time:
             return
+        # no cycle ran: the latest frames as they are (no freshness bookkeeping)
+        self.h, self.fb = self.mon.health(self.cycle_no), self.mon.feedback(self.cycle_no)
         if sync_cycle is None:
             why = f"no Sync from the time master within ready_timeout {self.wd.ready_timeout:g} s"
             self._trip(Fault.STALE_FEEDBACK, why, immediate=True)
@@ -549,21 +532,17 @@ class Service:
     def _own_cause(self) -> str:
         """The cause of the latched fault (or of any other fault condition) that is still present; the
         drivers' own latched faults are handled by the reset's FAULT_RESET."""
-        cycle = self.cycle_no
-        mon = self.mon
+        h = self.h
         out = []
-        stale = mon.stale(cycle)
-        if stale:
-            out.append(stale)
-        e2e = mon.e2e_cause(cycle)
-        if e2e:
-            out.append("E2E " + e2e)
-        m, e = mon.mfb, mon.efb
-        if m is not None and m.w_m == m.w_m and abs(m.w_m) > self.w_clear:
-            out.append(f"|w_m| = {abs(m.w_m):.2f} rad/s above motor.speed_max {self.w_clear:g}")
-        if mon.willis_residual():
+        if h.stale:
+            out.append(h.stale)
+        if h.e2e:
+            out.append("E2E " + h.e2e)
+        if h.w_m == h.w_m and abs(h.w_m) > self.w_clear:
+            out.append(f"|w_m| = {abs(h.w_m):.2f} rad/s above motor.speed_max {self.w_clear:g}")
+        if h.willis_off:
             out.append("Willis residual beyond tolerance")
-        if e is not None and e.encoder_status == EncoderStatus.FAULT:
+        if h.encoder_status == EncoderStatus.FAULT:
             out.append("Encoder FAULT")
         if self.mode == "lockstep" and self._lost_time and self.perf() - self._last_sync_wall > 2 * self.period + 0.05:
             out.append("no Sync")
@@ -581,10 +560,10 @@ class Service:
                 cause = self._own_cause()
                 if cause:
                     sm.reset(cause)  # refused, logged
-                elif self.mon.drivers_in_fault():
+                elif self.h.in_fault:
                     self._reset_deadline = cycle + self.reset_cycles
                     log.info("%s: FAULT_RESET to %s, verifying within %g s", source,
-                             ", ".join(self.mon.drivers_in_fault()), self.wd.reset_timeout)
+                             ", ".join(self.h.in_fault), self.wd.reset_timeout)
                 else:
                     self._accept_reset(cycle)
         if self._run_req:
@@ -606,7 +585,8 @@ class Service:
         if self._reset_deadline is None:
             return
         # every driver frame used for the verification came after the FAULT_RESET request went out
-        if not self.mon.drivers_in_fault() and self.mon.fresh_since(self.link.req_cycle):
+        h = self.h
+        if not h.in_fault and h.fresh_since(self.link.req_cycle):
             cause = self._own_cause()
             if cause:
                 self._reset_deadline = None
@@ -615,7 +595,7 @@ class Service:
             self._accept_reset(cycle)
         elif cycle >= self._reset_deadline:
             self._reset_deadline = None
-            still = self.mon.driver_cause() or ", ".join(self.mon.drivers_in_fault())
+            still = h.driver or ", ".join(h.in_fault)
             self.sm.reset(f"{still} after FAULT_RESET (reset_timeout {self.wd.reset_timeout:g} s)")
 
     def _accept_reset(self, cycle: int) -> None:
@@ -632,8 +612,8 @@ class Service:
     def _stop_driving(self, immediate: bool) -> None:
         self.driving = False
         self.enabling = False
-        if self.mon.cfb is not None:
-            self._i_hold = self.mon.cfb.i_clutch
+        if self.h.clutch_state is not None:  # a ClutchFb came: hold its current
+            self._i_hold = self.fb.i_clutch
         n = self.ramp_cycles
         if immediate or n == 0:
             self.tau_out = 0.0
@@ -643,7 +623,7 @@ class Service:
 
     def _update(self, cycle: int, t: float) -> Command | None:
         sm = self.sm
-        if self.enabling and sm.state == State.RUNNING and self.mon.mfb.motor_state == DriverState.ENABLED:
+        if self.enabling and sm.state == State.RUNNING and self.h.motor_state == DriverState.ENABLED:
             self.enabling = False
             self.driving = True
             self.strategy.reset()
@@ -673,8 +653,8 @@ class Service:
             self.i_out = 0.0
 
     def _drive(self, cycle: int, t: float) -> Command | None:
-        m, e, c = self.mon.mfb, self.mon.efb, self.mon.cfb
-        w_m, w_f, w_o = m.w_m, e.w_f, e.w_o
+        fb = self.fb
+        w_m, w_f = fb.w_m, fb.w_f
         p = self.p
         s = p.a * (w_f - w_m)
         try:
@@ -686,11 +666,6 @@ class Service:
                 else:
                     i_sp = self.cmap.for_coupling(coupling, s)
             else:
-                per = self.period
-                ws = self.mon.watch
-                fb = Feedback(w_m, w_f, w_o, c.i_clutch,
-                              (cycle - ws["MotorFb"].fresh_cycle) * per, (cycle - ws["EncoderFb"].fresh_cycle) * per,
-                              (cycle - ws["EncoderFb"].fresh_cycle) * per, (cycle - ws["ClutchFb"].fresh_cycle) * per)
                 ref = self.reference.at(cycle, t)
                 self._w_ref = ref.w
                 cmd = self.strategy.update(fb, ref, t)
@@ -716,18 +691,17 @@ class Service:
 
     def _wanted_requests(self) -> tuple[int, int]:
         st = self.sm.state
-        m, c = self.mon.mfb, self.mon.cfb
+        h = self.h
         if st == State.RUNNING:
             req = (DriverRequest.ENABLE, DriverRequest.ENABLE)
         else:
-            motor_on = self.tau_out != 0.0 and m is not None and m.motor_state == DriverState.ENABLED
+            motor_on = self.tau_out != 0.0 and h.motor_state == DriverState.ENABLED
             mreq = DriverRequest.ENABLE if motor_on else DriverRequest.READY
-            clutch_on = self.safe_hold and c is not None and c.clutch_state == DriverState.ENABLED \
-                and st != State.INIT
+            clutch_on = self.safe_hold and h.clutch_state == DriverState.ENABLED and st != State.INIT
             creq = DriverRequest.ENABLE if clutch_on else DriverRequest.READY
             req = (mreq, creq)
         if self._reset_deadline is not None:
-            faulted = self.mon.drivers_in_fault()
+            faulted = h.in_fault
             req = (DriverRequest.FAULT_RESET if "MotorDriver" in faulted else req[0],
                    DriverRequest.FAULT_RESET if "ClutchDriver" in faulted else req[1])
         return req
@@ -747,12 +721,8 @@ class Service:
     def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
                       tw: float, now: float) -> None:
         p = self.p
-        m, e, c = self.mon.mfb, self.mon.efb, self.mon.cfb
-        w_m = m.w_m if m is not None else NAN
-        tau_m = m.tau_m if m is not None else NAN
-        w_f = e.w_f if e is not None else NAN
-        w_o = e.w_o if e is not None else NAN
-        i_cl = c.i_clutch if c is not None else NAN
+        h, fb = self.h, self.fb
+        w_m, w_f, w_o, i_cl, tau_m = fb.w_m, fb.w_f, fb.w_o, fb.i_clutch, fb.tau_m
         s = p.a * (w_f - w_m)  # slip w_f - w_o by Willis
         ref = self.reference
         w_ref = self._w_ref
@@ -775,14 +745,13 @@ class Service:
         if T_L != T_L:
             T_L = T_hat
         T_c, E, P_motor, P_load, P_clutch, P_fw = self.terms.of(w_m, w_f, tau_m, i_cl, s, T_L)
-        mon = self.mon
+        ms, cs, es = h.motor_state, h.clutch_state, h.encoder_status
         row = (t, w_ref, w_m, w_f, w_o, tau_cmd, tau_m, c_cmd, self.i_out, i_cl, T_c, T_L, E, P_motor, P_load,
                P_clutch, P_fw,
                w_ref - w_o, s, T_hat, self.tau_out, status, solve, float(self.sm.state), float(self.sm.fault),
-               float(m.motor_state) if m is not None else NAN, float(c.clutch_state) if c is not None else NAN,
-               float(e.encoder_status) if e is not None else NAN,
-               mon.age("MotorFb", cycle), mon.age("EncoderFb", cycle), mon.age("ClutchFb", cycle),
-               mon.e2e_failures, cycle, late, tr, tu, tw, self.overruns)
+               float(ms) if ms is not None else NAN, float(cs) if cs is not None else NAN,
+               float(es) if es is not None else NAN,
+               h.age_motor, h.age_encoder, h.age_clutch, h.e2e_failures, cycle, late, tr, tu, tw, self.overruns)
         if self.extra is not None:
             row = row + tuple(self.extra())
         self.telemetry.row(row)
