@@ -32,7 +32,7 @@ sys.path.insert(0, ROOT)
 
 from hil.config import load_config, parse_config  # noqa: E402
 from hil.control import make_strategy  # noqa: E402
-from hil.control.loop import closed_loop  # noqa: E402
+from hil.sim import closed_loop  # noqa: E402
 from hil.control.types import Strategy  # noqa: E402
 from hil.model import Integrator, Params  # noqa: E402
 from hil.scenario import parse_scenario  # noqa: E402

@@ -2,7 +2,11 @@
 
 Open-loop scenarios drive the motor torque command and the clutch (coupling c(t) or coil current)
 directly; closed-loop scenarios run a strategy of ``hil.control`` once per period of
-``simulation.dt`` on the model's own speeds.
+``simulation.dt`` on the model's own speeds (``closed_loop``): feedback at t_k = k dt, command held over
+[t_k, t_k+1) (zero-order hold), the clutch map inverse turns the coupling demand into the coil current
+setpoint at the measured slip, the load goes linearly between its values at the period ends. The
+reference's rate is its mean over the coming period and its preview the values at the coming period ends
+(a scenario knows its future).
 """
 
 from __future__ import annotations
@@ -13,10 +17,12 @@ import numpy as np
 
 from hil.analysis.metrics import compute_metrics
 from hil.config import Config
+from hil.control.factory import clutch_map, make_strategy
+from hil.control.types import STATUSES, Feedback, Reference, Strategy
 from hil.errors import HilError
 from hil.model import Integrator, Params, RunResult, equations as eq
 from hil.model.clutch import current_for_value
-from hil.model.integrator import IX
+from hil.model.integrator import IX, sample_aux
 from hil.scenario import Scenario
 
 
@@ -71,6 +77,52 @@ def _open_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int):
     return telemetry_from_run(p, run, scn.reference(run.t), tau_cmd, c_cmd, i_cmd, T_L)
 
 
+def closed_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int,
+                strategy: str | Strategy | None = None) -> dict[str, np.ndarray]:
+    """Run scn for N periods of integ.dt with a strategy (name, instance or None: scenario, then config);
+    returns the telemetry contract's columns plus T_hat (load estimate) and status (index in STATUSES)."""
+    p, dt = integ.p, integ.dt
+    if isinstance(strategy, Strategy):
+        strat = strategy
+        strat.reset()
+    else:
+        strat = make_strategy(cfg, dt, strategy or scn.strategy, p=p)
+    cmap = clutch_map(cfg, p)
+    a, b = p.a, p.b
+    t = np.round(np.arange(N + 1) * dt, 12)
+    H = strat.preview_periods
+    w_all = np.asarray(scn.reference(np.round(np.arange(N + 2 + H) * dt, 12)), dtype=float)
+    load = np.asarray(scn.load(t), dtype=float)
+    w_list = w_all.tolist()
+    load_list = load.tolist()
+    x = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=load_list[0])
+    xs = np.empty((N + 1, len(x)))
+    tau_cmd = np.empty(N + 1)
+    c_cmd = np.empty(N + 1)
+    i_cmd = np.empty(N + 1)
+    T_hat = np.empty(N + 1)
+    status = np.empty(N + 1)
+    code = {s: float(k) for k, s in enumerate(STATUSES)}
+    iw_m, iw_f, ii = IX["w_m"], IX["w_f"], IX["i_clutch"]
+    for k in range(N + 1):
+        xs[k] = x
+        w_m, w_f = float(x[iw_m]), float(x[iw_f])
+        fb = Feedback(w_m, w_f, a * w_m + b * w_f, float(x[ii]))
+        ref = Reference(w_list[k], (w_list[k + 1] - w_list[k]) / dt, w_all[k + 1:k + 1 + H] if H else None)
+        cmd = strat.update(fb, ref, float(t[k]))
+        i_sp = cmap.current(cmd, eq.slip(p, w_m, w_f))
+        tau_cmd[k], c_cmd[k], i_cmd[k] = cmd.tau_m, cmd.coupling, i_sp
+        T_hat[k], status[k] = cmd.T_hat, code[cmd.status]
+        if k < N:
+            x = integ.step(x, cmd.tau_m, i_sp, load_list[k], load_list[k + 1])
+    aux = np.column_stack(sample_aux(p, eq.NUMPY, xs.T, load))
+    run = RunResult(t=t, x=xs, aux=aux)
+    tel = telemetry_from_run(p, run, w_all[:N + 1], tau_cmd, c_cmd, i_cmd, load)
+    tel["T_hat"] = T_hat
+    tel["status"] = status
+    return tel
+
+
 def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: bool | None = None) -> SimResult:
     p = Params.from_config(cfg)
     dt = cfg.simulation.dt
@@ -81,10 +133,5 @@ def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: b
     if scn.open_loop is not None and strategy is None:
         tel = _open_loop(cfg, scn, integ, N)
     else:
-        from hil import control
-
-        if not hasattr(control, "closed_loop"):
-            raise HilError(f"{scn.source}: a closed-loop scenario (no open_loop section) needs the controllers of "
-                           "hil.control, which are not built yet")
-        tel = control.closed_loop(cfg, scn, integ, N, strategy)
+        tel = closed_loop(cfg, scn, integ, N, strategy)
     return SimResult(tel, compute_metrics(tel, cfg.motor.torque_max))

@@ -20,7 +20,7 @@ REQUIRES = ("hil.control",)
 def _build(args) -> int:
     from hil import codegen
     from hil.config import load_config
-    from hil.control.loop import build_for_run
+    from hil.control.factory import build_for_run
     from hil.settings.control import STRATEGIES
 
     cfg = load_config(args.config)

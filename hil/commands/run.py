@@ -96,7 +96,7 @@ def _build_ahead(cfg: Any, strategy: str, notifier: Any, log: logging.Logger) ->
     """Before the bus is opened: build (or load from the compile cache) what the strategy needs, telling
     systemd to extend the start timeout meanwhile (a cold predictive solver: 15-35 s; `hil build` ahead)."""
     from hil import codegen
-    from hil.control.loop import build_for_run
+    from hil.control.factory import build_for_run
 
     before = codegen.compiles()
     with notifier.extending_start(f"building the compiled code of {strategy} (first start; `hil build` ahead)",

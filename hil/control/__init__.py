@@ -6,13 +6,13 @@
     cmd = strat.update(Feedback(w_m, w_f, w_o, i_clutch), Reference(w_ref), t)
     i_sp = clutch_map(cfg, p).current(cmd, slip)    # coupling (or torque) demand -> coil current
 
-``closed_loop`` is the closed-loop run of ``hil simulate`` (hil.sim calls it).
+The loops that run a strategy: ``hil.sim.closed_loop`` (offline, on the model) and ``hil.service``.
 """
 
 from hil.control.clutch_map import ClutchMap
-from hil.control.loop import closed_loop, clutch_map, make_strategy
+from hil.control.factory import clutch_map, make_strategy
 from hil.settings.control import STRATEGIES, ControlConfig
 from hil.control.types import STATUSES, Command, Feedback, Reference, Strategy
 
-__all__ = ["closed_loop", "make_strategy", "clutch_map", "ClutchMap", "Feedback", "Reference", "Command",
+__all__ = ["make_strategy", "clutch_map", "ClutchMap", "Feedback", "Reference", "Command",
            "Strategy", "STRATEGIES", "STATUSES", "ControlConfig"]

@@ -71,7 +71,7 @@ import can
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS
 from hil.config import Config
-from hil.control.loop import clutch_map, make_strategy
+from hil.control import clutch_map, make_strategy
 from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import ConfigError, HilError
 from hil.model import Params
