@@ -14,18 +14,38 @@ Definitions (SI units):
   integral of |P_motor| + |P_load|.
 * power_balance_error: over each telemetry interval, the finite-difference dE/dt against the interval's
   mean net power (from the integrator's own energy integrals), max |difference| / max |P_motor|.
+
+Extra metrics (``extended_metrics``, the bench's; SI units), beside CONTRACT_METRICS:
+
+* saturation_fraction: fraction of time the delivered |tau_m| is at the motor's limit
+  min(torque_max, power_max / |w_m|) (within 0.5 %): how long the motor works at its limit, whatever
+  the strategy demanded (a strategy that bounds its own demand has violation_indicator 0 by design).
+* rms_flywheel_power: RMS of P_fw (W); energy_flywheel_released / energy_flywheel_stored: integrals of
+  max(P_fw, 0) and max(-P_fw, 0) (J).
+* peak_load_power: max |P_load| (W).
+* peak_slip: max |w_f - w_o| (rad/s); peak_motor_speed: max |w_m| (rad/s).
+* final_abs_error: |w_ref - w_o| at the last sample (rad/s): whether a run ended on track.
+* rms_error_true, max_abs_error_true: the tracking error from the plant's true output speed, when the
+  telemetry has the bench's ``w_o_true`` column (a CAN bench run: the contract's rms_error then comes
+  from the measured, encoder-quantised speed).
 """
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 from typing import Mapping
 
 import numpy as np
 
+from hil.model import equations as eq
+
 CONTRACT_METRICS = ("rms_error", "max_abs_error", "settling_time", "peak_tau_cmd", "peak_tau_m",
                     "peak_motor_power", "violation_indicator", "energy_motor", "energy_clutch_heat",
                     "energy_load", "energy_balance_error", "power_balance_error")
+
+EXTRA_METRICS = ("saturation_fraction", "rms_flywheel_power", "energy_flywheel_released",
+                 "energy_flywheel_stored", "peak_load_power", "peak_slip", "peak_motor_speed", "final_abs_error")
 
 _W_TERMS = ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry")
 
@@ -118,6 +138,38 @@ def compute_metrics(tel: Mapping[str, np.ndarray], torque_max: float) -> dict[st
         "duration": duration,
     }
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in m.items()}
+
+
+def motor_torque_limit(w_m, torque_max: float, power_max: float | None = None) -> np.ndarray:
+    """The motor's torque limit min(torque_max, power_max / |w_m|) per sample (N m), by the model's own
+    ``hil.model.equations.torque_limit``, from the config's numbers (a log has no Params); no power limit
+    when power_max is None."""
+    limits = SimpleNamespace(tau_max=float(torque_max), P_max=float(power_max) if power_max else math.inf)
+    return np.asarray(eq.torque_limit(limits, eq.NUMPY, np.asarray(w_m, dtype=float)), dtype=float)
+
+
+def extended_metrics(tel: Mapping[str, np.ndarray], torque_max: float,
+                     power_max: float | None = None) -> dict[str, float | None]:
+    t = np.asarray(tel["t"], dtype=float)
+    out: dict[str, float | None] = {}
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    tau_m = np.abs(np.asarray(tel["tau_m"], dtype=float))
+    limit = motor_torque_limit(tel["w_m"], torque_max, power_max)
+    at = tau_m >= 0.995 * limit
+    out["saturation_fraction"] = float(np.sum(at[:-1] * np.diff(t)) / duration) if duration > 0 else float(np.mean(at))
+    P_fw = np.asarray(tel["P_fw"], dtype=float)
+    out["rms_flywheel_power"] = float(np.sqrt(np.mean(P_fw ** 2)))
+    out["energy_flywheel_released"] = _trapz(np.maximum(P_fw, 0.0), t)
+    out["energy_flywheel_stored"] = _trapz(np.maximum(-P_fw, 0.0), t)
+    out["peak_load_power"] = float(np.max(np.abs(tel["P_load"])))
+    out["peak_slip"] = float(np.max(np.abs(np.asarray(tel["w_f"]) - np.asarray(tel["w_o"]))))
+    out["peak_motor_speed"] = float(np.max(np.abs(tel["w_m"])))
+    out["final_abs_error"] = float(abs(tel["w_ref"][-1] - tel["w_o"][-1])) if len(t) else None
+    if "w_o_true" in tel:
+        e = np.asarray(tel["w_ref"], dtype=float) - np.asarray(tel["w_o_true"], dtype=float)
+        out["rms_error_true"] = float(np.sqrt(np.mean(e ** 2)))
+        out["max_abs_error_true"] = float(np.max(np.abs(e)))
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
 
 
 def format_table(metrics: Mapping[str, float | None], names=CONTRACT_METRICS) -> str:

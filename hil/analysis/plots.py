@@ -23,7 +23,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from hil.analysis.metrics import moving_rms
+from hil.analysis.metrics import motor_torque_limit, moving_rms
 
 PLOTS = ("speeds", "clutch_load", "power_balance", "moving_rms", "flywheel_power", "power_decomposition",
          "motor_torque")
@@ -221,8 +221,6 @@ def plot_power_decomposition(runs, path, title, **_):
 
 
 def plot_motor_torque(runs, path, title, torque_max: float | None = None, power_max: float | None = None, **_):
-    from hil.analysis.report import torque_limit
-
     plt = _plt()
     n = len(runs)
     fig, ax = plt.subplots(n, 1, figsize=(9, 2.6 * n + 0.6), sharex=True, sharey=True, squeeze=False)
@@ -236,7 +234,7 @@ def plot_motor_torque(runs, path, title, torque_max: float | None = None, power_
             a.axhline(torque_max, color="#7f7f7f", lw=1.0, ls="-.", label="+-torque_max")
             a.axhline(-torque_max, color="#7f7f7f", lw=1.0, ls="-.")
             if power_max:
-                lim = torque_limit(w_m, torque_max, power_max)
+                lim = motor_torque_limit(w_m, torque_max, power_max)
                 if np.any(lim < torque_max):
                     a.plot(t, lim, color="#2ca02c", lw=0.8, ls=":", label="min(torque_max, power_max/|w_m|)")
         hi = max(float(np.max(np.abs(tau))), float(np.max(np.abs(T_L))), torque_max or 0.0) * 1.3

@@ -172,7 +172,7 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
         L += _sweep_section(res, cfg)
     L.append("## Notes")
     L.append("")
-    L.append("- Metrics: `hil/analysis/metrics.py` (the contract) and `hil/analysis/report.py` (the extras: "
+    L.append("- Metrics: `hil/analysis/metrics.py` (the contract's and the extras: "
              "`saturation_fraction`, flywheel energies, `peak_slip`). `violation_indicator` is the fraction of "
              "time the *demanded* torque exceeds torque_max; `saturation_fraction` is the fraction of time the "
              "*delivered* torque is at the motor's limit min(torque_max, power_max/|w_m|).")

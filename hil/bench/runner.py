@@ -26,8 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.analysis.metrics import compute_metrics
-from hil.analysis.report import extended_metrics
+from hil.analysis.metrics import compute_metrics, extended_metrics
 from hil.config import Config
 from hil.errors import HilError
 from hil.scenario import Scenario, Variant
