@@ -320,6 +320,7 @@ def test_cli_bench_offline_writes_the_contract_files(cfg_file, tmp_path):
 
 
 def test_progress_bar_plain_text():
+    """Fact: off a terminal the bar writes one line per 10 % and a full bar at the end."""
     from hil.bench.progress import Progress
 
     s = io.StringIO()
@@ -328,6 +329,64 @@ def test_progress_bar_plain_text():
         p.step("x")
     lines = s.getvalue().splitlines()
     assert lines[-1].startswith("[" + "#" * 30 + "] 20/20") and len(lines) <= 11
+
+
+def _schedule(costs, workers, pace, warm_up):
+    """Completion times of tasks run costliest first by `workers` parallel workers (list scheduling), each
+    taking pace x its cost, after a warm-up: [(time, cost)] in completion order."""
+    free = [warm_up] * workers
+    done = []
+    for c in sorted(costs, reverse=True):
+        k = min(range(workers), key=free.__getitem__)
+        free[k] += pace * c
+        done.append((free[k], c))
+    return sorted(done)
+
+
+def _first_estimate(costs, workers, old=False, pace=3.0, warm_up=20.0):
+    """(first estimate of the seconds left, the true seconds left then) of a Progress fed the schedule;
+    old: as the bar did before, every step alike and the warm-up counted."""
+    from hil.bench.progress import Progress
+
+    now = [0.0]
+    bar = Progress(len(costs), enabled=False, cost=None if old else sum(costs), workers=1 if old else workers,
+                   clock=lambda: now[0])
+    now[0] = warm_up
+    if not old:
+        bar.start_work()
+    events = _schedule(costs, workers, pace, warm_up)
+    for t, c in events:
+        now[0] = t
+        bar.step(cost=None if old else c)
+        if bar.eta is not None:
+            return bar.eta, events[-1][0] - t
+    raise AssertionError("no estimate")
+
+
+def test_progress_estimate_weighs_the_steps_by_their_expected_cost():
+    """Fact: the time left is the pace so far applied to the expected cost still to run, not to the number of
+    steps: for the experiments' shape (a few long runs first, then a sweep of hundreds of short ones, on 2
+    workers, after a 20 s warm-up) the first estimate is within 2x of the true time left, where counting
+    steps was off by more than 10x (the "9092 s left" of a 30 s run); no estimate before each worker has
+    finished a step, and the warm-up does not count into the pace."""
+    from hil.bench.progress import time_left
+    from hil.bench.runner import expected_cost
+
+    exps = [expected_cost(s, "offline", d) for s, d in
+            [("predictive", 6), ("energy_shaping", 6), ("baseline", 6), ("predictive", 5), ("predictive", 5),
+             ("baseline", 5), ("predictive", 1.5), ("predictive", 1.5), ("baseline", 1.5)]]
+    sweep = [expected_cost(s, "offline", 1.5) for s in ("baseline", "predictive", "predictive")] * 81
+    for workers in (1, 2):
+        eta, truth = _first_estimate(exps + sweep, workers)
+        assert 0.5 * truth <= eta <= 2.0 * truth, (workers, eta, truth)
+        eta, truth = _first_estimate(exps + sweep, workers, old=True)
+        assert eta > 10 * truth, (workers, eta, truth)
+    assert time_left(1.0, 10.0, 5.0, steps_done=1, workers=2) is None
+    assert time_left(2.0, 10.0, 5.0, steps_done=2, workers=2) == pytest.approx(20.0)
+    assert time_left(0.0, 10.0, 5.0, steps_done=3, workers=2) is None
+    assert expected_cost("predictive", "offline", 6) > expected_cost("energy_shaping", "offline", 6) \
+        > expected_cost("baseline", "offline", 6) and expected_cost("baseline", "can", 1) > expected_cost(
+            "predictive", "offline", 1)
 
 
 def test_hil_without_firmware_sim_runs_offline_and_refuses_can_in_one_line(cfg_file, tmp_path):

@@ -33,7 +33,7 @@ from hil.bench.claims import CLAIMS, Ctx, claims_sweep
 from hil.bench.paper_report import write_metrics_json, write_outputs
 from hil.bench.parallel import default_jobs, execute, process_pool
 from hil.bench.progress import Progress
-from hil.bench.runner import BenchRun, run
+from hil.bench.runner import BenchRun, expected_cost, run
 from hil.bench.sweep import default_axes, grid
 from hil.bench.sweep import sweep as run_sweep
 from hil.bench.warmup import warm_up
@@ -58,6 +58,28 @@ class RunTask:
 
 def run_task(task: RunTask) -> BenchRun:
     return run(task.cfg, task.scn, task.variant, backend=task.backend, duration_scale=task.duration_scale)
+
+
+PRIME_SECONDS = 0.02  # simulated s of each priming run
+
+
+def prime_task(tasks: Sequence[RunTask]) -> int:
+    """In a worker: a 20 ms run of each task (one per kind), so the imports, model kernels and predictive
+    solvers its later runs need are loaded once, before the progress bar measures the pace (a fresh
+    worker's first predictive run took 3-6x its steady time); how many ran."""
+    for t in tasks:
+        run(t.cfg, t.scn, t.variant, backend=t.backend, duration_scale=min(1.0, PRIME_SECONDS / t.scn.duration))
+    return len(tasks)
+
+
+def prime_workers(ex, jobs: int, tasks: Sequence[RunTask]) -> None:
+    """One priming call per worker (``prime_task``) with one task of each distinct strategy and solver."""
+    from hil.bench.warmup import solver_structure
+
+    kinds = {}
+    for t in tasks:
+        kinds.setdefault((t.variant.strategy, solver_structure(t.cfg, t.variant, t.backend)), t)
+    list(ex.map(prime_task, [list(kinds.values())] * jobs))
 
 
 def _same_run(a: Scenario, b: Scenario) -> bool:
@@ -103,21 +125,27 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
         sweep_scn = scenarios.get(SWEEP_EXPERIMENT) or load_scenario(os.path.join(sdir, experiment(SWEEP_EXPERIMENT).file))
         axes = default_axes(levels=sweep_levels or (2 if quick else 3))
         points = grid(axes)
-    bar = Progress(len(tasks) + len(points) * (len(sweep_scn.compare) if sweep_scn else 0), stream=stream,
-                   enabled=progress)
+    def cost(scn: Scenario, variant: Variant) -> float:
+        return expected_cost(variant.strategy, backend, scn.duration * scale)
+
+    sweep_cost = sum(cost(sweep_scn, v) for v in sweep_scn.compare) * len(points) if sweep_scn else 0.0
     own_pool = executor is None and jobs > 1
     ex = process_pool(jobs) if own_pool else executor
+    bar = Progress(len(tasks) + len(points) * (len(sweep_scn.compare) if sweep_scn else 0), stream=stream,
+                   enabled=progress, cost=sum(cost(t.scn, t.variant) for t in tasks) + sweep_cost,
+                   workers=jobs if ex is not None else 1)
     try:
         bar.note(f"hil experiments: {len(tasks)} runs of {len(exps)} experiments on {cfg.name} ({backend}, "
                  f"duration x{scale:g})" + (f", then a sweep of {len(points)} grid points" if sweep else "")
                  + f", {jobs if ex is not None else 1} process(es)")
         if ex is not None:
             warm_up(t.solver_run() for t in tasks)
+            prime_workers(ex, jobs, tasks)
+        bar.start_work()  # the warm-up (compiling, loading in each worker) is not the pace of the runs
         # the costliest runs first, so parallel workers finish together
-        order = sorted(range(len(tasks)), key=lambda k: -(tasks[k].scn.duration
-                                                           * (8 if tasks[k].variant.strategy == "predictive" else 1)))
+        order = sorted(range(len(tasks)), key=lambda k: -cost(tasks[k].scn, tasks[k].variant))
         done = execute(run_task, [tasks[k] for k in order], ex, 1 if ex is None else jobs,
-                       lambda t, r: bar.step(f"{t.scn.name}: {t.variant.label}"))
+                       lambda t, r: bar.step(f"{t.scn.name}: {t.variant.label}", cost=cost(t.scn, t.variant)))
         results: list[BenchRun] = [None] * len(tasks)  # type: ignore[list-item]
         for k, r in zip(order, done):
             results[k] = r
@@ -138,7 +166,8 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
             bar.note(f"robustness sweep: {len(points)} grid points x {len(sweep_scn.compare)} configurations "
                      f"on {sweep_scn.name}")
             sw = run_sweep(cfg, sweep_scn, sweep_scn.compare, points, axes=axes, executor=ex, jobs=1 if ex is None else jobs,
-                           progress=lambda t, r: bar.step(f"sweep: {t.variant.label}"), backend=backend,
+                           progress=lambda t, r: bar.step(f"sweep: {t.variant.label}", cost=cost(sweep_scn, t.variant)),
+                           backend=backend,
                            duration_scale=scale)
             w_scale = float(np.max(np.abs(sweep_scn.reference(np.linspace(0, sweep_scn.duration * scale, 200)))))
             sweep_findings = claims_sweep(sw, cfg, sweep_scn.compare, w_scale)

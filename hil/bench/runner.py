@@ -49,6 +49,20 @@ class BenchRun:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+# Expected wall seconds per simulated second of one run, by backend and strategy, and per run (set-up,
+# metrics): measured on the 2-core shared VM (paper-viscous, exp1/exp6, load ~3; CAN lockstep at 1 kHz).
+# Only their ratios matter: they weigh the progress bar's steps and order the runs costliest first.
+RUN_COST = {"offline": {"baseline": 0.005, "energy_shaping": 0.02, "predictive": 0.1},
+            "can": {"baseline": 0.35, "energy_shaping": 0.3, "predictive": 1.0}}
+RUN_OVERHEAD = {"offline": 0.01, "can": 0.1}
+
+
+def expected_cost(strategy: str | None, backend: str, sim_seconds: float) -> float:
+    """The expected wall time of one run (s, see RUN_COST): an estimate's weight, never a measurement."""
+    per = RUN_COST.get(backend, RUN_COST["can"])
+    return RUN_OVERHEAD.get(backend, 0.1) + max(0.0, sim_seconds) * per.get(strategy or "", per["baseline"])
+
+
 def control_period(cfg: Config, backend: str = "offline") -> float:
     """The control period a run of this backend uses (s): the simulation's dt offline, the service's period
     (service.rate_hz) on the CAN backend, where the virtual hardware steps at the service's rate."""

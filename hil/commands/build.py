@@ -4,7 +4,7 @@
     hil build --config C --strategy predictive
 
 One line per compiled function (built now, or already in the cache) with its path, then the cache folder.
-A cold build of the predictive solver takes 15-35 s on a 2-core PC, longer than the unit's
+A cold build of the predictive solver takes 15-35 s on a 2-core shared VM, longer than the unit's
 TimeoutStartSec: run this at install as the service's user with the unit's cache (README). `hil run`
 builds whatever is missing itself too (telling systemd EXTEND_TIMEOUT_USEC meanwhile). Exit 2 at once
 when the compile cache cannot be written (what was built would be lost with this process).

@@ -5,7 +5,7 @@ Without systemd (no $NOTIFY_SOCKET) every call does nothing, so the service runs
 ``watchdog_interval`` is half of $WATCHDOG_USEC (systemd's WatchdogSec), None when systemd does not
 expect pings; the control loop itself calls ``watchdog()`` so a stuck loop is what stops the pings.
 ``extending_start`` keeps systemd's start timeout from running out during a long step before READY (a
-cold build of the predictive solver: 15-35 s on a 2-core PC against TimeoutStartSec=15s).
+cold build of the predictive solver: 15-35 s on a 2-core shared VM against TimeoutStartSec=15s).
 """
 
 from __future__ import annotations
