@@ -58,6 +58,10 @@ kinds and their own keys:
 
 M is a message the virtual hardware sends (MotorFb, EncoderFb, ClutchFb, Sync) or receives
 (DriveCmd, StateRequest): on a received message the fault acts as if on the bus before the drivers.
+
+An identification run has an ``excitation:`` section instead of a strategy: a low-bandwidth motor speed
+loop with torque and clutch-current excitation, in fractions of the pair's limits (see
+``hil.identify.excitation``; ``configs/scenarios/identify.yaml``).
 """
 
 from __future__ import annotations
@@ -345,6 +349,32 @@ def _parse_one(sec: Section, index: int) -> FaultInjection | None:
 
 
 @dataclass(frozen=True)
+class Excitation:
+    """An identification run (``excitation:``; the loop that runs it: hil.identify.excitation). Every
+    signal is a fraction of the pair's limits."""
+
+    speed: Signal  # motor speed setpoint, fraction of motor.speed_max
+    motor_torque: Signal  # added motor torque, fraction of motor.torque_max
+    clutch_current: Signal  # coil current setpoint, fraction of clutch.current_max
+    bandwidth: float = 3.0  # rad/s, the loop's bandwidth on the rigid drive
+    speed_limit: float = 0.5  # fraction of motor.speed_max
+    torque_limit: float = 0.95  # fraction of motor.torque_max (the loop's own share)
+
+
+def _parse_excitation(sec: Section, problems: Problems) -> Excitation:
+    sig = {name: parse_signal(sec.raw(name, 0.0), sec.key(name), problems)
+           for name in ("speed", "motor_torque", "clutch_current")}
+    exc = Excitation(
+        speed=sig["speed"], motor_torque=sig["motor_torque"], clutch_current=sig["clutch_current"],
+        bandwidth=sec.number("bandwidth", 3.0, positive=True, hi=50.0),
+        speed_limit=sec.number("speed_limit", 0.5, positive=True, hi=0.9),
+        torque_limit=sec.number("torque_limit", 0.95, positive=True, hi=1.0),
+    )
+    sec.finish()
+    return exc
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     duration: float  # s
@@ -356,6 +386,7 @@ class Scenario:
     faults: tuple[FaultInjection, ...] = ()  # fault injections (the virtual hardware applies them)
     source: str = ""
     compare: tuple[Variant, ...] = ()  # the configurations an experiment compares (bench); empty: none
+    excitation: Excitation | None = None  # an identification run; None: none
 
 
 def parse_scenario(data: Any, source: str = "") -> Scenario:
@@ -396,10 +427,17 @@ def parse_scenario(data: Any, source: str = "") -> Scenario:
         faults = []
     faults = parse_faults(faults, source, problems)
     compare = _parse_compare(top, problems, open_loop is not None) if top.has("compare") else ()
+    excitation = None
+    if top.has("excitation"):
+        excitation = _parse_excitation(top.section("excitation"), problems)
+        for other in ("open_loop", "compare", "strategy"):
+            if top.has(other):
+                problems.add(other, top.data[other], "an identification run (excitation:) runs no strategy: remove "
+                                                     f"{other} or excitation")
     top.finish()
     problems.raise_if_any()
     return Scenario(name, duration, reference, load, open_loop, strategy, initial, tuple(faults), source=source,
-                    compare=compare)
+                    compare=compare, excitation=excitation)
 
 
 def _on_off(value: Any) -> bool | None:

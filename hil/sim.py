@@ -123,6 +123,30 @@ def closed_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int,
     return tel
 
 
+def excitation_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int) -> dict[str, np.ndarray]:
+    """An identification run (the scenario's excitation: section, hil.identify.excitation) on the model
+    alone: the model's own motor speed fed back, the command held over each period."""
+    from hil.identify.excitation import ExcitationLoop
+
+    p, dt = integ.p, integ.dt
+    loop = ExcitationLoop(cfg, dt, scn.excitation, p=p)
+    t = np.round(np.arange(N + 1) * dt, 12)
+    load = np.asarray(scn.load(t), dtype=float).tolist()
+    x = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=load[0])
+    xs = np.empty((N + 1, len(x)))
+    tau_cmd, i_cmd = np.empty(N + 1), np.empty(N + 1)
+    iw = IX["w_m"]
+    for k in range(N + 1):
+        xs[k] = x
+        tau_cmd[k], i_cmd[k], _ = loop.update(k, float(x[iw]))
+        if k < N:
+            x = integ.step(x, tau_cmd[k], i_cmd[k], load[k], load[k + 1])
+    T_L = np.asarray(load)
+    aux = np.column_stack(sample_aux(p, eq.NUMPY, xs.T, T_L))
+    run = RunResult(t=t, x=xs, aux=aux)
+    return telemetry_from_run(p, run, scn.reference(t), tau_cmd, np.full(N + 1, np.nan), i_cmd, T_L)
+
+
 def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: bool | None = None) -> SimResult:
     p = Params.from_config(cfg)
     dt = cfg.simulation.dt
@@ -132,6 +156,8 @@ def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: b
     integ = Integrator(p, dt, cfg.simulation.substeps, compile)
     if scn.open_loop is not None and strategy is None:
         tel = _open_loop(cfg, scn, integ, N)
+    elif scn.excitation is not None and strategy is None:
+        tel = excitation_loop(cfg, scn, integ, N)
     else:
         tel = closed_loop(cfg, scn, integ, N, strategy)
     return SimResult(tel, compute_metrics(tel, cfg.motor.torque_max))

@@ -29,6 +29,7 @@ class ReferenceSource:
     duration: float | None = None  # s: how long the source lasts (None: until stopped)
     needs_can = False  # True: the reference comes in a CAN frame (watched for staleness)
     is_open_loop = False
+    excitation = None  # an identification run's excitation (hil.identify.excitation.Excitation), or None
 
     def prepare(self, period: float, preview: int) -> None:
         """Called once by the service: its control period and how many future samples the strategy uses."""
@@ -78,6 +79,7 @@ class ScenarioReference(ReferenceSource):
         self.name = f"scenario {scenario.name}"
         self.duration = float(scenario.duration)
         self.is_open_loop = scenario.open_loop is not None
+        self.excitation = getattr(scenario, "excitation", None)
         self.period = 1e-3
         self.preview = 0
         self._k0 = -1

@@ -185,7 +185,14 @@ class Service:
         self.strategy_name = strategy or getattr(self.strategy, "name", "strategy")
         self.cmap = clutch_map(cfg, self.p)
         reference.prepare(period, self.strategy.preview_periods)
-        self.open_loop = reference.is_open_loop
+        # an identification run (a scenario's excitation: section): its loop replaces the strategy
+        exc = getattr(reference, "excitation", None)
+        self.excitation = None
+        if exc is not None:
+            from hil.identify.excitation import ExcitationLoop
+
+            self.excitation = ExcitationLoop(cfg, period, exc, p=self.p)
+        self.open_loop = reference.is_open_loop or self.excitation is not None
         self.supervisor_source = isinstance(reference, SupervisorReference)
         self.safe_hold = cfg.clutch.safe_state == "hold"
         self.w_trip = wd.overspeed * cfg.motor.speed_max
@@ -627,6 +634,8 @@ class Service:
             self.enabling = False
             self.driving = True
             self.strategy.reset()
+            if self.excitation is not None:
+                self.excitation.reset()
             log.info("drivers enabled at t = %.4f s: %s in control", t,
                      "open loop" if self.open_loop else self.strategy_name)
         if self.driving and sm.state == State.RUNNING:
@@ -658,7 +667,10 @@ class Service:
         p = self.p
         s = p.a * (w_f - w_m)
         try:
-            if self.open_loop:
+            if self.excitation is not None:
+                tau_d, i_sp, _ = self.excitation.update(cycle, w_m)
+                cmd = Command(tau_d, NAN, status="law")
+            elif self.open_loop:
                 tau_d, coupling, current = self.reference.open_loop(cycle)
                 cmd = Command(tau_d, coupling, status="law")
                 if current == current:
