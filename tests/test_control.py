@@ -11,7 +11,6 @@ from hil.analysis.metrics import CONTRACT_METRICS
 from hil.analysis.telemetry import CONTRACT_COLUMNS
 from hil.config import load_config, parse_config
 from hil.control import STATUSES, Feedback, Reference, make_strategy
-from hil.control.common import torque_limit
 from hil.control.energy_shaping import EnergyShaping, energy_rate_form, error_energy, passivity_coupling
 from hil.control.predictive import Predictive
 from hil.errors import ConfigError
@@ -110,7 +109,7 @@ def test_predictive_demand_within_bounds_at_every_step(runs, name, scenario):
     p = Params.from_config(cfg)
     r = runs(name, scenario, "predictive")
     tel = r.telemetry
-    lim = np.array([torque_limit(p, w) for w in tel["w_m"]])
+    lim = np.array([eq.torque_limit(p, eq.FLOAT, w) for w in tel["w_m"]])
     assert np.all(np.abs(tel["tau_cmd"]) <= lim * (1 + 1e-12))
     assert np.all(tel["c_cmd"] >= cfg.clutch.coupling_min)
     assert np.all(tel["c_cmd"] <= cfg.clutch.coupling_max)

@@ -234,3 +234,23 @@ def test_open_loop_matches_independent_integration(seed):
     assert peak > 10.0
     for ours, theirs in ((tel["w_m"], ref[:, 0]), (tel["w_f"], ref[:, 1]), (tel["w_o"], wo_ref)):
         assert np.max(np.abs(ours - theirs)) <= 1e-3 * peak  # measured: about 1e-7
+
+
+def test_one_torque_limit_for_floats_arrays_and_symbols():
+    """Fact: the motor's limit min(torque_max, power_max / |w_m|) is one function (equations.torque_limit):
+    its float path (the 1 kHz hot path), its numpy and its CasADi forms and the reports' per-sample
+    limit agree at every speed, the corner speed power_max / torque_max included."""
+    import casadi as ca
+
+    from hil.analysis.metrics import motor_torque_limit as report_limit
+
+    p = Params.from_config(load_config(config_path("paper-viscous")))
+    corner = p.P_max / p.tau_max
+    w = np.concatenate([np.linspace(-3 * corner, 3 * corner, 2001), [0.0, corner, -corner, 1e-12]])
+    floats = np.array([eq.torque_limit(p, eq.FLOAT, float(v)) for v in w])
+    assert np.allclose(floats, eq.torque_limit(p, eq.NUMPY, w), rtol=1e-15, atol=0.0)
+    assert np.allclose(floats, report_limit(w, p.tau_max, p.P_max), rtol=1e-15, atol=0.0)
+    x = ca.SX.sym("w")
+    f = ca.Function("lim", [x], [eq.torque_limit(p, eq.casadi_ops(), x)])
+    assert np.allclose(floats, [float(f(v)) for v in w], rtol=1e-15, atol=0.0)
+    assert floats[-4] == p.tau_max and floats[0] == pytest.approx(p.tau_max / 3)

@@ -13,9 +13,9 @@ step is rejected.
 from __future__ import annotations
 
 from hil.config import Config
-from hil.control.common import reference_parts, resolve_plant, torque_limit
+from hil.control.common import reference_parts, resolve_plant
 from hil.control.types import LAW, Command, Feedback, Reference, Strategy
-from hil.model import Params
+from hil.model import Params, equations as eq
 
 
 class Baseline(Strategy):
@@ -46,7 +46,7 @@ class Baseline(Strategy):
         if not (e - e == 0.0 and fb.w_m - fb.w_m == 0.0):  # a non-finite measurement: hold the last command
             self.bad += 1
             return Command(tau_m=self.u_last, coupling=self.c, e=self.e_last, status=LAW)
-        lim = torque_limit(self.p, fb.w_m)
+        lim = eq.torque_limit(self.p, eq.FLOAT, fb.w_m)
         u = self.kp * e + self.integral
         if not ((u >= lim and e > 0.0) or (u <= -lim and e < 0.0)):
             acc = self.integral + self.ki * e * self.dt

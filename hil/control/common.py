@@ -65,12 +65,6 @@ def resolve_plant(cfg: Config, dt: float, *, p: Params) -> Plant:
                  exchange=cc.exchange, tau_max=p.tau_max, speed_limit=speed_limit)
 
 
-def torque_limit(p: Params, w_m: float) -> float:
-    """min(torque_max, power_max / |w_m|): the motor driver's limit (equations.torque_limit, floats)."""
-    aw = abs(w_m)
-    return p.tau_max if aw * p.tau_max <= p.P_max else p.P_max / aw
-
-
 def motor_torque_for(p: Params, tau_e: float, w_m: float) -> float:
     """Inverse of equations.effective_torque: the tau_m whose torque after mesh losses is tau_e.
     tau_e(tau) = tau (1 - k) for tau >= 0 and tau (1 + k) for tau < 0, k = (1 - eta) sg(w_m), |k| < 1:
@@ -157,7 +151,7 @@ class Estimator:
         self.w_ref = w_ref
 
     def applied(self, tau_demand: float, w_m: float) -> None:
-        lim = torque_limit(self.p, w_m)
+        lim = eq.torque_limit(self.p, FLOAT, w_m)
         tau = lim if tau_demand > lim else (-lim if tau_demand < -lim else tau_demand)
         self.tau_e = eq.effective_torque(self.p, FLOAT, tau, w_m)
 

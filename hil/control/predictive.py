@@ -42,11 +42,11 @@ from typing import Callable
 
 from hil.config import Config
 from hil.control.clutch_map import ClutchMap
-from hil.control.common import reference_parts, torque_limit
+from hil.control.common import reference_parts
 from hil.control.energy_shaping import EnergyShaping
 from hil.control.rti import RtiSolver
 from hil.control.types import FAILED, LATE, OK, REJECTED, Command, Feedback, Reference, Strategy
-from hil.model import Params
+from hil.model import Params, equations as eq
 
 NAN = math.nan
 BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations up to 1e-6)
@@ -183,7 +183,7 @@ class Predictive(Strategy):
         self.counters["solves"] += 1
         U = sol.U_new
         tau, c = U[0], U[1]
-        lim = torque_limit(self.p, w_m)
+        lim = eq.torque_limit(self.p, eq.FLOAT, w_m)
         kkt = sol.kkt[0]
         if not kkt <= self.kkt_tol:  # NaN fails too
             status = FAILED

@@ -206,7 +206,7 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     xs, As, Bs, lbs, ubs = [x0], [], [], [], []
     for k in range(N):
         uk = Ulin[2 * k:2 * k + 2]
-        lim = ops.fmin(pm.tau_max, pm.P_max / ops.fmax(ops.fabs(xs[k][0]), 1e-9))
+        lim = eq.torque_limit(pm, ops, xs[k][0])
         lbs += [-lim - uk[0], c_lo - uk[1]]
         ubs += [lim - uk[0], c_hi - uk[1]]
         xn, A, B = F(xs[k], uk, T_hat, theta)

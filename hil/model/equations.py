@@ -82,7 +82,13 @@ def clutch_torque_smooth(p, ops, i, s):
 
 # --- motor ---------------------------------------------------------------------------------------
 def torque_limit(p, ops, w_m):
-    """|tau_m| <= min(tau_max, P_max / |w_m|)."""
+    """The motor's torque limit min(tau_max, P_max / |w_m|), N m: |tau_m| <= it. The one definition, for
+    the plant, the strategies, the service's output and the reports. With FLOAT (the 1 kHz hot path)
+    the same by one comparison: no division below the corner speed P_max / tau_max, nan for a nan
+    speed."""
+    if ops is FLOAT:
+        aw = abs(w_m)
+        return p.tau_max if aw * p.tau_max <= p.P_max else p.P_max / aw
     return ops.fmin(p.tau_max, p.P_max / ops.fmax(ops.fabs(w_m), 1e-9))
 
 

@@ -74,7 +74,7 @@ from hil.config import Config
 from hil.control import clutch_map, make_strategy
 from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import ConfigError, HilError
-from hil.model import Params
+from hil.model import Params, equations as eq
 from hil.protocol.codec import get_codec
 from hil.protocol.fit import reference_problems
 from hil.protocol.messages import (
@@ -683,8 +683,7 @@ class Service:
                 cmd = self.strategy.update(fb, ref, t)
                 i_sp = self.cmap.current(cmd, s)
             tau_d = cmd.tau_m
-            aw = abs(w_m)
-            lim = p.tau_max if aw * p.tau_max <= p.P_max else p.P_max / aw
+            lim = eq.torque_limit(p, eq.FLOAT, w_m)
             tau = lim if tau_d > lim else (-lim if tau_d < -lim else tau_d)
             if not (tau == tau and i_sp == i_sp):
                 raise ValueError(f"non-finite command tau_m = {tau_d!r}, i_clutch = {i_sp!r}")
