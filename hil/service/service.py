@@ -20,8 +20,8 @@ One cycle:
   (``Receiver.check``: a bad frame is counted, never used), note which messages came fresh;
 * monitor: staleness per message, E2E failures in a window, driver states and faults, overspeed,
   Willis plausibility, lost time; a fault latches (StateMachine.trip). The drive as seen from the bus
-  and the checks on it are ``hil.service.monitor.FeedbackMonitor``; which check trips which fault in
-  which state is decided here (``_monitor``);
+  and the checks on it are ``hil.service.monitor.FeedbackMonitor`` (one Health snapshot and the
+  Feedback per cycle); which check trips which fault in which state is ``hil.service.safety``'s;
 * update: in RUNNING with the drivers enabled, the strategy (or an open-loop scenario) on the measured
   speeds; otherwise the torque command ramps to zero within ``safe_stop.torque_ramp`` (at once after
   lost time) and the clutch takes ``clutch.safe_state``;
@@ -41,22 +41,8 @@ when the reference is a scenario, else the strategy's load estimate T_hat (nan w
 fault, the drivers' states, message ages (cycles since the last good frame), E2E failures so far, the
 cycle number, wake-up lateness, read / update / write times (s) and overruns.
 
-Faults and the cause that must be gone before a reset is accepted:
-
-    STALE_FEEDBACK  a watched message missing for its limit      every watched message fresh
-    E2E             >= e2e_errors bad frames in e2e_window       no bad frame within the window
-                    cycles, or can.e2e_fault_threshold in a row
-    DRIVER_FAULT    a driver in FAULT, the encoder node not OK,  the drivers leave FAULT after the
-                    a speed/current not available, a driver       reset's FAULT_RESET (verified within
-                    leaving ENABLED while running, or not         reset_timeout), speeds available
-                    enabling within enable_timeout
-    OVERSPEED       |w_m| > overspeed * motor.speed_max          |w_m| <= motor.speed_max
-    WILLIS          |w_o - (a w_m + b w_f)| > tol + 2 % |w_o|    the residual back within tolerance
-                    for willis_cycles cycles
-    BUS             lockstep: no Sync for lockstep_timeout;       Syncs arrive again / a send works
-                    sends failing 3 cycles in a row
-    INTERNAL        wall clock: a wake-up later than lost_time;   (a past event: gone)
-                    a strategy exception or a non-finite command
+The fault policy (which check trips which fault, the causes a reset waits for), what the drivers are
+asked for and the output ramp are ``hil.service.safety``'s decisions; this class applies them.
 """
 
 from __future__ import annotations
@@ -74,20 +60,19 @@ from hil.config import Config
 from hil.control import clutch_map, make_strategy
 from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import ConfigError, HilError
-from hil.model import Params, equations as eq
+from hil.model import Params
 from hil.protocol.codec import get_codec
 from hil.protocol.fit import reference_problems
 from hil.protocol.messages import (
     ClutchMode,
-    DriverRequest,
     DriverState,
-    EncoderStatus,
     MotorMode,
     SupervisorRef,
     SupervisorRequest,
 )
 from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
 from hil.service.link import Link
+from hil.service import safety
 from hil.service.monitor import FeedbackMonitor, Health
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
@@ -98,7 +83,6 @@ from hil.service.timing import CycleTimes
 log = logging.getLogger("hil.service")
 
 NAN = math.nan
-SEND_FAILURES_TO_TRIP = 3
 WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
 STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
 OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
@@ -195,17 +179,9 @@ class Service:
         self.open_loop = reference.is_open_loop or self.excitation is not None
         self.supervisor_source = isinstance(reference, SupervisorReference)
         self.safe_hold = cfg.clutch.safe_state == "hold"
-        self.w_trip = wd.overspeed * cfg.motor.speed_max
-        self.w_clear = cfg.motor.speed_max
         self.slip_floor = cfg.control.slip_floor
-
-        def cycles(seconds: float) -> int:
-            return max(1, int(math.ceil(seconds / period - 1e-9)))
-
-        self.ramp_cycles = int(math.ceil(sc.torque_ramp / period - 1e-9)) if sc.torque_ramp > 0 else 0
-        self.ready_cycles = cycles(wd.ready_timeout)
-        self.enable_cycles = cycles(wd.enable_timeout)
-        self.reset_cycles = cycles(wd.reset_timeout)
+        self.lim = safety.Limits.from_config(cfg, period)  # the fault policy's numbers
+        self.ramp_cycles = self.lim.ramp_cycles
         self.log_every = max(1, int(round(sc.log_every / period)))
         self.flush_every = max(1, int(round(sc.flush_every / period)))
 
@@ -254,9 +230,7 @@ class Service:
         self.clutch_mode = ClutchMode.RELEASE
         self._ramp_step = 0.0
         self.driving = False
-        self.enabling = False
-        self._enable_deadline = 0
-        self._clutch_deadline = 0
+        self.en = safety.Enabling()  # RUNNING entered, waiting for the drivers to report ENABLED
         self._init_cycle: int | None = None
         self._reset_req = False
         self._reset_deadline: int | None = None
@@ -416,115 +390,57 @@ class Service:
             elif req == SupervisorRequest.STOP:
                 self.request_stop("SupervisorRef STOP")
 
-    # --- monitor ------------------------------------------------------------------------------------
+    # --- monitor: the fault policy's decisions (hil.service.safety), applied -------------------------
 
     def _monitor(self, cycle: int, late: float, tick: Tick | None) -> None:
-        """The policy: which check trips which fault, in which state (the checks: FeedbackMonitor)."""
         sm = self.sm
         h = self.h
         st = sm.state
-        latched = st == State.FAULT or st == State.SAFE_STOP
-        # lost time (wall clock): the cycle woke far too late
-        if tick is not None and late > self.wd.lost_time and not latched:
-            self._trip(Fault.INTERNAL, f"lost time: woke {late * 1e3:.1f} ms late (lost_time "
-                                       f"{self.wd.lost_time * 1e3:g} ms), {tick.overruns} overruns", immediate=True)
-            return
-        link = self.link
-        if link.failing and link.failing_cycles >= SEND_FAILURES_TO_TRIP and not latched:
-            self._trip(Fault.BUS, f"CAN send failing for {link.failing_cycles} cycles")
-            return
-        if latched:
+        if st in safety.LATCHED:
             self._reset_progress(cycle)
             return
-        if st == State.INIT:
+        link = self.link
+        trip = safety.time_and_bus(late if tick is not None else None, tick.overruns if tick is not None else 0,
+                                   link.failing, link.failing_cycles, self.lim)
+        if trip is None and st == State.INIT:
             if self._init_cycle is None:
                 self._init_cycle = cycle
-            if h.e2e:
-                self._trip(Fault.E2E, h.e2e)
-                return
-            why = h.not_ready
-            if not why:
+            ready = safety.init_check(h, cycle - self._init_cycle, self.lim)
+            if ready is True:
                 sm.drivers_ready("every driver heard from and READY, encoder OK")
                 st = sm.state
-            else:
-                if cycle - self._init_cycle >= self.ready_cycles:
-                    fault = Fault.DRIVER_FAULT if "FAULT" in why or "not available" in why else Fault.STALE_FEEDBACK
-                    self._trip(fault, f"not ready within ready_timeout {self.wd.ready_timeout:g} s: {why}")
+            elif ready is False:
                 return
-        # READY / RUNNING: every check (E2E first: bad frames also make a message stale)
-        if h.e2e:
-            self._trip(Fault.E2E, h.e2e)
-            return
-        if h.stale:
-            self._trip(Fault.STALE_FEEDBACK, h.stale)
-            return
-        drv = h.driver
-        if not drv:
-            drv = self._driver_state_cause(cycle, st)
-        if drv:
-            self._trip(Fault.DRIVER_FAULT, drv)
-            return
-        w_m = h.w_m
-        if abs(w_m) > self.w_trip:
-            self._trip(Fault.OVERSPEED, f"|w_m| = {abs(w_m):.2f} rad/s > {self.w_trip:.2f} rad/s "
-                                        f"({self.wd.overspeed:g} x motor.speed_max)")
-            return
-        if h.willis:
-            self._trip(Fault.WILLIS, h.willis)
+            else:
+                trip = ready
+        if trip is None:
+            trip = safety.drive_check(st, h, cycle, self.en, self.lim)
+        if trip is not None:
+            self._trip(trip)
 
-    def _driver_state_cause(self, cycle: int, st: State) -> str:
-        """What the drivers must report in READY / RUNNING (state, not only fault bits)."""
-        ms, cs = self.h.motor_state, self.h.clutch_state
-        if st == State.READY:
-            if ms == DriverState.DISABLED:
-                return "MotorDriver dropped to DISABLED"
-            if cs == DriverState.DISABLED:
-                return "ClutchDriver dropped to DISABLED"
-            return ""
-        # RUNNING
-        if self.enabling:
-            if ms == DriverState.ENABLED:
-                return ""
-            if cycle >= self._enable_deadline:
-                return f"MotorDriver not ENABLED within enable_timeout {self.wd.enable_timeout:g} s ({ms.name})"
-            return ""
-        if ms != DriverState.ENABLED:
-            return f"MotorDriver left ENABLED ({ms.name}) while running"
-        if cs != DriverState.ENABLED:
-            if cs == DriverState.DISABLED or cycle >= self._clutch_deadline:
-                return f"ClutchDriver not ENABLED while running ({cs.name})"
-        return ""
-
-    def _trip(self, fault: Fault, reason: str, immediate: bool = False) -> None:
-        if self.sm.trip(fault, reason):
-            self._stop_driving(immediate)
+    def _trip(self, trip: safety.Trip) -> None:
+        if self.sm.trip(trip.fault, trip.reason):
+            self._stop_driving(trip.immediate)
             if self.enable_mode == "command":
                 self.run_wanted = False
             self._reset_deadline = None
-            self._lost_time = immediate
+            self._lost_time = trip.immediate
 
     def _no_sync(self, now: float) -> None:
         """Lockstep without a Sync in the queue: after lockstep_timeout wall seconds, lost time."""
-        sync_cycle = self.link.sync_cycle
-        timeout = self.wd.lockstep_timeout if sync_cycle is not None else self.wd.ready_timeout
-        if now - self._last_sync_wall < timeout:
+        trip = safety.lockstep_silence(self.link.sync_cycle, now - self._last_sync_wall, self.lim)
+        if trip is None:
             return
         st = self.sm.state
-        if st in (State.FAULT, State.SAFE_STOP) and self._lost_time:
+        if st in safety.LATCHED and self._lost_time:
             return
         # no cycle ran: the latest frames as they are (no freshness bookkeeping)
         self.h, self.fb = self.mon.health(self.cycle_no), self.mon.feedback(self.cycle_no)
-        if sync_cycle is None:
-            why = f"no Sync from the time master within ready_timeout {self.wd.ready_timeout:g} s"
-            self._trip(Fault.STALE_FEEDBACK, why, immediate=True)
+        if st in safety.LATCHED and trip.fault == Fault.BUS:
+            log.warning("%s (already latched %s)", trip.reason, self.sm.fault.name)
+            self._stop_driving(True)
         else:
-            why = (f"lost time: no Sync for {now - self._last_sync_wall:.3f} s (lockstep_timeout "
-                   f"{self.wd.lockstep_timeout:g} s) after cycle {sync_cycle}")
-            if st in (State.FAULT, State.SAFE_STOP):
-                log.warning("%s (already latched %s)", why, self.sm.fault.name)
-                self._stop_driving(True)
-            else:
-                self._trip(Fault.BUS, why, immediate=True)
+            self._trip(trip)
         self._lost_time = True
         # the safe command goes out at once: no time base to ramp on
         self.tau_out = 0.0
@@ -537,40 +453,24 @@ class Service:
     # --- reset / run / stop requests ----------------------------------------------------------------
 
     def _own_cause(self) -> str:
-        """The cause of the latched fault (or of any other fault condition) that is still present; the
-        drivers' own latched faults are handled by the reset's FAULT_RESET."""
-        h = self.h
-        out = []
-        if h.stale:
-            out.append(h.stale)
-        if h.e2e:
-            out.append("E2E " + h.e2e)
-        if h.w_m == h.w_m and abs(h.w_m) > self.w_clear:
-            out.append(f"|w_m| = {abs(h.w_m):.2f} rad/s above motor.speed_max {self.w_clear:g}")
-        if h.willis_off:
-            out.append("Willis residual beyond tolerance")
-        if h.encoder_status == EncoderStatus.FAULT:
-            out.append("Encoder FAULT")
-        if self.mode == "lockstep" and self._lost_time and self.perf() - self._last_sync_wall > 2 * self.period + 0.05:
-            out.append("no Sync")
-        if self.link.failing:
-            out.append("CAN send failing")
-        return "; ".join(out)
+        no_sync = self.mode == "lockstep" and self._lost_time and \
+            self.perf() - self._last_sync_wall > 2 * self.period + 0.05
+        return safety.present_causes(self.h, self.lim, no_sync=no_sync, failing=self.link.failing)
 
     def _requests_in(self, cycle: int) -> None:
         sm = self.sm
         if self._reset_req:
             source, self._reset_req = self._reset_req, False
-            if sm.state not in (State.FAULT, State.SAFE_STOP):
+            if sm.state not in safety.LATCHED:
                 log.info("%s ignored: state %s has no latched fault", source, sm.state.name)
             else:
                 cause = self._own_cause()
                 if cause:
                     sm.reset(cause)  # refused, logged
                 elif self.h.in_fault:
-                    self._reset_deadline = cycle + self.reset_cycles
+                    self._reset_deadline = cycle + self.lim.reset_cycles
                     log.info("%s: FAULT_RESET to %s, verifying within %g s", source,
-                             ", ".join(self.h.in_fault), self.wd.reset_timeout)
+                             ", ".join(self.h.in_fault), self.lim.reset_timeout)
                 else:
                     self._accept_reset(cycle)
         if self._run_req:
@@ -584,26 +484,22 @@ class Service:
         self._stop_reason = ""
         if sm.state == State.READY and self.run_wanted and self.reference.ready():
             if sm.run("enable auto" if self.enable_mode == "auto" else "run requested"):
-                self.enabling = True
-                self._enable_deadline = cycle + self.enable_cycles
-                self._clutch_deadline = cycle + self.enable_cycles
+                n = self.lim.enable_cycles
+                self.en = safety.Enabling(True, cycle + n, cycle + n)
 
     def _reset_progress(self, cycle: int) -> None:
         if self._reset_deadline is None:
             return
-        # every driver frame used for the verification came after the FAULT_RESET request went out
-        h = self.h
-        if not h.in_fault and h.fresh_since(self.link.req_cycle):
-            cause = self._own_cause()
-            if cause:
-                self._reset_deadline = None
-                self.sm.reset(cause)
-                return
-            self._accept_reset(cycle)
-        elif cycle >= self._reset_deadline:
+        verdict = safety.reset_verification(self.h, cycle, self.link.req_cycle, self._reset_deadline, self.lim)
+        if verdict is None:
+            return
+        if verdict == "":
+            verdict = self._own_cause()
+        if verdict:
             self._reset_deadline = None
-            still = h.driver or ", ".join(h.in_fault)
-            self.sm.reset(f"{still} after FAULT_RESET (reset_timeout {self.wd.reset_timeout:g} s)")
+            self.sm.reset(verdict)  # refused, logged
+        else:
+            self._accept_reset(cycle)
 
     def _accept_reset(self, cycle: int) -> None:
         self._reset_deadline = None
@@ -618,20 +514,15 @@ class Service:
 
     def _stop_driving(self, immediate: bool) -> None:
         self.driving = False
-        self.enabling = False
+        self.en.active = False
         if self.h.clutch_state is not None:  # a ClutchFb came: hold its current
             self._i_hold = self.fb.i_clutch
-        n = self.ramp_cycles
-        if immediate or n == 0:
-            self.tau_out = 0.0
-            self._ramp_step = 0.0
-        else:
-            self._ramp_step = abs(self.tau_out) / n
+        self.tau_out, self._ramp_step = safety.ramp_step(self.tau_out, self.ramp_cycles, immediate)
 
     def _update(self, cycle: int, t: float) -> Command | None:
         sm = self.sm
-        if self.enabling and sm.state == State.RUNNING and self.h.motor_state == DriverState.ENABLED:
-            self.enabling = False
+        if self.en.active and sm.state == State.RUNNING and self.h.motor_state == DriverState.ENABLED:
+            self.en.active = False
             self.driving = True
             self.strategy.reset()
             if self.excitation is not None:
@@ -641,25 +532,14 @@ class Service:
         if self.driving and sm.state == State.RUNNING:
             return self._drive(cycle, t)
         # not driving: ramp the torque to zero, clutch safe
-        tau = self.tau_out
-        if tau != 0.0:
-            step = self._ramp_step
-            mag = abs(tau) - step
-            self.tau_out = 0.0 if mag <= 1e-12 or step == 0.0 else math.copysign(mag, tau)
+        self.tau_out = safety.ramped(self.tau_out, self._ramp_step)
         self._safe_outputs()
         if self.tau_out == 0.0 and sm.state == State.FAULT:
             sm.stopped_safely(f"torque at zero, clutch {'held' if self.safe_hold else 'released'}")
         return None
 
     def _safe_outputs(self) -> None:
-        """Motor mode from the (ramping) torque; the clutch in its configured safe state."""
-        self.motor_mode = MotorMode.TORQUE if self.tau_out != 0.0 else MotorMode.OFF
-        if self.safe_hold:
-            self.clutch_mode = ClutchMode.HOLD
-            self.i_out = self._i_hold
-        else:
-            self.clutch_mode = ClutchMode.RELEASE
-            self.i_out = 0.0
+        self.motor_mode, self.clutch_mode, self.i_out = safety.safe_outputs(self.tau_out, self.safe_hold, self._i_hold)
 
     def _drive(self, cycle: int, t: float) -> Command | None:
         fb = self.fb
@@ -682,14 +562,10 @@ class Service:
                 self._w_ref = ref.w
                 cmd = self.strategy.update(fb, ref, t)
                 i_sp = self.cmap.current(cmd, s)
-            tau_d = cmd.tau_m
-            lim = eq.torque_limit(p, eq.FLOAT, w_m)
-            tau = lim if tau_d > lim else (-lim if tau_d < -lim else tau_d)
-            if not (tau == tau and i_sp == i_sp):
-                raise ValueError(f"non-finite command tau_m = {tau_d!r}, i_clutch = {i_sp!r}")
+            tau = safety.limited_torque(p, cmd.tau_m, i_sp, w_m)
         except Exception as exc:  # a strategy must never take the loop down: latch, ramp, safe clutch
-            self._trip(Fault.INTERNAL, f"{'open loop' if self.open_loop else self.strategy_name}: "
-                                       f"{type(exc).__name__}: {exc}")
+            self._trip(safety.Trip(Fault.INTERNAL, f"{'open loop' if self.open_loop else self.strategy_name}: "
+                                                   f"{type(exc).__name__}: {exc}"))
             return self._update(cycle, t)
         self.tau_out = tau
         self.i_out = i_sp
@@ -700,26 +576,11 @@ class Service:
 
     # --- write --------------------------------------------------------------------------------------
 
-    def _wanted_requests(self) -> tuple[int, int]:
-        st = self.sm.state
-        h = self.h
-        if st == State.RUNNING:
-            req = (DriverRequest.ENABLE, DriverRequest.ENABLE)
-        else:
-            motor_on = self.tau_out != 0.0 and h.motor_state == DriverState.ENABLED
-            mreq = DriverRequest.ENABLE if motor_on else DriverRequest.READY
-            clutch_on = self.safe_hold and h.clutch_state == DriverState.ENABLED and st != State.INIT
-            creq = DriverRequest.ENABLE if clutch_on else DriverRequest.READY
-            req = (mreq, creq)
-        if self._reset_deadline is not None:
-            faulted = h.in_fault
-            req = (DriverRequest.FAULT_RESET if "MotorDriver" in faulted else req[0],
-                   DriverRequest.FAULT_RESET if "ClutchDriver" in faulted else req[1])
-        return req
-
     def _write(self, cycle: int) -> None:
-        self.link.write(cycle, self._wanted_requests(), self.sm.state, self.sm.fault, self.motor_mode,
-                        self.clutch_mode, self.tau_out, self.i_out)
+        req = safety.driver_requests(self.sm.state, self.h, self.tau_out, self.safe_hold,
+                                     self._reset_deadline is not None)
+        self.link.write(cycle, req, self.sm.state, self.sm.fault, self.motor_mode, self.clutch_mode, self.tau_out,
+                        self.i_out)
 
     # --- housekeeping -------------------------------------------------------------------------------
 
