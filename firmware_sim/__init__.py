@@ -28,7 +28,7 @@ cli (``firmware-sim``).
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
 from firmware_sim.faults import FaultSchedule
 from firmware_sim.hardware import HardwareStats, VirtualHardware
-from firmware_sim.plant import Plant, Truth
+from firmware_sim.plant import Truth, VirtualPlant
 
 __all__ = [
     "ClutchDriver",
@@ -36,8 +36,8 @@ __all__ = [
     "FaultSchedule",
     "HardwareStats",
     "MotorDriver",
-    "Plant",
     "Transition",
     "Truth",
+    "VirtualPlant",
     "VirtualHardware",
 ]

@@ -68,7 +68,7 @@ def _run(args: Any) -> int:
 
     from firmware_sim.hardware import VirtualHardware
     from firmware_sim.runtime import StopFlag, install_signal_handlers, run_lockstep, run_realtime
-    from firmware_sim.transport import RemoteBridge, bridge_clients, open_bus
+    from firmware_sim.transport import RemoteBridge, open_bus
     from hil.config import load_config
     from hil.errors import ConfigError, HilError
     from hil.protocol.fit import reference_problems
@@ -138,7 +138,7 @@ def _run(args: Any) -> int:
             # nobody can talk to the drives before a client connects: the clock (and, in lockstep, the
             # first Sync) starts when the first one has
             log.info("waiting for a client on %s", host.url)
-            while bridge_clients(host) == 0 and not stop:
+            while host.clients == 0 and not stop:
                 stop.wait(0.01)
         if clock == "lockstep":
             stats = run_lockstep(hw, cycles=cycles, stop=stop, command_timeout=args.command_timeout)

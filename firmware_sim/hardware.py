@@ -30,7 +30,7 @@ import can
 
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
 from firmware_sim.faults import FaultSchedule
-from firmware_sim.plant import Plant, Truth
+from firmware_sim.plant import Truth, VirtualPlant
 from hil.config import Config
 from hil.scenario import FaultInjection, Scenario
 from hil.protocol import e2e
@@ -83,7 +83,7 @@ class VirtualHardware:
         self.tap: Callable[[can.Message, bool], None] | None = None  # sees every frame: (msg, received)
 
         mfb, efb, cfb = (self.codec.spec(n) for n in ("MotorFb", "EncoderFb", "ClutchFb"))
-        self.plant = Plant(cfg, self.period, load, initial, compile)
+        self.plant = VirtualPlant(cfg, self.period, load, initial, compile)
         d = self.drivers
         self.motor = MotorDriver(cfg.motor, d.motor, self.period, self._on_transition,
                                  w_range=mfb.signal("w_m").maximum, tau_range=mfb.signal("tau_m").maximum)
@@ -429,8 +429,6 @@ class VirtualHardware:
         return HardwareStats(self.cycle, self.t, sent, self.received, self.commands,
                              self.rx.totals(), self.dropped, self.send_errors)
 
-    def close(self) -> None:
-        """Shut down the bus if this object owns one (it does not: the caller does); kept for symmetry."""
 
 
 def _corrupt(data: Any) -> bytearray:

@@ -1,5 +1,6 @@
-"""The plant: the mechanics of hil.model and a scenario's load profile, stepped one control period at a
-time by the torque and coil current setpoints the drivers deliver.
+"""The virtual plant (``VirtualPlant``; not the controllers' plant constants, hil.control.common.Plant): the
+mechanics of hil.model and a scenario's load profile, stepped one control period at a time by the torque and
+coil current setpoints the drivers deliver.
 
 The integrator owns all the physics (motor current loop and its torque/power limits, coil lag, slew and
 [0, i_max], the clutch law of the configured type, stick-slip); the plant only holds the state, the
@@ -47,7 +48,7 @@ class Truth:
     W_dry: float
 
 
-class Plant:
+class VirtualPlant:
     """Mechanics + load profile; ``step(tau_sp, i_sp)`` advances one period with the setpoints held."""
 
     def __init__(self, cfg: Config, period: float, load: Callable[[float], float] | None = None,
@@ -93,9 +94,6 @@ class Plant:
     @property
     def t(self) -> float:
         return self._t
-
-    def time_of(self, cycle: int) -> float:
-        return round(cycle * self.period, 12)
 
     def step(self, tau_sp: float, i_sp: float) -> None:
         """One period: motor torque and coil current setpoints held (zero-order hold, as a driver's
@@ -162,10 +160,3 @@ class Plant:
             **{n: float(x[IX[n]]) for n in ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry")},
         )
 
-    def state(self) -> np.ndarray:
-        return self.x.copy()
-
-    def set_state(self, x: np.ndarray) -> None:
-        """Replace the state (NX values, hil.model.integrator.STATE order)."""
-        self.x = np.array(x, dtype=float)
-        self._xl = self.x.tolist()

@@ -25,7 +25,7 @@ from hil.protocol.bus import open_bus as _open_bus
 from hil.protocol.errors import BusError
 from hil.settings.can import CanConfig
 
-__all__ = ["BusError", "FastVirtualBus", "RemoteBridge", "bridge_clients", "open_bus"]
+__all__ = ["BusError", "FastVirtualBus", "RemoteBridge", "open_bus"]
 
 
 class FastVirtualBus(VirtualBus):
@@ -72,6 +72,3 @@ def open_bus(can_cfg: CanConfig | None = None, *, interface: str | None = None, 
     return _open_bus(cfg, receive_ids=receive_ids)
 
 
-def bridge_clients(bridge: RemoteBridge) -> int:
-    """How many python-can-remote clients are connected to a RemoteBridge (``RemoteBridge.clients``)."""
-    return bridge.clients

@@ -12,7 +12,7 @@ import pytest
 from conftest import SCENARIOS, config_path, edited, raw_config
 
 from firmware_sim.encoder import Encoder
-from firmware_sim.plant import Plant
+from firmware_sim.plant import VirtualPlant
 from hil.commands.check_config import _problems as check_config_problems
 from hil.config import load_config, parse_config
 from hil.errors import ConfigError, ScenarioError
@@ -157,7 +157,7 @@ def test_encoder_estimate_is_the_quantised_mean_speed():
 def test_plant_steps_exactly_like_the_integrator():
     """Fact: the plant adds no physics of its own: held setpoints give the integrator's states bit for bit."""
     cfg = load_config(config_path("mr-servo"))
-    plant = Plant(cfg, 1e-3, load=lambda t: 0.2, initial=(5.0, 1.0))
+    plant = VirtualPlant(cfg, 1e-3, load=lambda t: 0.2, initial=(5.0, 1.0))
     integ = Integrator(Params.from_config(cfg), 1e-3, cfg.simulation.substeps)
     x = integ.initial_state(5.0, 1.0, T_L=0.2)
     for k in range(200):
