@@ -15,9 +15,6 @@ import numpy as np
 
 CONTRACT_COLUMNS = ("t", "w_ref", "w_m", "w_f", "w_o", "tau_cmd", "tau_m", "c_cmd", "i_cmd", "i_clutch",
                     "T_c", "T_L", "E", "P_motor", "P_load", "P_clutch", "P_fw")
-# What the simulator adds: error, slip, the other power terms, their integrals, the gear reaction.
-SIM_EXTRA_COLUMNS = ("e", "slip", "P_mesh", "P_visc", "P_dry", "W_motor", "W_mesh", "W_load", "W_clutch",
-                     "W_visc", "W_dry", "lambda", "clutch_mode")
 
 
 def ordered_columns(names: Iterable[str]) -> list[str]:

@@ -14,8 +14,6 @@ import numpy as np
 
 from hil.config import Config
 
-CLUTCH_CODES = {"viscous": 0, "mr": 1, "friction": 2}
-
 
 @dataclass(frozen=True)
 class Params:

@@ -27,7 +27,6 @@ class ReferenceSource:
 
     name = "reference"
     duration: float | None = None  # s: how long the source lasts (None: until stopped)
-    needs_can = False  # True: the reference comes in a CAN frame (watched for staleness)
     is_open_loop = False
     excitation = None  # an identification run's excitation (hil.identify.excitation.Excitation), or None
 
@@ -74,7 +73,7 @@ class ConstantReference(ReferenceSource):
 class ScenarioReference(ReferenceSource):
     """A scenario's reference (and load profile, and open-loop inputs), evaluated in blocks of cycles."""
 
-    def __init__(self, scenario, hold_after_end: bool = True):
+    def __init__(self, scenario):
         self.scn = scenario
         self.name = f"scenario {scenario.name}"
         self.duration = float(scenario.duration)
@@ -126,7 +125,6 @@ class SupervisorReference(ReferenceSource):
     """The supervisor's SupervisorRef frame: w_ref of the last RUN request (held between frames)."""
 
     name = "supervisor (CAN SupervisorRef)"
-    needs_can = True
 
     def __init__(self):
         self.w = NAN

@@ -48,10 +48,6 @@ class StateMachine:
         if self._hook:
             self._hook(old, new, reason)
 
-    @property
-    def driving(self) -> bool:
-        return self.state == State.RUNNING
-
     def drivers_ready(self, reason: str = "every driver heard from") -> None:
         if self.state == State.INIT:
             self._go(State.READY, reason)
