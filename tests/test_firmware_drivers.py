@@ -8,7 +8,7 @@ import math
 
 import pytest
 from conftest import edited
-from test_firmware_client import latest, of, rigs
+from rigs import latest, of, rigs
 
 from hil.config import parse_config
 

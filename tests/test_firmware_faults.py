@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 from conftest import edited
-from test_firmware_client import rigs
+from rigs import rigs
 
 from hil.config import parse_config
 from hil.scenario import parse_scenario

@@ -13,14 +13,13 @@ import can
 import numpy as np
 import pytest
 from conftest import config_path, scenario_path
-from test_firmware_client import ScriptedClient, fresh_channel
+from rigs import ScriptedClient, fresh_channel, socketcan_available
 
 from firmware_sim.hardware import VirtualHardware
 from firmware_sim.runtime import StopFlag, run_lockstep, run_realtime
 from hil.config import load_config
 from hil.model import Params
 from hil.model.clutch import current_for_value
-from hil.protocol.bus import socketcan_available
 from hil.scenario import OpenLoop, Steps, load_scenario, parse_scenario
 from hil.sim import simulate
 

@@ -13,7 +13,7 @@ import sys
 import can
 import pytest
 from conftest import config_path, console_script
-from test_firmware_client import ScriptedClient, latest
+from rigs import ScriptedClient, latest
 
 from hil.bench.firmware_process import start_firmware_sim
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_service_fakes import Rig, config, scenario
+from rigs import Rig, config, scenario
 
 from conftest import PAIRS, config_path, scenario_path
 from hil.config import load_config

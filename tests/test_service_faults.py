@@ -7,7 +7,7 @@ import math
 import time
 
 import pytest
-from test_service_fakes import FakeRig, Rig, config, scenario
+from rigs import FakeRig, Rig, config, scenario
 
 from hil.protocol import messages as M
 from hil.service.reference import ConstantReference, SupervisorReference

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections import Counter
 from types import SimpleNamespace
 
-from test_service_fakes import config
+from rigs import config
 
 from hil.model import Params
 from hil.protocol import messages as M

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from test_service_fakes import config
+from rigs import config
 
 from hil.model import Params
 from hil.protocol.messages import ClutchMode, DriverRequest, DriverState, EncoderStatus, MotorMode

@@ -11,7 +11,7 @@ import socket
 import numpy as np
 import pytest
 from conftest import edited
-from test_service_fakes import scenario
+from rigs import scenario
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
 from hil.config import parse_config

@@ -13,7 +13,7 @@ import time
 
 import can
 from conftest import ROOT, edited
-from test_service_fakes import channel, config
+from rigs import channel, config
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
 from hil.bench.firmware_process import start_firmware_sim

@@ -10,7 +10,7 @@ Transports (python-can picks the backend from ``interface``):
   server on 127.0.0.1 inside one process (the plant) and shares that process's virtual channel with
   every client: ``channel: ws://127.0.0.1:PORT/`` in the clients' config.
 - ``socketcand``: python-can's client of a socketcand daemon (IPv4, ``host``/``port``).
-- ``socketcan``: vcan0 / can0 where the kernel has it (``socketcan_available``).
+- ``socketcan``: vcan0 / can0 where the kernel has it.
 
 Receive filters are set with ``BusABC.set_filters`` (in the kernel or the adapter where the backend
 can, else in python-can's ``recv``); frames filtered out never reach the receiver's counters.
@@ -19,7 +19,6 @@ can, else in python-can's ``recv``); frames filtered out never reach the receive
 from __future__ import annotations
 
 import queue
-import socket
 import threading
 from typing import Any, Callable, Iterable
 
@@ -219,24 +218,3 @@ class RemoteBridge:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def socketcan_available(channel: str = "vcan0") -> bool:
-    """True if this kernel has SocketCAN and ``channel`` exists (no broadcast, no detection scan)."""
-    if not hasattr(socket, "AF_CAN") or not hasattr(socket, "CAN_RAW"):
-        return False
-    try:
-        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
-            s.bind((channel,))
-        return True
-    except OSError:
-        return False
-
-
-def tcp_listening(host: str, port: int, timeout: float = 0.2) -> bool:
-    """True if something accepts TCP connections at host:port (e.g. a socketcand daemon)."""
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            return True
-    except OSError:
-        return False

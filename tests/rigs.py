@@ -1,18 +1,30 @@
-"""Rigs for the service tests: the virtual hardware (firmware_sim) in lockstep on an in-process virtual bus,
-and a scripted fake drive written with nothing but python-can and the codec (so a test can put any
-value, any state and any broken frame on the bus, cycle by cycle). The facts checked here are the
-rigs' own."""
+"""The test rigs, shared by the test modules (none of them imports another test module):
+
+* the service's: ``Rig`` (the controller service and the virtual hardware, firmware_sim, in lockstep on an
+  in-process virtual bus) and ``FakeRig`` (a scripted fake drive written with nothing but python-can and
+  the codec, so a test can put any value, any state and any broken frame on the bus, cycle by cycle);
+  ``config``, ``scenario``, ``channel`` helpers;
+* the firmware's: ``ScriptedClient`` (a controller made of plain python-can + cantools calls, no
+  hil.protocol, no hil.service: the virtual hardware driven as any third-party tool would) and ``rigs()``
+  behind each firmware test module's ``rig`` fixture; ``latest``, ``of`` over its received frames;
+* what the machine offers: ``socketcan_available``, ``tcp_listening`` (skip conditions).
+
+The facts that make the rigs fair judges are checked in tests/test_rigs.py.
+"""
+
 
 from __future__ import annotations
 
-import logging
-import math
+import itertools
+import os
+import socket
 import uuid
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import can
-import pytest
-from conftest import edited, scenario_path
+import cantools
+from cantools.autosar.end_to_end import compute_profile2_crc
+from conftest import ROOT, edited, scenario_path
 
 from hil.config import parse_config
 from hil.protocol import messages as M
@@ -23,6 +35,9 @@ from hil.service.service import Service
 from hil.service.telemetry import MemoryTelemetry
 
 DT = 1e-3
+DBC = os.path.join(ROOT, "dbc", "drive.dbc")
+_DB = None
+_CHANNELS = itertools.count()
 
 
 def channel(tag: str = "svc") -> str:
@@ -249,45 +264,133 @@ class FakeRig:
         self.bus.shutdown()
 
 
-@pytest.fixture
-def quiet_logs(caplog):
-    caplog.set_level(logging.INFO, logger="hil.service")
-    return caplog
+# --- the firmware's rig: a third-party controller ----------------------------------------------------
+def database():
+    global _DB
+    if _DB is None:
+        _DB = cantools.database.load_file(DBC)
+    return _DB
 
 
-def test_fake_drive_frames_pass_the_controllers_checks():
-    """Fact: every frame of the scripted fake drive is accepted by the service's own Receiver, and the fake's
-    drivers follow READY then ENABLE like the CiA 402-like firmware."""
-    cfg = config()
-    r = FakeRig(cfg)
+def fresh_channel(tag: str = "fw") -> str:
+    return f"{tag}-test-{os.getpid()}-{next(_CHANNELS)}"
+
+
+class ScriptedClient:
+    """The controller's end of drive.dbc: encodes with cantools, protects with profile 2 (CRC8-H2F over
+    bytes 1..n-1 and the data id E2EDataID + counter), checks and decodes what it receives."""
+
+    def __init__(self, bus: can.BusABC):
+        self.db = database()
+        self.bus = bus
+        self.counters: dict[str, int] = {}
+        self.frames: list[tuple[str, dict, can.Message]] = []  # everything received
+        self.crc_failures: list[tuple[str, int]] = []  # (message, counter)
+
+    def data_id(self, name: str, counter: int) -> int:
+        msg = self.db.get_message_by_name(name)
+        return msg.dbc.attributes["E2EDataID"].value + counter
+
+    def frame(self, name: str, counter: int | None = None, **signals) -> can.Message:
+        msg = self.db.get_message_by_name(name)
+        if counter is None:
+            counter = self.counters.get(name, 0)
+            self.counters[name] = (counter + 1) % 16
+        values = {s.name: 0 for s in msg.signals}
+        values.update(signals)
+        values[f"{name}_counter"] = counter
+        values[f"{name}_crc"] = 0
+        data = bytearray(msg.encode(values))
+        data[0] = compute_profile2_crc(bytes(data), self.data_id(name, counter))
+        return can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=bytes(data))
+
+    def send(self, name: str, **signals) -> can.Message:
+        m = self.frame(name, **signals)
+        self.bus.send(m)
+        return m
+
+    def command(self, tau: float = 0.0, i: float = 0.0, motor_mode: str = "TORQUE", clutch_mode: str = "CURRENT"):
+        return self.send("DriveCmd", motor_mode=motor_mode, clutch_mode=clutch_mode, tau_m_cmd=tau, i_clutch_cmd=i)
+
+    def request(self, motor: str = "NONE", clutch: str = "NONE"):
+        return self.send("StateRequest", motor_request=motor, clutch_request=clutch)
+
+    def read(self) -> list[tuple[str, dict]]:
+        """Drain the bus; CRC-check (cantools) and decode each frame (enum values as their names)."""
+        out = []
+        while True:
+            m = self.bus.recv(0)
+            if m is None:
+                return out
+            got = self.check(m)
+            if got is not None:
+                out.append(got)
+
+    def check(self, m: can.Message) -> tuple[str, dict] | None:
+        """(message name, signals) of one frame, None (counted) if its profile 2 CRC is wrong."""
+        msg = self.db.get_message_by_frame_id(m.arbitration_id)
+        counter = m.data[1] & 0x0F
+        if compute_profile2_crc(bytes(m.data), self.data_id(msg.name, counter)) != m.data[0]:
+            self.crc_failures.append((msg.name, counter))
+            return None
+        sig = msg.decode(m.data, decode_choices=True)
+        sig = {k: (str(v) if not isinstance(v, (int, float)) else v) for k, v in sig.items()}
+        self.frames.append((msg.name, sig, m))
+        return msg.name, sig
+
+
+def latest(frames: list[tuple[str, dict]], name: str) -> dict | None:
+    for n, sig in reversed(frames):
+        if n == name:
+            return sig
+    return None
+
+
+def of(frames: list[tuple[str, dict]], name: str) -> list[dict]:
+    return [sig for n, sig in frames if n == name]
+
+
+def rigs():
+    """Generator behind each firmware test module's ``rig`` fixture: yields make(cfg, scenario, **kw)
+    -> (hardware, client) on a fresh virtual channel; shuts the buses down afterwards."""
+    made = []
+
+    def make(cfg_or_name="paper-viscous", scenario=None, **kw):
+        from firmware_sim.hardware import VirtualHardware
+        from hil.config import Config, load_config
+
+        cfg = cfg_or_name if isinstance(cfg_or_name, Config) else load_config(
+            os.path.join(ROOT, "configs", f"{cfg_or_name}.yaml"))
+        ch = fresh_channel()
+        hw_bus = can.Bus(interface="virtual", channel=ch)
+        client = ScriptedClient(can.Bus(interface="virtual", channel=ch))
+        hw = VirtualHardware(cfg, hw_bus, scenario, **kw)
+        made.append((hw_bus, client.bus))
+        return hw, client
+
+    yield make
+    for a, b in made:
+        a.shutdown()
+        b.shutdown()
+
+
+# --- what the machine offers ------------------------------------------------------------------------------
+def socketcan_available(channel: str = "vcan0") -> bool:
+    """True if this kernel has SocketCAN and ``channel`` exists (no broadcast, no detection scan)."""
+    if not hasattr(socket, "AF_CAN") or not hasattr(socket, "CAN_RAW"):
+        return False
     try:
-        r.to_running()
-        assert r.svc.rx.totals()["crc"] == 0 and r.svc.e2e_failures == 0
-        assert r.fake.st.motor == M.DriverState.ENABLED and r.fake.st.clutch == M.DriverState.ENABLED
-    finally:
-        r.close()
+        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+            s.bind((channel,))
+        return True
+    except OSError:
+        return False
 
 
-def test_virtual_hardware_rig_reaches_running_and_tracks():
-    """Fact: against the virtual hardware the service goes INIT -> READY -> RUNNING by itself (enable auto)
-    and tracks a 30 rad/s step to within a few rad/s (encoder quantisation 1.5 rad/s)."""
-    cfg = config()
-    rig = Rig(cfg, scenario("step"))
+def tcp_listening(host: str, port: int, timeout: float = 0.2) -> bool:
+    """True if something accepts TCP connections at host:port (e.g. a socketcand daemon)."""
     try:
-        rig.step(800)
-        names = [(a, b) for a, b, _ in rig.svc.sm.transitions]
-        assert names[:2] == [(M.ControllerState.INIT, M.ControllerState.READY),
-                             (M.ControllerState.READY, M.ControllerState.RUNNING)]
-        w_o = rig.col("w_o")
-        assert abs(w_o[-100:].mean() - 30.0) < 3.0
-        assert rig.svc.fault == M.ControllerFault.NONE
-    finally:
-        rig.close()
-
-
-def test_scripted_config_helper_applies_service_keys():
-    """Fact: the test helper's dotted service keys reach the ServiceConfig."""
-    cfg = config({"watchdog.stale_cycles": 7, "safe_stop.torque_ramp": 0.0})
-    assert cfg.service.watchdog.stale_cycles == 7 and cfg.service.torque_ramp == 0.0
-    assert math.isclose(cfg.service.period, DT)
-    assert replace(cfg.service, rate_hz=500.0).period == pytest.approx(2e-3)
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
