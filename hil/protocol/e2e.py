@@ -45,15 +45,6 @@ _XOROUT = Crc8Autosar._xor_output
 _TABLE = _table(_POLY)
 
 
-def crc8_h2f(data: bytes | bytearray | memoryview, init: int = _INIT) -> int:
-    """CRC-8/AUTOSAR of ``data`` (check value of b"123456789" is 0xDF)."""
-    table = _TABLE
-    crc = init
-    for byte in data:
-        crc = table[crc ^ byte]
-    return crc ^ _XOROUT
-
-
 def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     """Profile 2 CRC of a frame: bytes 1..n-1 then the data id; equals cantools' compute_profile2_crc."""
     table = _TABLE
