@@ -23,35 +23,18 @@ import ctypes
 import logging
 import math
 import signal
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_sim.hardware import VirtualHardware
+from hil.service.loops import StopFlag  # one stop flag for the service's loops and these
+
+__all__ = ["RunStats", "StopFlag", "install_signal_handlers", "run_lockstep", "run_realtime", "set_timer_slack"]
 
 log = logging.getLogger("firmware_sim")
 WAKE = 0.05  # s: the longest a blocking receive waits before looking at the stop flag again
-
-
-class StopFlag:
-    """Set once (by a signal handler or the caller); ``bool(flag)`` is whether it is set."""
-
-    def __init__(self) -> None:
-        self._event = threading.Event()
-        self.reason = ""
-
-    def set(self, reason: str = "stop requested") -> None:
-        if not self._event.is_set():
-            self.reason = reason
-            self._event.set()
-
-    def __bool__(self) -> bool:
-        return self._event.is_set()
-
-    def wait(self, timeout: float) -> bool:
-        return self._event.wait(timeout)
 
 
 def install_signal_handlers(stop: StopFlag) -> Callable[[], None]:

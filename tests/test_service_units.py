@@ -308,3 +308,23 @@ def test_measured_terms_follow_the_model_from_measured_speeds():
     assert T_low == pytest.approx(T_stick)
     assert abs(stuck.clutch_torque(0.2, 0.0, 50.0, 50.0, 5.0, 20.0)) == pytest.approx(cap)
     assert math.isnan(stuck.clutch_torque(float("nan"), 0.0, 50.0, 50.0, 0.5, 0.1))
+
+
+def test_one_stop_flag_for_the_service_and_the_virtual_hardware():
+    """Fact: the service's loops and the virtual hardware's loops share one StopFlag: set once (the first
+    reason stays), seen by bool(), and a wait returns as soon as another thread (or a signal handler)
+    sets it, or after its timeout unset."""
+    import threading
+    import time as _time
+
+    from firmware_sim import runtime
+    from hil.service.loops import StopFlag
+
+    assert runtime.StopFlag is StopFlag
+    flag = StopFlag()
+    t0 = _time.monotonic()
+    assert flag.wait(0.02) is False and _time.monotonic() - t0 >= 0.02 and not flag
+    threading.Timer(0.05, flag.set, args=("SIGTERM",)).start()
+    assert flag.wait(5.0) is True and _time.monotonic() - t0 < 4.0
+    flag.set("later")
+    assert flag and flag.reason == "SIGTERM"

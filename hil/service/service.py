@@ -70,9 +70,10 @@ from hil.protocol.messages import (
     SupervisorRef,
     SupervisorRequest,
 )
-from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
+from hil.service.clock import Tick
 from hil.service.link import Link
-from hil.service import safety
+from hil.service.loops import StopFlag
+from hil.service import loops, safety
 from hil.service.monitor import FeedbackMonitor, Health
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
@@ -83,7 +84,6 @@ from hil.service.timing import CycleTimes
 log = logging.getLogger("hil.service")
 
 NAN = math.nan
-WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
 STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
 OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
 
@@ -91,22 +91,6 @@ EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state
                  "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
                  "cycle", "late", "t_read", "t_update", "t_write", "overruns")
 COLUMNS = CONTRACT_COLUMNS + EXTRA_COLUMNS
-
-
-class StopFlag:
-    """Set once (by a signal handler or the caller); ``bool(flag)`` tells whether it is set."""
-
-    def __init__(self) -> None:
-        self.reason = ""
-        self._set = False
-
-    def set(self, reason: str = "stop requested") -> None:
-        if not self._set:
-            self.reason = reason
-            self._set = True
-
-    def __bool__(self) -> bool:
-        return self._set
 
 
 @dataclass
@@ -640,86 +624,31 @@ class Service:
             self._log_next = self.cycles_run + self.log_every
 
     # ------------------------------------------------------------------------------------------------
-    # the blocking loops
+    # for the blocking loops (hil.service.loops)
 
-    def run(self, stop: StopFlag | None = None, *, cycles: int | None = None, duration: float | None = None,
-            end_stop: bool = True) -> RunSummary:
+    def run(self, stop: StopFlag | None = None, *, cycles: int | None = None,
+            duration: float | None = None) -> RunSummary:
         """Run until ``stop`` is set, ``cycles`` cycles have run or ``duration`` service seconds have passed;
-        then stop driving (torque ramped to zero), send the final frames and close."""
-        stop = stop if stop is not None else StopFlag()
-        end_cycle = None
-        if duration is not None:
-            end_cycle = int(round(duration / self.period))
-        self.start()
-        try:
-            if self.mode == "wall":
-                self._run_wall(stop, cycles, end_cycle)
-            else:
-                self._run_lockstep(stop, cycles, end_cycle)
-        finally:
-            summary = self.close(self.end_reason or stop.reason or "ended")
-        return summary
+        then stop driving (torque ramped to zero), send the final frames and close (hil.service.loops)."""
+        return loops.run(self, stop, cycles=cycles, duration=duration)
 
-    def _done(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> str:
-        if stop:
-            return stop.reason or "stop requested"
-        if cycles is not None and self.cycles_run >= cycles:
-            return f"{cycles} cycles run"
-        if end_cycle is not None and self.cycle_no >= end_cycle:
-            return f"duration reached (t = {self.t:g} s)"
-        return ""
+    def mark_start(self) -> None:
+        """The loop's clock starts now (the summary's wall time counts from here)."""
+        self._first_wall = self.perf()
 
-    def _stopping_done(self) -> bool:
-        return not self.driving and self.tau_out == 0.0
+    def wait_sync(self, timeout: float) -> bool:
+        """Lockstep: block up to ``timeout`` s for the time master's next Sync."""
+        return self.link.wait_sync(timeout, self.perf)
 
-    def _run_wall(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
-        rt = self.realtime
-        for problem in setup_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.timer_slack_ns):
-            log.warning("realtime: %s", problem)
-        clock = WallClock(self.period, spin=rt.spin_us * 1e-6)
-        self.notifier.ready(f"{self.sm.state.name}: wall clock {1.0 / self.period:g} Hz")
-        with GcPause():
-            clock.start()
-            self._first_wall = self.perf()
-            shutdown = 0
-            while True:
-                tick = clock.wait()
-                self.cycle(tick)
-                if not shutdown:
-                    why = self._done(stop, cycles, end_cycle)
-                    if why:
-                        self.end_reason = why
-                        self.request_stop(why)
-                        shutdown = 1
-                else:
-                    shutdown += 1
-                    if self._stopping_done() or shutdown > self.ramp_cycles + 3:
-                        break
-
-    def _run_lockstep(self, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
-        self.notifier.ready(f"{self.sm.state.name}: lockstep, waiting for Sync")
-        shutdown = 0
+    def idle(self) -> None:
+        """Lockstep, no Sync this wake-up: lost time after lockstep_timeout; the sd_notify watchdog fed."""
+        self._no_sync(self.perf())
         nt = self.notifier
-        while True:
-            if not shutdown:
-                why = self._done(stop, cycles, end_cycle)
-                if why:
-                    self.end_reason = why
-                    self.request_stop(why)
-                    shutdown = 1
-                    if self.cycles_run == 0:
-                        break
-            # wait for the Sync (frames before it are taken as they come); wake to look at the stop flag
-            if self.link.wait_sync(WAKE, self.perf):
-                self.cycle()
-                if shutdown:
-                    shutdown += 1
-                    if self._stopping_done() or shutdown > self.ramp_cycles + 3:
-                        break
-            else:
-                self._no_sync(self.perf())
-                if nt.watchdog_interval is not None and self.perf() >= self._wd_next:
-                    nt.watchdog()
-                    self._wd_next = self.perf() + nt.watchdog_interval
-                if shutdown:
-                    break  # stopping and the time master is quiet: the final frames go out now
+        if nt.watchdog_interval is not None and self.perf() >= self._wd_next:
+            nt.watchdog()
+            self._wd_next = self.perf() + nt.watchdog_interval
+
+    @property
+    def stopped(self) -> bool:
+        """Not driving and the torque command at zero (a stop's ramp is done)."""
+        return not self.driving and self.tau_out == 0.0

@@ -1,0 +1,160 @@
+"""The blocking loops around the service's one cycle (``Service.cycle``), and the stop flag they share
+with the virtual hardware's loops (``firmware_sim.runtime`` imports it from here).
+
+* wall clock: the service is the time master. Real-time set-up (``setup_realtime``: priority, CPU,
+  mlockall, timer slack; what cannot be applied is one warning each), gc paused, absolute deadlines
+  (``WallClock``: overruns counted, missed deadlines skipped, no burst catch-up), one cycle per tick.
+* lockstep: the time master is on the bus. Block for its Sync (``Service.wait_sync``, waking every
+  ``WAKE`` s to look at the stop flag), one cycle per Sync; a quiet time master is the service's
+  ``idle`` (lost time after lockstep_timeout, the sd_notify watchdog still fed).
+
+Both end when ``stop`` is set, ``cycles`` cycles have run or ``duration`` service seconds have passed:
+then the service is asked to stop driving, the loop runs on while the torque ramps to zero (at most
+ramp cycles + 3), and ``Service.close`` sends the final frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, Protocol
+
+from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
+
+log = logging.getLogger("hil.service")
+
+WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
+POLL = 0.005  # s: the step of StopFlag.wait
+
+
+class StopFlag:
+    """Set once (by a signal handler, another thread or the caller), with the reason; ``bool(flag)``
+    tells whether it is set. Setting takes no lock (two plain assignments under the GIL), so a signal
+    handler may set it while the flag is being waited on."""
+
+    def __init__(self) -> None:
+        self.reason = ""
+        self._set = False
+
+    def set(self, reason: str = "stop requested") -> None:
+        if not self._set:
+            self.reason = reason
+            self._set = True
+
+    def __bool__(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep until the flag is set or ``timeout`` s have passed (looking every POLL s); whether set."""
+        end = time.monotonic() + timeout
+        while not self._set:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(left, POLL))
+        return self._set
+
+
+class Service(Protocol):
+    """What the loops need of the service (hil.service.service.Service)."""
+
+    mode: str  # wall | lockstep
+    period: float  # s
+    realtime: Any  # hil.settings.service.RealtimeConfig
+    notifier: Any  # hil.service.notify.Notifier
+    ramp_cycles: int
+    cycles_run: int
+    cycle_no: int
+    t: float
+    end_reason: str
+
+    @property
+    def state(self) -> Any: ...
+    @property
+    def stopped(self) -> bool: ...
+    def start(self) -> None: ...
+    def mark_start(self) -> None: ...
+    def cycle(self, tick: Tick | None = None) -> bool: ...
+    def wait_sync(self, timeout: float) -> bool: ...
+    def idle(self) -> None: ...
+    def request_stop(self, reason: str) -> None: ...
+    def close(self, reason: str = "") -> Any: ...
+
+
+def run(svc: Service, stop: StopFlag | None = None, *, cycles: int | None = None,
+        duration: float | None = None) -> Any:
+    """Run ``svc`` in its clock mode until stopped (see the module docstring); its summary (close())."""
+    stop = stop if stop is not None else StopFlag()
+    end_cycle = int(round(duration / svc.period)) if duration is not None else None
+    svc.start()
+    try:
+        if svc.mode == "wall":
+            _run_wall(svc, stop, cycles, end_cycle)
+        else:
+            _run_lockstep(svc, stop, cycles, end_cycle)
+    finally:
+        summary = svc.close(svc.end_reason or stop.reason or "ended")
+    return summary
+
+
+def _done(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> str:
+    if stop:
+        return stop.reason or "stop requested"
+    if cycles is not None and svc.cycles_run >= cycles:
+        return f"{cycles} cycles run"
+    if end_cycle is not None and svc.cycle_no >= end_cycle:
+        return f"duration reached (t = {svc.t:g} s)"
+    return ""
+
+
+def _end(svc: Service, why: str) -> None:
+    svc.end_reason = why
+    svc.request_stop(why)
+
+
+def _run_wall(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
+    rt = svc.realtime
+    for problem in setup_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.timer_slack_ns):
+        log.warning("realtime: %s", problem)
+    clock = WallClock(svc.period, spin=rt.spin_us * 1e-6)
+    svc.notifier.ready(f"{svc.state.name}: wall clock {1.0 / svc.period:g} Hz")
+    limit = svc.ramp_cycles + 3
+    with GcPause():
+        clock.start()
+        svc.mark_start()
+        shutdown = 0
+        while True:
+            svc.cycle(clock.wait())
+            if not shutdown:
+                why = _done(svc, stop, cycles, end_cycle)
+                if why:
+                    _end(svc, why)
+                    shutdown = 1
+            else:
+                shutdown += 1
+                if svc.stopped or shutdown > limit:
+                    break
+
+
+def _run_lockstep(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: int | None) -> None:
+    svc.notifier.ready(f"{svc.state.name}: lockstep, waiting for Sync")
+    limit = svc.ramp_cycles + 3
+    shutdown = 0
+    while True:
+        if not shutdown:
+            why = _done(svc, stop, cycles, end_cycle)
+            if why:
+                _end(svc, why)
+                shutdown = 1
+                if svc.cycles_run == 0:
+                    break
+        if svc.wait_sync(WAKE):
+            svc.cycle()
+            if shutdown:
+                shutdown += 1
+                if svc.stopped or shutdown > limit:
+                    break
+        else:
+            svc.idle()
+            if shutdown:
+                break  # stopping and the time master is quiet: the final frames go out now
