@@ -19,9 +19,8 @@ from hil.errors import ConfigError
 from hil.service.clock import GcPause, WallClock, setup_realtime
 from hil.service.notify import Notifier
 from hil.service.reference import ConstantReference, ScenarioReference
-from hil.service.service import COLUMNS
 from hil.service.state import Fault, State, StateMachine
-from hil.service.telemetry import CsvTelemetry, MemoryTelemetry
+from hil.service.telemetry import COLUMNS, CsvTelemetry, MemoryTelemetry
 from hil.service.timing import CycleTimes
 
 
@@ -328,3 +327,36 @@ def test_one_stop_flag_for_the_service_and_the_virtual_hardware():
     assert flag.wait(5.0) is True and _time.monotonic() - t0 < 4.0
     flag.set("later")
     assert flag and flag.reason == "SIGTERM"
+
+
+def test_telemetry_row_by_column_name():
+    """Fact: the recorder puts each value in the column of its name, whatever order the names come in,
+    computes the physics columns (e = w_ref - w_o, the slip by Willis, T_c, E and the powers) from the
+    measured values, appends the caller's extra columns, and refuses a row missing a name or naming an
+    unknown one at the first row (never a shifted column)."""
+    from hil.errors import HilError
+    from hil.model import Params
+    from hil.service.telemetry import DERIVED, CycleRecorder, MeasuredTerms
+
+    cfg = parse_config(edited())
+    p = Params.from_config(cfg)
+    given = [c for c in COLUMNS if c not in DERIVED]
+    row = {name: float(k) for k, name in enumerate(given)}
+    row.update(w_m=10.0, w_f=20.0, w_o=p.a * 10.0 + p.b * 20.0, w_ref=15.0, tau_m=1.0, i_clutch=0.5, T_L=0.2)
+    sink = MemoryTelemetry()
+    rec = CycleRecorder(sink, MeasuredTerms(p, "viscous", 1.0, 1e-3, 0.01), ("x_extra",), lambda: (7.0,))
+    rec.open()
+    rec.record(dict(reversed(list(row.items()))))
+    got = sink.columns_dict()
+    assert sink.columns == COLUMNS + ("x_extra",) and got["x_extra"][0] == 7.0
+    for name in given:
+        assert got[name][0] == row[name], name
+    assert got["e"][0] == pytest.approx(15.0 - row["w_o"]) and got["slip"][0] == pytest.approx(p.a * 10.0)
+    assert got["E"][0] == pytest.approx(0.5 * (p.J_m * 100 + p.J_f * 400 + p.J_o * row["w_o"] ** 2))
+    assert got["P_motor"][0] == pytest.approx(10.0)
+    bad = CycleRecorder(MemoryTelemetry(), MeasuredTerms(p, "viscous", 1.0, 1e-3, 0.01))
+    bad.open()
+    wrong = {k: v for k, v in row.items() if k != "late"}
+    wrong["lat"] = 0.0
+    with pytest.raises(HilError, match=r"missing \['late'\], unknown \['lat'\]"):
+        bad.record(wrong)

@@ -17,7 +17,7 @@ Modes:
   late command, as on the drive PC.
 
 Telemetry: the service's rows (the contract's columns, speeds as the controller measured them; see
-hil.service.service.COLUMNS), plus, in lockstep, the plant's true values at the same instant as
+hil.service.telemetry.COLUMNS), plus, in lockstep, the plant's true values at the same instant as
 ``*_true`` columns (w_m_true, w_f_true, w_o_true, tau_m_true, i_clutch_true, T_c_true, T_L_true, E_true).
 """
 

@@ -30,16 +30,8 @@ One cycle:
   state), DriveCmd last (it closes the cycle's answer in lockstep);
 * housekeeping (after the command is out): telemetry row, sd_notify watchdog, periodic timing line.
 
-Telemetry (one row per cycle, ``COLUMNS``): the contract's columns first, then ``EXTRA_COLUMNS``. Speeds,
-tau_m (what the driver reports delivering) and i_clutch are the controller's measurements (latest good
-frames); tau_cmd is the strategy's demand before any limit (outside RUNNING: the ramp value), tau_out and
-i_cmd what was sent; T_c is the clutch law at the measured current and slip (a stuck friction clutch: the
-rigid-body torque from the load, within its capacity); E, P_motor, P_load, P_clutch from the measured
-w_m, w_f by model.md (w_o and s by Willis, as hil.model.equations.powers); P_fw = -J_f w_f dw_f/dt with a
-first-order filtered (service.derivative_tau) difference of the measured w_f; T_L is the scenario's load
-when the reference is a scenario, else the strategy's load estimate T_hat (nan when none). Then state,
-fault, the drivers' states, message ages (cycles since the last good frame), E2E failures so far, the
-cycle number, wake-up lateness, read / update / write times (s) and overruns.
+Telemetry: one row per cycle, built by column name (``hil.service.telemetry.CycleRecorder``, whose
+docstring says what each column holds).
 
 The fault policy (which check trips which fault, the causes a reset waits for), what the drivers are
 asked for and the output ramp are ``hil.service.safety``'s decisions; this class applies them.
@@ -55,10 +47,9 @@ from typing import Any, Callable, Sequence
 
 import can
 
-from hil.analysis.telemetry import CONTRACT_COLUMNS
 from hil.config import Config
 from hil.control import clutch_map, make_strategy
-from hil.control.types import STATUSES, Command, Feedback
+from hil.control.types import Command, Feedback
 from hil.errors import ConfigError, HilError
 from hil.model import Params
 from hil.protocol.codec import get_codec
@@ -78,19 +69,13 @@ from hil.service.monitor import FeedbackMonitor, Health
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
 from hil.service.state import Fault, State, StateMachine
-from hil.service.telemetry import MeasuredTerms, NullTelemetry, TelemetrySink
+from hil.service.telemetry import (OPEN_LOOP_STATUS, STATUS_CODE, CycleRecorder, MeasuredTerms, NullTelemetry,
+                                   TelemetrySink)
 from hil.service.timing import CycleTimes
 
 log = logging.getLogger("hil.service")
 
 NAN = math.nan
-STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
-OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
-
-EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state", "fault", "motor_state",
-                 "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
-                 "cycle", "late", "t_read", "t_update", "t_write", "overruns")
-COLUMNS = CONTRACT_COLUMNS + EXTRA_COLUMNS
 
 
 @dataclass
@@ -177,7 +162,6 @@ class Service:
         self.notifier = notifier if notifier is not None else Notifier({})
         self.extra_columns = tuple(extra_columns)
         self.extra = extra
-        self.columns = COLUMNS + self.extra_columns
 
         self._init_runtime()
 
@@ -222,7 +206,9 @@ class Service:
         self.run_wanted = self.enable_mode == "auto"
         self._stop_reason = ""
         self._lost_time = False
-        self.terms = MeasuredTerms(self.p, self.cmap.kind, self.slip_floor, self.period, self.sc.derivative_tau)
+        terms = MeasuredTerms(self.p, self.cmap.kind, self.slip_floor, self.period, self.sc.derivative_tau)
+        self.recorder = CycleRecorder(self.telemetry, terms, self.extra_columns, self.extra)
+        self.columns = self.recorder.columns
         self._i_hold = 0.0
         self._last_cmd: Command | None = None
         self._w_ref = NAN
@@ -263,7 +249,7 @@ class Service:
         if self.started:
             return
         self.started = True
-        self.telemetry.open(self.columns)
+        self.recorder.open()
         self.times.summary()  # the first numpy percentile call is slow (lazy set-up): not inside the loop
         log.info("service: %s clock, %g Hz, strategy %s, reference %s, enable %s, clutch safe state %s",
                  self.mode, 1.0 / self.period, "open loop" if self.open_loop else self.strategy_name,
@@ -576,10 +562,7 @@ class Service:
 
     def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
                       tw: float, now: float) -> None:
-        p = self.p
         h, fb = self.h, self.fb
-        w_m, w_f, w_o, i_cl, tau_m = fb.w_m, fb.w_f, fb.w_o, fb.i_clutch, fb.tau_m
-        s = p.a * (w_f - w_m)  # slip w_f - w_o by Willis
         ref = self.reference
         w_ref = self._w_ref
         self._w_ref = NAN
@@ -600,17 +583,17 @@ class Service:
         T_L = ref.load(cycle)
         if T_L != T_L:
             T_L = T_hat
-        T_c, E, P_motor, P_load, P_clutch, P_fw = self.terms.of(w_m, w_f, tau_m, i_cl, s, T_L)
         ms, cs, es = h.motor_state, h.clutch_state, h.encoder_status
-        row = (t, w_ref, w_m, w_f, w_o, tau_cmd, tau_m, c_cmd, self.i_out, i_cl, T_c, T_L, E, P_motor, P_load,
-               P_clutch, P_fw,
-               w_ref - w_o, s, T_hat, self.tau_out, status, solve, float(self.sm.state), float(self.sm.fault),
-               float(ms) if ms is not None else NAN, float(cs) if cs is not None else NAN,
-               float(es) if es is not None else NAN,
-               h.age_motor, h.age_encoder, h.age_clutch, h.e2e_failures, cycle, late, tr, tu, tw, self.overruns)
-        if self.extra is not None:
-            row = row + tuple(self.extra())
-        self.telemetry.row(row)
+        self.recorder.record({
+            "t": t, "w_ref": w_ref, "w_m": fb.w_m, "w_f": fb.w_f, "w_o": fb.w_o, "tau_cmd": tau_cmd,
+            "tau_m": fb.tau_m, "c_cmd": c_cmd, "i_cmd": self.i_out, "i_clutch": fb.i_clutch, "T_L": T_L,
+            "T_hat": T_hat, "tau_out": self.tau_out, "status": status, "solve_time": solve,
+            "state": float(self.sm.state), "fault": float(self.sm.fault),
+            "motor_state": float(ms) if ms is not None else NAN, "clutch_state": float(cs) if cs is not None else NAN,
+            "encoder_status": float(es) if es is not None else NAN,
+            "age_motor": h.age_motor, "age_encoder": h.age_encoder, "age_clutch": h.age_clutch,
+            "e2e_failures": h.e2e_failures, "cycle": cycle, "late": late, "t_read": tr, "t_update": tu, "t_write": tw,
+            "overruns": self.overruns})
         # sd_notify watchdog from the loop itself
         nt = self.notifier
         if nt.watchdog_interval is not None and now >= self._wd_next:

@@ -1,4 +1,24 @@
-"""Telemetry sinks of the service: one row per control cycle, streamed to CSV or kept in memory.
+"""The service's telemetry: one row per control cycle, built by column name, streamed to CSV or kept in
+memory.
+
+``CycleRecorder`` holds the column layout (``COLUMNS``: the contract's columns first, then
+``EXTRA_COLUMNS``, then a caller's extra columns) and turns one cycle's values, given by name, into the
+sink's row: it adds the physics columns (``MeasuredTerms``) and orders the values by the layout's names
+(a name missing or unknown is an error at the first row, not a shifted column).
+
+Columns: speeds, tau_m (what the driver reports delivering) and i_clutch are the controller's
+measurements (latest good frames); tau_cmd is the strategy's demand before any limit (outside RUNNING:
+the ramp value), tau_out and i_cmd what was sent; T_c is the clutch law at the measured current and slip
+(a stuck friction clutch: the rigid-body torque from the load, within its capacity); E, P_motor, P_load,
+P_clutch from the measured w_m, w_f by model.md (w_o and s by Willis, as hil.model.equations.powers);
+P_fw = -J_f w_f dw_f/dt with a first-order filtered (service.derivative_tau) difference of the measured
+w_f; T_L is the scenario's load when the reference is a scenario, else the strategy's load estimate T_hat
+(nan when none). Then e = w_ref - w_o, the slip, T_hat, tau_out, the strategy's status (index in
+hil.control.types.STATUSES; an open-loop run OPEN_LOOP_STATUS, outside RUNNING -1) and solve time, state,
+fault, the drivers' states, message ages (cycles since the last good frame), E2E failures so far, the
+cycle number, wake-up lateness, read / update / write times (s) and overruns.
+
+Sinks:
 
 ``CsvTelemetry`` formats each row as it comes (a few microseconds, after the cycle's command is sent),
 keeps the formatted lines of the last ``flush_every`` rows and writes them out together (one write and
@@ -18,15 +38,25 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Sequence
+from operator import itemgetter
+from typing import Callable, Sequence
 
 import numpy as np
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
+from hil.control.types import STATUSES
 from hil.errors import HilError
 from hil.model import Params, equations as eq
 
 NAN = math.nan
+EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state", "fault", "motor_state",
+                 "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
+                 "cycle", "late", "t_read", "t_update", "t_write", "overruns")
+COLUMNS = CONTRACT_COLUMNS + EXTRA_COLUMNS
+# the physics columns the recorder computes; the service gives every other column of COLUMNS by name
+DERIVED = ("T_c", "E", "P_motor", "P_load", "P_clutch", "P_fw", "e", "slip")
+STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
+OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
 
 
 class MeasuredTerms:
@@ -178,3 +208,39 @@ class NullTelemetry(TelemetrySink):
 
     def row(self, values: Sequence[float]) -> None:
         self.rows += 1
+
+
+class CycleRecorder:
+    """One telemetry row per cycle into ``sink``, from values given by column name (``record``)."""
+
+    def __init__(self, sink: TelemetrySink, terms: MeasuredTerms, extra_columns: Sequence[str] = (),
+                 extra: Callable[[], Sequence[float]] | None = None):
+        self.sink = sink
+        self.terms = terms
+        self.columns = COLUMNS + tuple(extra_columns)
+        self.extra = extra
+        self._order = itemgetter(*COLUMNS)
+        self._given = frozenset(COLUMNS) - frozenset(DERIVED)
+        self._checked = False
+
+    def open(self) -> None:
+        self.sink.open(self.columns)
+
+    def record(self, row: dict[str, float]) -> None:
+        """One cycle: ``row`` holds every column of COLUMNS but the DERIVED ones (the measured speeds w_m,
+        w_f, w_o, tau_m, i_clutch, T_L and w_ref among them); those are computed here."""
+        if not self._checked:
+            missing, unknown = self._given - row.keys(), row.keys() - self._given
+            if missing or unknown:
+                raise HilError(f"telemetry row: missing {sorted(missing)}, unknown {sorted(unknown)}")
+            self._checked = True
+        w_m, w_f, w_o = row["w_m"], row["w_f"], row["w_o"]
+        s = self.terms.p.a * (w_f - w_m)  # slip w_f - w_o by Willis
+        row["T_c"], row["E"], row["P_motor"], row["P_load"], row["P_clutch"], row["P_fw"] = \
+            self.terms.of(w_m, w_f, row["tau_m"], row["i_clutch"], s, row["T_L"])
+        row["e"] = row["w_ref"] - w_o
+        row["slip"] = s
+        values = self._order(row)
+        if self.extra is not None:
+            values = values + tuple(self.extra())
+        self.sink.row(values)
