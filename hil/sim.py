@@ -78,16 +78,19 @@ def _open_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int):
 
 
 def closed_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int,
-                strategy: str | Strategy | None = None) -> dict[str, np.ndarray]:
+                strategy: str | Strategy | None = None, *, controller: Params | None = None) -> dict[str, np.ndarray]:
     """Run scn for N periods of integ.dt with a strategy (name, instance or None: scenario, then config);
-    returns the telemetry contract's columns plus T_hat (load estimate) and status (index in STATUSES)."""
+    returns the telemetry contract's columns plus T_hat (load estimate) and status (index in STATUSES).
+    controller: the model the strategy and the clutch map stand on when it is not the plant's own (integ.p),
+    e.g. an identified config driving a plant with the true numbers."""
     p, dt = integ.p, integ.dt
+    pc = controller if controller is not None else p
     if isinstance(strategy, Strategy):
         strat = strategy
         strat.reset()
     else:
-        strat = make_strategy(cfg, dt, strategy or scn.strategy, p=p)
-    cmap = clutch_map(cfg, p)
+        strat = make_strategy(cfg, dt, strategy or scn.strategy, p=pc)
+    cmap = clutch_map(cfg, pc)
     a, b = p.a, p.b
     t = np.round(np.arange(N + 1) * dt, 12)
     H = strat.preview_periods

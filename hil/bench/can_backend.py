@@ -69,20 +69,25 @@ def _quiet_logs() -> None:
 
 
 def run_can(cfg: Config, scn: Scenario, strategy: str, *, mode: str = "lockstep", can_log: str | None = None,
-            channel: str | None = None, truth: bool = True,
-            quiet: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Run scn with `strategy` through the service and the virtual hardware; (telemetry, info)."""
+            channel: str | None = None, truth: bool = True, quiet: bool = True,
+            plant_cfg: Config | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Run scn with `strategy` through the service and the virtual hardware; (telemetry, info).
+
+    plant_cfg (lockstep only): the virtual hardware's drive when it differs from the controller's config
+    (a hidden truth the controller does not know, e.g. for identification tests); default: cfg."""
     if mode not in MODES:
         raise HilError(f"can mode {mode!r}: must be one of {', '.join(MODES)}")
     if quiet:
         _quiet_logs()
     if mode == "realtime":
+        if plant_cfg is not None:
+            raise HilError("can realtime: the virtual hardware runs from the config file; plant_cfg is lockstep only")
         return _run_realtime(cfg, scn, strategy, can_log)
-    return _run_lockstep(cfg, scn, strategy, can_log=can_log, channel=channel, truth=truth)
+    return _run_lockstep(cfg, scn, strategy, can_log=can_log, channel=channel, truth=truth, plant_cfg=plant_cfg)
 
 
 def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | None, channel: str | None,
-                  truth: bool) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+                  truth: bool, plant_cfg: Config | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     Service, ScenarioReference, MemoryTelemetry = _service_api()
     VirtualHardware, open_bus = _firmware_api()
     ch = channel or f"hil-bench-{os.getpid()}-{next(_CHANNELS)}"
@@ -90,7 +95,7 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
     svc_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
     recorder = None
     try:
-        hw = VirtualHardware(cfg, hw_bus, scn, lockstep=True)
+        hw = VirtualHardware(plant_cfg if plant_cfg is not None else cfg, hw_bus, scn, lockstep=True)
         period = hw.period
         n = int(round(scn.duration / period))
         if n < 1:

@@ -1,0 +1,547 @@
+"""Output-error fit of the mechanics and the clutch map on a recorded run (multiple shooting).
+
+What is fitted (the gear's teeth, the smooth-sign speeds, the motor's limits and current loop stay as in
+BASE; the coil comes from hil.identify.coil first):
+
+    J_m, J_f, J_o                        all three inertias (M = [[J_m + a^2 J_o, a b J_o], [.., J_f + b^2 J_o]]
+                                         is one-to-one with them; the torque input fixes the scale)
+    b_m, b_f, b_o, T_dm, T_df, T_do      viscous and Coulomb friction per shaft
+    eta                                  mesh efficiency (from the motoring/braking asymmetry)
+    the clutch table's values            c(i), T_y(i) or T_cap(i) at BASE's currents, as the first value
+                                         and non-negative increments (the table stays monotone)
+    c_v                                  MR post-yield viscosity
+
+The model is the integrator's own substep (hil.identify.kernel), driven by the measured inputs: the
+motor torque the driver reports (the command is recovered from it through BASE's current-loop lag) and
+the coil current setpoint through the fitted coil. Its outputs are compared with the measured speeds as
+window means (W periods: the encoder count difference over the window, exact up to one count), so the
+quantised speeds are never differentiated. The record is cut into segments (``segment`` seconds); each
+restarts from its own initial speeds (w_m0, w_f0: nuisance parameters, one w0 where a friction clutch
+starts stuck), so a long record cannot diverge and a model error in one segment stays there.
+
+Solver: Levenberg-Marquardt on the Gauss-Newton normal equations, the segments' initial speeds
+eliminated per segment (Schur complement, 2 x 2 blocks), Marquardt scaling by the diagonal, bounds by
+projection (inertias > 0, friction >= 0, 0.5 <= eta <= 1, table increments >= 0). Parameters the record
+does not excite (relative standard deviation above ``max_rel_sigma`` at BASE) are held at BASE and
+reported. Intervals: 95 % = 1.96 sigma from the cluster-robust (per segment) covariance, which allows for
+the correlation of the residuals within a segment (quantisation, unmodelled dynamics).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hil.identify.kernel import NS, NZ, SensitivityRun
+from hil.identify.record import Record, RecordError
+from hil.model import Params
+
+NAMES = Params.scalar_names()
+K_TABLE = len(NAMES)  # index of table_x[0] in Params.vector(); table_y follows
+START_CAPACITY = 0.7  # the friction clutch's capacity table starts at this fraction of BASE's
+
+
+@dataclass
+class Theta:
+    """One fitted quantity (in natural units; its config key says where it goes)."""
+
+    name: str  # Params name (J_m, ...) or table_y[k]
+    key: tuple  # config path, e.g. ("inertia", "motor") or ("clutch", "coupling_table", k)
+    unit: str
+    base: float
+    lo: float
+    hi: float
+    scale: float  # typical magnitude (screening, reports)
+    fixed: bool = False
+    note: str = ""
+
+
+FRICTION_KEYS = {"b_m": ("viscous", "motor"), "b_f": ("viscous", "flywheel"), "b_o": ("viscous", "output"),
+                 "T_dm": ("coulomb", "motor"), "T_df": ("coulomb", "flywheel"), "T_do": ("coulomb", "output")}
+
+
+def parameter_set(p: Params, table_key: str) -> list[Theta]:
+    """The quantities fitted for this clutch type, with bounds and typical magnitudes."""
+    out = [Theta(n, ("inertia", k), "kg m^2", getattr(p, n), 1e-3 * getattr(p, n), 1e3 * getattr(p, n), getattr(p, n))
+           for n, k in (("J_m", "motor"), ("J_f", "flywheel"), ("J_o", "output"))]
+    for n, (kind, body) in FRICTION_KEYS.items():
+        v = getattr(p, n)
+        typ = max(v, 1e-5 if kind == "viscous" else 1e-3)
+        out.append(Theta(n, ("friction", kind, body), "N m s/rad" if kind == "viscous" else "N m", v, 0.0, 1e3 * typ,
+                         typ))
+    out.append(Theta("eta", ("gear", "efficiency"), "", p.eta, 0.5, 1.0, 0.05))
+    ys = p.table_y
+    unit = {"viscous": "N m s/rad", "mr": "N m", "friction": "N m"}[p.clutch]
+    y_max = max(ys)
+    for k, y in enumerate(ys):
+        inc = y if k == 0 else y - ys[k - 1]
+        out.append(Theta(f"table_y[{k}]", ("clutch", table_key, k), unit, inc, 0.0, 10.0 * y_max + 1.0,
+                         max(y_max / len(ys), 1e-6)))
+    if p.clutch == "viscous":
+        _hold(out[-len(ys)], "the zero-current coupling c(0) is a viscous damper like b_m, b_f, b_o (with two "
+                             "speeds, four dampers make one 2x2 damping matrix): held at BASE, the b absorb it")
+    if p.clutch == "mr":
+        out.append(Theta("c_v", ("clutch", "viscosity"), "N m s/rad", p.c_v, 0.0, 1.0, max(p.c_v, 1e-3)))
+        _hold(out[-1], "the post-yield viscosity c_v is a viscous damper like b_m, b_f, b_o (with two speeds, four "
+                       "dampers make one 2x2 damping matrix): held at BASE, the b absorb it")
+    return out
+
+
+def _hold(th: Theta, why: str) -> None:
+    th.fixed = True
+    th.note = why
+
+
+class Mapping:
+    """theta (the increments form of the table) <-> the Params vector; d p_sel / d theta."""
+
+    def __init__(self, p: Params, thetas: list[Theta]):
+        self.p = p
+        self.thetas = thetas
+        nt = p.n_table
+        self.index: list[int] = []  # the p-vector entries the kernel differentiates
+        for th in thetas:
+            if not th.name.startswith("table_y["):
+                self.index.append(NAMES.index(th.name))
+        self.n_scalar = len(self.index)
+        self.index += [K_TABLE + nt + k for k in range(nt)]
+        n = len(thetas)
+        self.T = np.zeros((len(self.index), n))  # d p_sel / d theta
+        k_tab = [j for j, th in enumerate(thetas) if th.name.startswith("table_y[")]
+        j_s = 0
+        for j, th in enumerate(thetas):
+            if not th.name.startswith("table_y["):
+                self.T[j_s, j] = 1.0
+                j_s += 1
+        for r in range(nt):  # y_r = sum of the increments 0..r
+            for c in range(r + 1):
+                self.T[self.n_scalar + r, k_tab[c]] = 1.0
+        self.base_vec = p.vector()
+
+    def vector(self, theta: np.ndarray) -> np.ndarray:
+        v = self.base_vec.copy()
+        v[self.index] = self.T @ theta
+        return v
+
+    def params(self, theta: np.ndarray) -> Params:
+        v = self.vector(theta)
+        vals = {n: float(v[k]) for k, n in enumerate(NAMES)}
+        nt = self.p.n_table
+        return self.p.replace(**vals, table_y=tuple(float(y) for y in v[K_TABLE + nt:K_TABLE + 2 * nt]))
+
+
+@dataclass
+class Segment:
+    k0: int  # first row (state given at t_k0)
+    k1: int  # last row (windows up to t_k1)
+    stuck: bool  # a friction clutch starting stuck: w_m0 = w_f0
+    mode: float  # the friction clutch's mode at k0 (0 stuck, +-1 slipping); 0 otherwise
+    x: np.ndarray  # initial speeds (w_m0, w_f0)
+
+
+@dataclass
+class FitResult:
+    thetas: list[Theta]
+    theta: np.ndarray
+    sigma: np.ndarray  # per theta (nan where fixed)
+    corr: np.ndarray  # correlation matrix of the free thetas (order of `free`)
+    free: list[int]
+    params: Params  # the fitted model
+    segments: list[Segment]
+    cost0: float
+    cost: float
+    iterations: int
+    evaluations: int
+    rms: dict[str, float]  # residual rms per channel, rad/s
+    residuals: dict[str, np.ndarray] = field(default_factory=dict)  # per channel, over the windows
+    window_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    table_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))  # of the table's values
+    substeps: int = 0
+    wall: float = 0.0
+    messages: list[str] = field(default_factory=list)
+
+
+
+def torque_commands(rec: Record, tau_i: float) -> np.ndarray:
+    """The per-period torque command that makes BASE's current loop deliver the reported torques:
+    tau(t_k+1) = c_k + (tau(t_k) - c_k) exp(-dt / tau_i), solved for c_k (c_k = tau(t_k+1) when ideal)."""
+    tau = rec.tau_m
+    if tau_i <= 0:
+        return tau[1:].copy()
+    w = math.exp(-rec.dt / tau_i)
+    return (tau[1:] - w * tau[:-1]) / (1.0 - w)
+
+
+class Problem:
+    """The record, the segments and the kernel: residuals and Jacobians at a theta."""
+
+    def __init__(self, rec: Record, p: Params, thetas: list[Theta], i_coil: np.ndarray, *, substeps: int,
+                 window: int = 5, segment: float = 0.5, cpr: int = 4096, compile: bool | None = None):
+        self.rec = rec
+        self.quantum = 2 * math.pi / cpr / rec.dt  # rad/s: one count per period
+        # a priori noise of a window-mean speed: two count quantisations (uniform, independent) over W periods
+        self.sigma0 = self.quantum * math.sqrt(2.0 / 12.0) / window
+        self.p = p
+        self.map = Mapping(p, thetas)
+        self.W = window
+        self.dt = rec.dt
+        self.substeps = substeps
+        self.run = SensitivityRun(p, rec.dt, substeps, tuple(self.map.index), compile)
+        self.nd = self.run.nd
+        N = rec.n - 1  # periods
+        self.U = np.column_stack([torque_commands(rec, p.tau_i), rec.i_cmd[:-1], rec.T_L[:-1], rec.T_L[1:]])
+        self.i_coil = i_coil
+        self.all_segments = self._segments(int(round(segment / rec.dt)))
+        if not self.all_segments:
+            raise RecordError(f"{rec.source}: {rec.n * rec.dt:.2f} s of valid rows: too short for one segment of "
+                              f"{segment:g} s")
+        self.N = N
+        self.use(range(len(self.all_segments)))
+
+    def use(self, which) -> None:
+        """Fit on these segments only (indices into all_segments); the kernel simulates just their periods."""
+        self.segments = [self.all_segments[k] for k in which]
+        self._windows()
+
+    # --- segments -----------------------------------------------------------------------------------
+    def _mean_speeds(self, k: int) -> tuple[float, float]:
+        """Speeds at t_k from the window means on either side (the counts over 2W periods)."""
+        W, rec = self.W, self.rec
+        lo, hi = max(1, k - W + 1), min(rec.n, k + W + 1)
+        wm = float(np.mean(rec.w_m[lo:hi]))
+        wf = float(np.mean(rec.w_f[lo:hi]))
+        wo = float(np.mean(rec.w_o[lo:hi]))
+        a, b = self.p.a, self.p.b
+        # w_f from both encoders of the node (w_o = a w_m + b w_f), weighted alike
+        wf = 0.5 * (wf + (wo - a * wm) / b)
+        return wm, wf
+
+    def _segments(self, L: int) -> list[Segment]:
+        W = self.W
+        L = max(W, (L // W) * W)
+        n = self.rec.n
+        friction = self.p.clutch == "friction"
+        quantum = self.quantum
+        segs = []
+        k = W
+        while k + L <= n - 1:
+            k0 = k
+            if friction:  # start where the clutch is clearly stuck or clearly slipping
+                for shift in range(0, L // 2, W):
+                    wm, wf = self._mean_speeds(k + shift)
+                    d = abs(wf - wm)
+                    if d < 0.4 * quantum or d > 1.2 * quantum:
+                        k0 = k + shift
+                        break
+            wm, wf = self._mean_speeds(k0)
+            stuck = friction and abs(wf - wm) < 0.8 * quantum
+            mode = 0.0 if (stuck or not friction) else math.copysign(1.0, self.p.a * (wf - wm))
+            k1 = k0 + ((k + L - k0) // W) * W
+            if k1 - k0 >= W:
+                x = np.array([0.5 * (wm + wf)] * 2) if stuck else np.array([wm, wf])
+                segs.append(Segment(k0, k1, stuck, mode, x))
+            k = k + L
+        return segs
+
+    def _windows(self) -> None:
+        """The periods the kernel runs (the active segments one after the other) and, for every window, its
+        segment and the kernel output rows at its end and start (-1: the segment's own start, angle 0)."""
+        W = self.W
+        sel, seg_id, start, end, o_end, o_start = [], [], [], [], [], []
+        offset = 0
+        self.seg_offset = []
+        for s, sg in enumerate(self.segments):
+            self.seg_offset.append(offset)
+            sel.append(np.arange(sg.k0, sg.k1))
+            for kb in range(sg.k0, sg.k1, W):
+                seg_id.append(s)
+                start.append(kb)
+                end.append(kb + W)
+                o_start.append(offset + kb - sg.k0 - 1 if kb > sg.k0 else -1)
+                o_end.append(offset + kb + W - sg.k0 - 1)
+            offset += sg.k1 - sg.k0
+        self.periods = np.concatenate(sel)
+        self.win_seg = np.array(seg_id)
+        self.win_start = np.array(start)
+        self.win_end = np.array(end)
+        self.out_end = np.array(o_end)
+        self.out_start = np.array(o_start)
+        rec = self.rec
+        # measured window means: rows start+1 .. end (each row is the mean over the period before it)
+        cs = {c: np.concatenate([[0.0], np.cumsum(getattr(rec, c))]) for c in ("w_m", "w_f", "w_o")}
+        self.meas = {c: (cs[c][self.win_end + 1] - cs[c][self.win_start + 1]) / W for c in cs}
+        self.rows_of = [np.flatnonzero(self.win_seg == s) for s in range(len(self.segments))]
+
+    def reset_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        n = len(self.periods)
+        R = np.zeros(n)
+        Z0 = np.zeros((n, NZ))
+        rec = self.rec
+        for sg, o in zip(self.segments, self.seg_offset):
+            R[o] = 1.0
+            Z0[o] = (sg.x[0], sg.x[1], 0.0, 0.0, rec.tau_m[sg.k0], self.i_coil[sg.k0], sg.mode)
+        return R, Z0
+
+    # --- residuals -----------------------------------------------------------------------------------
+    def evaluate(self, theta: np.ndarray, jac: bool = True):
+        """(r, A, B): residuals over the windows (3 channels per window, rad/s), d r / d theta and per window
+        the two initial-speed columns (d r / d (w_m0, w_f0); summed where a segment starts stuck)."""
+        pvec = self.map.vector(theta)
+        R, Z0 = self.reset_inputs()
+        out = self.run.run(pvec, self.U[self.periods], R, Z0)
+        W, dt = self.W, self.dt
+        a, b = self.p.a, self.p.b
+        e_idx = self.out_end
+        s_idx = self.out_start
+        first = s_idx < 0
+
+        def at(col_values):
+            """column values at the window ends and starts (0 at a segment's first row)."""
+            ve = col_values[e_idx]
+            vs = np.where(first[:, None] if col_values.ndim > 1 else first, 0.0, col_values[np.maximum(s_idx, 0)])
+            return ve - vs
+
+        d_m = at(out[:, 2]) / (W * dt)
+        d_f = at(out[:, 3]) / (W * dt)
+        r = np.column_stack([d_m - self.meas["w_m"], d_f - self.meas["w_f"], a * d_m + b * d_f - self.meas["w_o"]])
+        if not jac:
+            return r.reshape(-1), None, None
+        nd = self.nd
+        Sm = out[:, NZ + 2::NS][:, :nd]  # rows of th_m over the nd columns (column-major NS x nd)
+        Sf = out[:, NZ + 3::NS][:, :nd]
+        Dm = at(Sm) / (W * dt)
+        Df = at(Sf) / (W * dt)
+        Do = a * Dm + b * Df
+        nw = len(e_idx)
+        J = np.empty((nw, 3, nd))
+        J[:, 0], J[:, 1], J[:, 2] = Dm, Df, Do
+        npar = len(self.map.index)
+        A = (J[:, :, :npar] @ self.map.T).reshape(nw * 3, -1)
+        B = J[:, :, npar:].reshape(nw * 3, 2)
+        return r.reshape(-1), A, B
+
+
+def _blocks(prob: Problem, r, A, B, free):
+    """Per segment: (its rows of r, of A over `free`, its initial-speed columns: two, or their sum where a
+    friction clutch starts stuck and w_m0 = w_f0 is one unknown)."""
+    Af = A[:, free]
+    for s, sg in enumerate(prob.segments):
+        w = prob.rows_of[s]
+        rows = (w[:, None] * 3 + np.arange(3)).reshape(-1)
+        Bs = B[rows]
+        yield r[rows], Af[rows], (Bs.sum(axis=1, keepdims=True) if sg.stuck else Bs)
+
+
+def _solve_reduced(prob: Problem, r, A, B, free, lam):
+    """Damped Gauss-Newton step: (delta theta over `free`, per segment delta x); each segment's initial
+    speeds eliminated (Schur complement), Marquardt damping on both."""
+    nf = len(free)
+    Af = A[:, free]
+    H = Af.T @ Af
+    Hr = H.copy()
+    gr = Af.T @ r
+    blocks = []
+    for rs, As, Bs in _blocks(prob, r, A, B, free):
+        Hxx = Bs.T @ Bs
+        inv = np.linalg.inv(Hxx + lam * np.diag(np.diag(Hxx)) + 1e-12 * np.eye(len(Hxx)))
+        Hxt = Bs.T @ As
+        gx = Bs.T @ rs
+        Hr -= Hxt.T @ inv @ Hxt
+        gr -= Hxt.T @ inv @ gx
+        blocks.append((inv, Hxt, gx))
+    D = np.diag(np.diag(H)).copy()
+    D[D <= 0] = 1.0
+    M = Hr + lam * D + 1e-14 * np.trace(H) / max(nf, 1) * np.eye(nf)
+    dth = -np.linalg.solve(M, gr)
+    return dth, [-inv @ (gx + Hxt @ dth) for inv, Hxt, gx in blocks]
+
+
+def _apply_dx(prob: Problem, dxs):
+    for sg, dx in zip(prob.segments, dxs):
+        if sg.stuck:
+            sg.x = sg.x + dx[0]
+        else:
+            sg.x = sg.x + dx
+
+
+def _reduced_information(prob: Problem, A, B, r, free):
+    """Schur-reduced information matrix of the free thetas and the per-segment reduced scores."""
+    H = np.zeros((len(free), len(free)))
+    scores = []
+    for rs, As, Bs in _blocks(prob, r, A, B, free):
+        Hxx = Bs.T @ Bs + 1e-12 * np.eye(Bs.shape[1])
+        P = As - Bs @ np.linalg.solve(Hxx, Bs.T @ As)  # A_s with the initial speeds projected out
+        H += P.T @ P
+        scores.append(P.T @ rs)
+    return H, np.array(scores)
+
+
+def _inverse(H: np.ndarray) -> np.ndarray:
+    """H^-1 with Jacobi scaling and a tiny ridge: a direction without information gets a huge variance
+    (not the zero a pseudo-inverse would give it)."""
+    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
+    Hs = H / np.outer(d, d)
+    try:
+        inv = np.linalg.inv(Hs + 1e-12 * np.eye(len(H)))
+    except np.linalg.LinAlgError:
+        return np.full(H.shape, np.inf)
+    with np.errstate(over="ignore"):
+        return inv / np.outer(d, d)
+
+
+def _lm(prob: Problem, theta, free, lo, hi, scale, *, tol: float, max_iter: int, log=None):
+    """Levenberg-Marquardt iterations on the active segments; returns (theta, r, A, B, cost, iterations,
+    evaluations)."""
+    r, A, B = prob.evaluate(theta)
+    evals = 1
+    cost = 0.5 * float(r @ r)
+    lam = 1e-3
+    it = 0
+    for it in range(1, max_iter + 1):
+        # bounds: a parameter on its bound with the gradient pushing out stays out of this step
+        g = A.T @ r
+        act = [j for j in free if not ((theta[j] <= lo[j] and g[j] > 0) or (theta[j] >= hi[j] and g[j] < 0))]
+        improved = False
+        rel_drop = 0.0
+        while lam < 1e8:
+            dth, dxs = _solve_reduced(prob, r, A, B, act, lam)
+            new = theta.copy()
+            new[act] = np.clip(theta[act] + dth, lo[act], hi[act])
+            old_x = [sg.x.copy() for sg in prob.segments]
+            _apply_dx(prob, dxs)
+            r2, A2, B2 = prob.evaluate(new)
+            evals += 1
+            c2 = 0.5 * float(r2 @ r2)
+            if np.isfinite(c2) and c2 < cost:
+                rel_drop = (cost - c2) / cost
+                step = float(np.max(np.abs(new - theta) / scale)) if len(act) else 0.0
+                theta, r, A, B, cost = new, r2, A2, B2, c2
+                lam = max(lam / 3.0, 1e-9)
+                improved = True
+                if log:
+                    log(f"iteration {it} ({len(prob.segments)} segments): cost {cost:.6g} (step {step:.2g}, "
+                        f"lambda {lam:.1g})")
+                break
+            for sg, x in zip(prob.segments, old_x):
+                sg.x = x
+            lam *= 4.0
+        if not improved or rel_drop < tol:
+            break
+    return theta, r, A, B, cost, it, evals
+
+
+def fit(prob: Problem, *, max_iter: int = 30, max_rel_sigma: float = 2.0, coarse: int = 3,
+        log=None) -> FitResult:
+    """Levenberg-Marquardt from BASE; see the module docstring. coarse: the first iterations run on every
+    coarse-th segment (a third of the simulation), the last ones on all."""
+    import time
+
+    t_start = time.perf_counter()
+    thetas = prob.map.thetas
+    n = len(thetas)
+    theta = np.array([th.base for th in thetas], dtype=float)
+    if prob.p.clutch == "friction":
+        # start the plate's capacities low: a model clutch stronger than the real one never slips where the
+        # real one does, and a stuck clutch says nothing about its capacity (no gradient); one that slips
+        # too readily is pulled up by the data
+        tab = [j for j, th in enumerate(thetas) if th.name.startswith("table_y[") and not th.fixed]
+        theta[tab] *= START_CAPACITY
+    lo = np.array([th.lo for th in thetas])
+    hi = np.array([th.hi for th in thetas])
+    scale = np.array([th.scale for th in thetas])
+    n_all = len(prob.all_segments)
+    stages = [range(0, n_all, coarse), range(n_all)] if coarse > 1 and n_all >= 6 * coarse else [range(n_all)]
+    free = [j for j in range(n) if not thetas[j].fixed]
+    messages = []
+    iterations = evals = 0
+    cost0 = math.nan
+    for k, stage in enumerate(stages):
+        prob.use(stage)
+        last = k == len(stages) - 1
+        if k == 0:
+            r, _, _ = prob.evaluate(theta, jac=False)
+            cost0 = 0.5 * float(r @ r) * n_all / len(prob.segments)
+            evals += 1
+        theta, r, A, B, cost, it, ev = _lm(prob, theta, free, lo, hi, scale, tol=1e-5 if last else 1e-3,
+                                           max_iter=max_iter, log=log)
+        iterations += it
+        evals += ev
+        if k == 0:
+            # identifiability screening at the first stage's optimum and the a-priori noise: what the record
+            # cannot determine is held at BASE (the operating point matters: a friction clutch's capacity
+            # is seen only where the motor can make it slip)
+            H, _ = _reduced_information(prob, A, B, r, free)
+            H *= n_all / len(prob.segments)
+            held = []
+            for _ in range(len(free)):
+                rel = np.sqrt(np.maximum(np.diag(prob.sigma0 ** 2 * _inverse(H)), 0.0)) / scale[free]
+                worst = int(np.argmax(rel))
+                if not rel[worst] > max_rel_sigma:
+                    break
+                j = free.pop(worst)
+                held.append(j)
+                _hold(thetas[j], "not excited by this record: held at BASE")
+                messages.append(f"{thetas[j].name}: not identifiable from this record (sigma {rel[worst]:.2g} x its "
+                                "typical size): held at BASE")
+                H = np.delete(np.delete(H, worst, 0), worst, 1)
+            if held:
+                theta[held] = [thetas[j].base for j in held]
+    # covariance: cluster-robust over the segments, sandwiched by the reduced information
+    H, scores = _reduced_information(prob, A, B, r, free)
+    Hinv = _inverse(H)
+    meat = scores.T @ scores * len(scores) / max(1, len(scores) - 1)
+    cov = Hinv @ meat @ Hinv
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sigma = np.full(n, np.nan)
+    sigma[free] = sd
+    corr = cov / np.outer(sd, sd) if len(free) else np.zeros((0, 0))
+    # the table values' own sigma (y = T theta over the table rows)
+    T = prob.map.T[prob.map.n_scalar:, :][:, free]
+    cov_y = T @ cov @ T.T
+    table_sigma = np.sqrt(np.maximum(np.diag(cov_y), 0.0))
+    fixed_tab = [j for j in range(n) if thetas[j].fixed and thetas[j].name.startswith("table_y[")]
+    if fixed_tab:
+        table_sigma = np.where(table_sigma > 0, table_sigma, np.nan)
+    rr = r.reshape(-1, 3)
+    rms = {c: float(np.sqrt(np.mean(rr[:, k] ** 2))) for k, c in enumerate(("w_m", "w_f", "w_o"))}
+    params = prob.map.params(theta)
+    wt = prob.rec.t[prob.win_end]
+    return FitResult(thetas, theta, sigma, corr, free, params, prob.segments, cost0, cost, iterations, evals, rms,
+                     {c: rr[:, k] for k, c in enumerate(("w_m", "w_f", "w_o"))}, wt, table_sigma, prob.substeps,
+                     time.perf_counter() - t_start, messages)
+
+
+def validate(train: Problem, rec: Record, theta: np.ndarray, i_coil: np.ndarray,
+             init_time: float = 0.2) -> dict[str, np.ndarray | float]:
+    """Simulate a held-out record at theta (the training problem's parameters, the same kernel): initial
+    speeds fitted to its first ``init_time`` seconds, then one free run over all of it. Returns the
+    window-mean speeds, measured and simulated, and the NRMSE per speed (rms error over the measured
+    signal's standard deviation)."""
+    W = train.W
+    L = (rec.n - 1 - W) // W * W
+    if L < W:
+        raise RecordError(f"{rec.source}: the held-out part is too short to validate on")
+    prob = Problem(rec, train.p, train.map.thetas, i_coil, substeps=train.substeps, window=W, segment=L * rec.dt,
+                   cpr=int(round(2 * math.pi / train.quantum / rec.dt)))
+    prob.use([0])
+    k_init = max(2, int(round(init_time / rec.dt)) // W)
+    sg = prob.segments[0]
+    for _ in range(10):  # Gauss-Newton on the initial speeds over the first windows
+        r, _, B = prob.evaluate(theta)
+        rows = slice(0, 3 * k_init)
+        Bs = B[rows].sum(axis=1, keepdims=True) if sg.stuck else B[rows]
+        dx = -np.linalg.lstsq(Bs, r[rows], rcond=None)[0]
+        sg.x = sg.x + (dx[0] if sg.stuck else dx)
+        if np.max(np.abs(dx)) < 1e-6:
+            break
+    r, _, _ = prob.evaluate(theta, jac=False)
+    rr = r.reshape(-1, 3)
+    out: dict[str, np.ndarray | float] = {"t": rec.t[prob.win_end]}
+    for k, c in enumerate(("w_m", "w_f", "w_o")):
+        meas = prob.meas[c]
+        out[c] = meas
+        out[c + "_sim"] = meas + rr[:, k]
+        out["nrmse_" + c] = float(np.sqrt(np.mean(rr[:, k] ** 2)) / max(float(np.std(meas)), 1e-9))
+    return out
