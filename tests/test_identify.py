@@ -262,3 +262,29 @@ def test_interval_is_cut_at_the_bound():
 
     assert _interval(0.001, 0.01, 0.0) == (0.0, pytest.approx(0.0206))
     assert math.isnan(_interval(1.0, math.inf)[0])
+
+
+def test_windows_with_a_held_speed_are_left_out():
+    """Fact: a row whose feedback frame did not come in that cycle (telemetry age_motor / age_encoder > 0,
+    the service holding the last frame: a wall-clock run can miss one) is not a count difference over its
+    period, so no fitted window contains it."""
+    from hil.config import CLUTCH_TABLE
+    from hil.identify import fit as F
+    from hil.identify.record import from_columns
+
+    n = 6000
+    t = np.arange(n) * 1e-3
+    cols = {"t": t, "w_m": 10 * np.sin(t), "w_f": -5 * np.sin(t), "w_o": -1.25 * np.sin(t), "tau_m": np.sin(3 * t),
+            "i_cmd": np.full(n, 0.5), "i_clutch": np.full(n, 0.5), "age_motor": np.zeros(n),
+            "age_encoder": np.zeros(n)}
+    stale = [1234, 2500, 2501, 4999]
+    cols["age_motor"][stale[:2]] = 1
+    cols["age_encoder"][stale[2:]] = 1
+    rec = from_columns(cols, 1e-3, "x")
+    assert list(np.flatnonzero(~rec.fresh)) == stale
+    p = Params.from_config(load_config(config_path("paper-viscous")))
+    prob = F.Problem(rec, p, F.parameter_set(p, CLUTCH_TABLE["viscous"][0]), np.full(n, 0.5), substeps=4)
+    covered = np.zeros(n, dtype=bool)
+    for a, b in zip(prob.win_start, prob.win_end):
+        covered[a + 1:b + 1] = True
+    assert not covered[stale].any() and covered.sum() > 0.9 * n

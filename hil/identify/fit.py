@@ -252,10 +252,13 @@ class Problem:
         sel, seg_id, start, end, o_end, o_start = [], [], [], [], [], []
         offset = 0
         self.seg_offset = []
+        fresh = self.rec.fresh
         for s, sg in enumerate(self.segments):
             self.seg_offset.append(offset)
             sel.append(np.arange(sg.k0, sg.k1))
             for kb in range(sg.k0, sg.k1, W):
+                if not fresh[kb + 1:kb + W + 1].all():
+                    continue  # a held (stale) speed inside the window: its mean is not the count's
                 seg_id.append(s)
                 start.append(kb)
                 end.append(kb + W)
@@ -391,11 +394,14 @@ def _inverse(H: np.ndarray) -> np.ndarray:
         return inv / np.outer(d, d)
 
 
-def _lm(prob: Problem, theta, free, lo, hi, scale, *, tol: float, max_iter: int, log=None):
-    """Levenberg-Marquardt iterations on the active segments; returns (theta, r, A, B, cost, iterations,
-    evaluations)."""
-    r, A, B = prob.evaluate(theta)
-    evals = 1
+def _lm(prob: Problem, theta, free, lo, hi, scale, *, tol: float, max_iter: int, log=None, start=None):
+    """Levenberg-Marquardt iterations on the active segments (start: (r, A, B) already evaluated at theta);
+    returns (theta, r, A, B, cost, iterations, evaluations)."""
+    if start is None:
+        r, A, B = prob.evaluate(theta)
+        evals = 1
+    else:
+        (r, A, B), evals = start, 0
     cost = 0.5 * float(r @ r)
     lam = 1e-3
     it = 0
@@ -432,6 +438,35 @@ def _lm(prob: Problem, theta, free, lo, hi, scale, *, tol: float, max_iter: int,
     return theta, r, A, B, cost, it, evals
 
 
+def _screen(prob: Problem, A, B, r, free: list[int], scale, max_rel_sigma: float) -> list[int]:
+    """Identifiability screening at the a-priori noise: the thetas whose sigma exceeds max_rel_sigma times
+    their typical size, removed from `free` one by one (worst first)."""
+    H, _ = _reduced_information(prob, A, B, r, free)
+    held = []
+    for _ in range(len(free)):
+        rel = np.sqrt(np.maximum(np.diag(prob.sigma0 ** 2 * _inverse(H)), 0.0)) / scale[free]
+        worst = int(np.argmax(rel))
+        if not rel[worst] > max_rel_sigma:
+            break
+        held.append(free.pop(worst))
+        H = np.delete(np.delete(H, worst, 0), worst, 1)
+    return held
+
+
+def _slips_near(prob: Problem, th: Theta) -> bool:
+    """A friction plate's table increment k: does the record show the plate slipping (beyond two speed
+    quanta) at coil currents between the breakpoints k - 1 and k + 1?"""
+    if prob.p.clutch != "friction" or not th.name.startswith("table_y["):
+        return False
+    k = int(th.name[len("table_y["):-1])
+    xs = prob.p.table_x
+    lo, hi = xs[max(k - 1, 0)], xs[min(k + 1, len(xs) - 1)]
+    rec = prob.rec
+    i = prob.i_coil[:rec.n]
+    slip = np.abs(rec.w_f - rec.w_m) > 2 * prob.quantum
+    return bool(np.sum(slip & (i > lo) & (i <= hi)) >= 20)
+
+
 def fit(prob: Problem, *, max_iter: int = 30, max_rel_sigma: float = 2.0, coarse: int = 3,
         log=None) -> FitResult:
     """Levenberg-Marquardt from BASE; see the module docstring. coarse: the first iterations run on every
@@ -455,39 +490,47 @@ def fit(prob: Problem, *, max_iter: int = 30, max_rel_sigma: float = 2.0, coarse
     stages = [range(0, n_all, coarse), range(n_all)] if coarse > 1 and n_all >= 6 * coarse else [range(n_all)]
     free = [j for j in range(n) if not thetas[j].fixed]
     messages = []
-    iterations = evals = 0
-    cost0 = math.nan
-    for k, stage in enumerate(stages):
-        prob.use(stage)
-        last = k == len(stages) - 1
-        if k == 0:
-            r, _, _ = prob.evaluate(theta, jac=False)
-            cost0 = 0.5 * float(r @ r) * n_all / len(prob.segments)
-            evals += 1
-        theta, r, A, B, cost, it, ev = _lm(prob, theta, free, lo, hi, scale, tol=1e-5 if last else 1e-3,
-                                           max_iter=max_iter, log=log)
+    prob.use(stages[0])
+    r, _, _ = prob.evaluate(theta, jac=False)
+    cost0 = 0.5 * float(r @ r) * n_all / len(prob.segments)
+    evals = 1
+    iterations = 0
+    if len(stages) > 1:  # a coarse first stage on every coarse-th segment
+        theta, r, A, B, cost, it, ev = _lm(prob, theta, free, lo, hi, scale, tol=1e-3, max_iter=max_iter, log=log)
         iterations += it
         evals += ev
-        if k == 0:
-            # identifiability screening at the first stage's optimum and the a-priori noise: what the record
-            # cannot determine is held at BASE (the operating point matters: a friction clutch's capacity
-            # is seen only where the motor can make it slip)
-            H, _ = _reduced_information(prob, A, B, r, free)
-            H *= n_all / len(prob.segments)
-            held = []
-            for _ in range(len(free)):
-                rel = np.sqrt(np.maximum(np.diag(prob.sigma0 ** 2 * _inverse(H)), 0.0)) / scale[free]
-                worst = int(np.argmax(rel))
-                if not rel[worst] > max_rel_sigma:
-                    break
-                j = free.pop(worst)
-                held.append(j)
+    prob.use(stages[-1])
+    state = None
+    for attempt in range(2):
+        # identifiability screening on all segments, at the current optimum and the a-priori noise: what the
+        # record cannot determine is held at BASE (the operating point matters: a friction plate's capacity
+        # is seen only where the model lets it slip)
+        r, A, B = prob.evaluate(theta)
+        evals += 1
+        held = _screen(prob, A, B, r, free, scale, max_rel_sigma)
+        # a friction plate's capacity the model never lets slip where the record shows slip: the model is too
+        # strong there (a stuck plate has no gradient); start it lower and fit again
+        weak = [j for j in held if attempt == 0 and _slips_near(prob, thetas[j])]
+        for j in held:
+            if j not in weak:
                 _hold(thetas[j], "not excited by this record: held at BASE")
-                messages.append(f"{thetas[j].name}: not identifiable from this record (sigma {rel[worst]:.2g} x its "
-                                "typical size): held at BASE")
-                H = np.delete(np.delete(H, worst, 0), worst, 1)
-            if held:
-                theta[held] = [thetas[j].base for j in held]
+                messages.append(f"{thetas[j].name}: not identifiable from this record: held at BASE")
+                theta[j] = thetas[j].base
+        if weak:
+            free = sorted(free + weak)
+            theta[weak] *= 0.5
+            if log:
+                log("capacities started lower where the record slips: " + ", ".join(thetas[j].name for j in weak))
+        if held:
+            state = None
+        else:
+            state = (r, A, B)
+        theta, r, A, B, cost, it, ev = _lm(prob, theta, free, lo, hi, scale, tol=1e-5, max_iter=max_iter, log=log,
+                                           start=state)
+        iterations += it
+        evals += ev
+        if not weak:
+            break
     # covariance: cluster-robust over the segments, sandwiched by the reduced information
     H, scores = _reduced_information(prob, A, B, r, free)
     Hinv = _inverse(H)

@@ -9,7 +9,10 @@ other tools). What each row means, in the timing of the bus (feedback, then the 
 * ``tau_m`` (N m): the torque the motor driver reports delivering at t_k;
 * ``i_cmd`` (A): the coil current setpoint sent at t_k, applied over [t_k, t_k + dt);
 * ``i_meas`` (A): the measured coil current at t_k where a fresh ClutchFb came in, else nan;
-* ``T_L`` (N m): the load column of the telemetry (the scenario's, known), else 0.
+* ``T_L`` (N m): the load column of the telemetry (the scenario's, known), else 0;
+* ``fresh``: the row's speeds and torque came in this cycle (the telemetry's age_motor and age_encoder are
+  0; a wall-clock run can miss a frame, and the service then holds the last one): the fit leaves out
+  every window with a held row.
 
 Never the ``*_true`` columns of a bench run: those are what the tests compare the fit with.
 """
@@ -42,6 +45,11 @@ class Record:
     i_cmd: np.ndarray
     i_meas: np.ndarray
     T_L: np.ndarray
+    fresh: np.ndarray | None = None  # bool per row; None: all fresh
+
+    def __post_init__(self) -> None:
+        if self.fresh is None:
+            self.fresh = np.ones(len(self.t), dtype=bool)
 
     @property
     def n(self) -> int:
@@ -49,7 +57,8 @@ class Record:
 
     def cut(self, k0: int, k1: int) -> "Record":
         """Rows k0 .. k1 - 1."""
-        f = {name: getattr(self, name)[k0:k1] for name in ("t", "w_m", "w_f", "w_o", "tau_m", "i_cmd", "i_meas", "T_L")}
+        f = {name: getattr(self, name)[k0:k1]
+             for name in ("t", "w_m", "w_f", "w_o", "tau_m", "i_cmd", "i_meas", "T_L", "fresh")}
         return Record(self.source, self.dt, **f)
 
 
@@ -77,8 +86,12 @@ def from_columns(cols: dict[str, np.ndarray], nominal_dt: float, source: str) ->
         i_meas[~(age == 0)] = np.nan
     T_L = np.asarray(cols["T_L"], dtype=float).copy() if "T_L" in cols else np.zeros(len(t))
     T_L[~np.isfinite(T_L)] = 0.0
+    fresh = np.ones(len(t), dtype=bool)
+    for c in ("age_motor", "age_encoder"):
+        if c in cols:
+            fresh &= np.asarray(cols[c], dtype=float) == 0
     rec = Record(source, dt, t, *(np.asarray(cols[c], dtype=float) for c in ("w_m", "w_f", "w_o", "tau_m", "i_cmd")),
-                 i_meas, T_L)
+                 i_meas, T_L, fresh)
     return _valid_part(rec)
 
 
