@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
@@ -25,6 +26,29 @@ log = logging.getLogger("hil.service")
 
 WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
 POLL = 0.005  # s: the step of StopFlag.wait
+
+
+@dataclass
+class RunSummary:
+    mode: str
+    cycles: int  # cycles run
+    t: float  # service time at the end, s
+    wall: float  # s
+    overruns: int
+    state: str  # the state the run ended in (close() then stops a RUNNING service: drivers disabled)
+    fault: str
+    reason: str  # why the run ended
+    timing: str  # the timing report line
+    transitions: list[tuple[str, str, str]]
+    e2e: dict[str, int]
+    send_errors: int
+    telemetry_rows: int
+
+    def line(self) -> str:
+        rate = f"{self.cycles / self.wall:.0f} cycles/s wall" if self.wall > 0 else ""
+        return (f"{self.mode}: {self.cycles} cycles ({self.t:.3f} s) in {self.wall:.3f} s wall ({rate}); "
+                f"final state {self.state}" + (f" fault {self.fault}" if self.fault != "NONE" else "")
+                + f"; ended: {self.reason}")
 
 
 class StopFlag:
@@ -78,11 +102,11 @@ class Service(Protocol):
     def wait_sync(self, timeout: float) -> bool: ...
     def idle(self) -> None: ...
     def request_stop(self, reason: str) -> None: ...
-    def close(self, reason: str = "") -> Any: ...
+    def close(self, reason: str = "") -> RunSummary: ...
 
 
 def run(svc: Service, stop: StopFlag | None = None, *, cycles: int | None = None,
-        duration: float | None = None) -> Any:
+        duration: float | None = None) -> RunSummary:
     """Run ``svc`` in its clock mode until stopped (see the module docstring); its summary (close())."""
     stop = stop if stop is not None else StopFlag()
     end_cycle = int(round(duration / svc.period)) if duration is not None else None

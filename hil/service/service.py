@@ -1,5 +1,19 @@
-"""The controller service: one read / update / write cycle per control period, a state machine with
-latched faults, and the two time modes (wall clock, lockstep) around the same cycle code.
+"""The controller service, the manager of ros2_control's shape: it owns one cycle and only orchestrates
+the rooms that each have one reason to change.
+
+    link        hil.service.link        CAN read / write, frame timing, send failures, the final frames
+    monitor     hil.service.monitor     the latest frames -> one Health snapshot + the Feedback per cycle
+    safety      hil.service.safety      the fault policy and the output ramp, as decisions
+    controller  hil.service.controller  the strategy (or open loop, or excitation) -> the command
+    telemetry   hil.service.telemetry   one row per cycle, by column name
+    loops       hil.service.loops       wall clock and lockstep around ``cycle``; the StopFlag
+
+One cycle (``cycle``), one way through: ``link.read`` (drain the RX queue, E2E-check, decode, the Sync of
+lockstep) -> ``monitor.observe`` (Health, Feedback) -> the fault policy on Health (a fault latches:
+StateMachine.trip) and the requests (reset, run, stop) -> in RUNNING with the drivers enabled
+``controller.update`` on the Feedback, its torque limited (safety); otherwise the ramp to zero and the
+safe clutch -> ``link.write`` (StateRequest, CtrlHeartbeat, DriveCmd last) -> after the command is out, the
+telemetry row, the sd_notify watchdog, the periodic timing line.
 
 Lockstep in one process (the bench: the virtual hardware is the time master on a virtual bus)::
 
@@ -7,34 +21,13 @@ Lockstep in one process (the bench: the virtual hardware is the time master on a
     svc.start()
     hw.start()                          # feedback + Sync(0)
     for _ in range(n):
-        svc.cycle()                     # drain (feedback, Sync), monitor, strategy, DriveCmd
+        svc.cycle()                     # read (feedback, Sync), monitor, policy, command, DriveCmd
         hw.poll(); hw.advance()         # the drivers take the commands, the plant steps, next Sync
     svc.close()                         # final safe frames, telemetry flushed, timing report
 
-Across processes ``svc.run(stop)`` blocks: wall clock (absolute deadlines, skip-ahead, real-time set-up,
-gc paused) or lockstep (one cycle per Sync, ``lockstep_timeout`` wall seconds without one is lost time).
-
-One cycle:
-
-* read: drain the RX queue with ``recv(timeout=0)`` (no thread), E2E-check and decode every frame
-  (``Receiver.check``: a bad frame is counted, never used), note which messages came fresh;
-* monitor: staleness per message, E2E failures in a window, driver states and faults, overspeed,
-  Willis plausibility, lost time; a fault latches (StateMachine.trip). The drive as seen from the bus
-  and the checks on it are ``hil.service.monitor.FeedbackMonitor`` (one Health snapshot and the
-  Feedback per cycle); which check trips which fault in which state is ``hil.service.safety``'s;
-* update: in RUNNING with the drivers enabled, the strategy (or an open-loop scenario) on the measured
-  speeds; otherwise the torque command ramps to zero within ``safe_stop.torque_ramp`` (at once after
-  lost time) and the clutch takes ``clutch.safe_state``;
-* write: clutch map inverse (coupling or torque demand -> coil current at the measured slip), torque
-  limit, then StateRequest (on change and every 100 ms), CtrlHeartbeat (10 ms and on every change of
-  state), DriveCmd last (it closes the cycle's answer in lockstep);
-* housekeeping (after the command is out): telemetry row, sd_notify watchdog, periodic timing line.
-
-Telemetry: one row per cycle, built by column name (``hil.service.telemetry.CycleRecorder``, whose
-docstring says what each column holds).
-
-The fault policy (which check trips which fault, the causes a reset waits for), what the drivers are
-asked for and the output ramp are ``hil.service.safety``'s decisions; this class applies them.
+Across processes ``svc.run(stop)`` blocks (``hil.service.loops``): wall clock (absolute deadlines,
+skip-ahead, real-time set-up, gc paused) or lockstep (one cycle per Sync, ``lockstep_timeout`` wall seconds
+without one is lost time).
 """
 
 from __future__ import annotations
@@ -42,63 +35,32 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import can
 
 from hil.config import Config
-from hil.control import clutch_map, make_strategy
-from hil.control.types import Command, Feedback
+from hil.control.types import Command
 from hil.errors import ConfigError, HilError
 from hil.model import Params
 from hil.protocol.codec import get_codec
 from hil.protocol.fit import reference_problems
-from hil.protocol.messages import (
-    ClutchMode,
-    DriverState,
-    MotorMode,
-    SupervisorRef,
-    SupervisorRequest,
-)
-from hil.service.clock import Tick
-from hil.service.link import Link
-from hil.service.loops import StopFlag
+from hil.protocol.messages import ClutchMode, DriverState, MotorMode, SupervisorRef, SupervisorRequest
 from hil.service import loops, safety
-from hil.service.monitor import FeedbackMonitor, Health
+from hil.service.clock import Tick
+from hil.service.controller import Controller
+from hil.service.link import Link
+from hil.service.loops import RunSummary, StopFlag
+from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
 from hil.service.state import Fault, State, StateMachine
-from hil.service.telemetry import (OPEN_LOOP_STATUS, STATUS_CODE, CycleRecorder, MeasuredTerms, NullTelemetry,
-                                   TelemetrySink)
+from hil.service.telemetry import CycleRecorder, MeasuredTerms, NullTelemetry, TelemetrySink, command_columns
 from hil.service.timing import CycleTimes
 
 log = logging.getLogger("hil.service")
 
 NAN = math.nan
-
-
-@dataclass
-class RunSummary:
-    mode: str
-    cycles: int  # cycles run
-    t: float  # service time at the end, s
-    wall: float  # s
-    overruns: int
-    state: str  # the state the run ended in (close() then stops a RUNNING service: drivers disabled)
-    fault: str
-    reason: str  # why the run ended
-    timing: str  # the timing report line
-    transitions: list[tuple[str, str, str]]
-    e2e: dict[str, int]
-    send_errors: int
-    telemetry_rows: int
-
-    def line(self) -> str:
-        rate = f"{self.cycles / self.wall:.0f} cycles/s wall" if self.wall > 0 else ""
-        return (f"{self.mode}: {self.cycles} cycles ({self.t:.3f} s) in {self.wall:.3f} s wall ({rate}); "
-                f"final state {self.state}" + (f" fault {self.fault}" if self.fault != "NONE" else "")
-                + f"; ended: {self.reason}")
 
 
 class Service:
@@ -110,10 +72,7 @@ class Service:
                  extra_columns: Sequence[str] = (), extra: Callable[[], Sequence[float]] | None = None,
                  perf: Callable[[], float] = time.perf_counter, realtime: Any = None):
         sc = cfg.service
-        self.cfg = cfg
-        self.sc = sc
-        self.bus = bus
-        self.reference = reference
+        self.cfg, self.reference, self.perf = cfg, reference, perf
         self.mode = clock or sc.clock
         if self.mode not in ("wall", "lockstep"):
             raise HilError(f"clock {self.mode!r}: must be wall or lockstep")
@@ -122,81 +81,48 @@ class Service:
             raise HilError(f"enable {self.enable_mode!r}: must be auto or command")
         self.realtime = realtime if realtime is not None else sc.realtime
         self.period = period = sc.period
-        self.perf = perf
-        wd = sc.watchdog
-        self.wd = wd
-
-        # the protocol: the Controller node's view of drive.dbc, with the config's E2E thresholds
-        self.codec = get_codec(cfg.can.dbc or None)
+        self.sync_out = sc.sync  # wall clock: send the Sync frame that starts each cycle
+        codec = get_codec(cfg.can.dbc or None)
         problems = reference_problems(cfg.can, cfg.source)
         if problems:
             raise ConfigError(problems)
 
-        # the control
+        # the rooms: the model's parameters once, passed down to each
         self.p = Params.from_config(cfg)
-        self.strategy = make_strategy(cfg, period, strategy, clock=perf if self.mode == "wall" else None, p=self.p)
-        self.strategy_name = strategy or getattr(self.strategy, "name", "strategy")
-        self.cmap = clutch_map(cfg, self.p)
-        reference.prepare(period, self.strategy.preview_periods)
-        # an identification run (a scenario's excitation: section): its loop replaces the strategy
-        exc = getattr(reference, "excitation", None)
-        self.excitation = None
-        if exc is not None:
-            from hil.identify.excitation import ExcitationLoop
-
-            self.excitation = ExcitationLoop(cfg, period, exc, p=self.p)
-        self.open_loop = reference.is_open_loop or self.excitation is not None
+        self.ctrl = Controller(cfg, self.p, period, reference, strategy=strategy,
+                               clock=perf if self.mode == "wall" else None)
+        self.open_loop = self.ctrl.open_loop
         self.supervisor_source = isinstance(reference, SupervisorReference)
-        self.safe_hold = cfg.clutch.safe_state == "hold"
-        self.slip_floor = cfg.control.slip_floor
+        self.link = link = Link(bus, codec, cfg.can, period, lockstep=self.mode == "lockstep", can_log=can_log)
+        self.rx = link.rx
+        self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_source)
+        link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
+        link.on_bad = mon.bad_frame
+        self.h, self.fb = mon.health(-1), mon.feedback(-1)  # the cycle's (observe())
         self.lim = safety.Limits.from_config(cfg, period)  # the fault policy's numbers
         self.ramp_cycles = self.lim.ramp_cycles
+        self.safe_hold = cfg.clutch.safe_state == "hold"
+        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
+        terms = MeasuredTerms(self.p, self.ctrl.cmap.kind, cfg.control.slip_floor, period, sc.derivative_tau)
+        self.recorder = CycleRecorder(self.telemetry, terms, extra_columns, extra)
+        self.columns = self.recorder.columns
+        self.can_log = can_log
+        self.notifier = notifier if notifier is not None else Notifier({})
         self.log_every = max(1, int(round(sc.log_every / period)))
-        self.flush_every = max(1, int(round(sc.flush_every / period)))
-
         # the state machine; every transition is one log line (state.py), flushes telemetry, tells systemd
         self.sm = StateMachine(on_transition=self._on_transition)
         self.times = CycleTimes()
-        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
-        self.can_log = can_log
-        self.notifier = notifier if notifier is not None else Notifier({})
-        self.extra_columns = tuple(extra_columns)
-        self.extra = extra
 
-        self._init_runtime()
-
-    @property
-    def e2e_failures(self) -> int:
-        """Frames refused for an E2E reason (CRC, counter, length, range) so far."""
-        return self.mon.e2e_failures
-
-    # ------------------------------------------------------------------------------------------------
-    # state
-
-    def _init_runtime(self) -> None:
         self.cycle_no = -1  # index of the present cycle (lockstep: the unwrapped Sync cycle)
         self.t = 0.0
         self.cycles_run = 0
         self.overruns = 0
-        # the drive as seen from the bus: latest good feedback frames, freshness, E2E window, Willis count
-        # the CAN link: read / write, frame timing, send failures, the Sync of lockstep
-        self.link = link = Link(self.bus, self.codec, self.cfg.can, self.period, lockstep=self.mode == "lockstep",
-                                can_log=self.can_log)
-        self.rx = link.rx
-        self.mon = mon = FeedbackMonitor(self.cfg, self.p, self.wd, self.codec, self.rx, self.period,
-                                         self.supervisor_source)
-        link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
-        link.on_bad = mon.bad_frame
-        self.h: Health = mon.health(-1)  # the cycle's health and feedback (observe())
-        self.fb: Feedback = mon.feedback(-1)
-        self._sup_request = SupervisorRequest.NONE
-        self._last_sync_wall = self.perf()
-        self._first_wall = self.perf()
         self.tau_out = 0.0  # torque sent in the last DriveCmd
         self.i_out = 0.0
         self.motor_mode = MotorMode.OFF
         self.clutch_mode = ClutchMode.RELEASE
         self._ramp_step = 0.0
+        self._i_hold = 0.0  # the coil current a held clutch keeps
         self.driving = False
         self.en = safety.Enabling()  # RUNNING entered, waiting for the drivers to report ENABLED
         self._init_cycle: int | None = None
@@ -206,19 +132,31 @@ class Service:
         self.run_wanted = self.enable_mode == "auto"
         self._stop_reason = ""
         self._lost_time = False
-        terms = MeasuredTerms(self.p, self.cmap.kind, self.slip_floor, self.period, self.sc.derivative_tau)
-        self.recorder = CycleRecorder(self.telemetry, terms, self.extra_columns, self.extra)
-        self.columns = self.recorder.columns
-        self._i_hold = 0.0
-        self._last_cmd: Command | None = None
-        self._w_ref = NAN
+        self._sup_request = SupervisorRequest.NONE
+        self._last_sync_wall = self._first_wall = perf()
         self._log_next = 0
-        self._flush_cycle = 0
         self._wd_next = 0.0
         self.started = False
         self.closed = False
         self._run_state: State | None = None
         self.end_reason = ""
+
+    @property
+    def strategy(self):
+        return self.ctrl.strategy
+
+    @property
+    def cmap(self):
+        return self.ctrl.cmap
+
+    @property
+    def excitation(self):
+        return self.ctrl.excitation
+
+    @property
+    def e2e_failures(self) -> int:
+        """Frames refused for an E2E reason (CRC, counter, length, range) so far."""
+        return self.mon.e2e_failures
 
     @property
     def state(self) -> State:
@@ -252,7 +190,7 @@ class Service:
         self.recorder.open()
         self.times.summary()  # the first numpy percentile call is slow (lazy set-up): not inside the loop
         log.info("service: %s clock, %g Hz, strategy %s, reference %s, enable %s, clutch safe state %s",
-                 self.mode, 1.0 / self.period, "open loop" if self.open_loop else self.strategy_name,
+                 self.mode, 1.0 / self.period, self.ctrl.describe(),
                  self.reference.describe(), self.enable_mode, self.cfg.clutch.safe_state)
         log.info("state INIT: bus up, config valid, waiting to hear from every driver (%s)",
                  ", ".join(self.mon.watch))
@@ -311,7 +249,7 @@ class Service:
         if not self.started:
             self.start()
         link = self.link
-        if tick is not None and self.sc.sync:
+        if tick is not None and self.sync_out:
             link.send_sync(tick.cycle)
         link.read()
         if tick is None:
@@ -478,7 +416,7 @@ class Service:
         self.link.reset_failures()
         if self.sm.reset(None):
             self._init_cycle = cycle
-            self.strategy.reset()
+            self.ctrl.reset()
 
     # --- update -------------------------------------------------------------------------------------
 
@@ -494,11 +432,8 @@ class Service:
         if self.en.active and sm.state == State.RUNNING and self.h.motor_state == DriverState.ENABLED:
             self.en.active = False
             self.driving = True
-            self.strategy.reset()
-            if self.excitation is not None:
-                self.excitation.reset()
-            log.info("drivers enabled at t = %.4f s: %s in control", t,
-                     "open loop" if self.open_loop else self.strategy_name)
+            self.ctrl.reset()
+            log.info("drivers enabled at t = %.4f s: %s in control", t, self.ctrl.describe())
         if self.driving and sm.state == State.RUNNING:
             return self._drive(cycle, t)
         # not driving: ramp the torque to zero, clutch safe
@@ -513,35 +448,16 @@ class Service:
 
     def _drive(self, cycle: int, t: float) -> Command | None:
         fb = self.fb
-        w_m, w_f = fb.w_m, fb.w_f
-        p = self.p
-        s = p.a * (w_f - w_m)
         try:
-            if self.excitation is not None:
-                tau_d, i_sp, _ = self.excitation.update(cycle, w_m)
-                cmd = Command(tau_d, NAN, status="law")
-            elif self.open_loop:
-                tau_d, coupling, current = self.reference.open_loop(cycle)
-                cmd = Command(tau_d, coupling, status="law")
-                if current == current:
-                    i_sp = 0.0 if current < 0.0 else (p.i_max if current > p.i_max else current)
-                else:
-                    i_sp = self.cmap.for_coupling(coupling, s)
-            else:
-                ref = self.reference.at(cycle, t)
-                self._w_ref = ref.w
-                cmd = self.strategy.update(fb, ref, t)
-                i_sp = self.cmap.current(cmd, s)
-            tau = safety.limited_torque(p, cmd.tau_m, i_sp, w_m)
+            cmd, i_sp = self.ctrl.update(cycle, t, fb)
+            tau = safety.limited_torque(self.p, cmd.tau_m, i_sp, fb.w_m)
         except Exception as exc:  # a strategy must never take the loop down: latch, ramp, safe clutch
-            self._trip(safety.Trip(Fault.INTERNAL, f"{'open loop' if self.open_loop else self.strategy_name}: "
-                                                   f"{type(exc).__name__}: {exc}"))
+            self._trip(safety.Trip(Fault.INTERNAL, f"{self.ctrl.describe()}: {type(exc).__name__}: {exc}"))
             return self._update(cycle, t)
         self.tau_out = tau
         self.i_out = i_sp
         self.motor_mode = MotorMode.TORQUE
         self.clutch_mode = ClutchMode.CURRENT
-        self._last_cmd = cmd
         return cmd
 
     # --- write --------------------------------------------------------------------------------------
@@ -563,26 +479,8 @@ class Service:
     def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
                       tw: float, now: float) -> None:
         h, fb = self.h, self.fb
-        ref = self.reference
-        w_ref = self._w_ref
-        self._w_ref = NAN
-        if cmd is not None:
-            if not self.open_loop:
-                tau_cmd, c_cmd, T_hat, status, solve = cmd.tau_m, cmd.coupling, cmd.T_hat, \
-                    STATUS_CODE.get(cmd.status, -1.0), cmd.solve_time
-            else:
-                tau_cmd, c_cmd, T_hat, status, solve = cmd.tau_m, cmd.coupling, NAN, OPEN_LOOP_STATUS, NAN
-        else:
-            tau_cmd, c_cmd, T_hat, status, solve = self.tau_out, NAN, NAN, -1.0, NAN
-        if w_ref != w_ref:
-            if ref.ready():
-                try:
-                    w_ref = ref.at(cycle, t).w
-                except Exception:  # pragma: no cover - a reference that fails is reported by the strategy
-                    w_ref = NAN
-        T_L = ref.load(cycle)
-        if T_L != T_L:
-            T_L = T_hat
+        tau_cmd, c_cmd, T_hat, status, solve = command_columns(cmd, self.open_loop, self.tau_out)
+        w_ref, T_L = self.ctrl.reference_of(cycle, t, T_hat)
         ms, cs, es = h.motor_state, h.clutch_state, h.encoder_status
         self.recorder.record({
             "t": t, "w_ref": w_ref, "w_m": fb.w_m, "w_f": fb.w_f, "w_o": fb.w_o, "tau_cmd": tau_cmd,
@@ -594,11 +492,7 @@ class Service:
             "age_motor": h.age_motor, "age_encoder": h.age_encoder, "age_clutch": h.age_clutch,
             "e2e_failures": h.e2e_failures, "cycle": cycle, "late": late, "t_read": tr, "t_update": tu, "t_write": tw,
             "overruns": self.overruns})
-        # sd_notify watchdog from the loop itself
-        nt = self.notifier
-        if nt.watchdog_interval is not None and now >= self._wd_next:
-            nt.watchdog()
-            self._wd_next = now + nt.watchdog_interval
+        self._feed_watchdog(now)
         if self.cycles_run >= self._log_next:
             if self.cycles_run > 1 and log.isEnabledFor(logging.INFO):
                 # about 0.3 ms once per log_every, after this cycle's command is out
@@ -626,10 +520,14 @@ class Service:
     def idle(self) -> None:
         """Lockstep, no Sync this wake-up: lost time after lockstep_timeout; the sd_notify watchdog fed."""
         self._no_sync(self.perf())
+        self._feed_watchdog(self.perf())
+
+    def _feed_watchdog(self, now: float) -> None:
+        """sd_notify WATCHDOG=1 from the loop itself, every watchdog interval."""
         nt = self.notifier
-        if nt.watchdog_interval is not None and self.perf() >= self._wd_next:
+        if nt.watchdog_interval is not None and now >= self._wd_next:
             nt.watchdog()
-            self._wd_next = self.perf() + nt.watchdog_interval
+            self._wd_next = now + nt.watchdog_interval
 
     @property
     def stopped(self) -> bool:

@@ -44,7 +44,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
-from hil.control.types import STATUSES
+from hil.control.types import STATUSES, Command
 from hil.errors import HilError
 from hil.model import Params, equations as eq
 
@@ -208,6 +208,17 @@ class NullTelemetry(TelemetrySink):
 
     def row(self, values: Sequence[float]) -> None:
         self.rows += 1
+
+
+def command_columns(cmd: Command | None, open_loop: bool, tau_out: float) -> tuple[float, float, float, float, float]:
+    """(tau_cmd, c_cmd, T_hat, status, solve_time) of the cycle's command: a strategy's as it asked (its
+    status index in STATUSES); an open-loop one's with OPEN_LOOP_STATUS; none (not driving): the torque
+    the ramp sends and status -1."""
+    if cmd is None:
+        return tau_out, NAN, NAN, -1.0, NAN
+    if open_loop:
+        return cmd.tau_m, cmd.coupling, NAN, OPEN_LOOP_STATUS, NAN
+    return cmd.tau_m, cmd.coupling, cmd.T_hat, STATUS_CODE.get(cmd.status, -1.0), cmd.solve_time
 
 
 class CycleRecorder:
