@@ -330,33 +330,41 @@ def test_one_stop_flag_for_the_service_and_the_virtual_hardware():
 
 
 def test_telemetry_row_by_column_name():
-    """Fact: the recorder puts each value in the column of its name, whatever order the names come in,
-    computes the physics columns (e = w_ref - w_o, the slip by Willis, T_c, E and the powers) from the
-    measured values, appends the caller's extra columns, and refuses a row missing a name or naming an
-    unknown one at the first row (never a shifted column)."""
+    """Fact: every telemetry column is built by its name (telemetry.ROW), in the layout's order whatever the
+    order of the rules: each of the cycle's values lands in the column of its name; the physics columns
+    come from the measured values (the slip by Willis, T_c, E, the powers); the caller's extra columns
+    follow; a layout with a column without a rule (or a rule without a column) is refused when built."""
+    from hil.control.types import Feedback
     from hil.errors import HilError
     from hil.model import Params
-    from hil.service.telemetry import DERIVED, CycleRecorder, MeasuredTerms
+    from hil.protocol.messages import DriverState, EncoderStatus
+    from hil.service.monitor import Health
+    from hil.service.telemetry import CycleRecorder, MeasuredTerms, _row_builder
 
     cfg = parse_config(edited())
     p = Params.from_config(cfg)
-    given = [c for c in COLUMNS if c not in DERIVED]
-    row = {name: float(k) for k, name in enumerate(given)}
-    row.update(w_m=10.0, w_f=20.0, w_o=p.a * 10.0 + p.b * 20.0, w_ref=15.0, tau_m=1.0, i_clutch=0.5, T_L=0.2)
     sink = MemoryTelemetry()
     rec = CycleRecorder(sink, MeasuredTerms(p, "viscous", 1.0, 1e-3, 0.01), ("x_extra",), lambda: (7.0,))
     rec.open()
-    rec.record(dict(reversed(list(row.items()))))
-    got = sink.columns_dict()
-    assert sink.columns == COLUMNS + ("x_extra",) and got["x_extra"][0] == 7.0
-    for name in given:
-        assert got[name][0] == row[name], name
-    assert got["e"][0] == pytest.approx(15.0 - row["w_o"]) and got["slip"][0] == pytest.approx(p.a * 10.0)
-    assert got["E"][0] == pytest.approx(0.5 * (p.J_m * 100 + p.J_f * 400 + p.J_o * row["w_o"] ** 2))
-    assert got["P_motor"][0] == pytest.approx(10.0)
-    bad = CycleRecorder(MemoryTelemetry(), MeasuredTerms(p, "viscous", 1.0, 1e-3, 0.01))
-    bad.open()
-    wrong = {k: v for k, v in row.items() if k != "late"}
-    wrong["lat"] = 0.0
-    with pytest.raises(HilError, match=r"missing \['late'\], unknown \['lat'\]"):
-        bad.record(wrong)
+    fb = Feedback(10.0, 20.0, 15.0, 0.5, 0.001, 0.002, 0.002, 0.003, 1.25)
+    h = Health(42, "", "", "", "", False, "", DriverState.ENABLED, None, EncoderStatus.OK, (), 10.0, 1, 2, 3, 41, 40,
+               6)
+    rec.record(0.042, 42, 16.0, 0.2, (3.0, 4.0, 0.3, 1.0, 0.0001), fb, h, 2.5, 0.75, State.RUNNING, Fault.NONE,
+               0.0002, 1e-5, 2e-5, 3e-5, 9)
+    row = {k: float(v[0]) for k, v in sink.columns_dict().items()}
+    expect = {"t": 0.042, "w_ref": 16.0, "w_m": 10.0, "w_f": 20.0, "w_o": 15.0, "tau_cmd": 3.0, "tau_m": 1.25,
+              "c_cmd": 4.0, "i_cmd": 0.75, "i_clutch": 0.5, "T_L": 0.2, "e": 1.0, "slip": p.a * 10.0, "T_hat": 0.3,
+              "tau_out": 2.5, "status": 1.0, "solve_time": 0.0001, "state": float(State.RUNNING),
+              "fault": float(Fault.NONE), "motor_state": float(DriverState.ENABLED),
+              "encoder_status": float(EncoderStatus.OK), "age_motor": 1.0, "age_encoder": 2.0, "age_clutch": 3.0,
+              "e2e_failures": 6.0, "cycle": 42.0, "late": 0.0002, "t_read": 1e-5, "t_update": 2e-5, "t_write": 3e-5,
+              "overruns": 9.0, "x_extra": 7.0, "P_motor": 1.25 * 10.0, "P_load": 0.2 * (p.a * 10.0 + p.b * 20.0)}
+    for name, value in expect.items():
+        assert row[name] == pytest.approx(value), name
+    assert math.isnan(row["clutch_state"]) and sink.columns == COLUMNS + ("x_extra",)
+    assert row["E"] == pytest.approx(0.5 * (p.J_m * 100 + p.J_f * 400 + p.J_o * (p.a * 10.0 + p.b * 20.0) ** 2))
+    assert row["P_clutch"] == pytest.approx(row["T_c"] * row["slip"])
+    with pytest.raises(HilError, match=r"no rule for \['x_new'\]"):
+        _row_builder(COLUMNS + ("x_new",))
+    with pytest.raises(HilError, match=r"unused rules \['late'\]"):
+        _row_builder(tuple(c for c in COLUMNS if c != "late"))

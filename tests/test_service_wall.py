@@ -97,6 +97,7 @@ def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
                                drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
     sim, url = _start_firmware(cfg_file)
     csv_path = str(tmp_path / "run.csv")
+    proc = None
     try:
         proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
                                  "--interface", "remote", "--channel", url, "--telemetry", csv_path],
@@ -115,6 +116,9 @@ def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
+        if proc is not None and proc.poll() is None:  # a failed wait must not leave the service running
+            proc.kill()
+            proc.communicate()
         sim.stop(timeout=20)
     assert proc.returncode == 0, err
     summary = [ln for ln in out.splitlines() if ln.startswith("wall:")][0]

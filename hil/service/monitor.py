@@ -39,6 +39,7 @@ FEEDBACK = ("MotorFb", "EncoderFb", "ClutchFb")
 E2E_KINDS = frozenset(("crc", "counter_repeat", "counter_jump", "wrong_length", "out_of_range"))
 NEVER = 10 ** 9  # the age of a message never received (cycles)
 NAN = math.nan
+UP = (DriverState.READY, DriverState.ENABLED)  # a driver INIT may go READY with
 
 
 class Health(NamedTuple):
@@ -126,6 +127,7 @@ class FeedbackMonitor:
         self.e2e_recent: deque[int] = deque(maxlen=max(1, wd.e2e_errors))
         self.e2e_failures = 0
         self.willis_count = 0
+        self.heard_all = False  # every watched message heard at least once
         self.cycle = -1  # the last cycle refreshed (a frame refused now counts for the next one)
         self.estimator = LastGood(period)  # latest frames -> the strategies' Feedback (the estimator's seam)
         self._route = {MotorFb: self.take_motor, EncoderFb: self.take_encoder, ClutchFb: self.take_clutch}
@@ -154,23 +156,34 @@ class FeedbackMonitor:
     def observe(self, cycle: int) -> tuple[Health, Feedback]:
         """The cycle's freshness and Willis count, then its Health and the strategies' Feedback."""
         self.refresh(cycle)
-        self.count_willis()
-        return self.health(cycle), self.estimator.feedback(self, cycle)
+        residual = self.willis_residual()
+        self.willis_count = self.willis_count + 1 if residual else 0
+        return self.health(cycle, residual), self.estimator.feedback(self, cycle)
 
     def feedback(self, cycle: int) -> Feedback:
         """The strategies' Feedback at ``cycle`` from the latest frames (the estimator's)."""
         return self.estimator.feedback(self, cycle)
 
-    def health(self, cycle: int) -> Health:
-        """The checks at ``cycle`` on the latest frames (no bookkeeping: may be asked again)."""
+    def health(self, cycle: int, residual: float | None = None) -> Health:
+        """The checks at ``cycle`` on the latest frames (no bookkeeping: may be asked again); ``residual``:
+        this cycle's Willis residual when already known."""
         m, e, c = self.mfb, self.efb, self.cfb
         stale = self.stale(cycle)
         driver = self.driver_cause()
+        if residual is None:
+            residual = self.willis_residual()
+        ms = m.motor_state if m is not None else None
+        cs = c.clutch_state if c is not None else None
+        if self.heard_all and not driver and ms in UP and cs in UP:
+            not_ready = stale  # the hot path: every message heard, both drivers READY or ENABLED
+        else:
+            not_ready = self._not_ready(stale, driver)
         wm, we, wc = self.w_motor, self.w_encoder, self.w_clutch
-        return Health(cycle, self.e2e_cause(cycle), stale, driver, self.willis_cause(), bool(self.willis_residual()),
-                      self._not_ready(stale, driver),
-                      m.motor_state if m is not None else None, c.clutch_state if c is not None else None,
-                      e.encoder_status if e is not None else None, tuple(self.drivers_in_fault()),
+        e2e = self.e2e_cause(cycle) if self.e2e_recent else ""  # no recent failure: no E2E cause
+        willis = self.willis_cause() if self.willis_count >= self.wd.willis_cycles else ""
+        return Health(cycle, e2e, stale, driver, willis, bool(residual), not_ready,
+                      ms, cs, e.encoder_status if e is not None else None,
+                      tuple(self.drivers_in_fault()) if driver else (),  # no cause: no driver in FAULT
                       m.w_m if m is not None else NAN,
                       cycle - wm.fresh_cycle if wm.heard else NEVER, cycle - we.fresh_cycle if we.heard else NEVER,
                       cycle - wc.fresh_cycle if wc.heard else NEVER, wm.fresh_cycle, wc.fresh_cycle,
@@ -199,7 +212,9 @@ class FeedbackMonitor:
             if n != w.ok:
                 w.ok = n
                 w.fresh_cycle = cycle
-                w.heard = True
+                if not w.heard:
+                    w.heard = True
+                    self.heard_all = all(x.heard for x in self.watches)
 
     def age(self, name: str, cycle: int) -> int:
         """Cycles since the last good frame of ``name`` (NEVER when none came yet)."""

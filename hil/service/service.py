@@ -136,6 +136,7 @@ class Service:
         self._last_sync_wall = self._first_wall = perf()
         self._log_next = 0
         self._wd_next = 0.0
+        self._wd_on = self.notifier.watchdog_interval is not None  # sd_notify's watchdog asked for
         self.started = False
         self.closed = False
         self._run_state: State | None = None
@@ -478,21 +479,12 @@ class Service:
 
     def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
                       tw: float, now: float) -> None:
-        h, fb = self.h, self.fb
-        tau_cmd, c_cmd, T_hat, status, solve = command_columns(cmd, self.open_loop, self.tau_out)
-        w_ref, T_L = self.ctrl.reference_of(cycle, t, T_hat)
-        ms, cs, es = h.motor_state, h.clutch_state, h.encoder_status
-        self.recorder.record({
-            "t": t, "w_ref": w_ref, "w_m": fb.w_m, "w_f": fb.w_f, "w_o": fb.w_o, "tau_cmd": tau_cmd,
-            "tau_m": fb.tau_m, "c_cmd": c_cmd, "i_cmd": self.i_out, "i_clutch": fb.i_clutch, "T_L": T_L,
-            "T_hat": T_hat, "tau_out": self.tau_out, "status": status, "solve_time": solve,
-            "state": float(self.sm.state), "fault": float(self.sm.fault),
-            "motor_state": float(ms) if ms is not None else NAN, "clutch_state": float(cs) if cs is not None else NAN,
-            "encoder_status": float(es) if es is not None else NAN,
-            "age_motor": h.age_motor, "age_encoder": h.age_encoder, "age_clutch": h.age_clutch,
-            "e2e_failures": h.e2e_failures, "cycle": cycle, "late": late, "t_read": tr, "t_update": tu, "t_write": tw,
-            "overruns": self.overruns})
-        self._feed_watchdog(now)
+        cols = command_columns(cmd, self.open_loop, self.tau_out)
+        w_ref, T_L = self.ctrl.reference_of(cycle, t, cols[2])
+        self.recorder.record(t, cycle, w_ref, T_L, cols, self.fb, self.h, self.tau_out, self.i_out, self.sm.state,
+                             self.sm.fault, late, tr, tu, tw, self.overruns)
+        if self._wd_on:
+            self._feed_watchdog(now)
         if self.cycles_run >= self._log_next:
             if self.cycles_run > 1 and log.isEnabledFor(logging.INFO):
                 # about 0.3 ms once per log_every, after this cycle's command is out

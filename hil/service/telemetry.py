@@ -2,9 +2,11 @@
 memory.
 
 ``CycleRecorder`` holds the column layout (``COLUMNS``: the contract's columns first, then
-``EXTRA_COLUMNS``, then a caller's extra columns) and turns one cycle's values, given by name, into the
-sink's row: it adds the physics columns (``MeasuredTerms``) and orders the values by the layout's names
-(a name missing or unknown is an error at the first row, not a shifted column).
+``EXTRA_COLUMNS``, then a caller's extra columns) and builds each row by column name: ``ROW`` says, for
+every column by name, which of the cycle's values it is (the Feedback's speeds, the Health's ages, the
+command, the physics columns of ``MeasuredTerms``, ...); the row follows the layout's order whatever the
+order of ROW (a column without a rule, or a rule without a column, is an error when the recorder is
+built, never a shifted column).
 
 Columns: speeds, tau_m (what the driver reports delivering) and i_clutch are the controller's
 measurements (latest good frames); tau_cmd is the strategy's demand before any limit (outside RUNNING:
@@ -38,13 +40,12 @@ from __future__ import annotations
 
 import math
 import os
-from operator import itemgetter
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
-from hil.control.types import STATUSES, Command
+from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import HilError
 from hil.model import Params, equations as eq
 
@@ -53,8 +54,6 @@ EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state
                  "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
                  "cycle", "late", "t_read", "t_update", "t_write", "overruns")
 COLUMNS = CONTRACT_COLUMNS + EXTRA_COLUMNS
-# the physics columns the recorder computes; the service gives every other column of COLUMNS by name
-DERIVED = ("T_c", "E", "P_motor", "P_load", "P_clutch", "P_fw", "e", "slip")
 STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
 OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
 
@@ -221,8 +220,41 @@ def command_columns(cmd: Command | None, open_loop: bool, tau_out: float) -> tup
     return cmd.tau_m, cmd.coupling, cmd.T_hat, STATUS_CODE.get(cmd.status, -1.0), cmd.solve_time
 
 
+# Each column of COLUMNS by name: the expression that gives it from one cycle's values, the arguments of
+# CycleRecorder.record (fb: the cycle's Feedback, h: its Health, cmd: command_columns(), phys: physics()).
+ROW = {
+    "t": "t", "w_ref": "w_ref", "w_m": "fb.w_m", "w_f": "fb.w_f", "w_o": "fb.w_o", "tau_cmd": "cmd[0]",
+    "tau_m": "fb.tau_m", "c_cmd": "cmd[1]", "i_cmd": "i_out", "i_clutch": "fb.i_clutch", "T_c": "phys[0]",
+    "T_L": "T_L", "E": "phys[1]", "P_motor": "phys[2]", "P_load": "phys[3]", "P_clutch": "phys[4]",
+    "P_fw": "phys[5]",
+    "e": "w_ref - fb.w_o", "slip": "phys[6]", "T_hat": "cmd[2]", "tau_out": "tau_out", "status": "cmd[3]",
+    "solve_time": "cmd[4]", "state": "float(state)", "fault": "float(fault)",
+    "motor_state": "NAN if h.motor_state is None else float(h.motor_state)",
+    "clutch_state": "NAN if h.clutch_state is None else float(h.clutch_state)",
+    "encoder_status": "NAN if h.encoder_status is None else float(h.encoder_status)",
+    "age_motor": "h.age_motor", "age_encoder": "h.age_encoder", "age_clutch": "h.age_clutch",
+    "e2e_failures": "h.e2e_failures", "cycle": "cycle", "late": "late", "t_read": "t_read", "t_update": "t_update",
+    "t_write": "t_write", "overruns": "overruns",
+}
+RECORD_ARGS = ("t", "cycle", "w_ref", "T_L", "cmd", "fb", "h", "tau_out", "i_out", "state", "fault", "late", "t_read",
+               "t_update", "t_write", "overruns")
+
+
+def _row_builder(columns: Sequence[str]) -> Callable[..., tuple]:
+    """The function that builds one row, in the order of ``columns``, each value by its column's name in
+    ROW (generated once, as collections.namedtuple builds its class: no lookups per cycle)."""
+    missing, unknown = set(columns) - set(ROW), set(ROW) - set(columns)
+    if missing or unknown:
+        raise HilError(f"telemetry layout: no rule for {sorted(missing)}, unused rules {sorted(unknown)}")
+    src = (f"def row({', '.join(RECORD_ARGS)}, phys):\n"
+           f"    return ({', '.join(f'({ROW[c]})' for c in columns)},)\n")
+    ns: dict = {"NAN": NAN}
+    exec(compile(src, "<telemetry row>", "exec"), ns)  # noqa: S102 - code generated from ROW above
+    return ns["row"]
+
+
 class CycleRecorder:
-    """One telemetry row per cycle into ``sink``, from values given by column name (``record``)."""
+    """One telemetry row per cycle into ``sink``, each column built by name (ROW)."""
 
     def __init__(self, sink: TelemetrySink, terms: MeasuredTerms, extra_columns: Sequence[str] = (),
                  extra: Callable[[], Sequence[float]] | None = None):
@@ -230,28 +262,25 @@ class CycleRecorder:
         self.terms = terms
         self.columns = COLUMNS + tuple(extra_columns)
         self.extra = extra
-        self._order = itemgetter(*COLUMNS)
-        self._given = frozenset(COLUMNS) - frozenset(DERIVED)
-        self._checked = False
+        self._row = _row_builder(COLUMNS)
+        self._a = terms.p.a
 
     def open(self) -> None:
         self.sink.open(self.columns)
 
-    def record(self, row: dict[str, float]) -> None:
-        """One cycle: ``row`` holds every column of COLUMNS but the DERIVED ones (the measured speeds w_m,
-        w_f, w_o, tau_m, i_clutch, T_L and w_ref among them); those are computed here."""
-        if not self._checked:
-            missing, unknown = self._given - row.keys(), row.keys() - self._given
-            if missing or unknown:
-                raise HilError(f"telemetry row: missing {sorted(missing)}, unknown {sorted(unknown)}")
-            self._checked = True
-        w_m, w_f, w_o = row["w_m"], row["w_f"], row["w_o"]
-        s = self.terms.p.a * (w_f - w_m)  # slip w_f - w_o by Willis
-        row["T_c"], row["E"], row["P_motor"], row["P_load"], row["P_clutch"], row["P_fw"] = \
-            self.terms.of(w_m, w_f, row["tau_m"], row["i_clutch"], s, row["T_L"])
-        row["e"] = row["w_ref"] - w_o
-        row["slip"] = s
-        values = self._order(row)
+    def physics(self, w_m: float, w_f: float, tau_m: float, i_clutch: float, T_L: float) -> tuple[float, ...]:
+        """The physics columns of measured values: (T_c, E, P_motor, P_load, P_clutch, P_fw, slip); once
+        per cycle, in order (P_fw's filter holds its state)."""
+        s = self._a * (w_f - w_m)  # slip w_f - w_o by Willis
+        return (*self.terms.of(w_m, w_f, tau_m, i_clutch, s, T_L), s)
+
+    def record(self, t: float, cycle: int, w_ref: float, T_L: float, cmd: tuple, fb: Feedback, h: Any,
+               tau_out: float, i_out: float, state: int, fault: int, late: float, t_read: float, t_update: float,
+               t_write: float, overruns: int) -> None:
+        """One cycle's row (the arguments: RECORD_ARGS; ``cmd``: command_columns(), ``h``: the Health)."""
+        phys = self.physics(fb.w_m, fb.w_f, fb.tau_m, fb.i_clutch, T_L)
+        values = self._row(t, cycle, w_ref, T_L, cmd, fb, h, tau_out, i_out, state, fault, late, t_read, t_update,
+                           t_write, overruns, phys)
         if self.extra is not None:
             values = values + tuple(self.extra())
         self.sink.row(values)
