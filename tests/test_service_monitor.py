@@ -1,10 +1,9 @@
 """The service's picture of the drive (hil.service.monitor.FeedbackMonitor) on its own: freshness limits per
-message, the E2E window, the Willis residual and the driver checks, with a counting fake receiver and
-no bus (the monitor does no I/O)."""
+message, the E2E window, the Willis residual and the driver checks, the frames handed in as the link
+does, a fake receiver for the E2E counts, no bus (the monitor does no I/O)."""
 
 from __future__ import annotations
 
-from collections import Counter
 from types import SimpleNamespace
 
 from rigs import config
@@ -18,19 +17,19 @@ DT = 1e-3
 
 
 class FakeReceiver:
-    """ok_count per message name, as hil.protocol.codec.Receiver reports it."""
+    """The messages with too many bad frames in a row, as hil.protocol.receiver.Receiver reports them."""
 
     fault_threshold = 10
 
     def __init__(self):
-        self.ok = Counter()
         self.bad: list[str] = []
-
-    def ok_count(self, name: str) -> int:
-        return self.ok[name]
 
     def faulted(self) -> list[str]:
         return self.bad
+
+
+FRAMES = {"MotorFb": M.MotorFb(M.DriverState.READY, 0.0, 0.0), "EncoderFb": M.EncoderFb(M.EncoderStatus.OK, 0.0, 0.0),
+          "ClutchFb": M.ClutchFb(M.DriverState.READY, 0.0)}
 
 
 def monitor(**watchdog):
@@ -41,8 +40,9 @@ def monitor(**watchdog):
 
 
 def heard(rx, mon, cycle, names=("MotorFb", "EncoderFb", "ClutchFb")):
+    """A good frame of each of ``names`` came (as the link hands them in), then the cycle's refresh."""
     for n in names:
-        rx.ok[n] += 1
+        mon.take(FRAMES[n])
     mon.refresh(cycle)
 
 
@@ -132,12 +132,11 @@ def test_observe_returns_the_cycles_health_and_the_feedback_with_ages():
     mon.take(M.MotorFb(M.DriverState.READY, 10.0, 1.5))
     mon.take(M.EncoderFb(M.EncoderStatus.OK, 12.0, 11.0))
     mon.take(M.ClutchFb(M.DriverState.READY, 0.25))
-    rx.ok.update(("MotorFb", "EncoderFb", "ClutchFb"))
     h1, fb1 = mon.observe(1)
     assert h.motor_state is None  # the earlier snapshot is as it was
     assert (h1.stale, h1.driver, h1.not_ready, h1.e2e, h1.willis) == ("", "", "", "", "")
     assert (fb1.w_m, fb1.w_f, fb1.w_o, fb1.i_clutch, fb1.tau_m) == (10.0, 12.0, 11.0, 0.25, 1.5)
-    rx.ok.update(("MotorFb",))
+    mon.take(M.MotorFb(M.DriverState.READY, 10.0, 1.5))
     h3, fb3 = mon.observe(3)
     assert (h3.age_motor, h3.age_encoder, h3.age_clutch) == (0, 2, 2)
     assert (fb3.age_m, fb3.age_f, fb3.age_o, fb3.age_i) == (0.0, 2 * DT, 2 * DT, 2 * DT)

@@ -89,12 +89,12 @@ class LastGood:
 class Watch:
     """Freshness of one received message: the cycle of its last good frame."""
 
-    __slots__ = ("name", "limit", "ok", "fresh_cycle", "heard")
+    __slots__ = ("name", "limit", "new", "fresh_cycle", "heard")
 
     def __init__(self, name: str, limit: int):
         self.name = name
         self.limit = limit  # cycles without a good frame that make it stale
-        self.ok = 0  # Receiver.ok_count at the last cycle
+        self.new = False  # a good frame came since the last cycle
         self.fresh_cycle = 0  # cycle of the last good frame (valid once heard)
         self.heard = False
 
@@ -136,12 +136,21 @@ class FeedbackMonitor:
 
     def take_motor(self, frame: MotorFb) -> None:
         self.mfb = frame
+        self.w_motor.new = True
 
     def take_encoder(self, frame: EncoderFb) -> None:
         self.efb = frame
+        self.w_encoder.new = True
 
     def take_clutch(self, frame: ClutchFb) -> None:
         self.cfb = frame
+        self.w_clutch.new = True
+
+    def take_supervisor(self, frame: Any) -> None:
+        """A good SupervisorRef (its content is the reference source's): fresh, when watched."""
+        w = self.watch.get("SupervisorRef")
+        if w is not None:
+            w.new = True
 
     def take(self, frame: Any) -> None:
         """Any feedback frame (MotorFb, EncoderFb, ClutchFb)."""
@@ -206,11 +215,9 @@ class FeedbackMonitor:
     def refresh(self, cycle: int) -> None:
         """Note which watched messages had a good frame since the last cycle (fresh at ``cycle``)."""
         self.cycle = cycle
-        ok_count = self.rx.ok_count
         for w in self.watches:
-            n = ok_count(w.name)
-            if n != w.ok:
-                w.ok = n
+            if w.new:
+                w.new = False
                 w.fresh_cycle = cycle
                 if not w.heard:
                     w.heard = True

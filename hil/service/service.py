@@ -285,6 +285,7 @@ class Service:
     # --- read ---------------------------------------------------------------------------------------
 
     def _on_supervisor(self, frame: SupervisorRef) -> None:
+        self.mon.take_supervisor(frame)
         req = frame.supervisor_request
         prev = self._sup_request
         self._sup_request = req
