@@ -56,10 +56,10 @@ class FastVirtualBus(VirtualBus):
             raise can.CanOperationError("Could not send message to one or more recipients")
 
 
-def open_bus(can_cfg: CanConfig | None = None, *, interface: str | None = None, channel: str | None = None,
+def open_bus(can_cfg: CanConfig, *, interface: str | None = None, channel: str | None = None,
              receive_ids: Iterable[int] | None = None, fast_virtual: bool = False) -> can.BusABC:
     """A bus for the simulator from a `can:` section, with interface/channel overrides."""
-    cfg = can_cfg or CanConfig()
+    cfg = can_cfg
     changes: dict[str, Any] = {}
     if interface:
         changes["interface"] = interface

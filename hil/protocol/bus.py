@@ -197,11 +197,11 @@ class RemoteBridge:
         """How many python-can-remote (websocket) clients are connected now."""
         return len(self._server.clients)
 
-    def config(self, base: CanConfig | None = None) -> CanConfig:
-        """A CanConfig for a client of this bridge (interface remote, channel = url)."""
+    def config(self, base: CanConfig) -> CanConfig:
+        """The `can:` settings ``base`` for a client of this bridge (interface remote, channel = url)."""
         from dataclasses import replace
 
-        return replace(base or CanConfig(), interface="remote", channel=self.url)
+        return replace(base, interface="remote", channel=self.url)
 
     def close(self) -> None:
         self._server.shutdown()
