@@ -118,6 +118,13 @@ class Steps(Signal):
         vs = np.concatenate([[0.0], [p[1] for p in self.points]])
         return vs[np.searchsorted(ts, t, side="right")]
 
+    def integral(self, t):
+        """Exact: the sum of v_k (t - t_k) over the steps taken (each step's change from the one before)."""
+        t = np.asarray(t, dtype=float)
+        ts = np.array([p[0] for p in self.points])
+        dv = np.diff(np.concatenate([[0.0], [p[1] for p in self.points]]))
+        return _antiderivative_steps(t, ts, dv) - _antiderivative_steps(np.zeros(1), ts, dv)[0]
+
 
 @dataclass(frozen=True)
 class Table(Signal):
@@ -125,6 +132,14 @@ class Table(Signal):
 
     def values(self, t):
         return np.interp(t, [p[0] for p in self.points], [p[1] for p in self.points])
+
+    def integral(self, t):
+        """Exact (piecewise quadratic), so a quasi-periodic signal with a table frequency costs the same at
+        every t (the numeric default integrates from 0, slower the later the time)."""
+        t = np.asarray(t, dtype=float)
+        xs = np.array([p[0] for p in self.points])
+        vs = np.array([p[1] for p in self.points])
+        return _antiderivative_table(t, xs, vs) - _antiderivative_table(np.zeros(1), xs, vs)[0]
 
 
 @dataclass(frozen=True)
@@ -136,6 +151,13 @@ class Sine(Signal):
 
     def values(self, t):
         return self.offset + self.amplitude * np.sin(2 * np.pi * self.frequency_hz * t + self.phase)
+
+    def integral(self, t):
+        t = np.asarray(t, dtype=float)
+        w = 2 * np.pi * self.frequency_hz
+        if w == 0.0:
+            return (self.offset + self.amplitude * math.sin(self.phase)) * t
+        return self.offset * t + self.amplitude * (math.cos(self.phase) - np.cos(w * t + self.phase)) / w
 
 
 @dataclass(frozen=True)
@@ -167,6 +189,14 @@ class Noise(Signal):
         amp = self.std * math.sqrt(2.0 / self.components)  # each cosine has variance amp^2 / 2
         return amp * np.cos(2 * np.pi * np.outer(t, self._f) + self._phi).sum(axis=1)
 
+    def integral(self, t):
+        t = np.asarray(t, dtype=float)
+        amp = self.std * math.sqrt(2.0 / self.components)
+        w = 2 * np.pi * np.maximum(self._f, 1e-300)
+        tt = np.atleast_1d(t)
+        out = amp * ((np.sin(np.outer(tt, w) + self._phi) - np.sin(self._phi)) / w).sum(axis=1)
+        return out.reshape(t.shape)
+
 
 @dataclass(frozen=True)
 class Sum(Signal):
@@ -180,6 +210,24 @@ class Sum(Signal):
 
     def integral(self, t):
         return sum((s.integral(t) for s in self.terms), np.zeros(np.shape(t)))
+
+
+def _antiderivative_table(t: np.ndarray, xs: np.ndarray, vs: np.ndarray) -> np.ndarray:
+    """An antiderivative of the piecewise-linear table (held constant outside [xs[0], xs[-1]]) at t."""
+    dx = np.diff(xs)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (vs[1:] + vs[:-1]) * dx)])  # at each xs, from xs[0]
+    k = np.clip(np.searchsorted(xs, t, side="right") - 1, 0, max(len(xs) - 2, 0))
+    if len(xs) == 1:
+        return vs[0] * (t - xs[0])
+    u = np.clip(t, xs[0], xs[-1]) - xs[k]
+    slope = (vs[k + 1] - vs[k]) / dx[k]
+    inside = cum[k] + vs[k] * u + 0.5 * slope * u * u
+    return inside + np.where(t < xs[0], vs[0] * (t - xs[0]), 0.0) + np.where(t > xs[-1], vs[-1] * (t - xs[-1]), 0.0)
+
+
+def _antiderivative_steps(t: np.ndarray, ts: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """An antiderivative of the steps signal (0 before ts[0], the change dv[k] from ts[k] on) at t."""
+    return (np.maximum(np.subtract.outer(np.atleast_1d(t), ts), 0.0) * dv).sum(axis=1).reshape(np.shape(t))
 
 
 SIGNAL_KINDS = ("steps", "table", "sine", "quasi_periodic", "noise", "sum")

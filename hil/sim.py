@@ -132,7 +132,7 @@ def excitation_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int) -> di
     from hil.identify.excitation import ExcitationLoop
 
     p, dt = integ.p, integ.dt
-    loop = ExcitationLoop(cfg, dt, scn.excitation, p=p)
+    loop = ExcitationLoop(cfg, dt, scn.excitation, p=p, duration=scn.duration)
     t = np.round(np.arange(N + 1) * dt, 12)
     load = np.asarray(scn.load(t), dtype=float).tolist()
     x = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=load[0])

@@ -288,3 +288,27 @@ def test_windows_with_a_held_speed_are_left_out():
     for a, b in zip(prob.win_start, prob.win_end):
         covered[a + 1:b + 1] = True
     assert not covered[stale].any() and covered.sum() > 0.9 * n
+
+
+def test_missed_cycles_are_filled_as_the_drives_saw_them():
+    """Fact: rows missing from a wall-clock run (cycles the service skipped) come back on the period grid with
+    the last command held (torque: the last tau_out sent; coil setpoint: the last), no coil sample, and marked
+    not fresh (no fitted window uses an interpolated speed); rows out of order are one line."""
+    from hil.identify.record import RecordError, from_columns
+
+    n = 100
+    t = np.arange(n) * 1e-3
+    keep = np.ones(n, dtype=bool)
+    keep[40:45] = False  # five cycles missed
+    cols = {"t": t, "w_m": t * 10, "w_f": t, "w_o": t, "tau_m": np.full(n, 0.5), "tau_out": np.full(n, 0.7),
+            "i_cmd": np.linspace(0, 1, n), "i_clutch": np.linspace(0, 1, n)}
+    rec = from_columns({c: v[keep] for c, v in cols.items()}, 1e-3, "x")
+    assert rec.n == n and np.allclose(rec.t, t)
+    assert list(np.flatnonzero(~rec.fresh)) == list(range(40, 45))
+    assert np.all(rec.tau_m[40:45] == 0.7) and rec.tau_m[45] == 0.5
+    assert np.all(rec.i_cmd[40:45] == cols["i_cmd"][39]) and np.all(np.isnan(rec.i_meas[40:45]))
+    assert np.allclose(rec.w_m[40:45], t[40:45] * 10)
+    bad = {c: v.copy() for c, v in cols.items()}
+    bad["t"][50] = bad["t"][49]
+    with pytest.raises(RecordError, match="out of time order"):
+        from_columns(bad, 1e-3, "x")

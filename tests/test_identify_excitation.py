@@ -126,3 +126,34 @@ def test_simulate_runs_identify_inside_the_speed_range(pair):
     w_max = 0.35 * cfg.motor.speed_max
     assert np.max(np.abs(tel["w_m"])) < 1.2 * w_max and np.max(np.abs(tel["w_f"])) < 1.2 * w_max
     assert np.max(np.abs(tel["tau_m"])) <= cfg.motor.torque_max + 1e-9
+
+
+def test_signal_integrals_are_exact_and_independent_of_the_times_asked_with():
+    """Fact: the integral of a table, steps, sine and noise signal is exact (against a fine numeric integral),
+    so a quasi-periodic signal with a table frequency (identify.yaml's sweeps, exp1's reference) has the same
+    value at t whatever other times are evaluated with it, and costs the same at every t (the service
+    evaluates its setpoints in blocks)."""
+    from hil.scenario import Noise, QuasiPeriodic, Signal, Sine, Steps, Table
+
+    t = np.array([0.0, 0.3, 1.7, 5.0, 13.3, 59.9])
+    for sig in (Steps(((0.5, 1.0), (2.0, -3.0), (10.0, 2.0))), Table(((1.0, 2.0), (3.0, -1.0), (20.0, 4.0))),
+                Table(((5.0, 1.0),)), Sine(2.0, 0.7, 0.3, 0.4), Sine(2.0, 0.0, 0.3, 0.4), Noise(0.1, 40.0, 7)):
+        fine = np.concatenate([Signal.integral(sig, t[:k + 1])[-1:] for k in range(len(t))])
+        assert np.allclose(sig.integral(t), fine, atol=2e-4 if isinstance(sig, Steps) else 1e-7), type(sig)
+    qp = QuasiPeriodic(Table(((0.0, 1.0), (60.0, 2.0))), Table(((46.0, 1.0), (51.0, 25.0))))
+    alone = qp(50.0)
+    block = qp(np.arange(0.0, 50.0005, 1e-3))[-1]
+    assert alone == pytest.approx(block, abs=1e-12)
+
+
+def test_loop_evaluates_the_whole_run_before_it_starts():
+    """Fact: given the run's duration (the service passes the scenario's), the loop evaluates every setpoint
+    at construction, so no block of signal evaluation falls inside a 1 kHz cycle of a 60 s run."""
+    cfg = load_config(config_path("mr-servo"))
+    scn = load_scenario(IDENTIFY)
+    loop = ExcitationLoop(cfg, 1e-3, scn.excitation, p=Params.from_config(cfg), duration=scn.duration)
+    assert loop._k0 == 0 and loop._k1 >= 60001
+    k1 = loop._k1
+    for k in (0, 30000, 60000):
+        loop.update(k, 0.0)
+    assert loop._k1 == k1  # no refill

@@ -38,13 +38,15 @@ import numpy as np
 from hil.scenario import Excitation
 
 BLOCK = 1000  # cycles of setpoints evaluated at once (signals are pure functions of time)
+PRECOMPUTE = 600.0  # s: a run up to this long has all its setpoints evaluated before the loop starts
 
 
 class ExcitationLoop:
     """The identification loop of one drive (pure, deterministic; floats on the hot path). p: the drive's
-    Params (Params.from_config(cfg), built once by the owner)."""
+    Params (Params.from_config(cfg), built once by the owner); duration (s): the run's, when known, to
+    evaluate every setpoint up front (up to PRECOMPUTE s; later cycles in blocks of BLOCK)."""
 
-    def __init__(self, cfg: Any, period: float, exc: Excitation, *, p: Any):
+    def __init__(self, cfg: Any, period: float, exc: Excitation, *, p: Any, duration: float | None = None):
         self.exc = exc
         self.period = float(period)
         J_rigid = p.J_m + p.J_f + p.J_o
@@ -56,18 +58,21 @@ class ExcitationLoop:
         self.tau_loop = exc.torque_limit * p.tau_max
         self.i_max = p.i_max
         self._k0 = self._k1 = -1
+        if duration is not None and 0 < duration <= PRECOMPUTE:
+            # the whole run's setpoints now, before the loop starts: no block evaluation inside the 1 kHz cycle
+            self._fill(0, int(round(duration / self.period)) + BLOCK)
         self.reset()
 
     def reset(self) -> None:
         self.integral = 0.0
 
-    def _fill(self, cycle: int) -> None:
+    def _fill(self, cycle: int, n: int = BLOCK) -> None:
         k0 = max(0, cycle)
-        t = np.round((k0 + np.arange(BLOCK)) * self.period, 12)
+        t = np.round((k0 + np.arange(n)) * self.period, 12)
         self._w = np.clip(np.asarray(self.exc.speed(t), float) * self.w_scale, -self.w_lim, self.w_lim).tolist()
         self._tau = (np.asarray(self.exc.motor_torque(t), float) * self.tau_max).tolist()
         self._i = (np.clip(np.asarray(self.exc.clutch_current(t), float), 0.0, 1.0) * self.i_max).tolist()
-        self._k0, self._k1 = k0, k0 + BLOCK
+        self._k0, self._k1 = k0, k0 + n
 
     def setpoints(self, cycle: int) -> tuple[float, float, float]:
         """(motor speed setpoint rad/s, added torque N m, coil current setpoint A) of a cycle."""

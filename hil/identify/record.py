@@ -92,7 +92,41 @@ def from_columns(cols: dict[str, np.ndarray], nominal_dt: float, source: str) ->
             fresh &= np.asarray(cols[c], dtype=float) == 0
     rec = Record(source, dt, t, *(np.asarray(cols[c], dtype=float) for c in ("w_m", "w_f", "w_o", "tau_m", "i_cmd")),
                  i_meas, T_L, fresh)
-    return _valid_part(rec)
+    tau_out = np.asarray(cols["tau_out"], dtype=float) if "tau_out" in cols else None
+    return _valid_part(_regular(rec, tau_out))
+
+
+def _regular(rec: Record, tau_out: np.ndarray | None) -> Record:
+    """The record on a row per period: cycles the controller missed (a wall-clock run under load skips
+    cycles: no row) are filled in as the drives saw them: the last command held (torque: the last sent,
+    tau_out, else the last reported; coil setpoint: the last), speeds interpolated but marked not fresh (no
+    window uses them), no coil sample."""
+    k = np.round((rec.t - rec.t[0]) / rec.dt).astype(np.int64)
+    if len(k) > 1 and not np.all(np.diff(k) >= 1):
+        raise RecordError(f"{rec.source}: rows out of time order, or two rows in one control period")
+    N = int(k[-1]) + 1
+    if N == rec.n:
+        return rec
+    if N > 4 * rec.n:
+        raise RecordError(f"{rec.source}: {rec.n} rows spread over {N} control periods: too many cycles missing")
+    have = np.zeros(N, dtype=bool)
+    have[k] = True
+    last = np.maximum.accumulate(np.where(have, np.arange(N), 0))  # index of the last present row
+    pos = np.cumsum(have) - 1  # its row in rec
+
+    def held(a):
+        return np.asarray(a)[pos[last]]
+
+    grid = np.arange(N)
+    out = {c: np.interp(grid, k, getattr(rec, c)) for c in ("w_m", "w_f", "w_o", "T_L")}
+    tau = held(rec.tau_m if tau_out is None else tau_out)
+    tau[have] = rec.tau_m
+    i_meas = np.full(N, np.nan)
+    i_meas[k] = rec.i_meas
+    fresh = np.zeros(N, dtype=bool)
+    fresh[k] = rec.fresh
+    return Record(rec.source, rec.dt, np.round(rec.t[0] + grid * rec.dt, 12), out["w_m"], out["w_f"], out["w_o"], tau,
+                  held(rec.i_cmd), i_meas, out["T_L"], fresh)
 
 
 def _valid_part(rec: Record) -> Record:
@@ -125,10 +159,10 @@ def from_can_log(path: str, nominal_dt: float, codec=None) -> Record:
     from hil.protocol.recording import decode_log
 
     codec = codec or get_codec()
-    rows: list[list[float]] = []  # t, w_m, tau_m, w_f, w_o, i_meas, i_cmd
+    rows: list[list[float]] = []  # t, w_m, tau_m, w_f, w_o, i_meas, i_cmd, tau_cmd
     nan = math.nan
     bad = 0
-    last_cmd = 0.0
+    last_cmd = last_tau = 0.0
     for fr in decode_log(path, codec):
         if fr.payload is None:
             bad += 1
@@ -136,7 +170,7 @@ def from_can_log(path: str, nominal_dt: float, codec=None) -> Record:
         name = fr.name
         pl = fr.payload
         if name == "MotorFb":
-            rows.append([fr.timestamp, pl.w_m, pl.tau_m, nan, nan, nan, last_cmd])
+            rows.append([fr.timestamp, pl.w_m, pl.tau_m, nan, nan, nan, last_cmd, last_tau])
         elif not rows:
             continue
         elif name == "EncoderFb":
@@ -146,6 +180,8 @@ def from_can_log(path: str, nominal_dt: float, codec=None) -> Record:
         elif name == "DriveCmd":
             i = pl.i_clutch_cmd if int(pl.clutch_mode) == 1 else 0.0  # CURRENT mode; RELEASE/HOLD: see docs
             rows[-1][6] = last_cmd = i if i == i else 0.0
+            tau = pl.tau_m_cmd if int(pl.motor_mode) == 1 else 0.0  # TORQUE mode
+            rows[-1][7] = last_tau = tau if tau == tau else 0.0
     if not rows:
         raise RecordError(f"{path}: no MotorFb frame: not a log of this drive's bus (drive.dbc)")
     a = np.array(rows, dtype=float)
@@ -153,4 +189,4 @@ def from_can_log(path: str, nominal_dt: float, codec=None) -> Record:
             "i_cmd": a[:, 6]}
     rec = Record(path, _period(cols["t"], nominal_dt, path), cols["t"], cols["w_m"], cols["w_f"], cols["w_o"],
                  cols["tau_m"], cols["i_cmd"], cols["i_clutch"], np.zeros(len(a)))
-    return _valid_part(rec)
+    return _valid_part(_regular(rec, a[:, 7]))

@@ -49,7 +49,7 @@ class Controller:
         if exc is not None:
             from hil.identify.excitation import ExcitationLoop
 
-            self.excitation = ExcitationLoop(cfg, period, exc, p=p)
+            self.excitation = ExcitationLoop(cfg, period, exc, p=p, duration=reference.duration)
         self.open_loop = reference.is_open_loop or self.excitation is not None
         self.w_ref = NAN  # the reference this cycle's update followed (nan: none yet)
 
