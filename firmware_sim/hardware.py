@@ -93,9 +93,8 @@ class VirtualHardware:
                                    w_range=efb.signal("w_f").maximum)
         self._nodes = {"MotorDriver": self.motor, "ClutchDriver": self.clutch, "Encoder": self.encoder}
         self._new_senders()
-        self.rx = self.codec.receiver("MotorDriver", "ClutchDriver", "Encoder",
-                                      max_delta_counter=cfg.can.e2e_max_delta_counter,
-                                      fault_threshold=cfg.can.e2e_fault_threshold)
+        # the drivers check the controller's frames by the same E2E rules as the controller checks theirs
+        self.rx = self.codec.receiver_for(cfg.can, "MotorDriver", "ClutchDriver", "Encoder")
         self._cmd_ids = {self.codec.spec(n).frame_id for n in COMMAND_MESSAGES}
         self._name_of = {s.frame_id: s.name for s in self.codec.messages.values()}
         self._data_ids = {s.name: s.data_ids for s in self.codec.messages.values()}

@@ -40,13 +40,15 @@ def recv_until(bus: can.BusABC, n: int, timeout: float = 3.0) -> list[can.Messag
 
 
 def test_defaults_without_a_can_section():
-    """Fact: a config without `can:` runs on the in-process virtual bus at 1 Mbit/s, strict E2E defaults."""
+    """Fact: a config without `can:` runs on the in-process virtual bus at 1 Mbit/s; E2E: MaxDeltaCounter 3
+    (two lost frames in a row do not discard the next good one), resynchronisation after 0.5 s of silence."""
     data = edited()
     data.pop("can", None)
     c = parse_config(data).can
     assert (c.interface, c.channel, c.bitrate, c.receive_own_messages, c.fd) == ("virtual", "hil0", 1_000_000,
                                                                                  False, False)
-    assert (c.e2e_max_delta_counter, c.e2e_fault_threshold, c.timeout_cycles, c.timeouts) == (1, 3, 3, ())
+    assert (c.e2e_max_delta_counter, c.e2e_resync_after, c.e2e_fault_threshold, c.timeout_cycles,
+            c.timeouts) == (3, 0.5, 3, 3, ())
 
 
 @pytest.mark.parametrize(
@@ -61,6 +63,8 @@ def test_defaults_without_a_can_section():
         ({"interface": "socketcand", "host": "192.168.1.2"}, "can.host", "loopback"),
         ({"timeouts": {"MotorFb": -1}}, "can.timeouts.MotorFb", "must be > 0"),
         ({"e2e_max_delta_counter": 15}, "can.e2e_max_delta_counter", "<= 14"),
+        ({"e2e_resync_after": -1}, "can.e2e_resync_after", ">= 0"),
+        ({"e2e_resync_after": float("inf")}, "can.e2e_resync_after", "finite"),
         ({"dbc": "nowhere.dbc"}, "can.dbc", "no such DBC file"),
         ({"bogus": 1}, "can.bogus", "unknown key"),
     ],

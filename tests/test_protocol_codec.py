@@ -252,3 +252,68 @@ def test_remote_fd_and_error_frames_are_never_decoded(codec):
     assert [rx.check(m) for m in (remote, fd, error)] == [None, None, None]
     assert rx.stats("MotorFb").wrong_length == 2 and rx.error_frames == 1
     assert rx.check(good) is not None
+
+
+def _at(msg: can.Message, t: float) -> can.Message:
+    msg.timestamp = t
+    return msg
+
+
+def test_two_lost_frames_do_not_discard_the_next_good_one_with_the_config_default(codec):
+    """Fact: with the `can:` defaults (MaxDeltaCounter 3), frames 1 and 2 lost, frame 3 is accepted (2 lost
+    counted); a step of 4 is still a counter_jump, a repeated counter still a counter_repeat."""
+    from hil.settings.can import CanConfig
+
+    tx, rx = codec.sender("Encoder"), codec.receiver_for(CanConfig(), "Controller")
+    p = M.EncoderFb()
+    ok = [rx.check(_at(tx.encode(p, counter=c), 0.001 * k)) is not None for k, c in enumerate((0, 3, 7, 8, 8))]
+    assert ok == [True, True, False, True, False]
+    st = rx.stats("EncoderFb")
+    assert (st.lost, st.counter_jump, st.counter_repeat, st.resyncs) == (2, 1, 1, 0)
+
+
+def test_a_sender_silent_longer_than_resync_after_is_resynchronised_on_its_next_good_frame(codec):
+    """Fact: after 0.6 s without a frame (resync_after 0.5 s), a restarted sender's counter 0 following
+    counter 9 is accepted as the new reference and counted as a resync (not as lost frames, not as a
+    failure); the frames after it are in sequence again. The same jump after 0.4 s is a counter_jump."""
+    tx, rx = codec.sender("MotorDriver"), codec.receiver("Controller", max_delta_counter=3, resync_after=0.5)
+    p = M.MotorFb(M.DriverState.READY, 1.0, 0.0, M.MotorFault.NONE)
+    assert rx.check(_at(tx.encode(p, counter=9), 10.0)) is not None
+    assert rx.check(_at(tx.encode(p, counter=0), 10.4)) is None  # not silent long enough: a jump
+    assert rx.check(_at(tx.encode(p, counter=1), 10.401)) is not None
+    assert rx.check(_at(tx.encode(p, counter=0), 11.1)) is not None  # 0.7 s of silence, then counter 0
+    assert rx.check(_at(tx.encode(p, counter=1), 11.101)) is not None
+    st = rx.stats("MotorFb")
+    assert (st.resyncs, st.counter_jump, st.lost, st.failures, rx.resyncs) == (1, 1, 0, 1, 1)
+
+
+def test_a_resync_never_passes_a_bad_crc_nor_a_frozen_counter(codec):
+    """Fact: the first frame after a silence with a wrong CRC is refused as crc (no resync, the reference
+    unchanged); a frozen counter sent at its period is refused as counter_repeat however long it lasts;
+    after a silence a frame repeating the last counter is the new reference (a restarted sender may
+    start on any value) but the next repeat is refused again."""
+    tx, rx = codec.sender("MotorDriver"), codec.receiver("Controller", max_delta_counter=3, resync_after=0.5)
+    p = M.MotorFb()
+    assert rx.check(_at(tx.encode(p, counter=4), 1.0)) is not None
+    bad = _at(tx.encode(p, counter=12), 2.0)
+    bad.data[0] ^= 0x5A
+    assert rx.check(bad) is None and rx.last_failure.kind == "crc"
+    frozen = [rx.check(_at(tx.encode(p, counter=4), 2.0 + 0.001 * k)) for k in range(1, 200)]
+    assert all(f is None for f in frozen)  # 4 after 4: the bad-CRC frame showed the sender is not silent
+    st = rx.stats("MotorFb")
+    assert (st.crc, st.counter_repeat, st.resyncs) == (1, 199, 0)
+    assert rx.check(_at(tx.encode(p, counter=4), 3.0)) is not None  # 0.8 s silent: the new reference
+    assert rx.check(_at(tx.encode(p, counter=4), 3.001)) is None
+    assert rx.stats("MotorFb").resyncs == 1
+
+
+def test_a_slow_message_is_never_resynchronised_by_its_own_period(codec):
+    """Fact: the resync time is at least (MaxDeltaCounter + 1) cycle times of the message: StateRequest
+    (100 ms) with resync_after 0.05 s and MaxDeltaCounter 3 keeps its counter check at 100 ms gaps (a
+    jump is refused) and resynchronises only after more than 0.4 s."""
+    tx, rx = codec.sender("Controller"), codec.receiver("MotorDriver", max_delta_counter=3, resync_after=0.05)
+    req = M.StateRequest(M.DriverRequest.READY, M.DriverRequest.READY)
+    assert rx.check(_at(tx.encode(req, counter=0), 0.0)) is not None
+    assert rx.check(_at(tx.encode(req, counter=9), 0.1)) is None and rx.last_failure.kind == "counter_jump"
+    assert rx.check(_at(tx.encode(req, counter=2), 0.55)) is not None
+    assert rx.stats("StateRequest").resyncs == 1

@@ -71,7 +71,7 @@ def _show(value: Any, unit: str) -> str:
 def _decode(codec: Codec, path: str, can_cfg: CanConfig) -> int:
     from hil.protocol.recording import decode_log
 
-    rx = codec.receiver(max_delta_counter=can_cfg.e2e_max_delta_counter, fault_threshold=can_cfg.e2e_fault_threshold)
+    rx = codec.receiver_for(can_cfg)
     n = 0
     for fr in decode_log(path, codec, rx):
         n += 1

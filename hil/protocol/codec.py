@@ -108,22 +108,32 @@ class Codec:
         specs = self.sent_by(*nodes) if nodes else tuple(self.messages.values())
         return Sender(specs, label="+".join(nodes) or "any node")
 
-    def receiver(self, *nodes: str, max_delta_counter: int = 1, fault_threshold: int = 3) -> "Receiver":
-        """Checker/decoder of the messages addressed to ``nodes`` (no nodes: all, a bus monitor)."""
+    def receiver(self, *nodes: str, max_delta_counter: int = 1, fault_threshold: int = 3,
+                 resync_after: float | None = None) -> "Receiver":
+        """Checker/decoder of the messages addressed to ``nodes`` (no nodes: all, a bus monitor). The
+        defaults are the strictest rules (no lost frame, no resynchronisation); a service takes the
+        config's with ``receiver_for``."""
         return Receiver(self.received_by(*nodes), set(self.by_id), label="+".join(nodes) or "monitor",
-                        max_delta_counter=max_delta_counter, fault_threshold=fault_threshold)
+                        max_delta_counter=max_delta_counter, fault_threshold=fault_threshold,
+                        resync_after=resync_after)
 
-    def endpoint(self, *nodes: str, max_delta_counter: int = 1, fault_threshold: int = 3) -> "Endpoint":
+    def receiver_for(self, can_cfg: Any, *nodes: str) -> "Receiver":
+        """``receiver`` with the E2E rules of a ``can:`` config section (CanConfig): MaxDeltaCounter, the
+        fault threshold, the resynchronisation time."""
+        return self.receiver(*nodes, **e2e_rules(can_cfg))
+
+    def endpoint(self, *nodes: str, max_delta_counter: int = 1, fault_threshold: int = 3,
+                 resync_after: float | None = None) -> "Endpoint":
         """Sender + receiver of one node (or of several nodes played by one process)."""
         if not nodes:
             raise ProtocolError("endpoint: name at least one node")
         return Endpoint(self.sender(*nodes),
-                        self.receiver(*nodes, max_delta_counter=max_delta_counter, fault_threshold=fault_threshold))
+                        self.receiver(*nodes, max_delta_counter=max_delta_counter, fault_threshold=fault_threshold,
+                                      resync_after=resync_after))
 
     def endpoint_for(self, can_cfg: Any, *nodes: str) -> "Endpoint":
-        """``endpoint`` with the E2E thresholds of a ``can:`` config section (CanConfig)."""
-        return self.endpoint(*nodes, max_delta_counter=can_cfg.e2e_max_delta_counter,
-                             fault_threshold=can_cfg.e2e_fault_threshold)
+        """``endpoint`` with the E2E rules of a ``can:`` config section (CanConfig)."""
+        return self.endpoint(*nodes, **e2e_rules(can_cfg))
 
     # --- stateless helpers (tools, tests) --------------------------------------------------------
 
@@ -148,6 +158,12 @@ class Codec:
             failure = rx.last_failure or Failure("unknown_id", f"0x{msg.arbitration_id:x}", "", "not decoded")
             raise failure.error()
         return payload
+
+
+def e2e_rules(can_cfg: Any) -> dict[str, Any]:
+    """The receiver's E2E arguments from a ``can:`` section (CanConfig): one place, both sides of the bus."""
+    return {"max_delta_counter": can_cfg.e2e_max_delta_counter, "fault_threshold": can_cfg.e2e_fault_threshold,
+            "resync_after": can_cfg.e2e_resync_after or None}
 
 
 class Endpoint:

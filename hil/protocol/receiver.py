@@ -1,8 +1,8 @@
 """The receiving side of the codec: CAN frames -> typed SI payloads, after the E2E profile 2 checks.
 
-    rx = codec.receiver("Controller", max_delta_counter=1, fault_threshold=3)
+    rx = codec.receiver("Controller", max_delta_counter=3, fault_threshold=3, resync_after=0.5)
     fb = rx.check(bus.recv(0))           # MotorFb(...) / EncoderFb(...) / ... or None
-    rx.latest("MotorFb"), rx.stats("MotorFb"), rx.totals(), rx.e2e_faulted("MotorFb")
+    rx.latest("MotorFb"), rx.stats("MotorFb"), rx.totals(), rx.e2e_faulted("MotorFb"), rx.resyncs
 
 ``Receiver.check`` never raises on a bad frame: it counts the failure under its kind (crc,
 counter_repeat, counter_jump, wrong_length, unknown_id, out_of_range), per message, and returns None, so
@@ -10,6 +10,22 @@ a bad frame is never passed on. Frames of the DBC that are not addressed to the 
 ignored (counted as ``ignored``, not as failures). The raw values come out of the frame by shift and
 mask where the message has a compiled layout, else from cantools; either way
 ``hil.protocol.spec.from_word`` turns them into the payload's values.
+
+The counter rules (AUTOSAR E2E profile 2's receiver state machine, docs/wire-contract.md), checked only
+on a frame whose length and CRC are good:
+
+- the first frame of a message is the reference (INITIAL);
+- a step of 1 is in sequence; a step of 2..``max_delta_counter`` (MaxDeltaCounter) is accepted and its
+  missing frames are counted as ``lost`` (a lost frame is not a corruption: the next good one is used);
+- a step of 0 is a replay (``counter_repeat``, refused: a frozen counter stays a fault); a larger step is
+  a ``counter_jump`` (refused; the receiver takes that counter as its new reference);
+- resynchronisation: a frame that comes after its sender was silent (no frame of that id at all) for more
+  than the message's resync time is the new reference whatever its counter, and counted in ``resyncs``
+  (a restarted sender starts its counters again: a controller PC that rebooted, a driver that powered
+  up). Its CRC has been checked like any frame's; it is never a pass of a bad frame. The resync time is
+  ``resync_after`` seconds, but at least (``max_delta_counter`` + 1) cycle times of the message, so a
+  message's own period never disables its counter check. Silence is measured on the frames' bus
+  timestamps (``msg.timestamp``); frames without one (0) never resynchronise.
 """
 
 from __future__ import annotations
@@ -40,9 +56,11 @@ class RxStats:
     wrong_length: int = 0
     out_of_range: int = 0
     lost: int = 0  # frames inferred lost from counter steps 2..max_delta (accepted ones)
+    resyncs: int = 0  # frames taken as the new counter reference after their sender was silent
     consecutive_bad: int = 0  # bad frames since the last good one
     last_counter: int = -1  # -1: no frame accepted yet (the next one synchronises)
     last_timestamp: float = NAN  # msg.timestamp of the last good frame
+    last_seen: float = NAN  # msg.timestamp of the last frame of this id, good or bad (the sender's silence)
 
     @property
     def failures(self) -> int:
@@ -64,9 +82,10 @@ class Failure:
 
 
 class _Rx(RxStats):
-    __slots__ = ("spec", "name", "length", "decode", "table", "names", "fields", "data_ids", "cls", "latest")
+    __slots__ = ("spec", "name", "length", "decode", "table", "names", "fields", "data_ids", "cls", "latest",
+                 "resync_after")
 
-    def __init__(self, spec: MessageSpec):
+    def __init__(self, spec: MessageSpec, resync_after: float = math.inf):
         super().__init__()
         self.spec = spec
         self.name = spec.name
@@ -83,6 +102,7 @@ class _Rx(RxStats):
         self.data_ids = spec.data_ids
         self.cls = spec.payload
         self.latest: Any = None
+        self.resync_after = resync_after  # s of silence after which the next frame is the new reference
 
 
 class Receiver:
@@ -91,18 +111,29 @@ class Receiver:
     ``max_delta_counter``: counter steps 1..max accepted (steps > 1 add to ``lost``); a larger step is a
     ``counter_jump`` (refused; the receiver resynchronises on it). A repeated counter is refused.
     ``fault_threshold``: ``e2e_faulted(name)`` once that many bad frames of one message came in a row.
+    ``resync_after``: seconds of a sender's silence after which its next frame (CRC good) is the new
+    counter reference (at least max_delta_counter + 1 cycle times of the message); None: never.
     """
 
     def __init__(self, specs: Iterable[MessageSpec], all_ids: set[int] | None = None, label: str = "",
-                 max_delta_counter: int = 1, fault_threshold: int = 3):
+                 max_delta_counter: int = 1, fault_threshold: int = 3, resync_after: float | None = None):
         if not 1 <= max_delta_counter <= 14:
             raise ProtocolError(f"max_delta_counter = {max_delta_counter}: must be in 1..14")
         if fault_threshold < 1:
             raise ProtocolError(f"fault_threshold = {fault_threshold}: must be >= 1")
+        if resync_after is not None and not 0 < resync_after < math.inf:
+            raise ProtocolError(f"resync_after = {resync_after}: must be a finite number of seconds > 0 (or None)")
         self.label = label
         self.max_delta = max_delta_counter
         self.fault_threshold = fault_threshold
-        self._rx: dict[int, _Rx] = {s.frame_id: _Rx(s) for s in specs}
+        self.resync_after = resync_after
+
+        def resync_time(s: MessageSpec) -> float:
+            if resync_after is None:
+                return math.inf
+            return max(resync_after, (max_delta_counter + 1) * (s.cycle_time or 0.0))
+
+        self._rx: dict[int, _Rx] = {s.frame_id: _Rx(s, resync_time(s)) for s in specs}
         self._by_name: dict[str, _Rx] = {r.name: r for r in self._rx.values()}
         self._known = set(all_ids or ()) | set(self._rx)
         self.unknown_id = 0  # frames whose id is not in the DBC (or has the extended format)
@@ -120,6 +151,9 @@ class Receiver:
         if rx is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             return self._odd(rx, msg)
         rx.received += 1
+        ts = msg.timestamp
+        silence = ts - rx.last_seen  # NaN for the first frame; never > resync_after without timestamps
+        rx.last_seen = ts
         data = msg.data
         if len(data) != rx.length:
             return self._fail(rx, "wrong_length", "", f"{len(data)} bytes, expected {rx.length}")
@@ -129,14 +163,17 @@ class Receiver:
         last = rx.last_counter
         if last >= 0:
             delta = (counter - last) & 0x0F
-            if delta == 0:
-                return self._fail(rx, "counter_repeat", rx.spec.counter_signal, f"counter {counter} repeated")
-            if delta > self.max_delta:
-                rx.last_counter = counter
-                return self._fail(rx, "counter_jump", rx.spec.counter_signal,
-                                  f"counter {last} -> {counter} (step {delta} > {self.max_delta})")
-            if delta > 1:
-                rx.lost += delta - 1
+            if delta != 1:
+                if silence > rx.resync_after:
+                    rx.resyncs += 1  # the sender was silent: this frame is the new reference
+                elif delta == 0:
+                    return self._fail(rx, "counter_repeat", rx.spec.counter_signal, f"counter {counter} repeated")
+                elif delta > self.max_delta:
+                    rx.last_counter = counter
+                    return self._fail(rx, "counter_jump", rx.spec.counter_signal,
+                                      f"counter {last} -> {counter} (step {delta} > {self.max_delta})")
+                else:
+                    rx.lost += delta - 1
         rx.last_counter = counter
         if rx.fields is not None:
             word = int.from_bytes(data, "little")
@@ -210,6 +247,11 @@ class Receiver:
                     out[k] += getattr(rx, k)
         out["unknown_id"] = self.unknown_id
         return out
+
+    @property
+    def resyncs(self) -> int:
+        """Frames taken as a new counter reference after their sender's silence, over all messages."""
+        return sum(rx.resyncs for rx in self._rx.values())
 
     def e2e_faulted(self, name: str) -> bool:
         """True once ``fault_threshold`` bad frames of ``name`` arrived without a good one between."""

@@ -15,7 +15,13 @@ Every key has a default, so a config without a `can:` section runs on the in-pro
       host: 127.0.0.1           # socketcand server address (loopback only)
       port: 29536               # socketcand server port
       dbc: ""                   # DBC file (relative: to the config file); "" = the project's dbc/drive.dbc
-      e2e_max_delta_counter: 1  # counter steps accepted as in sequence (AUTOSAR MaxDeltaCounter), 1..14
+      e2e_max_delta_counter: 3  # counter steps accepted as in sequence (AUTOSAR MaxDeltaCounter), 1..14:
+                                #   up to 2 lost frames in a row and the next good frame is used
+      e2e_resync_after: 0.5     # s of a sender's silence after which its next frame (CRC good) is the new
+                                #   counter reference, counted as a resync (a restarted controller or
+                                #   driver); at least (e2e_max_delta_counter + 1) cycle times of the
+                                #   message; 0 = never resynchronise (a restarted sender's first frame is
+                                #   a counter_jump)
       e2e_fault_threshold: 3    # bad frames of one message in a row that make an E2E fault
       timeout_cycles: 3         # a message is stale after this many of its periods without a good frame
       timeouts: {}              # per-message override in seconds, e.g. {MotorFb: 0.005}
@@ -52,7 +58,8 @@ class CanConfig:
     host: str = "127.0.0.1"  # socketcand
     port: int = 29536  # socketcand
     dbc: str = ""  # resolved path of the DBC, "" = the project's
-    e2e_max_delta_counter: int = 1
+    e2e_max_delta_counter: int = 3
+    e2e_resync_after: float = 0.5  # s; 0 = never
     e2e_fault_threshold: int = 3
     timeout_cycles: int = 3
     timeouts: tuple[tuple[str, float], ...] = ()  # (message name, seconds)
@@ -130,6 +137,7 @@ def load_can(sec: Section) -> CanConfig:
         dbc=dbc,
         e2e_max_delta_counter=int(sec.number("e2e_max_delta_counter", d.e2e_max_delta_counter, integer=True, lo=1,
                                              hi=14)),
+        e2e_resync_after=float(sec.number("e2e_resync_after", d.e2e_resync_after, nonneg=True, hi=3600.0)),
         e2e_fault_threshold=int(sec.number("e2e_fault_threshold", d.e2e_fault_threshold, integer=True, lo=1,
                                            hi=1000)),
         timeout_cycles=int(sec.number("timeout_cycles", d.timeout_cycles, integer=True, lo=1, hi=1000)),
