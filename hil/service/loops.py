@@ -8,7 +8,9 @@ with the virtual hardware's loops (``firmware_sim.runtime`` imports it from here
   ``WAKE`` s to look at the stop flag), one cycle per Sync; a quiet time master is the service's
   ``idle`` (lost time after lockstep_timeout, the sd_notify watchdog still fed).
 
-Both end when ``stop`` is set, ``cycles`` cycles have run or ``duration`` service seconds have passed:
+Both end when ``stop`` is set, ``cycles`` cycles have run or ``duration`` service seconds have passed
+(counted from the service's own first cycle, not from the time master's t = 0: a lockstep service started
+against a simulator that already ran still runs its whole duration):
 then the service is asked to stop driving, the loop runs on while the torque ramps to zero (at most
 ramp cycles + 3), and ``Service.close`` sends the final frames.
 """
@@ -35,7 +37,7 @@ class RunSummary:
     t: float  # service time at the end, s
     wall: float  # s
     overruns: int
-    state: str  # the state the run ended in (close() then stops a RUNNING service: drivers disabled)
+    state: str  # the state the run ended in, as the log's last transition (close() stops a RUNNING service)
     fault: str
     reason: str  # why the run ended
     timing: str  # the timing report line
@@ -89,6 +91,7 @@ class Service(Protocol):
     ramp_cycles: int
     cycles_run: int
     cycle_no: int
+    first_cycle: int | None  # the cycle number of the first cycle run (lockstep: the time master's)
     t: float
     end_reason: str
 
@@ -126,8 +129,9 @@ def _done(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: int | Non
         return stop.reason or "stop requested"
     if cycles is not None and svc.cycles_run >= cycles:
         return f"{cycles} cycles run"
-    if end_cycle is not None and svc.cycle_no >= end_cycle:
-        return f"duration reached (t = {svc.t:g} s)"
+    first = svc.first_cycle
+    if end_cycle is not None and first is not None and svc.cycle_no - first >= end_cycle:
+        return f"duration reached ({(svc.cycle_no - first) * svc.period:g} s since the first cycle, t = {svc.t:g} s)"
     return ""
 
 

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 
 from hil.config import Config
 from hil.model import Params, equations as eq
-from hil.protocol.messages import ClutchMode, DriverRequest, DriverState, EncoderStatus, MotorMode
+from hil.protocol.messages import ClutchFault, ClutchMode, DriverRequest, DriverState, EncoderStatus, MotorFault, \
+    MotorMode
 from hil.service.monitor import Health
 from hil.service.state import Fault, State
 
@@ -161,14 +162,25 @@ def driver_state_cause(st: State, h: Health, cycle: int, en: Enabling, lim: Limi
     return ""
 
 
-def lockstep_silence(sync_cycle: int | None, silent: float, lim: Limits) -> Trip | None:
+def lockstep_silence(sync_cycle: int | None, silent: float, lim: Limits, answered: bool = True) -> Trip | None:
     """Lockstep, no Sync for ``silent`` wall seconds: lost time after lockstep_timeout (the time master is
-    gone: BUS), or no first Sync within ready_timeout (STALE_FEEDBACK); both immediate."""
+    gone: BUS), or no first Sync within ready_timeout (STALE_FEEDBACK); both immediate.
+
+    ``answered`` False: the time master has not stepped on the service's commands yet (fewer than two
+    cycles run). A simulator that ran without a controller steps only every
+    drivers.lockstep.command_timeout (1 s) and the service may join just after one of its Syncs: until
+    the master has answered, its silence is judged against ready_timeout, not lockstep_timeout."""
     if sync_cycle is None:
         if silent < lim.ready_timeout:
             return None
         return Trip(Fault.STALE_FEEDBACK, f"no Sync from the time master within ready_timeout "
                                           f"{lim.ready_timeout:g} s", immediate=True)
+    if not answered:
+        if silent < max(lim.ready_timeout, lim.lockstep_timeout):
+            return None
+        return Trip(Fault.BUS, f"lost time: no Sync for {silent:.3f} s after cycle {sync_cycle}: the time master "
+                               f"did not step on the service's first commands (ready_timeout "
+                               f"{lim.ready_timeout:g} s)", immediate=True)
     if silent < lim.lockstep_timeout:
         return None
     return Trip(Fault.BUS, f"lost time: no Sync for {silent:.3f} s (lockstep_timeout {lim.lockstep_timeout:g} s) "
@@ -210,12 +222,28 @@ def reset_verification(h: Health, cycle: int, requested: int, deadline: int, lim
     return None
 
 
+def start_resets(motor: tuple[DriverState, MotorFault] | None,
+                 clutch: tuple[DriverState, ClutchFault] | None) -> tuple[str, ...]:
+    """At the service's start (its first INIT): the drivers latched in CMD_TIMEOUT, the one fault a
+    controller's own absence causes (it crashed, its PC rebooted: the drives stayed up and timed out).
+    Their cause ends with this start, so each is sent one FAULT_RESET (verified within reset_timeout);
+    a driver latched in any other fault keeps it until an operator's reset. ``motor``/``clutch``: the
+    latest frames' (state, fault), None before the first."""
+    out = []
+    if motor is not None and motor[0] == DriverState.FAULT and motor[1] == MotorFault.CMD_TIMEOUT:
+        out.append("MotorDriver")
+    if clutch is not None and clutch[0] == DriverState.FAULT and clutch[1] == ClutchFault.CMD_TIMEOUT:
+        out.append("ClutchDriver")
+    return tuple(out)
+
+
 # --- what the drivers are asked for, and the output ---------------------------------------------------
 
-def driver_requests(st: State, h: Health, tau_out: float, safe_hold: bool, resetting: bool) -> tuple[int, int]:
+def driver_requests(st: State, h: Health, tau_out: float, safe_hold: bool, resetting: bool,
+                    start_reset: tuple[str, ...] = ()) -> tuple[int, int]:
     """StateRequest's (motor, clutch) requests: ENABLE both while RUNNING; else READY, but ENABLE the motor
     while its torque still ramps down and the clutch while it holds its safe state; FAULT_RESET to a
-    driver in FAULT while a reset is verified."""
+    driver in FAULT while a reset is verified, and to the drivers of ``start_reset`` (``start_resets``)."""
     if st == State.RUNNING:
         req = (DriverRequest.ENABLE, DriverRequest.ENABLE)
     else:
@@ -223,8 +251,8 @@ def driver_requests(st: State, h: Health, tau_out: float, safe_hold: bool, reset
         clutch_on = safe_hold and h.clutch_state == DriverState.ENABLED and st != State.INIT
         req = (DriverRequest.ENABLE if motor_on else DriverRequest.READY,
                DriverRequest.ENABLE if clutch_on else DriverRequest.READY)
-    if resetting:
-        faulted = h.in_fault
+    if resetting or start_reset:
+        faulted = h.in_fault if resetting else tuple(d for d in start_reset if d in h.in_fault)
         req = (DriverRequest.FAULT_RESET if "MotorDriver" in faulted else req[0],
                DriverRequest.FAULT_RESET if "ClutchDriver" in faulted else req[1])
     return req

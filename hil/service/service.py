@@ -114,6 +114,7 @@ class Service:
         self.times = CycleTimes()
 
         self.cycle_no = -1  # index of the present cycle (lockstep: the unwrapped Sync cycle)
+        self.first_cycle: int | None = None  # cycle_no of the first cycle run (a duration counts from it)
         self.t = 0.0
         self.cycles_run = 0
         self.overruns = 0
@@ -128,6 +129,8 @@ class Service:
         self._init_cycle: int | None = None
         self._reset_req = False
         self._reset_deadline: int | None = None
+        self._start_reset: tuple[str, ...] = ()  # drivers sent FAULT_RESET at the start (safety.start_resets)
+        self._start_reset_until: int | None = None  # ... until this cycle; -1: the start's one try is spent
         self._run_req = False
         self.run_wanted = self.enable_mode == "auto"
         self._stop_reason = ""
@@ -139,7 +142,6 @@ class Service:
         self._wd_on = self.notifier.watchdog_interval is not None  # sd_notify's watchdog asked for
         self.started = False
         self.closed = False
-        self._run_state: State | None = None
         self.end_reason = ""
 
     @property
@@ -203,7 +205,6 @@ class Service:
             self.end_reason = reason
         if not self.closed:
             self.closed = True
-            self._run_state = self.sm.state  # the summary reports the state the run ended in
             if self.sm.state == State.RUNNING:
                 self.sm.stop(f"service exit: {self.end_reason or 'closed'}")
             self._final_frames()
@@ -219,7 +220,7 @@ class Service:
         return self.summary()
 
     def summary(self) -> RunSummary:
-        state = self._run_state if self._run_state is not None else self.state
+        state = self.state  # after close(): the state the drivers were left in (a RUNNING service stops)
         return RunSummary(self.mode, self.cycles_run, self.t, self.perf() - self._first_wall, self.overruns,
                           state.name, self.fault.name, self.end_reason or "running",
                           self.times.report(self.overruns),
@@ -266,6 +267,8 @@ class Service:
             self.overruns = tick.overruns
         if self.cycle_no >= 0 and cycle > self.cycle_no + 1 and tick is None:
             link.syncs_skipped += cycle - self.cycle_no - 1
+        if self.first_cycle is None:
+            self.first_cycle = cycle
         self.cycle_no = cycle
         self.t = t = round(cycle * self.period, 12)
         self.h, self.fb = self.mon.observe(cycle)
@@ -315,6 +318,8 @@ class Service:
         if trip is None and st == State.INIT:
             if self._init_cycle is None:
                 self._init_cycle = cycle
+            if self._start_reset_until != -1:
+                self._start_reset_step(cycle)
             ready = safety.init_check(h, cycle - self._init_cycle, self.lim)
             if ready is True:
                 sm.drivers_ready("every driver heard from and READY, encoder OK")
@@ -328,6 +333,32 @@ class Service:
         if trip is not None:
             self._trip(trip)
 
+    def _start_reset_step(self, cycle: int) -> None:
+        """The start's one FAULT_RESET to drivers latched in CMD_TIMEOUT (a controller that restarted against
+        drives that stayed up), verified within reset_timeout; then the normal INIT rules."""
+        if self._start_reset_until is None:
+            if self.h.motor_state is None or self.h.clutch_state is None or cycle < self._init_cycle + 2:
+                # decided once both drivers have been heard from and have this controller's DriveCmds (a
+                # driver clears CMD_TIMEOUT only with a valid DriveCmd within its timeout; the DriveCmd
+                # goes out after the StateRequest in each cycle)
+                return
+            m, c = self.mon.mfb, self.mon.cfb
+            targets = safety.start_resets(None if m is None else (m.motor_state, m.motor_fault),
+                                          None if c is None else (c.clutch_state, c.clutch_fault))
+            if not targets:
+                self._start_reset_until = -1
+                return
+            self._start_reset = targets
+            self._start_reset_until = cycle + self.lim.reset_cycles
+            log.info("INIT: %s latched CMD_TIMEOUT (this controller was absent): FAULT_RESET once, verifying "
+                     "within %g s", ", ".join(targets), self.lim.reset_timeout)
+        elif not any(d in self.h.in_fault for d in self._start_reset) or cycle >= self._start_reset_until:
+            still = [d for d in self._start_reset if d in self.h.in_fault]
+            if still:
+                log.warning("INIT: %s still in FAULT after the start's FAULT_RESET", ", ".join(still))
+            self._start_reset = ()
+            self._start_reset_until = -1
+
     def _trip(self, trip: safety.Trip) -> None:
         if self.sm.trip(trip.fault, trip.reason):
             self._stop_driving(trip.immediate)
@@ -338,7 +369,8 @@ class Service:
 
     def _no_sync(self, now: float) -> None:
         """Lockstep without a Sync in the queue: after lockstep_timeout wall seconds, lost time."""
-        trip = safety.lockstep_silence(self.link.sync_cycle, now - self._last_sync_wall, self.lim)
+        trip = safety.lockstep_silence(self.link.sync_cycle, now - self._last_sync_wall, self.lim,
+                                       answered=self.cycles_run >= 2)
         if trip is None:
             return
         st = self.sm.state
@@ -466,7 +498,7 @@ class Service:
 
     def _write(self, cycle: int) -> None:
         req = safety.driver_requests(self.sm.state, self.h, self.tau_out, self.safe_hold,
-                                     self._reset_deadline is not None)
+                                     self._reset_deadline is not None, self._start_reset)
         self.link.write(cycle, req, self.sm.state, self.sm.fault, self.motor_mode, self.clutch_mode, self.tau_out,
                         self.i_out)
 
