@@ -166,6 +166,7 @@ def test_the_summary_reports_the_state_the_log_ended_in():
         rig.close()
     assert summary.transitions[-1][:2] == ("RUNNING", "READY")
     assert summary.state == "READY" and "final state READY" in summary.line()
+    assert summary.run_state == "RUNNING"  # what the bench reports: the run was still running at its end
 
 
 def test_lockstep_silence_before_the_time_master_answered_is_judged_against_ready_timeout():

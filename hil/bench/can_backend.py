@@ -155,7 +155,7 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
         data.update(_true_columns(hw.plant, states, len(data["t"])))
     st = hw.stats()
     info = {"mode": "lockstep", "cycles": summary.cycles, "loop_wall": wall, "missed_syncs": missed,
-            "state": summary.state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
+            "state": summary.run_state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
             "frames_received_hw": st.received, "commands": st.commands, "e2e": summary.e2e,
             "transitions": len(summary.transitions), "can_log": can_log or ""}
     if recorder is not None:  # frame time = can_log_epoch + simulated time (Unix s)
@@ -214,7 +214,7 @@ def _run_realtime(cfg: Config, scn: Scenario, strategy: str,
             bus.shutdown()
         sim.stop(timeout=10.0)
     data = tel.columns_dict()
-    info = {"mode": "realtime", "cycles": summary.cycles, "loop_wall": wall, "state": summary.state,
+    info = {"mode": "realtime", "cycles": summary.cycles, "loop_wall": wall, "state": summary.run_state,
             "fault": summary.fault, "e2e": summary.e2e, "first_cycle": int(data["cycle"][0]) if len(data["t"]) else -1,
             "can_log": can_log or ""}
     return data, info

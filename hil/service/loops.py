@@ -45,6 +45,7 @@ class RunSummary:
     e2e: dict[str, int]
     send_errors: int
     telemetry_rows: int
+    run_state: str = ""  # the state when the run ended, before close() stopped a RUNNING service
 
     def line(self) -> str:
         rate = f"{self.cycles / self.wall:.0f} cycles/s wall" if self.wall > 0 else ""

@@ -114,6 +114,7 @@ class Service:
         self.times = CycleTimes()
 
         self.cycle_no = -1  # index of the present cycle (lockstep: the unwrapped Sync cycle)
+        self._run_state: State | None = None  # the state when close() began
         self.first_cycle: int | None = None  # cycle_no of the first cycle run (a duration counts from it)
         self.t = 0.0
         self.cycles_run = 0
@@ -205,6 +206,7 @@ class Service:
             self.end_reason = reason
         if not self.closed:
             self.closed = True
+            self._run_state = self.sm.state
             if self.sm.state == State.RUNNING:
                 self.sm.stop(f"service exit: {self.end_reason or 'closed'}")
             self._final_frames()
@@ -225,7 +227,8 @@ class Service:
                           state.name, self.fault.name, self.end_reason or "running",
                           self.times.report(self.overruns),
                           [(a.name, b.name, r) for a, b, r in self.sm.transitions], self.rx.totals(),
-                          self.link.send_errors, self.telemetry.rows)
+                          self.link.send_errors, self.telemetry.rows,
+                          (self._run_state or state).name)
 
     def _final_frames(self) -> None:
         """Torque off and the drivers told to disable (a clutch held in its safe state stays enabled: its
