@@ -24,6 +24,10 @@ on the same reference and load; ``hil simulate`` ignores the list)::
 Each entry: ``strategy`` (required, one of hil.control's), ``label`` (default: the strategy, plus
 "exchange off"; unique), ``exchange`` (on | off; default: the config's control.exchange) and
 ``fixed_coupling`` (N m s/rad, the held coupling of baseline and of exchange: off; default: the config's).
+Ablations and counterfactuals: ``preview: off`` (the predictive strategy without the reference's
+preview), ``load: held`` (the same run with the load held at its value at t = 0: what the load's changes
+do is the difference), ``drive: rigid`` (the rigid drive of the same total inertia: the clutch replaced
+by a solid coupling, see hil.bench.runner.rigid_drive).
 
 A scenario may inject faults (``faults:``, a list; the virtual hardware, firmware_sim, applies them; the
 schema is here so that a scenario is validated whole wherever it is read). Every fault has a kind and a
@@ -296,6 +300,14 @@ class Variant:
     strategy: str
     exchange: bool | None = None  # None: the config's control.exchange
     fixed_coupling: float | None = None  # N m s/rad; None: the config's control.fixed_coupling
+    preview: bool | None = None  # None: the config's control.predictive.preview (an ablation when off)
+    load: str = ""  # "" the scenario's load; "held": held at its value at t = 0 (the counterfactual run)
+    drive: str = ""  # "" this drive; "rigid": the rigid drive of the same total inertia (hil.bench.runner)
+
+    @property
+    def ablation(self) -> bool:
+        """An ablation or counterfactual run (preview off, load held): analysed, not one of the compared."""
+        return self.preview is False or self.load == "held"
 
 
 # --- faults: ----------------------------------------------------------------------------------------
@@ -516,6 +528,13 @@ def _parse_compare(top: Section, problems: Problems, open_loop: bool) -> tuple[V
             if exchange is None:
                 problems.add(sec.key("exchange"), sec.data["exchange"], "must be on or off")
         fixed = sec.number("fixed_coupling", nonneg=True) if sec.raw("fixed_coupling", None) is not None else None
+        preview = None
+        if sec.has("preview"):
+            preview = _on_off(sec.raw("preview"))
+            if preview is None:
+                problems.add(sec.key("preview"), sec.data["preview"], "must be on or off")
+        load = sec.choice("load", LOAD_MODES, "") if sec.has("load") else ""
+        drive = sec.choice("drive", DRIVES, "") if sec.has("drive") else ""
         default_label = strategy + (", exchange off" if exchange is False else "")
         label = sec.string("label", default_label).strip()
         if not label:
@@ -523,8 +542,12 @@ def _parse_compare(top: Section, problems: Problems, open_loop: bool) -> tuple[V
         elif any(v.label == label for v in out):
             problems.add(sec.key("label"), label, "is already used by an earlier compare entry: labels must be unique")
         sec.finish()
-        out.append(Variant(label, strategy, exchange, fixed))
+        out.append(Variant(label, strategy, exchange, fixed, preview, load, drive))
     return tuple(out)
+
+
+LOAD_MODES = ("held",)  # compare[].load: the counterfactual run with the load held at its t = 0 value
+DRIVES = ("rigid",)  # compare[].drive: the rigid drive of the same total inertia
 
 
 def load_scenario(path: str) -> Scenario:

@@ -113,7 +113,7 @@ def closed_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int,
         fb = Feedback(w_m, w_f, a * w_m + b * w_f, float(x[ii]))
         ref = Reference(w_list[k], (w_list[k + 1] - w_list[k]) / dt, w_all[k + 1:k + 1 + H] if H else None)
         cmd = strat.update(fb, ref, float(t[k]))
-        i_sp = cmap.current(cmd, eq.slip(p, w_m, w_f))
+        i_sp = cmap.current(cmd, eq.slip(pc, w_m, w_f))
         tau_cmd[k], c_cmd[k], i_cmd[k] = cmd.tau_m, cmd.coupling, i_sp
         T_hat[k], status[k] = cmd.T_hat, code[cmd.status]
         if k < N:
@@ -150,7 +150,10 @@ def excitation_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int) -> di
     return telemetry_from_run(p, run, scn.reference(t), tau_cmd, np.full(N + 1, np.nan), i_cmd, T_L)
 
 
-def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: bool | None = None) -> SimResult:
+def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: bool | None = None,
+             controller: Config | None = None) -> SimResult:
+    """Run scn on the model of cfg. controller: the config the strategy is built from when it differs from
+    the plant's (model mismatch; the control period is cfg's simulation.dt); None: cfg."""
     p = Params.from_config(cfg)
     dt = cfg.simulation.dt
     N = int(round(scn.duration / dt))
@@ -162,5 +165,7 @@ def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: b
     elif scn.excitation is not None and strategy is None:
         tel = excitation_loop(cfg, scn, integ, N)
     else:
-        tel = closed_loop(cfg, scn, integ, N, strategy)
+        # the strategy on the controller's config (model mismatch) against the plant of cfg (integ)
+        tel = closed_loop(controller or cfg, scn, integ, N, strategy,
+                          controller=None if controller is None else Params.from_config(controller))
     return SimResult(tel, compute_metrics(tel, cfg.motor.torque_max))

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from conftest import edited, scenario_path
+from conftest import config_path, edited, scenario_path
 from hil.bench.runner import BenchRun, run, variant_config
 from hil.config import parse_config
 from hil.errors import HilError
@@ -131,19 +131,33 @@ def test_every_experiment_runs_shortened_and_the_report_is_written(cfg_file, tmp
     res = run_experiments(cfg_file, str(out), duration_scale=0.05, sweep=False, jobs=1, stream=err)
     report = (out / "report.md").read_text()
     for e in EXPERIMENTS:
-        assert f"## Experiment {e.number}:" in report
+        assert f"## {e.heading}:" in report
     data = json.loads((out / "metrics.json").read_text())
     assert set(data["experiments"]) == {e.key for e in EXPERIMENTS}
     for k in ("exp2", "exp3", "exp4"):
         assert data["experiments"][k]["analyses_run_of"] == "exp1"
         assert data["experiments"][k]["runs"] == data["experiments"]["exp1"]["runs"]
-    for key, labels in (("exp1", 3), ("exp5", 3), ("exp6", 3)):
+    for key, labels in (("exp1", 7), ("exp5", 4), ("exp6", 3), ("pulses", 4), ("fig3-5", 1), ("fig9-10", 3)):
         runs = data["experiments"][key]["runs"]
         assert len(runs) == labels
         for r in runs.values():
-            for m in ("rms_error", "peak_tau_cmd", "violation_indicator", "power_balance_error"):
+            for m in ("rms_error", "peak_tau_cmd", "violation_indicator", "power_balance_error", "energy_motor",
+                      "energy_clutch_heat", "energy_per_travel"):
                 assert m in r["metrics"]
-    assert "[" in err.getvalue() and "9/9" in err.getvalue()  # the progress bar
+    for key, e in data["experiments"].items():  # the baseline PI's clamp: never beyond the motor's torque limit
+        for r in e["runs"].values():
+            if r["strategy"] == "baseline":
+                assert r["metrics"]["peak_tau_cmd"] <= 7.2 + 1e-12, key
+    n = 7 + 4 + 3 + 4 + 1 + 3 + len(data["studies"])
+    assert "[" in err.getvalue() and f"{n}/{n}" in err.getvalue()  # the progress bar
+    # every finding says its rule and whether it can fail; the count leaves the by-construction ones out
+    claims = data["claims"]
+    assert claims and all({"rule", "numbers", "can_fail", "verdict"} <= set(c) for c in claims)
+    by = [c for c in claims if not c["can_fail"]]
+    assert by and all(c["verdict"] == "by construction" for c in by)
+    counts = data["claim_counts"]
+    assert counts["by_construction"] == len(by)
+    assert counts["reproduced"] + counts["not_reproduced"] + counts["not_decidable"] == len(claims) - len(by)
     assert res.findings and all(f.verdict in (True, False, None) for _, f in res.findings)
     if res.plot_error == "":
         pngs = os.listdir(out / "plots")
@@ -176,8 +190,15 @@ def test_verdicts_follow_the_metrics(cfg):
                                  {"violation_indicator": viol, "peak_tau_cmd": 9.0, "peak_tau_m": 7.2,
                                   "saturation_fraction": 0.2, "max_abs_error": 1.0}, 0.0)
     f = {x.claim: x for x in claims_exp6(Ctx(experiment("exp6"), cfg, s6.compare, runs))}
-    assert f["baseline A demands more than the allowable motor torque (violation indicator > 0)"].verdict is True
-    assert f["B with the exchange disabled exceeds the limit as well (violation indicator > 0)"].verdict is False
+    # the violation indicator is bounded by every strategy's own clamp: reported, never counted
+    assert not f["baseline A demands more than the allowable motor torque (violation indicator > 0)"].can_fail
+    assert not f["B in full stays within the allowable motor torque over the whole run"].can_fail
+    sat = "baseline A and B with the exchange disabled work at the motor's limit during the load peak"
+    assert f[sat].can_fail and f[sat].verdict is True
+    for lab in runs:
+        runs[lab].metrics["saturation_fraction"] = 0.0
+    f = {x.claim: x for x in claims_exp6(Ctx(experiment("exp6"), cfg, s6.compare, runs))}
+    assert f[sat].verdict is False
 
 
 # --- the sweep ---------------------------------------------------------------------------------------------
@@ -403,3 +424,96 @@ def test_hil_without_firmware_sim_runs_offline_and_refuses_can_in_one_line(cfg_f
     assert out.stderr.strip().splitlines() == [
         "hil bench: backend can: the virtual hardware (firmware_sim) is not installed on this PC: use --backend "
         "offline, or install the full distribution"]
+
+
+# --- fairness: mismatch, the rigid drive, the lead statistic, the tuning ----------------------------------
+def test_mismatch_keeps_the_controller_on_the_nominal_config(cfg):
+    """Fact: in the model-mismatch view the controller keeps the nominal config while the plant is perturbed:
+    the baseline holds the nominal coupling_max (2.0) against a plant whose clutch is 25 % weaker; in the
+    matched view it is handed the perturbed config and holds that clutch's coupling_max (1.5)."""
+    from hil.bench.runner import run
+    from hil.bench.sweep import apply_point
+
+    scn = load_scenario(scenario_path("exp6"))
+    pcfg, pscn = apply_point(cfg, scn, {"clutch_bounds": -0.25})
+    v = Variant("b", "baseline")
+    mism = run(cfg, pscn, v, duration_scale=0.02, plant=pcfg).telemetry
+    matched = run(pcfg, pscn, v, duration_scale=0.02).telemetry
+    assert mism["c_cmd"][0] == pytest.approx(cfg.clutch.coupling_max)
+    assert matched["c_cmd"][0] == pytest.approx(pcfg.clutch.coupling_max)
+
+
+def test_rigid_drive_never_slips_and_has_the_same_inertia(cfg):
+    """Fact: the rigid drive (the clutch replaced by a solid coupling) turns as one body: w_m = w_f = w_o
+    through a load pulse, with the drive's total inertia (kinetic energy 1/2 J_total w^2)."""
+    from hil.bench.runner import rigid_drive, run
+
+    scn = load_scenario(scenario_path("load-pulses"))
+    tel = run(cfg, scn, Variant("r", "baseline", drive="rigid"), duration_scale=0.12).telemetry
+    assert np.max(np.abs(tel["w_f"] - tel["w_o"])) < 1e-9 and np.max(np.abs(tel["w_m"] - tel["w_o"])) < 1e-9
+    J = cfg.inertia.motor + cfg.inertia.flywheel + cfg.inertia.output
+    assert tel["E"][-1] == pytest.approx(0.5 * J * tel["w_o"][-1] ** 2, rel=1e-9)
+    assert rigid_drive(cfg).inertia == cfg.inertia
+
+
+def test_lead_interval_tells_a_lead_from_a_lag():
+    """Fact: the lag statistic of Exp. 3 finds a signal that moves 0.2 s before another (interval below 0),
+    one that moves 0.2 s after it (interval above 0), and its bootstrap interval covers the true shift."""
+    from hil.bench.claims import lead_interval
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 12.0, 0.01)
+    base = np.convolve(rng.standard_normal(len(t) + 400), np.ones(40) / 40, mode="same")
+    x = base[200:200 + len(t)]
+    ahead = base[220:220 + len(t)] + 0.05 * rng.standard_normal(len(t))  # y(t) = x(t + 0.2): y leads
+    behind = base[180:180 + len(t)] + 0.05 * rng.standard_normal(len(t))
+    lag, r, lo, hi = lead_interval(t, x, ahead, n_boot=60)
+    assert lag == pytest.approx(-0.2, abs=0.02) and hi < 0 and lo <= -0.2 <= hi + 0.02
+    lag, r, lo, hi = lead_interval(t, x, behind, n_boot=60)
+    assert lag == pytest.approx(0.2, abs=0.02) and lo > 0
+
+
+def test_tuning_is_reproducible_and_writes_the_config(cfg, tmp_path):
+    """Fact: the tuning is deterministic (the same config and budget give the same gains), never returns a
+    worse cost than where it started, and writes its gains into the config's control: section between its
+    markers, which the config reader then returns; writing again replaces the block."""
+    import shutil
+
+    from hil.bench import tuning as T
+    from hil.config import load_config as load
+
+    kw = dict(budget=5, training=("load-step",))
+    a, b = T.tune(cfg, ["baseline"], **kw), T.tune(cfg, ["baseline"], **kw)
+    assert a[0].gains == b[0].gains and a[0].cost["J"] <= a[0].start_cost["J"]
+    path = tmp_path / "c.yaml"
+    shutil.copy(config_path("paper-viscous"), path)
+    T.write_gains(str(path), a, 5)
+    T.write_gains(str(path), a, 5)
+    text = path.read_text()
+    assert text.count(T.TUNED_BEGIN) == 1 and text.count(T.TUNED_END) == 1
+    bc = load(str(path)).control.baseline
+    assert bc.kp == pytest.approx(a[0].cfg.control.baseline.kp, rel=1e-5)
+
+
+def test_measured_speeds_are_the_encoders_quantum():
+    """Fact: the tuning's sensor is the drive's encoder: the measured speed is a whole number of counts per
+    period, 2 pi / (cpr dt) = 1.534 rad/s for 4096 counts at 1 kHz, and its mean is the true speed."""
+    from hil.bench.tuning import Measured
+    from hil.control.types import Command, Feedback, Strategy
+
+    seen = []
+
+    class Echo(Strategy):
+        def reset(self):
+            pass
+
+        def update(self, fb, ref, t):
+            seen.append(fb.w_o)
+            return Command(0.0, 0.0)
+
+    m = Measured(Echo(), 4096, 1e-3)
+    for k in range(2000):
+        m.update(Feedback(10.0, 10.0, 10.0), 0.0, k * 1e-3)
+    q = 2 * np.pi / (4096 * 1e-3)
+    vals = np.array(seen[1:])
+    assert np.allclose(vals / q, np.round(vals / q)) and np.mean(vals) == pytest.approx(10.0, abs=0.01)

@@ -60,10 +60,22 @@ def test_experiment_scenarios_load_and_compare():
     for k in range(1, 7):
         s = load_scenario(scenario_path(f"exp{k}"))
         assert s.compare and s.open_loop is None, k
-    strategies = {k: [(v.strategy, v.exchange) for v in load_scenario(scenario_path(f"exp{k}")).compare]
-                  for k in (5, 6)}
+    strategies = {k: [(v.strategy, v.exchange) for v in load_scenario(scenario_path(f"exp{k}")).compare
+                      if not v.ablation] for k in (5, 6)}
     for k in (5, 6):  # the ablation's three configurations
         assert strategies[k] == [("baseline", None), ("predictive", False), ("predictive", None)]
+
+
+@pytest.mark.parametrize("entry, key", [
+    ({"strategy": "predictive", "preview": "maybe"}, "compare[0].preview = 'maybe': must be on or off"),
+    ({"strategy": "baseline", "load": "off"}, "compare[0].load = 'off': must be one of held"),
+    ({"strategy": "baseline", "drive": "stiff"}, "compare[0].drive = 'stiff': must be one of rigid"),
+])
+def test_ablation_keys_of_compare_are_checked(entry, key):
+    """Fact: the ablation and counterfactual keys of a compare entry (preview, load, drive) are validated
+    like the others: one line naming the key and the rule."""
+    lines = problems([entry])
+    assert len(lines) == 1 and key in lines[0], lines
 
 
 def test_experiments_2_to_4_repeat_the_run_of_experiment_1():

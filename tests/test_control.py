@@ -104,7 +104,8 @@ def test_predictive_demand_within_bounds_at_every_step(runs, name, scenario):
     """Every applied predictive command respects |tau_m| <= min(torque_max, power_max / |w_m|) and
     coupling_min <= c <= coupling_max, also in the limit regime (a 120 rad/s step that reaches the power
     limit, then a 3 N m load), so its violation indicator is 0; the motor speed stays near the soft
-    limit (0.9 speed_max) where the law strategies' demand is far beyond torque_max."""
+    limit (0.9 speed_max). The baseline PI's output is clamped to the same limit (anti-windup): in the limit
+    regime it works at the limit (saturation_fraction) without ever demanding more."""
     cfg = load_config(config_path(name))
     p = Params.from_config(cfg)
     r = runs(name, scenario, "predictive")
@@ -117,7 +118,11 @@ def test_predictive_demand_within_bounds_at_every_step(runs, name, scenario):
     assert r.metrics["violation_indicator"] == 0.0
     assert tel["w_m"].max() <= cfg.motor.speed_max
     if scenario == "limit-step":
-        assert runs(name, scenario, "baseline").metrics["violation_indicator"] > 0.1
+        base = runs(name, scenario, "baseline")
+        lim_b = np.array([eq.torque_limit(p, eq.FLOAT, w) for w in base.telemetry["w_m"]])
+        assert np.all(np.abs(base.telemetry["tau_cmd"]) <= lim_b * (1 + 1e-12))
+        at = np.abs(base.telemetry["tau_m"]) >= 0.995 * lim_b
+        assert base.metrics["violation_indicator"] == 0.0 and np.mean(at) > 0.1
 
 
 def test_predictive_does_not_run_away_on_the_power_limit_after_an_overload():
@@ -323,8 +328,12 @@ def test_energy_rate_identity():
 def test_energy_function_never_increases_above_the_passivity_coupling():
     """Claim: with c(t) >= c_pass = k_w b^2 / (4 a^2) (the default c0), V = E(x~) never increases
     without load and decays (the output reaches the reference, the slip vanishes). Checked along a
-    sampled closed-loop run from a state with both tracking error and slip."""
+    sampled closed-loop run from a state with both tracking error and slip. (The default c0, not a tuned
+    one: a tuned c0 is at or above c_pass by the tuning's own bound, docs/tuning.md.)"""
+    from dataclasses import replace as _r
+
     cfg = _ideal()
+    cfg = _r(cfg, control=_r(cfg.control, energy_shaping=_r(cfg.control.energy_shaping, c0=None)))
     p = Params.from_config(cfg)
     strat = make_strategy(cfg, 1e-3, "energy_shaping", p=p)
     assert strat.passive and strat.c0 == pytest.approx(passivity_coupling(p, strat.k_w))

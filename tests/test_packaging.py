@@ -114,7 +114,7 @@ def test_the_wheel_works_from_any_directory(tmp_path):
     exp = _run([str(bin_ / "hil"), "experiments", "--quick", "--out", "exp", "--no-progress"], empty, env, 300)
     assert "Claims of the paper" in exp.stdout
     data = json.loads((empty / "exp" / "metrics.json").read_text(encoding="utf-8"))
-    assert set(data["experiments"]) == {f"exp{i}" for i in range(1, 7)}
+    assert {f"exp{i}" for i in range(1, 7)} | {"pulses", "fig3-5", "fig9-10"} == set(data["experiments"])
     assert "Config `configs/paper-viscous.yaml`" in (empty / "exp" / "report.md").read_text(encoding="utf-8")
 
     _run([str(bin_ / "hil"), "simulate", "--config", "paper-viscous", "--scenario", "exp1", "--out", "sim"], empty,

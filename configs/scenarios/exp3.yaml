@@ -17,3 +17,8 @@ compare:
   - {label: "A: energy shaping", strategy: energy_shaping}
   - {label: "B: predictive", strategy: predictive}
   - {label: "baseline (classical)", strategy: baseline}
+  # ablations and counterfactuals the claims' rules and explanations use (not in the plots):
+  - {label: "B: exchange off", strategy: predictive, exchange: off}   # Exp. 4: the exchange on vs off
+  - {label: "B: no preview", strategy: predictive, preview: off}      # Exp. 1: what the preview brings
+  - {label: "A: load held", strategy: energy_shaping, load: held}     # Exp. 2-4: the run without the load's
+  - {label: "B: load held", strategy: predictive, load: held}         #   changes (held at its t = 0 value)

@@ -19,3 +19,5 @@ compare:
   - {label: "A: baseline", strategy: baseline}
   - {label: "B: exchange off", strategy: predictive, exchange: off}
   - {label: "B: full", strategy: predictive}
+  # ablation for the explanation of claim 1: what the preview brings with the coupling held (not plotted)
+  - {label: "B: off, no preview", strategy: predictive, exchange: off, preview: off}

@@ -4,8 +4,10 @@ real-service telemetry alike; only the balance checks need the simulator's energ
 Definitions (SI units):
 
 * rms_error, max_abs_error: of e = w_ref - w_o over the run (rad/s).
-* settling_time: the first t from which |e| stays within the band max(2 % of max |w_ref|, 0.5 rad/s)
-  to the end of the run (s); None if the last sample is outside.
+* settling_time: the first t from which |e| stays within the band max(0.5 % of max |w_ref|, 0.05 rad/s)
+  to the end of the run (s); None if the last sample is outside. (The band is a servo speed loop's
+  steady accuracy; the former max(2 %, 0.5 rad/s) was wider than every error of Experiments 1-5, so it
+  read 0 for every strategy there.)
 * peak_tau_cmd, peak_tau_m: max |tau_cmd|, max |tau_m| (N m); peak_motor_power: max |tau_m w_m| (W).
 * violation_indicator: fraction of time |tau_cmd| > torque_max.
 * energy_motor: integral of max(P_motor, 0) (J, motor input); energy_regenerated: of max(-P_motor, 0);
@@ -25,6 +27,14 @@ Extra metrics (``extended_metrics``, the bench's; SI units), beside CONTRACT_MET
 * peak_load_power: max |P_load| (W).
 * peak_slip: max |w_f - w_o| (rad/s); peak_motor_speed: max |w_m| (rad/s).
 * final_abs_error: |w_ref - w_o| at the last sample (rad/s): whether a run ended on track.
+* energy_losses: the energy dissipated (J): clutch heat + mesh + viscous + Coulomb, from the integrator's
+  own integrals when present, else the trapezoid of the power columns there are.
+* energy_per_travel: energy_motor per radian the output turned, integral of |w_o| (J/rad): the motor
+  energy a strategy spends per unit of the motion it delivers (the report sets it beside the tracking
+  error: energy per unit of tracking).
+* coupling_cmd_min, coupling_cmd_max, coupling_cmd_mean: the range and mean of the coupling the strategy
+  asked for (N m s/rad): whether an adaptive clutch law moves at all.
+* rms_error_rate: RMS of de/dt (rad/s^2): how oscillatory the tracking error is.
 * rms_error_true, max_abs_error_true: the tracking error from the plant's true output speed, when the
   telemetry has the bench's ``w_o_true`` column (a CAN bench run: the contract's rms_error then comes
   from the measured, encoder-quantised speed).
@@ -45,7 +55,11 @@ CONTRACT_METRICS = ("rms_error", "max_abs_error", "settling_time", "peak_tau_cmd
                     "energy_load", "energy_balance_error", "power_balance_error")
 
 EXTRA_METRICS = ("saturation_fraction", "rms_flywheel_power", "energy_flywheel_released",
-                 "energy_flywheel_stored", "peak_load_power", "peak_slip", "peak_motor_speed", "final_abs_error")
+                 "energy_flywheel_stored", "peak_load_power", "peak_slip", "peak_motor_speed", "final_abs_error",
+                 "energy_losses", "energy_per_travel", "coupling_cmd_min", "coupling_cmd_max", "coupling_cmd_mean",
+                 "rms_error_rate")
+SETTLING_FRACTION = 0.005  # of max |w_ref|: the settling band
+SETTLING_FLOOR = 0.05  # rad/s: the band's floor (a reference at rest)
 
 _W_TERMS = ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry")
 
@@ -89,8 +103,13 @@ def power_balance_error(tel: Mapping[str, np.ndarray]) -> float:
     return float(np.max(np.abs(dE - p_net)) / scale)
 
 
+def settling_band(w_ref: np.ndarray) -> float:
+    """The settling band (rad/s): max(SETTLING_FRACTION max |w_ref|, SETTLING_FLOOR)."""
+    return max(SETTLING_FRACTION * float(np.max(np.abs(w_ref))) if len(w_ref) else 0.0, SETTLING_FLOOR)
+
+
 def settling_time(t: np.ndarray, e: np.ndarray, w_ref: np.ndarray) -> float | None:
-    band = max(0.02 * float(np.max(np.abs(w_ref))) if len(w_ref) else 0.0, 0.5)
+    band = settling_band(np.asarray(w_ref))
     outside = np.nonzero(np.abs(e) > band)[0]
     if len(outside) == 0:
         return float(t[0])
@@ -165,6 +184,22 @@ def extended_metrics(tel: Mapping[str, np.ndarray], torque_max: float,
     out["peak_slip"] = float(np.max(np.abs(np.asarray(tel["w_f"]) - np.asarray(tel["w_o"]))))
     out["peak_motor_speed"] = float(np.max(np.abs(tel["w_m"])))
     out["final_abs_error"] = float(abs(tel["w_ref"][-1] - tel["w_o"][-1])) if len(t) else None
+    if all(k in tel for k in ("W_clutch", "W_mesh", "W_visc", "W_dry")):
+        W = sum(np.asarray(tel[k], dtype=float) for k in ("W_clutch", "W_mesh", "W_visc", "W_dry"))
+        out["energy_losses"] = float(W[-1] - W[0]) if len(t) else 0.0
+    else:
+        out["energy_losses"] = sum(_trapz(np.asarray(tel[k], dtype=float), t)
+                                   for k in ("P_clutch", "P_mesh", "P_visc", "P_dry") if k in tel)
+    travel = _trapz(np.abs(np.asarray(tel["w_o"], dtype=float)), t)
+    e_motor = _trapz(np.maximum(np.asarray(tel["P_motor"], dtype=float), 0.0), t)
+    out["energy_per_travel"] = e_motor / travel if travel > 0 else None
+    c = np.asarray(tel["c_cmd"], dtype=float) if "c_cmd" in tel else np.array([])
+    c = c[np.isfinite(c)]
+    out["coupling_cmd_min"] = float(np.min(c)) if c.size else None
+    out["coupling_cmd_max"] = float(np.max(c)) if c.size else None
+    out["coupling_cmd_mean"] = float(np.mean(c)) if c.size else None
+    e_all = np.asarray(tel["w_ref"], dtype=float) - np.asarray(tel.get("w_o_true", tel["w_o"]), dtype=float)
+    out["rms_error_rate"] = float(np.sqrt(np.mean(np.gradient(e_all, t) ** 2))) if len(t) > 2 else None
     if "w_o_true" in tel:
         e = np.asarray(tel["w_ref"], dtype=float) - np.asarray(tel["w_o_true"], dtype=float)
         out["rms_error_true"] = float(np.sqrt(np.mean(e ** 2)))

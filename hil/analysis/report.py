@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -27,7 +27,8 @@ UNITS = {
     "saturation_fraction": "-", "rms_flywheel_power": "W", "energy_flywheel_released": "J",
     "energy_flywheel_stored": "J", "peak_load_power": "W", "peak_slip": "rad/s", "rms_error_true": "rad/s",
     "peak_motor_speed": "rad/s", "final_abs_error": "rad/s",
-    "max_abs_error_true": "rad/s",
+    "max_abs_error_true": "rad/s", "energy_losses": "J", "energy_per_travel": "J/rad", "coupling_cmd_min": "N m s/rad",
+    "coupling_cmd_max": "N m s/rad", "coupling_cmd_mean": "N m s/rad", "rms_error_rate": "rad/s^2",
 }
 
 # The table of every experiment: the contract's metrics, then the extras that explain them.
@@ -77,27 +78,70 @@ def metrics_table(columns: Mapping[str, Mapping[str, float | None]], names: Sequ
 @dataclass
 class Finding:
     """A claim checked against the runs: what was claimed, what the runs show, and the verdict
-    (True: reproduced, False: not reproduced, None: not decidable here); why: the reason when known."""
+    (True: reproduced, False: not reproduced, None: not decidable here); why: the reason when known, from
+    a run (an ablation's numbers), never assumed.
+
+    rule: the test, stated so that it can be checked (thresholds included); numbers: the values it
+    compared (name -> value); can_fail: False when the rule holds by construction (e.g. a strategy's own
+    constraint): such a finding is reported as such and never counted as reproduced."""
 
     claim: str
     observed: str
     verdict: bool | None
     why: str = ""
     source: str = ""  # where the claim is made (e.g. "paper, Experiment 1")
+    rule: str = ""
+    numbers: dict = field(default_factory=dict)
+    can_fail: bool = True
 
     @property
     def mark(self) -> str:
+        if not self.can_fail:
+            return "by construction"
         return {True: "reproduced", False: "NOT reproduced", None: "not decidable"}[self.verdict]
+
+    @property
+    def counted(self) -> bool:
+        """Whether the finding counts among the claims tested (a rule that cannot fail does not)."""
+        return self.can_fail
 
     def to_json(self) -> dict:
         return {"claim": self.claim, "observed": self.observed, "verdict": self.mark, "why": self.why,
-                "source": self.source}
+                "source": self.source, "rule": self.rule, "numbers": _plain(self.numbers),
+                "can_fail": self.can_fail}
+
+
+def _plain(v):
+    """JSON-ready numbers (numpy scalars to Python, non-finite floats to None)."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (np.floating, np.integer)):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def verdict_counts(findings: Iterable[Finding]) -> dict[str, int]:
+    """How many findings are reproduced, not reproduced, not decidable (rules that can fail) and hold by
+    construction (not counted)."""
+    out = {"reproduced": 0, "not_reproduced": 0, "not_decidable": 0, "by_construction": 0}
+    for f in findings:
+        if not f.can_fail:
+            out["by_construction"] += 1
+        else:
+            out[{True: "reproduced", False: "not_reproduced", None: "not_decidable"}[f.verdict]] += 1
+    return out
 
 
 def render_findings(findings: Iterable[Finding]) -> str:
     lines = []
     for f in findings:
         line = f"- **{f.mark}**: {f.claim} — {f.observed}."
+        if f.rule:
+            line += f" Rule: {f.rule}."
         if f.why:
             line += f" {f.why}"
         lines.append(line)
@@ -105,9 +149,13 @@ def render_findings(findings: Iterable[Finding]) -> str:
 
 
 def findings_summary(rows: Iterable[tuple[str, Finding]]) -> str:
-    out = ["| where | claim | verdict | what the runs show |", "|---|---|---|---|"]
+    def cell(text: str) -> str:  # a "|" (as in |e|) would end the cell
+        return text.replace("|", "\\|")
+
+    out = ["| where | claim | rule | can fail? | verdict | what the runs show |", "|---|---|---|---|---|---|"]
     for where, f in rows:
-        out.append(f"| {where} | {f.claim} | {f.mark} | {f.observed} |")
+        out.append(f"| {where} | {cell(f.claim)} | {cell(f.rule or '-')} | {'yes' if f.can_fail else 'no'} | "
+                   f"{f.mark} | {cell(f.observed)} |")
     return "\n".join(out)
 
 

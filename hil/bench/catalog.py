@@ -37,12 +37,21 @@ def default_scenario_dir() -> str:
 @dataclass(frozen=True)
 class Experiment:
     key: str
-    number: int
+    number: int  # the paper's experiment number; 0: a figure of the paper's, or a test of one of its claims
     title: str
     figure: str
     file: str
     plots: tuple[str, ...]
     focus: str
+    name: str = ""  # the heading when it is not one of the paper's numbered experiments
+
+    @property
+    def heading(self) -> str:
+        return self.name or f"Experiment {self.number}"
+
+    @property
+    def short(self) -> str:
+        return self.name or f"Exp. {self.number}"
 
 
 EXPERIMENTS: tuple[Experiment, ...] = (
@@ -64,6 +73,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
                ("motor_torque", "speeds", "clutch_load"),
                "a load peak beyond the motor's torque_max: motor torque against its limits, the "
                "constraint-violation indicator"),
+    Experiment("pulses", 0, "Load pulses: does the flywheel meet the motor's peaks?", "the Introduction's promise",
+               "load-pulses.yaml", ("motor_torque", "speeds", "flywheel_power"),
+               "short overloads separated by recovery (the flywheel given time to recharge): the full drive "
+               "against the rigid drive of the same total inertia and against the exchange off", name="Load pulses"),
+    Experiment("fig3-5", 0, "The open-loop run of Figures 3-5", "Figures 3, 4 and 5", "fig3-5.yaml",
+               ("speeds", "clutch_load", "power_balance"),
+               "acceleration by a constant motor torque, the coupling engaged then weakened, a load step: the "
+               "speeds, the clutch torque against the load, the power balance", name="Figures 3-5"),
+    Experiment("fig9-10", 0, "A sharp load change: energy shaping and predictive", "Figures 9 and 10", "fig9-10.yaml",
+               ("speeds", "clutch_load"),
+               "a load step at a held speed: energy shaping with the exchange on and off, the predictive strategy",
+               name="Figures 9-10"),
 )
 SWEEP_EXPERIMENT = "exp6"  # the sweep re-runs this experiment's configurations on the grid
 
@@ -102,8 +123,11 @@ class ExperimentsResult:
     report_path: str = ""
     metrics_path: str = ""
     plot_error: str = ""
+    sweeps: list = field(default_factory=list)  # every view run: the mismatch sweep first, then the matched
+    studies: list = field(default_factory=list)  # the sensitivity studies' rows (hil.bench.studies.rows)
+    skipped: dict = field(default_factory=dict)  # experiment key -> why it did not run
 
     @property
     def findings(self) -> list[tuple[str, Finding]]:
-        out = [(f"Exp. {e.exp.number}", f) for e in self.experiments for f in e.findings]
+        out = [(e.exp.short, f) for e in self.experiments for f in e.findings]
         return out + [("Robustness", f) for f in self.sweep_findings]

@@ -17,7 +17,7 @@ import numpy as np
 
 from hil.analysis.metrics import CONTRACT_METRICS
 from hil.analysis.report import (UNITS, findings_summary, fmt, image, metrics_table, render_findings,
-                                 TABLE_METRICS)
+                                 TABLE_METRICS, verdict_counts)
 from hil.bench.catalog import RMS_WINDOW, ExperimentsResult, experiment
 from hil.bench.claims import describe_point
 from hil.bench.sweep import WORST_METRICS
@@ -48,11 +48,8 @@ def write_outputs(res: ExperimentsResult, cfg: Config, out: str, plots: bool = T
         raise HilError(f"--out {out}: cannot create the output folder ({exc.strerror})") from None
     pdir = os.path.join(out, "plots")
     for er in res.experiments:
-        if plots:
-            tels = {lab: r.telemetry for lab, r in er.runs.items()}
-            made = P.standard_plots(tels, pdir, er.exp.key, er.exp.plots, title=f"Exp. {er.exp.number}",
-                                    torque_max=cfg.motor.torque_max, power_max=cfg.motor.power_max,
-                                    rms_window=RMS_WINDOW)
+        if plots and not er.plots:  # (made already when the orchestration drew them beside the sweeps)
+            made = P.standard_plots(*plot_args(er, cfg, pdir)[:-1], **plot_args(er, cfg, pdir)[-1])
             er.plots = made.files
             res.plot_error = res.plot_error or made.error
         if telemetry and er.analyses == er.exp.key:
@@ -65,6 +62,21 @@ def write_outputs(res: ExperimentsResult, cfg: Config, out: str, plots: bool = T
     with open(res.report_path, "w", encoding="utf-8") as fh:
         fh.write(render_report(res, cfg, out))
     write_metrics_json(res, cfg)
+
+
+def plot_args(er, cfg: Config, pdir: str) -> tuple:
+    """The arguments of hil.analysis.plots.standard_plots for one experiment's plots (its compared runs)."""
+    tels = {lab: er.runs[lab].telemetry for lab in _main_labels(er)}
+    return (tels, pdir, er.exp.key, er.exp.plots,
+            {"title": er.exp.short, "torque_max": cfg.motor.torque_max, "power_max": cfg.motor.power_max,
+             "rms_window": RMS_WINDOW})
+
+
+def plot_task(args: tuple):
+    """One experiment's plots in a worker (module level: picklable): hil.analysis.plots.PlotSet."""
+    from hil.analysis import plots as P
+
+    return P.standard_plots(*args[:-1], **args[-1])
 
 
 def write_metrics_json(res: ExperimentsResult, cfg: Config) -> None:
@@ -80,10 +92,34 @@ def write_metrics_json(res: ExperimentsResult, cfg: Config) -> None:
                          "findings": [f.to_json() for f in er.findings]}
             for er in res.experiments},
         "sweep": res.sweep.to_json() if res.sweep is not None else None,
+        "sweep_matched": next((sw.to_json() for sw in res.sweeps if not sw.mismatch), None),
         "sweep_findings": [f.to_json() for f in res.sweep_findings],
+        "claims": claim_table(res),
+        "claim_counts": verdict_counts(f for _, f in res.findings),
+        "studies": res.studies,
+        "tuning": tuning_record(cfg),
+        "skipped": res.skipped,
     }
     with open(res.metrics_path, "w", encoding="utf-8") as fh:
         json.dump(data, fh, indent=1, default=_json_default)
+
+
+def claim_table(res: ExperimentsResult) -> list[dict]:
+    """Every finding with where it is scored: claim, rule, numbers, can_fail, verdict."""
+    return [{"where": w, **f.to_json()} for w, f in res.findings]
+
+
+def tuning_record(cfg: Config) -> dict:
+    """The gains the strategies ran with (the config's control section, tuned by `hil tune`)."""
+    from hil.bench.studies import baseline_bandwidth, baseline_gains
+
+    cc = cfg.control
+    kp, ki = baseline_gains(cfg)
+    ec, w = cc.energy_shaping, cc.predictive.weights
+    return {"baseline": {"kp": kp, "ki": ki, "bandwidth": baseline_bandwidth(cfg)},
+            "energy_shaping": {"bandwidth": ec.bandwidth, "k_w": ec.k_w, "c0": ec.c0, "k1": ec.k1, "k2": ec.k2},
+            "predictive": {k: getattr(w, k) for k in ("tracking", "torque_rate", "clutch_heat", "coupling_rate",
+                                                      "terminal_energy")}}
 
 
 def _json_default(o: Any):
@@ -94,16 +130,50 @@ def _json_default(o: Any):
     raise TypeError(type(o))
 
 
+def _main_labels(er) -> list[str]:
+    """The compared runs of an experiment (its ablations and counterfactuals left out): those the plots
+    and the main table show."""
+    abl = {v.label for v in er.scenario.compare if v.ablation}
+    return [lab for lab in er.runs if lab not in abl]
+
+
+def _cost_benefit(er) -> str:
+    """The cost beside the benefit, each compared run against the first: tracking, motor energy, heat."""
+    labs = _main_labels(er)
+    if len(labs) < 2:
+        return ""
+    ref = er.runs[labs[0]].metrics
+
+    def pct(a, b):
+        return "-" if a is None or b in (None, 0) else f"{100 * (a - b) / abs(b):+.0f} %"
+
+    parts = []
+    for lab in labs[1:]:
+        m = er.runs[lab].metrics
+        parts.append(f"{lab}: RMS error {pct(m.get('rms_error'), ref.get('rms_error'))}, max |e| "
+                     f"{pct(m.get('max_abs_error'), ref.get('max_abs_error'))}, motor energy "
+                     f"{pct(m.get('energy_motor'), ref.get('energy_motor'))}, clutch heat "
+                     f"{pct(m.get('energy_clutch_heat'), ref.get('energy_clutch_heat'))}, motor energy per rad "
+                     f"{pct(m.get('energy_per_travel'), ref.get('energy_per_travel'))}")
+    return f"Cost beside benefit, against **{labs[0]}**: " + "; ".join(parts) + "."
+
+
 def _variant_text(v: Variant, cfg: Config) -> str:
     cc = cfg.control
     ex = cc.exchange if v.exchange is None else v.exchange
     text = f"`{v.strategy}`"
-    if v.strategy == "baseline" or not ex:
+    if v.drive == "rigid":
+        text += ", the rigid drive of the same total inertia (the clutch a solid coupling)"
+    elif v.strategy == "baseline" or not ex:
         c = v.fixed_coupling if v.fixed_coupling is not None else (
             cc.fixed_coupling if cc.fixed_coupling is not None else cfg.clutch.coupling_max)
         text += f", coupling held at {c:g} N m s/rad"
     else:
         text += f", coupling free in [{cfg.clutch.coupling_min:g}, {cfg.clutch.coupling_max:g}] N m s/rad"
+    if v.preview is False:
+        text += ", without the reference's preview"
+    if v.load == "held":
+        text += ", the load held at its t = 0 value (counterfactual)"
     return text
 
 
@@ -116,50 +186,77 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
              + ("(the model alone, `hil.sim`: no CAN, no encoders)" if res.backend == "offline" else
                 "(the controller service and the virtual hardware over CAN, lockstep)")
              + f"; durations x{res.duration_scale:g}" + (" (--quick)" if res.quick else "")
-             + f"; {n_runs} runs in {res.wall_runs:.1f} s"
-             + (f", sweep {res.wall_sweep:.1f} s" if res.sweep is not None else "") + f" on {res.jobs} process(es).")
+             + f"; {n_runs} runs and {len(res.studies)} study runs in {res.wall_runs:.1f} s"
+             + (f", sweeps {res.wall_sweep:.1f} s" if res.sweeps else "") + f" on {res.jobs} process(es).")
     L.append("")
     L.append("Strategies (paper, section 4): **A** = energy shaping (`energy_shaping`, paper eqs. 36-37, reactive); "
              "**B** = predictive (`predictive`, finite-horizon optimal control, real-time iteration); `baseline` = "
-             "classical speed PI with the clutch held (the paper's Strategy A of Experiments 5-6). "
-             "\"Exchange off\" holds the clutch coupling fixed (`control.exchange: off`).")
+             "classical speed PI with the clutch held, its output clamped to the motor's limit with anti-windup "
+             "(the paper's Strategy A of Experiments 5-6). \"Exchange off\" holds the clutch coupling fixed "
+             "(`control.exchange: off`).")
     L.append("")
+    L += _tuning_section(cfg)
     L.append("## What the runs show, claim by claim")
     L.append("")
     L.append("Each verdict is computed from the metrics and the telemetry by the rule stated with it "
-             "(`hil/bench/claims.py`, `RULES`); nothing is written by hand.")
+             "(`hil/bench/claims.py`, `RULES`); nothing is written by hand. A rule that holds by construction "
+             "(\"can fail?\" no: a strategy's own constraint, a property of any model with inertia, an input the "
+             "scenario fixes) is shown as *by construction* and not counted. Explanations come from the ablation "
+             "and counterfactual runs listed under each experiment.")
+    L.append("")
+    counts = verdict_counts(f for _, f in res.findings)
+    tested = counts["reproduced"] + counts["not_reproduced"] + counts["not_decidable"]
+    L.append(f"**{counts['reproduced']} of the {tested} claims whose rule can fail are reproduced**, "
+             f"{counts['not_reproduced']} not, {counts['not_decidable']} not decidable here; "
+             f"{counts['by_construction']} more hold by construction and are not counted.")
     L.append("")
     L.append(findings_summary(res.findings))
     L.append("")
-    not_rep = [(w, f) for w, f in res.findings if f.verdict is False]
-    if not_rep:
-        L.append(f"**Not reproduced with this model and these parameters: {len(not_rep)} of "
-                 f"{len(res.findings)} claims** (the reasons, where known, are under each experiment).")
-        L.append("")
     if res.plot_error:
         L.append(f"(Plots skipped: {res.plot_error}.)")
         L.append("")
+    for key, why in res.skipped.items():
+        L.append(f"({experiment(key).heading} not run: {why}.)")
+        L.append("")
+    keys = [x.exp.key for x in res.experiments]
     for er in res.experiments:
         e = er.exp
-        L.append(f"## Experiment {e.number}: {e.title} (paper {e.figure})")
+        L.append(f"## {e.heading}: {e.title} (paper {e.figure})")
         L.append("")
         L.append(f"Scenario `{shown(er.scenario.source) or er.scenario.name}`: {e.focus}.")
         if er.analyses != e.key:
-            L.append(f"It analyses the run of Experiment {experiment(er.analyses).number} (same scenario content; "
-                     "run once).")
+            L.append(f"It analyses the run of {experiment(er.analyses).heading} (same scenario content; run once).")
         L.append("")
-        src = res.experiments[[x.exp.key for x in res.experiments].index(er.analyses)].scenario \
-            if er.analyses in [x.exp.key for x in res.experiments] else er.scenario
-        L.append("Compared: " + "; ".join(f"**{v.label}** = {_variant_text(v, cfg)}" for v in src.compare) + ".")
-        L.append("")
-        if er.analyses == e.key or e.key == "exp1":
-            L.append(metrics_table({lab: r.metrics for lab, r in er.runs.items()}, TABLE_METRICS, BEST))
+        src = res.experiments[keys.index(er.analyses)].scenario if er.analyses in keys else er.scenario
+        if src.compare:
+            L.append("Compared: " + "; ".join(f"**{v.label}** = {_variant_text(v, cfg)}" for v in src.compare
+                                              if not v.ablation) + ".")
+            abl = [v for v in src.compare if v.ablation]
+            if abl:
+                L.append("Ablations and counterfactuals (in the claims' rules and explanations, not in the plots): "
+                         + "; ".join(f"**{v.label}** = {_variant_text(v, cfg)}" for v in abl) + ".")
         else:
-            L.append(metrics_table({lab: r.metrics for lab, r in er.runs.items()},
+            L.append("Open loop: the scenario's motor torque and clutch coupling drive the model directly.")
+        L.append("")
+        main = _main_labels(er)
+        if er.analyses == e.key or e.key == "exp1":
+            L.append(metrics_table({lab: er.runs[lab].metrics for lab in main}, TABLE_METRICS, BEST))
+            extra = [lab for lab in er.runs if lab not in main]
+            if extra:
+                L.append("")
+                L.append("Ablations and counterfactuals:")
+                L.append("")
+                L.append(metrics_table({lab: er.runs[lab].metrics for lab in extra}, ABLATION_METRICS, BEST))
+        else:
+            L.append(metrics_table({lab: er.runs[lab].metrics for lab in main},
                                    _FOCUS_METRICS.get(e.key, CONTRACT_METRICS), BEST))
             L.append("")
-            L.append(f"(Selected rows; the full table is under Experiment {experiment(er.analyses).number}.)")
+            L.append(f"(Selected rows; the full table is under {experiment(er.analyses).heading}.)")
         L.append("")
+        cb = _cost_benefit(er)
+        if cb and (er.analyses == e.key):
+            L.append(cb)
+            L.append("")
         if er.findings:
             L.append(render_findings(er.findings))
             L.append("")
@@ -168,14 +265,20 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
             L.append("")
             L.append(image(path, caption, out))
             L.append("")
-    if res.sweep is not None:
-        L += _sweep_section(res, cfg)
+    L += _studies_section(res, cfg)
+    for sw in res.sweeps:
+        L += _sweep_section(res, sw, cfg)
     L.append("## Notes")
     L.append("")
     L.append("- Metrics: `hil/analysis/metrics.py` (the contract's and the extras: "
-             "`saturation_fraction`, flywheel energies, `peak_slip`). `violation_indicator` is the fraction of "
-             "time the *demanded* torque exceeds torque_max; `saturation_fraction` is the fraction of time the "
-             "*delivered* torque is at the motor's limit min(torque_max, power_max/|w_m|).")
+             "`saturation_fraction`, flywheel energies, `peak_slip`, `energy_losses`, `energy_per_travel`, the "
+             "coupling range asked for). `violation_indicator` is the fraction of time the *demanded* torque "
+             "exceeds torque_max (0 by construction for every strategy here: each bounds its demand); "
+             "`saturation_fraction` is the fraction of time the *delivered* torque is at the motor's limit "
+             "min(torque_max, power_max/|w_m|). `settling_time`: the band is max(0.5 % of max |w_ref|, 0.05 rad/s).")
+    L.append("- Energy: `energy_motor` is the motor's input (J), `energy_clutch_heat` the clutch's heat, "
+             "`energy_per_travel` the motor energy per radian the output turned (J/rad); each experiment's cost "
+             "beside benefit line sets them against the tracking.")
     L.append("- The paper's reference signals, load profiles and parameter values were lost in its text extraction: "
              "the experiment scenarios (`configs/scenarios/exp*.yaml`, commented) and the drive (`--config`) are "
              "this project's choices, so every verdict above holds for them, not for the paper's own numbers.")
@@ -187,10 +290,79 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
     return "\n".join(L)
 
 
+ABLATION_METRICS = ("rms_error", "max_abs_error", "peak_tau_m", "peak_motor_power", "energy_motor",
+                    "energy_clutch_heat", "rms_flywheel_power")
+
+
+def _tuning_section(cfg: Config) -> list[str]:
+    t = tuning_record(cfg)
+    b, e, p = t["baseline"], t["energy_shaping"], t["predictive"]
+    return ["## Tuning", "",
+            "Every strategy's free gains were chosen by one procedure (`hil tune`, docs/tuning.md): the same "
+            "optimiser with the same budget of closed-loop evaluations on the same training scenarios "
+            "(`configs/scenarios/train-*.yaml`, disjoint from the experiments), minimising the same cost, and "
+            "written into the config's `control:` section. The gains of this run: "
+            f"baseline kp {fmt(b['kp'])} N m s/rad, ki {fmt(b['ki'])} N m/rad (bandwidth {fmt(b['bandwidth'])} rad/s); "
+            f"energy shaping k_w {fmt(e['k_w'])}, c0 {fmt(e['c0'])}, k1 {fmt(e['k1'])}, k2 {fmt(e['k2'])}; "
+            f"predictive weights torque_rate {fmt(p['torque_rate'])}, clutch_heat {fmt(p['clutch_heat'])}, "
+            f"coupling_rate {fmt(p['coupling_rate'])} (tracking {fmt(p['tracking'])}). How much of each gap is "
+            "tuning: the baseline's bandwidth study below.", ""]
+
+
+def _studies_section(res: ExperimentsResult, cfg: Config) -> list[str]:
+    if not res.studies:
+        return []
+    L = ["## Sensitivity: how much of each gap is tuning", ""]
+    bw = [r for r in res.studies if r["study"] == "bandwidth"]
+    if bw:
+        L.append("The baseline PI at multiples of its tuned bandwidth (kp x f, ki x f^2), beside the tuned energy "
+                 "shaping (A) and predictive (B) of the same experiment:")
+        L.append("")
+        scns = list(dict.fromkeys(r["scenario"] for r in bw))
+        L.append("| baseline | " + " | ".join(f"{experiment(k).short}: RMS e / max abs e / peak tau_m / motor energy"
+                                             for k in scns) + " |")
+        L.append("|---|" + "---:|" * len(scns))
+        for setting in dict.fromkeys(r["setting"] for r in bw):
+            cells = []
+            for k in scns:
+                r = next((x for x in bw if x["setting"] == setting and x["scenario"] == k), None)
+                m = r["metrics"] if r else {}
+                cells.append(" / ".join(fmt(m.get(n)) for n in ("rms_error", "max_abs_error", "peak_tau_m",
+                                                               "energy_motor")))
+            L.append(f"| {setting} | " + " | ".join(cells) + " |")
+        for lab_of in (("energy_shaping", True), ("predictive", True)):
+            cells = []
+            for k in scns:
+                er = next((x for x in res.experiments if x.exp.key == k), None)
+                lab = None
+                if er is not None:
+                    lab = next((v.label for v in er.scenario.compare if v.strategy == lab_of[0] and not v.ablation
+                                and v.exchange in (None, True) and not v.drive), None)
+                m = er.runs[lab].metrics if lab else {}
+                cells.append(" / ".join(fmt(m.get(n)) for n in ("rms_error", "max_abs_error", "peak_tau_m",
+                                                               "energy_motor")))
+            L.append(f"| tuned {lab_of[0]} | " + " | ".join(cells) + " |")
+        L.append("")
+    cp = [r for r in res.studies if r["study"] == "coupling"]
+    if cp:
+        L.append("Energy shaping's adaptive clutch law (c = c0 + k1 |e| + k2 |de/dt|, clamped to the coupling range): "
+                 "the tuned gains against settings that move the coupling over the whole range:")
+        L.append("")
+        L.append("| setting | scenario | coupling asked for | RMS e | max abs e | clutch heat | motor energy |")
+        L.append("|---|---|---|---:|---:|---:|---:|")
+        for r in cp:
+            m = r["metrics"]
+            L.append(f"| {r['setting']} | {experiment(r['scenario']).short} | {fmt(m['coupling_cmd_min'])}.."
+                     f"{fmt(m['coupling_cmd_max'])} N m s/rad | {fmt(m['rms_error'])} | {fmt(m['max_abs_error'])} | "
+                     f"{fmt(m['energy_clutch_heat'])} J | {fmt(m['energy_motor'])} J |")
+        L.append("")
+    return L
+
+
 _FOCUS_METRICS = {
-    "exp2": ("rms_error", "max_abs_error", "settling_time"),
+    "exp2": ("rms_error", "max_abs_error", "settling_time", "energy_motor", "energy_clutch_heat", "energy_per_travel"),
     "exp3": ("rms_flywheel_power", "peak_flywheel_power", "energy_flywheel_released", "energy_flywheel_stored",
-             "peak_slip", "energy_clutch_heat"),
+             "peak_slip", "energy_motor", "energy_clutch_heat", "energy_per_travel"),
     "exp4": ("peak_load_power", "peak_motor_power", "peak_flywheel_power", "energy_motor", "energy_regenerated",
              "energy_load", "energy_clutch_heat", "energy_balance_error", "power_balance_error"),
 }
@@ -212,9 +384,15 @@ def _solver_sentence(solvers: Sequence[dict]) -> str:
             "run-time parameters), built once before the grid runs: " + "; ".join(parts) + ".")
 
 
-def _sweep_section(res: ExperimentsResult, cfg: Config) -> list[str]:
-    sw = res.sweep
-    L = ["## Robustness sweep", ""]
+def _sweep_section(res: ExperimentsResult, sw, cfg: Config) -> list[str]:
+    if sw.mismatch:
+        L = ["## Robustness sweep: model mismatch (the default view)", "",
+             "The controllers keep the nominal config (their model, gains, clutch map inverse, coil model) while "
+             "the plant is perturbed: the paper's \"moderate modelling uncertainties\". The claims are scored on "
+             "this view.", ""]
+    else:
+        L = ["## Robustness sweep: matched parameters (the second view)", "",
+             "The perturbed config is handed to the controllers too: parameter dispersion with a perfect model.", ""]
     L.append(f"Scenario `{sw.scenario}` (Experiment 6), every configuration at each of {len(sw.points)} grid points "
              f"({sw.wall:.1f} s). Axes (relative changes): "
              + "; ".join(f"{a.name} ({a.what}) {', '.join(f'{100 * x:+.0f} %' for x in a.levels)}" for a in sw.axes)
@@ -247,7 +425,7 @@ def _sweep_section(res: ExperimentsResult, cfg: Config) -> list[str]:
             s = sw.sensitivity(lab, m)
             L.append(f"| {lab} | `{m}` | " + " | ".join(fmt(s[a.name]) for a in sw.axes) + " |")
     L.append("")
-    if res.sweep_findings:
+    if res.sweep_findings and sw.mismatch:
         L.append(render_findings(res.sweep_findings))
         L.append("")
     return L
@@ -255,25 +433,35 @@ def _sweep_section(res: ExperimentsResult, cfg: Config) -> list[str]:
 
 def summary_text(res: ExperimentsResult) -> str:
     """The terminal summary: per experiment that ran, the key metrics side by side; the verdict counts."""
-    names = ("rms_error", "max_abs_error", "peak_tau_cmd", "peak_tau_m", "violation_indicator", "peak_motor_power")
+    names = ("rms_error", "max_abs_error", "peak_tau_m", "peak_motor_power", "saturation_fraction", "energy_motor",
+             "energy_clutch_heat")
     lines = []
     for er in res.experiments:
         if er.analyses != er.exp.key:
             continue
-        labels = list(er.runs)
+        labels = _main_labels(er)
         w = max(len(n) for n in names)
         cw = max(12, *(len(lab) for lab in labels))
-        lines.append(f"Experiment {er.exp.number}: {er.exp.title} ({er.scenario.name})")
+        lines.append(f"{er.exp.heading}: {er.exp.title} ({er.scenario.name})")
         lines.append(f"  {'':<{w}}  " + "  ".join(f"{lab:>{cw}}" for lab in labels))
         for n in names:
             lines.append(f"  {n:<{w}}  " + "  ".join(f"{fmt(er.runs[lab].metrics.get(n)):>{cw}}" for lab in labels))
-    if res.sweep is not None:
-        lines.append(f"Robustness sweep: {len(res.sweep.points)} grid points; worst case per configuration:")
-        for lab in res.sweep.labels:
-            wc = res.sweep.worst[lab]
-            lines.append(f"  {lab}: peak_tau_m {fmt(wc['peak_tau_m']['value'])}, rms_error {fmt(wc['rms_error']['value'])},"
-                         f" violation_indicator {fmt(wc['violation_indicator']['value'])}")
-    counts = {v: sum(1 for _, f in res.findings if f.verdict is v) for v in (True, False, None)}
-    lines.append(f"Claims of the paper: {counts[True]} reproduced, {counts[False]} not reproduced, "
-                 f"{counts[None]} not decidable (see the report)")
+    for sw in res.sweeps:
+        view = "model mismatch" if sw.mismatch else "matched"
+        lines.append(f"Robustness sweep ({view}): {len(sw.points)} grid points; worst case per configuration:")
+        for lab in sw.labels:
+            wc = sw.worst[lab]
+            lines.append(f"  {lab}: max_abs_error {fmt(wc['max_abs_error']['value'])} "
+                         f"({describe_point(wc['max_abs_error']['point'])}), peak_tau_m {fmt(wc['peak_tau_m']['value'])}, "
+                         f"energy_motor {fmt(wc['energy_motor']['value'])}")
+    pulse = next((er for er in res.experiments if er.exp.key == "pulses"), None)
+    if pulse is not None and pulse.findings:
+        held = sum(1 for f in pulse.findings if f.verdict is True)
+        lines.append(f"Load pulses (the central promise): {held} of {len(pulse.findings)} of its claims hold "
+                     "(see the report)")
+    c = verdict_counts(f for _, f in res.findings)
+    tested = c["reproduced"] + c["not_reproduced"] + c["not_decidable"]
+    lines.append(f"Claims of the paper: {c['reproduced']} of {tested} reproduced (rules that can fail), "
+                 f"{c['not_reproduced']} not reproduced, {c['not_decidable']} not decidable; {c['by_construction']} "
+                 "hold by construction and are not counted (see the report)")
     return "\n".join(lines)

@@ -14,8 +14,14 @@ Backends:
   only place that imports both ``hil.service`` and ``firmware_sim``, and only when this backend is asked
   for, so the controller side runs where ``firmware_sim`` is absent.
 
-A variant (``hil.scenario.Variant``: strategy, exchange on/off, fixed coupling) becomes a config with the
-control overrides applied (``variant_config``); everything else comes from the config and the scenario.
+A variant (``hil.scenario.Variant``: strategy, exchange on/off, fixed coupling, preview) becomes a config
+with the control overrides applied (``variant_config``); everything else comes from the config and the
+scenario. ``drive: rigid`` runs the rigid drive of the same total inertia (``rigid_drive``), ``load: held``
+the scenario with its load held at its value at t = 0 (the counterfactual of the load's changes).
+
+Model mismatch: ``run(cfg, scn, variant, plant=perturbed)`` runs the controller on ``cfg`` (its model,
+gains and clutch map inverse) against a plant built from ``perturbed`` (the robustness sweep's default
+view: the controllers keep the nominal config while the plant is perturbed).
 """
 
 from __future__ import annotations
@@ -71,11 +77,36 @@ def control_period(cfg: Config, backend: str = "offline") -> float:
     return cfg.simulation.dt
 
 
+RIGID_CAPACITY = 1.0e4  # N m: the solid coupling of the rigid drive (far beyond any torque the drive makes)
+
+
+def rigid_drive(cfg: Config) -> Config:
+    """The rigid drive of the same total inertia: this drive with its clutch replaced by a solid coupling (a
+    friction clutch whose capacity, at any coil current, is far beyond any torque here, so it never slips:
+    model.md's stuck clutch, the gear one 1:1 body of inertia J_m + J_f + J_o), the same motor, friction
+    and mesh losses. The classical drive the paper compares its architecture with."""
+    c = cfg.clutch
+    solid = replace(c, type="friction", table=((0.0, RIGID_CAPACITY), (c.current_max, RIGID_CAPACITY)), coil_tau=0.0,
+                    coil_slew=0.0, viscosity=0.0)
+    return replace(cfg, name=f"{cfg.name} (rigid)", clutch=solid)
+
+
+def held_load(scn: Scenario) -> Scenario:
+    """The scenario with its load held at its value at t = 0 (the counterfactual: what the load's changes do
+    is the difference between the two runs)."""
+    from hil.scenario import Constant
+
+    return replace(scn, load=Constant(float(scn.load(0.0))))
+
+
 def variant_config(cfg: Config, variant: Variant | None, predictive_compile: str | None = None) -> Config:
-    """The config with the variant's control overrides (exchange, fixed coupling) and, when given, the
-    predictive strategy's compile mode (auto | on | off)."""
+    """The config with the variant's control overrides (exchange, fixed coupling, preview, the rigid drive)
+    and, when given, the predictive strategy's compile mode (auto | on | off)."""
+    if variant is not None and variant.drive == "rigid":
+        cfg = rigid_drive(cfg)
     cc = cfg.control
     changes: dict[str, Any] = {}
+    pc = cc.predictive
     if variant is not None:
         if variant.exchange is not None:
             changes["exchange"] = variant.exchange
@@ -85,8 +116,12 @@ def variant_config(cfg: Config, variant: Variant | None, predictive_compile: str
                 raise HilError(f"{variant.label}: fixed_coupling = {variant.fixed_coupling:g}: must be within "
                                f"clutch.coupling_min .. clutch.coupling_max ({c_min:g} .. {c_max:g})")
             changes["fixed_coupling"] = variant.fixed_coupling
+        if variant.preview is not None:
+            pc = replace(pc, preview=variant.preview)
     if predictive_compile is not None:
-        changes["predictive"] = replace(cc.predictive, compile=predictive_compile)
+        pc = replace(pc, compile=predictive_compile)
+    if pc is not cc.predictive:
+        changes["predictive"] = pc
     return replace(cfg, control=replace(cc, **changes)) if changes else cfg
 
 
@@ -106,21 +141,26 @@ def scaled(scn: Scenario, duration_scale: float = 1.0) -> Scenario:
 
 def run(cfg: Config, scn: Scenario, variant: Variant | None = None, *, backend: str = "offline",
         duration_scale: float = 1.0, predictive_compile: str | None = None,
-        can_options: dict[str, Any] | None = None) -> BenchRun:
-    """Run one scenario with one configuration on a backend (see the module docstring)."""
+        can_options: dict[str, Any] | None = None, plant: Config | None = None) -> BenchRun:
+    """Run one scenario with one configuration on a backend (see the module docstring); ``plant``: the
+    plant's own config when it differs from the controller's (model mismatch), None: the same."""
     if backend not in BACKENDS:
         raise HilError(f"backend {backend!r}: must be one of {', '.join(BACKENDS)}")
     scn = scaled(scn, duration_scale)
     open_loop = scn.open_loop is not None and variant is None
     if not open_loop and variant is None:
         variant = default_variant(cfg, scn)
+    if variant is not None and variant.load == "held":
+        scn = held_load(scn)
     vcfg = variant_config(cfg, variant, predictive_compile)
+    pcfg = None if plant is None else variant_config(plant, variant, predictive_compile)
     start = time.perf_counter()
     info: dict[str, Any] = {}
     if backend == "offline":
         from hil.sim import simulate
 
-        res = simulate(vcfg, scn, strategy=None if open_loop else variant.strategy)
+        res = simulate(pcfg or vcfg, scn, strategy=None if open_loop else variant.strategy,
+                       controller=None if pcfg is None else vcfg)
         tel = res.telemetry
     else:
         if open_loop:
@@ -128,7 +168,10 @@ def run(cfg: Config, scn: Scenario, variant: Variant | None = None, *, backend: 
                            "run it with `hil simulate` (backend offline)")
         from hil.bench.can_backend import run_can
 
-        tel, info = run_can(vcfg, scn, variant.strategy, **(can_options or {}))
+        opts = dict(can_options or {})
+        if pcfg is not None:
+            opts["plant_cfg"] = pcfg
+        tel, info = run_can(vcfg, scn, variant.strategy, **opts)
     wall = time.perf_counter() - start
     metrics = dict(compute_metrics(tel, cfg.motor.torque_max))
     metrics.update(extended_metrics(tel, cfg.motor.torque_max, cfg.motor.power_max))

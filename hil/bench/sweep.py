@@ -7,14 +7,27 @@ compared configuration run at every grid point, and the worst case over the grid
     res = sweep(cfg, scn, scn.compare, points, jobs=1)                   # serially, in this process
     res.worst["B: full"]["peak_tau_m"]  ->  {"value": 7.2, "point": {"flywheel_inertia": 0.3, ...}}
 
+Two views. **Model mismatch** (the default, ``mismatch=True``; the paper's "moderate modelling
+uncertainties"): the controllers keep the nominal config (their model, gains, clutch map inverse and coil
+model) while the plant is perturbed, as a controller commissioned on the data sheet meets the real machine.
+**Matched** (``mismatch=False``, the second view): the perturbed config is handed to the controllers too,
+i.e. parameter dispersion with a perfect model.
+
 Axes (relative changes, each level applied as a factor 1 + level):
 
 * ``flywheel_inertia``: inertia.flywheel (paper: +-30 %).
 * ``viscous_friction``: friction.viscous of all three bodies (paper: +-20 %).
 * ``load_amplitude``: the scenario's load signal T_L(t) scaled as a whole (paper: +-50 %).
 * ``clutch_bounds``: clutch.coupling_min and coupling_max with the clutch's current table scaled alike
-  (a stronger or weaker clutch of the same type, so the bounds stay reachable; the paper varies the
-  coupling bounds by an amount its text lost: +-25 % here by default).
+  (a stronger or weaker clutch of the same type; the paper varies the coupling bounds by an amount its
+  text lost: +-25 % here by default).
+* ``clutch_map``: the shape of the clutch's current table, its ends kept: the plant's value at current i
+  is the nominal table's at i_max (i / i_max)^(1 + level) (+30 %: the map sags in the middle, -30 %:
+  it bulges), so the controller's inverse map asks for the wrong current.
+* ``coil_lag``: clutch.coil_tau, the coil's lag (+-50 % by default).
+
+``default_axes(levels)``: levels evenly spaced from -x to +x per axis (2: the corners, 3: -, 0, +, ...),
+``PAPER_AXES`` the first four, ``ALL_AXES`` all six.
 
 Tasks are small picklable objects run by a module-level function, so a cluster executor (Dask
 distributed's ``Client.get_executor()``, for example) runs large grids unchanged; results are keyed by
@@ -48,9 +61,8 @@ from hil.errors import HilError
 from hil.scenario import Scenario, Signal, Variant
 
 WORST_METRICS = ("peak_tau_m", "peak_tau_cmd", "rms_error", "max_abs_error", "violation_indicator",
-                 "saturation_fraction")
-KEPT_METRICS = WORST_METRICS + ("peak_motor_power", "energy_clutch_heat", "energy_motor", "settling_time",
-                                 "peak_motor_speed", "final_abs_error")
+                 "saturation_fraction", "peak_motor_power", "energy_motor", "energy_clutch_heat")
+KEPT_METRICS = WORST_METRICS + ("settling_time", "peak_motor_speed", "final_abs_error")
 TRUE_METRICS = ("rms_error_true", "max_abs_error_true")  # CAN backend: from the plant's true output speed
 
 
@@ -66,22 +78,32 @@ AXIS_INFO = {
     "viscous_friction": "friction.viscous (motor, flywheel, output)",
     "load_amplitude": "the load T_L(t) as a whole",
     "clutch_bounds": "clutch.coupling_min/max with the clutch's current table",
+    "clutch_map": "the shape of the clutch's current table (ends kept)",
+    "coil_lag": "clutch.coil_tau",
 }
+PAPER_AXES = ("flywheel_inertia", "viscous_friction", "load_amplitude", "clutch_bounds")
+ALL_AXES = tuple(AXIS_INFO)
+SPANS = {"flywheel_inertia": 0.3, "viscous_friction": 0.2, "load_amplitude": 0.5, "clutch_bounds": 0.25,
+         "clutch_map": 0.3, "coil_lag": 0.5}
+MAX_LEVELS = 9  # a grid of 9 levels on six axes is 531441 points: a cluster's job, not a laptop's
 
 
-def default_axes(levels: int = 3, flywheel: float = 0.3, friction: float = 0.2, load: float = 0.5,
-                 clutch: float = 0.25) -> tuple[Axis, ...]:
-    """The paper's four axes; levels = 3 (-, 0, +) or 2 (the corners -, +)."""
-    if levels not in (2, 3):
-        raise HilError(f"sweep levels = {levels!r}: must be 2 (corners) or 3 (-, nominal, +)")
+def levels_of(x: float, levels: int) -> tuple[float, ...]:
+    """``levels`` relative changes evenly spaced from -x to +x (0 among them when levels is odd)."""
+    if levels == 2:
+        return (-x, x)
+    return tuple(round(-x + 2 * x * k / (levels - 1), 12) for k in range(levels))
 
-    def lv(x: float) -> tuple[float, ...]:
-        return (-x, 0.0, x) if levels == 3 else (-x, x)
 
-    return (Axis("flywheel_inertia", lv(flywheel), AXIS_INFO["flywheel_inertia"]),
-            Axis("viscous_friction", lv(friction), AXIS_INFO["viscous_friction"]),
-            Axis("load_amplitude", lv(load), AXIS_INFO["load_amplitude"]),
-            Axis("clutch_bounds", lv(clutch), AXIS_INFO["clutch_bounds"]))
+def default_axes(levels: int = 3, names: Sequence[str] = PAPER_AXES, **spans: float) -> tuple[Axis, ...]:
+    """Axes ``names`` (default the paper's four) at ``levels`` levels each (2: the corners -, +; 3: -, 0, +;
+    up to MAX_LEVELS), spans from SPANS unless given (``flywheel=0.3`` etc. by axis name)."""
+    if not isinstance(levels, int) or not 2 <= levels <= MAX_LEVELS:
+        raise HilError(f"sweep levels = {levels!r}: must be an integer from 2 (the corners) to {MAX_LEVELS}")
+    for n in names:
+        if n not in AXIS_INFO:
+            raise HilError(f"sweep axis {n!r}: must be one of {', '.join(AXIS_INFO)}")
+    return tuple(Axis(n, levels_of(spans.get(n, SPANS[n]), levels), AXIS_INFO[n]) for n in names)
 
 
 def grid(axes: Sequence[Axis], include_nominal: bool = True) -> list[dict[str, float]]:
@@ -133,6 +155,14 @@ def apply_point(cfg: Config, scn: Scenario, point: Mapping[str, float]) -> tuple
         cc = cfg.control
         if cc is not None and cc.fixed_coupling is not None:
             cfg = replace(cfg, control=replace(cc, fixed_coupling=cc.fixed_coupling * k))
+    if f["clutch_map"] != 1.0:
+        c, g = cfg.clutch, f["clutch_map"]
+        xs, ys = [x for x, _ in c.table], [y for _, y in c.table]
+        i_max = max(xs)
+        warped = np.interp([i_max * (x / i_max) ** g for x in xs], xs, ys) if i_max > 0 else ys
+        cfg = replace(cfg, clutch=replace(c, table=tuple((x, float(y)) for x, y in zip(xs, warped))))
+    if f["coil_lag"] != 1.0:
+        cfg = replace(cfg, clutch=replace(cfg.clutch, coil_tau=cfg.clutch.coil_tau * f["coil_lag"]))
     if f["load_amplitude"] != 1.0:
         scn = replace(scn, load=ScaledSignal(scn.load, f["load_amplitude"]))
     return cfg, scn
@@ -148,10 +178,11 @@ class SweepTask:
     backend: str = "offline"
     duration_scale: float = 1.0
     predictive_compile: str | None = None  # None: the config's compile mode
+    mismatch: bool = True  # the controller keeps cfg; only the plant gets the point's parameters
 
     def solver_run(self):
-        """The run as the predictive warm-up sees it (hil.bench.warmup.Run): the point's config."""
-        cfg, _ = apply_point(self.cfg, self.scn, dict(self.point))
+        """The run as the predictive warm-up sees it (hil.bench.warmup.Run): the controller's config."""
+        cfg = self.cfg if self.mismatch else apply_point(self.cfg, self.scn, dict(self.point))[0]
         return cfg, self.variant, self.backend, self.predictive_compile
 
 
@@ -160,8 +191,12 @@ def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
     from hil.bench.runner import run
 
     cfg, scn = apply_point(task.cfg, task.scn, dict(task.point))
-    r = run(cfg, scn, task.variant, backend=task.backend, duration_scale=task.duration_scale,
-            predictive_compile=task.predictive_compile)
+    if task.mismatch:
+        r = run(task.cfg, scn, task.variant, backend=task.backend, duration_scale=task.duration_scale,
+                predictive_compile=task.predictive_compile, plant=cfg)
+    else:
+        r = run(cfg, scn, task.variant, backend=task.backend, duration_scale=task.duration_scale,
+                predictive_compile=task.predictive_compile)
     keep = KEPT_METRICS + tuple(k for k in TRUE_METRICS if k in r.metrics)
     return task.index, task.variant.label, {k: r.metrics.get(k) for k in keep}
 
@@ -177,6 +212,7 @@ class SweepResult:
     wall: float = 0.0
     worst: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     solvers: list[dict[str, Any]] = field(default_factory=list)  # the predictive solvers (see warm_up)
+    mismatch: bool = True  # the view: controllers on the nominal config (True) or on the perturbed one
 
     def __post_init__(self) -> None:
         if not self.worst:
@@ -204,6 +240,7 @@ class SweepResult:
 
     def to_json(self) -> dict:
         return {"scenario": self.scenario, "wall": self.wall,
+                "view": "mismatch" if self.mismatch else "matched",
                 "axes": [{"name": a.name, "levels": list(a.levels), "what": a.what} for a in self.axes],
                 "points": self.points, "worst": self.worst, "metrics": self.metrics, "solvers": self.solvers}
 
@@ -236,8 +273,10 @@ def worst_case(points: Sequence[Mapping[str, float]],
 def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Sequence[Mapping[str, float]] | None = None,
           *, axes: Sequence[Axis] | None = None, executor: Executor | None = None, jobs: int | None = None,
           progress: Callable[[Any, Any], None] | None = None, backend: str = "offline", duration_scale: float = 1.0,
-          predictive_compile: str | None = None) -> SweepResult:
+          predictive_compile: str | None = None, mismatch: bool = True) -> SweepResult:
     """Run every variant at every grid point; the worst case per variant (see the module docstring).
+    mismatch: the controllers keep cfg while the plant gets each point's parameters (default); False: the
+    point's config is the controllers' too (the matched view).
 
     predictive_compile: the predictive strategy's compile mode for the grid runs (auto | on | off); None
     (default): the config's. The solver is keyed by its structure only (the plant's numbers are run-time
@@ -252,7 +291,7 @@ def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Seque
         raise HilError(f"{scn.source or scn.name}: the sweep needs at least one configuration (compare: list)")
     labels = [v.label for v in variants]
     tasks = [SweepTask(k * len(variants) + j, cfg, scn, v, tuple(sorted(p.items())), backend, duration_scale,
-                       predictive_compile)
+                       predictive_compile, mismatch)
              for k, p in enumerate(points) for j, v in enumerate(variants)]
     start = time.perf_counter()
     solvers = warm_up(t.solver_run() for t in tasks)
@@ -261,4 +300,4 @@ def sweep(cfg: Config, scn: Scenario, variants: Sequence[Variant], points: Seque
     for index, label, m in results:
         metrics[label][index // len(variants)] = m
     return SweepResult(axes=axes, points=points, labels=labels, metrics=metrics, scenario=scn.name,
-                       wall=time.perf_counter() - start, solvers=solvers)
+                       wall=time.perf_counter() - start, solvers=solvers, mismatch=mismatch)

@@ -16,14 +16,45 @@ def _experiments(args) -> int:
 
     if args.jobs is not None and args.jobs < 1:
         raise HilError(f"--jobs {args.jobs}: must be >= 1")
-    res = run_experiments(args.config, args.out, quick=args.quick, backend=args.backend, jobs=args.jobs,
-                          keys=args.only or None, sweep=not args.no_sweep, telemetry=args.telemetry,
-                          progress=not args.no_progress, duration_scale=args.duration_scale)
+    if args.sweep_levels is not None and not 2 <= args.sweep_levels <= 9:
+        raise HilError(f"--sweep-levels {args.sweep_levels}: must be from 2 (the corners) to 9")
+    client = executor = None
+    jobs = args.jobs
+    if args.scheduler:
+        client = _dask_client(args.scheduler)
+        executor = client.get_executor()
+        jobs = max(1, sum(client.nthreads().values()))
+    try:
+        res = run_experiments(args.config, args.out, quick=args.quick, backend=args.backend, jobs=jobs,
+                              executor=executor, keys=args.only or None, sweep=not args.no_sweep,
+                              sweep_levels=args.sweep_levels, telemetry=args.telemetry,
+                              progress=not args.no_progress, duration_scale=args.duration_scale)
+    finally:
+        if client is not None:
+            client.close()
     print(summary_text(res))
     print(f"written: {res.report_path}, {res.metrics_path}" + (f" (plots skipped: {res.plot_error})" if res.plot_error else
                                                                 f", plots in {os.path.join(args.out, 'plots')}"))
-    print(f"wall time {res.wall:.1f} s ({res.jobs} process(es))")
+    where = f"on the Dask cluster at {args.scheduler}, {res.jobs} worker thread(s)" if args.scheduler else \
+        f"{res.jobs} process(es)"
+    print(f"wall time {res.wall:.1f} s ({where})")
     return 0
+
+
+def _dask_client(address: str):
+    """A Dask distributed client of the scheduler at ``address`` (the optional extra ``dask``), or one line."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise HilError("--scheduler: Dask distributed is not installed: pip install -e '.[dask]'") from None
+    try:
+        client = Client(address, timeout=10)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise HilError(f"--scheduler {address}: cannot connect to a Dask scheduler there ({exc})") from None
+    if not client.nthreads():
+        client.close()
+        raise HilError(f"--scheduler {address}: the cluster has no workers")
+    return client
 
 
 def register(sub) -> None:
@@ -44,4 +75,9 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--duration-scale", type=float, default=None, help="cut every run to this fraction of its "
                                                                       "duration (0 < x <= 1)")
+    p.add_argument("--sweep-levels", type=int, default=None, metavar="N",
+                   help="levels per sweep axis (default 2: the corners and the nominal point; 3: -, 0, +; up to 9 "
+                        "for a cluster: N^6 points in the mismatch view)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (e.g. tcp://127.0.0.1:8786; "
+                                                          "the optional extra: pip install -e '.[dask]')")
     p.set_defaults(func=_experiments)

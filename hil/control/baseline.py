@@ -1,8 +1,14 @@
 """Strategy "baseline": the paper's classical drive. A speed PI on the motor torque with the clutch held at
 a fixed coupling (control.fixed_coupling, default coupling_max: a stiff gear).
 
-    tau_m = kp e + I,   e = w_ref - w_o,   I += ki e dt  unless the demand is beyond the motor's
-    limit torque_limit(w_m) and e pushes it further (conditional integration: no windup), |I| <= limit.
+    u = kp e + I,   e = w_ref - w_o,   tau_m = sat(u) within +-torque_limit(w_m)
+    I += ki e dt  unless u is beyond the limit and e pushes it further (conditional integration: no windup),
+    |I| <= limit.
+
+The output is clamped to the motor's limit, min(motor.torque_max, motor.power_max / |w_m|), as every
+industrial speed PI's is: the demand it sends never exceeds what the drive can deliver (so its violation
+indicator is 0 by construction, like the predictive strategy's), and the clamp with the conditional
+integration is its anti-windup.
 
 Default gains place the closed-loop double pole of the stiff drive (one body of inertia J_total, the
 clutch keeping the slip small) at -bandwidth: kp = 2 bandwidth J_total, ki = bandwidth^2 J_total.
@@ -51,5 +57,6 @@ class Baseline(Strategy):
         if not ((u >= lim and e > 0.0) or (u <= -lim and e < 0.0)):
             acc = self.integral + self.ki * e * self.dt
             self.integral = lim if acc > lim else (-lim if acc < -lim else acc)
+        u = lim if u > lim else (-lim if u < -lim else u)  # the clamp: never more than the drive can give
         self.u_last, self.e_last = u, e
         return Command(tau_m=u, coupling=self.c, e=e, status=LAW)
