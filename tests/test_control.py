@@ -328,12 +328,15 @@ def test_energy_rate_identity():
 def test_energy_function_never_increases_above_the_passivity_coupling():
     """Claim: with c(t) >= c_pass = k_w b^2 / (4 a^2) (the default c0), V = E(x~) never increases
     without load and decays (the output reaches the reference, the slip vanishes). Checked along a
-    sampled closed-loop run from a state with both tracking error and slip. (The default c0, not a tuned
-    one: a tuned c0 is at or above c_pass by the tuning's own bound, docs/tuning.md.)"""
+    sampled closed-loop run from a state with both tracking error and slip. (The design defaults of the
+    law, bandwidth 25 rad/s and c0 = c_pass, not the tuned gains: a tuned c0 is at or above c_pass by the
+    tuning's own bound, docs/tuning.md.)"""
     from dataclasses import replace as _r
 
+    from hil.settings.control import EnergyShapingConfig
+
     cfg = _ideal()
-    cfg = _r(cfg, control=_r(cfg.control, energy_shaping=_r(cfg.control.energy_shaping, c0=None)))
+    cfg = _r(cfg, control=_r(cfg.control, energy_shaping=EnergyShapingConfig()))
     p = Params.from_config(cfg)
     strat = make_strategy(cfg, 1e-3, "energy_shaping", p=p)
     assert strat.passive and strat.c0 == pytest.approx(passivity_coupling(p, strat.k_w))
