@@ -3,6 +3,7 @@
     hil run --config C --speed 30                      # hold 30 rad/s at the output
     hil run --config C --scenario S --telemetry run.csv
     hil run --config C --supervisor                     # the reference comes in SupervisorRef frames
+    hil run --config C --supervisor hold                # ... and a silent supervisor does not stop the drive
     hil run --config C --scenario S --clock lockstep --interface remote --channel ws://127.0.0.1:54701/
 
 Signals: SIGTERM / SIGINT stop (torque ramped to zero, drivers disabled, telemetry flushed, exit 0);
@@ -41,7 +42,7 @@ def _reference(args: Any, cfg: Any):
         if not abs(args.speed) <= speed_max:
             raise HilError(f"--speed {args.speed:g}: must be within +-motor.speed_max ({speed_max:g} rad/s)")
         return ConstantReference(args.speed)
-    return SupervisorReference()
+    return SupervisorReference(hold=args.supervisor == "hold")
 
 
 def _config(args: Any):
@@ -173,6 +174,8 @@ def _run(args: Any) -> int:
     print("timing: " + summary.timing)
     if args.telemetry:
         print(f"telemetry: {args.telemetry} ({summary.telemetry_rows} rows)")
+    if svc.link.supervisor_ignored:
+        print(f"SupervisorRef: {svc.link.supervisor_ignored} frames ignored (started without --supervisor)")
     failures = {k: v for k, v in summary.e2e.items() if v}
     if failures:
         print(f"E2E failures: {failures}")
@@ -189,7 +192,10 @@ def register(sub) -> None:
     ref = p.add_mutually_exclusive_group(required=True)
     ref.add_argument("--scenario", help="reference (and load profile) from a scenario file")
     ref.add_argument("--speed", type=float, metavar="W", help="constant output speed reference, rad/s")
-    ref.add_argument("--supervisor", action="store_true", help="reference from the supervisor's SupervisorRef frame")
+    ref.add_argument("--supervisor", nargs="?", const="watch", choices=("watch", "hold"),
+                     help="reference, RUN, STOP and FAULT_RESET from the supervisor's SupervisorRef frame (without it "
+                          "those frames are ignored); watch (default): a supervisor silent while running stops the "
+                          "drive (STALE_FEEDBACK); hold: the drive keeps the last reference (one-shot `hil ctl`)")
     p.add_argument("--strategy", choices=STRATEGIES, help="strategy (default: the config's control.strategy)")
     p.add_argument("--clock", choices=("wall", "lockstep"), help="time mode (default: service.clock)")
     p.add_argument("--enable", choices=("auto", "command"), help="READY -> RUNNING by itself or on a run request")

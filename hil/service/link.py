@@ -12,7 +12,10 @@ project's one receive fast path), at most ``MAX_FRAMES`` a cycle; each checked a
 receiver (``Receiver.check``: a bad frame is counted, never used, and its failure handed to
 ``on_bad``), each good payload handed to its ``route``. The Sync frame is the link's own (frame timing):
 in lockstep it is the cycle, unwrapped from its 20-bit counter (``sync_new``, ``sync_cycle``, the Syncs
-skipped). A failing receive is a bus problem, counted like a failing send.
+skipped). A failing receive is a bus problem, counted like a failing send. SupervisorRef is the link's
+to gate: a service started without a supervisor (``supervisor=False``: `hil run --speed` / `--scenario`)
+drops those frames before any check and counts them (``supervisor_ignored``), so no node on the bus can
+stop, start or reset it by that frame (docs/wire-contract.md, "SupervisorRef").
 
 Write, in this order: StateRequest (on change and at its DBC cycle time), CtrlHeartbeat (at its cycle time
 and on every change of state: ``heartbeat_due``), DriveCmd last (in lockstep it closes the cycle's
@@ -52,7 +55,7 @@ class Link:
     """The Controller node on one python-can bus (owned by the caller)."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, can_cfg: CanConfig, period: float, *, lockstep: bool,
-                 can_log: Any = None):
+                 can_log: Any = None, supervisor: bool = True):
         self.bus = bus
         self.codec = codec
         ep = codec.endpoint_for(can_cfg, "Controller")
@@ -81,6 +84,9 @@ class Link:
         self.sync_new = False  # a Sync came since the last cycle took it
         self.sync_ts = 0.0  # its receive timestamp (time.time() based), 0 if none
         self.syncs_skipped = 0
+        # without a supervisor its frames are dropped unchecked (a bad one is no E2E fault of this service)
+        self._drop_id = -1 if supervisor else codec.spec("SupervisorRef").frame_id
+        self.supervisor_ignored = 0
 
     # --- read ---------------------------------------------------------------------------------------
 
@@ -102,6 +108,11 @@ class Link:
 
     def take(self, msg: can.Message) -> None:
         """One received frame: E2E-check and decode; a good payload to its route, a refused one reported."""
+        if msg.arbitration_id == self._drop_id and not msg.is_extended_id:
+            self.supervisor_ignored += 1
+            if self.supervisor_ignored == 1:
+                log.warning("SupervisorRef ignored: this service was started without --supervisor (counted)")
+            return
         rx = self.rx
         before = rx.last_failure
         payload = rx.check(msg)

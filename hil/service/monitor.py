@@ -18,6 +18,10 @@ Pure bookkeeping: no I/O, no clock (cycles count time).
 Freshness: a control-cycle message (MotorFb, EncoderFb) goes stale after ``watchdog.stale_cycles``
 cycles without a good frame; a slower one (ClutchFb, SupervisorRef) after the longer of that and
 ``can.timeout_cycles`` of its own DBC period; ``can.timeouts`` overrides either per message.
+
+The supervisor (``supervisor="watch"`` or ``"hold"``: `hil run --supervisor`) is not feedback: INIT does not
+wait for it and its silence is never ``stale``. Its freshness is ``supervisor_silent``; with ``"watch"``
+``Health.supervisor`` names a silent supervisor, which only the policy in RUNNING acts on.
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ class Health(NamedTuple):
     fresh_motor: int  # the cycle of the last good MotorFb / ClutchFb (0 before the first)
     fresh_clutch: int
     e2e_failures: int  # frames refused for an E2E reason so far
+    supervisor: str = ""  # a watched supervisor silent for its timeout (or never heard): the cause, else ""
 
     def fresh_since(self, cycle: int) -> bool:
         """Every driver frame (MotorFb, ClutchFb) came after ``cycle``."""
@@ -103,13 +108,13 @@ class FeedbackMonitor:
     """The latest good feedback frames and their freshness, E2E failures in a window, Willis residual."""
 
     def __init__(self, cfg: Config, p: Params, wd: WatchdogConfig, codec, receiver, period: float,
-                 supervisor: bool = False):
+                 supervisor: str | None = None):
         self.wd = wd
         self.rx = receiver
         self.a, self.b = p.a, p.b  # Willis: w_o = a w_m + b w_f
         overrides = dict(cfg.can.timeouts)
-        self.watch: dict[str, Watch] = {}
-        for name in FEEDBACK + (("SupervisorRef",) if supervisor else ()):
+
+        def limit(name: str) -> int:
             spec = codec.spec(name)
             if name in overrides:
                 seconds = overrides[name]
@@ -117,8 +122,15 @@ class FeedbackMonitor:
                 seconds = wd.stale_cycles * period
             else:
                 seconds = max(wd.stale_cycles * period, cfg.can.timeout(spec, period))
-            self.watch[name] = Watch(name, max(1, int(math.ceil(seconds / period - 1e-9))))
+            return max(1, int(math.ceil(seconds / period - 1e-9)))
+
+        self.watch: dict[str, Watch] = {name: Watch(name, limit(name)) for name in FEEDBACK}
         self.watches = tuple(self.watch.values())
+        if supervisor not in (None, "watch", "hold"):
+            raise ValueError(f"supervisor {supervisor!r}: must be None, 'watch' or 'hold'")
+        # the supervisor's freshness, apart from the feedback's (None: no supervisor, its frames never come)
+        self.w_supervisor = Watch("SupervisorRef", limit("SupervisorRef")) if supervisor else None
+        self.supervisor_watched = supervisor == "watch"
         self.w_motor, self.w_encoder, self.w_clutch = (self.watch[n] for n in FEEDBACK)
         self.mfb: MotorFb | None = None
         self.efb: EncoderFb | None = None
@@ -147,8 +159,8 @@ class FeedbackMonitor:
         self.w_clutch.new = True
 
     def take_supervisor(self, frame: Any) -> None:
-        """A good SupervisorRef (its content is the reference source's): fresh, when watched."""
-        w = self.watch.get("SupervisorRef")
+        """A good SupervisorRef (its content is the reference source's): fresh."""
+        w = self.w_supervisor
         if w is not None:
             w.new = True
 
@@ -196,7 +208,7 @@ class FeedbackMonitor:
                       m.w_m if m is not None else NAN,
                       cycle - wm.fresh_cycle if wm.heard else NEVER, cycle - we.fresh_cycle if we.heard else NEVER,
                       cycle - wc.fresh_cycle if wc.heard else NEVER, wm.fresh_cycle, wc.fresh_cycle,
-                      self.e2e_failures)
+                      self.e2e_failures, self.supervisor_cause(cycle) if self.supervisor_watched else "")
 
     # --- bookkeeping ---------------------------------------------------------------------------------
 
@@ -215,6 +227,11 @@ class FeedbackMonitor:
     def refresh(self, cycle: int) -> None:
         """Note which watched messages had a good frame since the last cycle (fresh at ``cycle``)."""
         self.cycle = cycle
+        ws = self.w_supervisor
+        if ws is not None and ws.new:
+            ws.new = False
+            ws.fresh_cycle = cycle
+            ws.heard = True
         for w in self.watches:
             if w.new:
                 w.new = False
@@ -241,7 +258,20 @@ class FeedbackMonitor:
         w = self.watch
         return w["MotorFb"].fresh_cycle > cycle and w["ClutchFb"].fresh_cycle > cycle
 
+    def supervisor_silent(self, cycle: int) -> bool:
+        """The supervisor (with one) never heard, or silent for its timeout at ``cycle``."""
+        w = self.w_supervisor
+        return w is not None and (not w.heard or cycle - w.fresh_cycle >= w.limit)
+
     # --- checks: "" or the cause ---------------------------------------------------------------------
+
+    def supervisor_cause(self, cycle: int) -> str:
+        w = self.w_supervisor
+        if w is None or not self.supervisor_silent(cycle):
+            return ""
+        if not w.heard:
+            return "SupervisorRef never received"
+        return f"SupervisorRef missing for {cycle - w.fresh_cycle} cycles (limit {w.limit})"
 
     def stale(self, cycle: int) -> str:
         for w in self.watches:

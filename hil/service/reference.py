@@ -122,16 +122,25 @@ class ScenarioReference(ReferenceSource):
 
 
 class SupervisorReference(ReferenceSource):
-    """The supervisor's SupervisorRef frame: w_ref of the last RUN request (held between frames)."""
+    """The supervisor's SupervisorRef frame: w_ref of the last RUN request (held between frames).
 
-    name = "supervisor (CAN SupervisorRef)"
+    ``hold``: the service keeps running on the last reference when the supervisor goes silent (one-shot
+    commands, `hil run --supervisor hold`); default: a supervisor silent while running stops the drive
+    (docs/wire-contract.md, "SupervisorRef"). Ready to run only while its last request is RUN."""
 
-    def __init__(self):
+    def __init__(self, hold: bool = False):
         self.w = NAN
         self.request = SupervisorRequest.NONE
+        self.hold = bool(hold)
+        self.name = f"supervisor (CAN SupervisorRef, {'hold' if self.hold else 'watched'})"
+
+    @property
+    def mode(self) -> str:
+        """How the service treats a silent supervisor: "hold" or "watch"."""
+        return "hold" if self.hold else "watch"
 
     def ready(self) -> bool:
-        return self.w == self.w
+        return self.w == self.w and self.request == SupervisorRequest.RUN
 
     def on_frame(self, frame: SupervisorRef) -> None:
         self.request = frame.supervisor_request

@@ -5,7 +5,9 @@ decisions (``StateMachine.trip``, the outputs it sends), so each rule is testabl
 
 Faults and the cause that must be gone before a reset is accepted:
 
-    STALE_FEEDBACK  a watched message missing for its limit      every watched message fresh
+    STALE_FEEDBACK  a watched message missing for its limit;     every watched message fresh (the
+                    RUNNING with `--supervisor`: the supervisor   supervisor is not needed: a stopped
+                    silent for its SupervisorRef timeout          drive does not wait for it)
     E2E             >= e2e_errors bad frames in e2e_window       no bad frame within the window
                     cycles, or can.e2e_fault_threshold in a row
     DRIVER_FAULT    a driver in FAULT, the encoder node not OK,  the drivers leave FAULT after the
@@ -126,6 +128,8 @@ def drive_check(st: State, h: Health, cycle: int, en: Enabling, lim: Limits) -> 
         return Trip(Fault.E2E, h.e2e)
     if h.stale:
         return Trip(Fault.STALE_FEEDBACK, h.stale)
+    if h.supervisor and st == State.RUNNING:  # READY: a quiet supervisor stops nothing (nothing runs)
+        return Trip(Fault.STALE_FEEDBACK, f"supervisor silent while running: {h.supervisor}")
     drv = h.driver or driver_state_cause(st, h, cycle, en, lim)
     if drv:
         return Trip(Fault.DRIVER_FAULT, drv)

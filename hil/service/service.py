@@ -92,10 +92,13 @@ class Service:
         self.ctrl = Controller(cfg, self.p, period, reference, strategy=strategy,
                                clock=perf if self.mode == "wall" else None)
         self.open_loop = self.ctrl.open_loop
+        # SupervisorRef is obeyed only with the supervisor as the reference source (`hil run --supervisor`)
         self.supervisor_source = isinstance(reference, SupervisorReference)
-        self.link = link = Link(bus, codec, cfg.can, period, lockstep=self.mode == "lockstep", can_log=can_log)
+        self.supervisor_mode = reference.mode if self.supervisor_source else None  # "watch" | "hold" | None
+        self.link = link = Link(bus, codec, cfg.can, period, lockstep=self.mode == "lockstep", can_log=can_log,
+                                supervisor=self.supervisor_source)
         self.rx = link.rx
-        self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_source)
+        self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_mode)
         link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
         link.on_bad = mon.bad_frame
         self.h, self.fb = mon.health(-1), mon.feedback(-1)  # the cycle's (observe())
@@ -404,6 +407,8 @@ class Service:
 
     def _requests_in(self, cycle: int) -> None:
         sm = self.sm
+        if self._sup_request != SupervisorRequest.NONE and self.mon.supervisor_silent(cycle):
+            self._sup_request = SupervisorRequest.NONE  # after its silence, the supervisor's next request is an edge
         if self._reset_req:
             source, self._reset_req = self._reset_req, False
             if sm.state not in safety.LATCHED:
@@ -427,7 +432,7 @@ class Service:
             sm.stop(self._stop_reason)
             self._stop_driving(False)
         self._stop_reason = ""
-        if sm.state == State.READY and self.run_wanted and self.reference.ready():
+        if sm.state == State.READY and self.run_wanted and self.reference.ready() and not self.h.supervisor:
             if sm.run("enable auto" if self.enable_mode == "auto" else "run requested"):
                 n = self.lim.enable_cycles
                 self.en = safety.Enabling(True, cycle + n, cycle + n)
