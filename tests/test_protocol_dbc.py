@@ -24,6 +24,8 @@ CONTRACT = {
     "ClutchFb": (0x1A0, 5, 10, False, ("ClutchDriver",)),
     "SupervisorRef": (0x200, 4, 10, False, ("Supervisor",)),
     "CtrlHeartbeat": (0x700, 3, 10, False, ("Controller",)),
+    "CtrlDiag": (0x710, 8, 20, False, ("Controller",)),
+    "CtrlTiming": (0x720, 8, 100, False, ("Controller",)),
 }
 
 

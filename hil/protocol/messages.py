@@ -115,6 +115,26 @@ class ControllerFault(IntEnum):
     INTERNAL = 7
 
 
+class StrategyStatus(IntEnum):
+    """CtrlDiag.strategy_status: the telemetry's status column + 1 (hil.service.telemetry)."""
+
+    IDLE = 0  # not driving
+    LAW = 1
+    OK = 2
+    FAILED = 3
+    REJECTED = 4
+    LATE = 5
+    OPEN_LOOP = 6
+
+
+class SupervisorMode(IntEnum):
+    """CtrlTiming.supervisor_mode: how the controller treats SupervisorRef (docs/wire-contract.md)."""
+
+    IGNORED = 0  # started without --supervisor: the frames are dropped and counted
+    WATCHED = 1  # a supervisor silent while running stops the drive
+    HOLD = 2  # the last reference is kept when the supervisor goes silent
+
+
 # --- payloads (slotted dataclasses: built on every frame, about 0.13 us each) -----------------------
 
 
@@ -187,7 +207,29 @@ class CtrlHeartbeat:
     controller_fault: ControllerFault = ControllerFault.NONE
 
 
-Payload = StateRequest | Sync | DriveCmd | MotorFb | EncoderFb | ClutchFb | SupervisorRef | CtrlHeartbeat
+@dataclass(slots=True)
+class CtrlDiag:
+    """Controller -> any listener, every 20 ms: the values only the controller knows."""
+
+    strategy_status: StrategyStatus = StrategyStatus.IDLE
+    w_ref: float = 0.0  # rad/s, the output speed reference
+    T_hat: float = 0.0  # N m, the strategy's load estimate (nan: none)
+    c_cmd: float = 0.0  # N m s/rad, the coupling demand (nan: none)
+
+
+@dataclass(slots=True)
+class CtrlTiming:
+    """Controller -> any listener, every 100 ms: its loop's timing (maxima since the previous frame)."""
+
+    supervisor_mode: SupervisorMode = SupervisorMode.IGNORED
+    overruns: int = 0  # control periods skipped so far, modulo 4096
+    late_max: float = 0.0  # s, largest wake-up lateness
+    solve_max: float = 0.0  # s, largest strategy solve time (nan: no solver ran)
+    busy_max: float = 0.0  # s, largest read + update + write time of one cycle
+
+
+Payload = StateRequest | Sync | DriveCmd | MotorFb | EncoderFb | ClutchFb | SupervisorRef | CtrlHeartbeat | CtrlDiag \
+    | CtrlTiming
 
 SYNC_CYCLE_MODULO = 1 << 20  # Sync.cycle wraps here (17.5 min at 1 kHz)
 
@@ -203,7 +245,8 @@ def unwrap_cycle(previous: int, cycle: int) -> int:
 # message name -> payload class (the codec pairs each DBC message with its class by name)
 PAYLOADS: dict[str, type] = {
     cls.__name__: cls
-    for cls in (StateRequest, Sync, DriveCmd, MotorFb, EncoderFb, ClutchFb, SupervisorRef, CtrlHeartbeat)
+    for cls in (StateRequest, Sync, DriveCmd, MotorFb, EncoderFb, ClutchFb, SupervisorRef, CtrlHeartbeat, CtrlDiag,
+                CtrlTiming)
 }
 
 # enum signal name -> IntEnum (the codec checks each against the signal's VAL_ table)
@@ -220,4 +263,6 @@ ENUMS: dict[str, type[IntEnum]] = {
     "supervisor_request": SupervisorRequest,
     "controller_state": ControllerState,
     "controller_fault": ControllerFault,
+    "strategy_status": StrategyStatus,
+    "supervisor_mode": SupervisorMode,
 }

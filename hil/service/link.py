@@ -18,9 +18,12 @@ drops those frames before any check and counts them (``supervisor_ignored``), so
 stop, start or reset it by that frame (docs/wire-contract.md, "SupervisorRef").
 
 Write, in this order: StateRequest (on change and at its DBC cycle time), CtrlHeartbeat (at its cycle time
-and on every change of state: ``heartbeat_due``), DriveCmd last (in lockstep it closes the cycle's
-answer). A send that raises is counted (``send_errors``); ``failing_cycles`` counts the cycles in a row
-whose DriveCmd (or receive) failed: the fault policy's BUS input.
+and on every change of state: ``heartbeat_due``), the diagnostics CtrlDiag and CtrlTiming at their cycle
+times (what only the controller knows, for listeners such as `hil monitor`: ``note`` takes each cycle's
+values, ``Diagnostics`` keeps them and the maxima, a value outside its DBC range goes as SNA or, for the
+timing maxima, as the range's top), DriveCmd last (in lockstep it closes the cycle's answer). A send
+that raises is counted (``send_errors``); ``failing_cycles`` counts the cycles in a row whose DriveCmd
+(or receive) failed: the fault policy's BUS input.
 """
 
 from __future__ import annotations
@@ -36,11 +39,15 @@ from hil.protocol.codec import Codec
 from hil.protocol.messages import (
     SYNC_CYCLE_MODULO,
     ClutchMode,
+    CtrlDiag,
     CtrlHeartbeat,
+    CtrlTiming,
     DriveCmd,
     DriverRequest,
     MotorMode,
     StateRequest,
+    StrategyStatus,
+    SupervisorMode,
     Sync,
     unwrap_cycle,
 )
@@ -49,13 +56,59 @@ from hil.settings.can import CanConfig
 log = logging.getLogger("hil.service")
 
 MAX_FRAMES = 2000  # frames one read takes at most (a flood cannot hold the cycle)
+NAN = float("nan")
+SUPERVISOR_MODES = {None: SupervisorMode.IGNORED, "watch": SupervisorMode.WATCHED, "hold": SupervisorMode.HOLD}
+
+
+class Diagnostics:
+    """The values of the diagnostics frames: the latest cycle's (CtrlDiag) and the timing maxima since the
+    last CtrlTiming; each made encodable (a value outside its DBC range: nan, i.e. SNA; a maximum beyond
+    its range: the range's top, which the DBC comment reads as "at least")."""
+
+    def __init__(self, codec: Codec, supervisor_mode: str | None):
+        d, t = codec.spec("CtrlDiag"), codec.spec("CtrlTiming")
+        self._ranges = tuple((s.minimum, s.maximum) for s in (d.signal("w_ref"), d.signal("T_hat"), d.signal("c_cmd")))
+        self._top = t.signal("late_max").maximum
+        self.mode = SUPERVISOR_MODES[supervisor_mode]
+        self.status = StrategyStatus.IDLE
+        self.values = (NAN, NAN, NAN)  # w_ref, T_hat, c_cmd
+        self.overruns = 0
+        self.late_max = self.solve_max = self.busy_max = NAN
+
+    def note(self, status: float, w_ref: float, T_hat: float, c_cmd: float, late: float, solve: float, busy: float,
+             overruns: int) -> None:
+        """One cycle's values (status: the telemetry's status column; s for the times; nan: none)."""
+        self.status = StrategyStatus(int(status) + 1) if -1 <= status <= 5 else StrategyStatus.IDLE
+        self.values = (w_ref, T_hat, c_cmd)
+        self.overruns = overruns
+        if not late <= self.late_max:  # also the first value after a reset (nan)
+            self.late_max = late
+        if solve == solve and not solve <= self.solve_max:
+            self.solve_max = solve
+        if not busy <= self.busy_max:
+            self.busy_max = busy
+
+    def diag(self) -> CtrlDiag:
+        v = [x if lo <= x <= hi else NAN for x, (lo, hi) in zip(self.values, self._ranges)]  # nan fails both
+        return CtrlDiag(self.status, *v)
+
+    def timing(self) -> CtrlTiming:
+        """The timing frame; the maxima start again."""
+        top = self._top
+
+        def sat(x: float) -> float:
+            return NAN if x != x else (top if x > top else (0.0 if x < 0.0 else x))
+
+        out = CtrlTiming(self.mode, self.overruns % 4096, sat(self.late_max), sat(self.solve_max), sat(self.busy_max))
+        self.late_max = self.solve_max = self.busy_max = NAN
+        return out
 
 
 class Link:
     """The Controller node on one python-can bus (owned by the caller)."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, can_cfg: CanConfig, period: float, *, lockstep: bool,
-                 can_log: Any = None, supervisor: bool = True):
+                 can_log: Any = None, supervisor: bool = True, supervisor_mode: str | None = None):
         self.bus = bus
         self.codec = codec
         ep = codec.endpoint_for(can_cfg, "Controller")
@@ -75,6 +128,11 @@ class Link:
         self.req_cycle = -10 ** 9  # cycle of the last StateRequest sent
         self._hb_cycle = -10 ** 9
         self._hb_dirty = True
+        self.diagnostics = Diagnostics(codec, supervisor_mode if supervisor else None)
+        self.note = self.diagnostics.note
+        self.diag_every = max(1, int(round((codec.spec("CtrlDiag").cycle_time or 0.02) / period)))
+        self.timing_every = max(1, int(round((codec.spec("CtrlTiming").cycle_time or 0.1) / period)))
+        self._diag_cycle = self._timing_cycle = -10 ** 9
         # send failures
         self.send_errors = 0
         self.failing_cycles = 0  # cycles in a row with a failing DriveCmd send (or receive)
@@ -191,6 +249,12 @@ class Link:
             if send(CtrlHeartbeat(state, fault)):
                 self._hb_cycle = cycle
                 self._hb_dirty = False
+        if cycle - self._diag_cycle >= self.diag_every:
+            self._diag_cycle = cycle
+            send(self.diagnostics.diag())
+        if cycle - self._timing_cycle >= self.timing_every:
+            self._timing_cycle = cycle
+            send(self.diagnostics.timing())
         if send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch)):
             self.failing_cycles = 0
             self.failing = False

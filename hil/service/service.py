@@ -96,7 +96,7 @@ class Service:
         self.supervisor_source = isinstance(reference, SupervisorReference)
         self.supervisor_mode = reference.mode if self.supervisor_source else None  # "watch" | "hold" | None
         self.link = link = Link(bus, codec, cfg.can, period, lockstep=self.mode == "lockstep", can_log=can_log,
-                                supervisor=self.supervisor_source)
+                                supervisor=self.supervisor_source, supervisor_mode=self.supervisor_mode)
         self.rx = link.rx
         self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_mode)
         link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
@@ -524,6 +524,7 @@ class Service:
         w_ref, T_L = self.ctrl.reference_of(cycle, t, cols[2])
         self.recorder.record(t, cycle, w_ref, T_L, cols, self.fb, self.h, self.tau_out, self.i_out, self.sm.state,
                              self.sm.fault, late, tr, tu, tw, self.overruns)
+        self.link.note(cols[3], w_ref, cols[2], cols[1], late, cols[4], tr + tu + tw, self.overruns)  # CtrlDiag, CtrlTiming
         if self._wd_on:
             self._feed_watchdog(now)
         if self.cycles_run >= self._log_next:
