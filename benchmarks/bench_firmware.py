@@ -123,7 +123,7 @@ def lockstep_speed(seconds: float, runs: int) -> None:
 
 ECHO = r"""
 import sys, can
-from hil.protocol.bus import RemoteBridge
+from hil.protocol.bridge import RemoteBridge
 bridge = RemoteBridge(channel="echo")
 bus = can.Bus(interface="virtual", channel="echo")
 print(bridge.url, flush=True)

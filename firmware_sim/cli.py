@@ -20,7 +20,7 @@ import argparse
 import logging
 from typing import Any
 
-from hil.cli_common import Parser, run_reporting, setup_logging
+from hil.cli_common import Parser, add_recording_options, rotation_args, run_reporting, setup_logging
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "drivers.lockstep.command_timeout)")
     p.add_argument("--can-log", metavar="FILE", help="record every frame sent and received (python-can formats: "
                                                      ".asc .blf .log .csv .trc; .mf4 with the mdf extra)")
+    add_recording_options(p)
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings only (no transition lines)")
     return p
@@ -52,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("firmware_sim", "firmware-sim", verbose=args.verbose, quiet=args.quiet)
+    # the bridge's and the recorder's lines (hil.protocol) in the same form
+    setup_logging("hil.protocol", "firmware-sim", verbose=args.verbose, quiet=args.quiet)
     return run_reporting("firmware-sim", lambda: _run(args))
 
 
@@ -72,7 +75,7 @@ def _run(args: Any) -> int:
     from hil.config import load_config
     from hil.errors import ConfigError, HilError
     from hil.protocol.fit import reference_problems
-    from hil.protocol.recording import CanRecorder, check_log_path
+    from hil.protocol.recording import CanRecorder, Rotation, check_log_path, fresh_path
     from hil.scenario import load_scenario
 
     log = logging.getLogger("firmware_sim")
@@ -90,50 +93,59 @@ def _run(args: Any) -> int:
     if args.serve_remote is not None and not 0 <= args.serve_remote <= 65535:
         raise HilError(f"--serve-remote = {args.serve_remote}: must be a port 0..65535")
 
+    lockstep = clock == "lockstep"
+    rotation = Rotation(*rotation_args(args))
+    recorder = None
     if args.can_log:
         check_log_path(args.can_log)  # before the bus opens: a bad path or a missing extra is one line
-    host = None
-    if args.serve_remote is not None:
-        if args.interface not in (None, "virtual"):
-            raise HilError(f"--serve-remote shares an in-process virtual channel: --interface {args.interface} "
-                           "cannot be used with it")
-        channel = args.channel or (cfg.can.channel if cfg.can.interface == "virtual" else "hil0")
-        bus = open_bus(cfg.can, interface="virtual", channel=channel, fast_virtual=True)
-        host = RemoteBridge(channel=channel, port=args.serve_remote)
-        where = host.url
-    else:
-        bus = open_bus(cfg.can, interface=args.interface, channel=args.channel, receive_ids=_rx_ids(cfg))
-        where = f"{args.interface or cfg.can.interface}:{args.channel or cfg.can.channel}"
-        if (args.interface or cfg.can.interface) == "virtual":
-            log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")
-
-    lockstep = clock == "lockstep"
-    # lockstep: frames at simulated time (+ the recording's epoch); real time: at the wall clock
-    recorder = CanRecorder(args.can_log, simulated=lockstep) if args.can_log else None
-    hw = VirtualHardware(cfg, bus, scn, lockstep=lockstep)
-    if recorder is not None:
-        if lockstep:
-            def tap(msg: can.Message, rx: bool) -> None:
-                recorder.write_at(hw.t, msg, tx=not rx)
-        else:
-            def tap(msg: can.Message, rx: bool) -> None:
-                recorder.write(msg, tx=not rx)
-
-        hw.tap = tap
-    duration = args.duration
-    if duration is None and scn is not None and not args.forever:
-        duration = scn.duration
-    cycles = round(duration / hw.period) if duration is not None else None
-
+        path = fresh_path(args.can_log, args.overwrite)  # never over an earlier recording
+        if str(path) != args.can_log:
+            log.info("CAN log: %s holds an earlier recording: writing %s (--overwrite to replace it)",
+                     args.can_log, path)
+        # lockstep: frames at simulated time (+ the recording's epoch); real time: at the wall clock
+        recorder = CanRecorder(path, simulated=lockstep, rotation=rotation)
+    host = bus = None
     stop = StopFlag()
-    restore = install_signal_handlers(stop)
-    print(f"firmware-sim: ready: {clock} on {where}, config {cfg.name}, {1.0 / hw.period:g} Hz"
-          + (f", scenario {scn.name}" if scn is not None else "")
-          + (f", {len(faults)} faults" if faults else ""), flush=True)
-    log.info("%s on %s, period %g ms%s", clock, where, hw.period * 1e3,
-             f", until t = {duration:g} s" if duration is not None else ", until SIGINT/SIGTERM")
+    restore = None
     stats = None
     try:
+        if args.serve_remote is not None:
+            if args.interface not in (None, "virtual"):
+                raise HilError(f"--serve-remote shares an in-process virtual channel: --interface {args.interface} "
+                               "cannot be used with it")
+            channel = args.channel or (cfg.can.channel if cfg.can.interface == "virtual" else "hil0")
+            bus = open_bus(cfg.can, interface="virtual", channel=channel, fast_virtual=True)
+            host = RemoteBridge(channel=channel, port=args.serve_remote, bitrate=cfg.can.bitrate)
+            where = host.url
+        else:
+            bus = open_bus(cfg.can, interface=args.interface, channel=args.channel, receive_ids=_rx_ids(cfg))
+            where = f"{args.interface or cfg.can.interface}:{args.channel or cfg.can.channel}"
+            if (args.interface or cfg.can.interface) == "virtual":
+                log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")
+
+        hw = VirtualHardware(cfg, bus, scn, lockstep=lockstep)
+        if host is not None:
+            host.clock = lambda: hw.t  # the clients' share of the bus per second of the simulation's own time
+        if recorder is not None:
+            if lockstep:
+                def tap(msg: can.Message, rx: bool) -> None:
+                    recorder.write_at(hw.t, msg, tx=not rx)
+            else:
+                def tap(msg: can.Message, rx: bool) -> None:
+                    recorder.write(msg, tx=not rx)
+
+            hw.tap = tap
+        duration = args.duration
+        if duration is None and scn is not None and not args.forever:
+            duration = scn.duration
+        cycles = round(duration / hw.period) if duration is not None else None
+
+        restore = install_signal_handlers(stop)
+        print(f"firmware-sim: ready: {clock} on {where}, config {cfg.name}, {1.0 / hw.period:g} Hz"
+              + (f", scenario {scn.name}" if scn is not None else "")
+              + (f", {len(faults)} faults" if faults else ""), flush=True)
+        log.info("%s on %s, period %g ms%s", clock, where, hw.period * 1e3,
+                 f", until t = {duration:g} s" if duration is not None else ", until SIGINT/SIGTERM")
         if host is not None and not args.no_wait:
             # nobody can talk to the drives before a client connects: the clock (and, in lockstep, the
             # first Sync) starts when the first one has
@@ -145,19 +157,27 @@ def _run(args: Any) -> int:
         else:
             stats = run_realtime(hw, cycles=cycles, stop=stop, send_sync=args.sync)
     finally:
-        restore()
-        if recorder is not None:
-            recorder.close()  # flushes: nothing recorded is lost on SIGINT/SIGTERM
-        if host is not None:
-            host.close()
-        bus.shutdown()
-        if stats is not None:
-            why = f" ({stop.reason})" if stop else ""
-            log.info("stopped%s at t = %.3f s; %s", why, hw.t, stats.summary(hw.period))
-            st = hw.stats()
-            failures = {k: v for k, v in st.rx_failures.items() if v}
-            log.info("frames sent %s, received %d, commands %d, rx failures %s, injected drops %d",
-                     dict(st.sent), st.received, st.commands, failures or "none", st.dropped)
+        # the handlers stay until the log is flushed and the bus closed: a second SIGTERM (or an impatient
+        # Ctrl-C) during the shutdown only sets the flag again instead of killing the process mid-flush
+        try:
+            if recorder is not None:
+                recorder.close()  # flushes: nothing recorded is lost on SIGINT/SIGTERM
+            if host is not None:
+                host.close()
+            if bus is not None:
+                bus.shutdown()
+            if stats is not None:
+                why = f" ({stop.reason})" if stop else ""
+                log.info("stopped%s at t = %.3f s; %s", why, hw.t, stats.summary(hw.period))
+                st = hw.stats()
+                failures = {k: v for k, v in st.rx_failures.items() if v}
+                log.info("frames sent %s, received %d, commands %d, rx failures %s, injected drops %d",
+                         dict(st.sent), st.received, st.commands, failures or "none", st.dropped)
+                if recorder is not None:
+                    log.info("CAN log: %s (%d frames)", ", ".join(map(str, recorder.paths)), recorder.count)
+        finally:
+            if restore is not None:
+                restore()
     return 0
 
 

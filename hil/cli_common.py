@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
-from typing import Callable
+from typing import Any, Callable
 
 from hil.errors import HilError
 
@@ -61,3 +62,49 @@ def run_reporting(prefix: str, body: Callable[[], int | None]) -> int:
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+
+
+def number_arg(value: float | int | None, flag: str, *, lo: float | None = None, hi: float | None = None,
+               lo_open: bool = False, unit: str = "") -> float | int | None:
+    """A command-line number inside its stated range, or HilError naming the flag and the rule (None passes:
+    the flag was not given). Every number must be finite: inf, nan and 1e308 s are no durations."""
+    if value is None:
+        return None
+    rule = _range_text(lo, hi, lo_open, unit)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise HilError(f"{flag} {value}: must be a finite number ({rule})")
+    if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
+        raise HilError(f"{flag} {value:g}: must be {rule}")
+    return value
+
+
+def _range_text(lo: float | None, hi: float | None, lo_open: bool, unit: str) -> str:
+    u = f" {unit}" if unit else ""
+    if lo is not None and hi is not None:
+        return f"{'>' if lo_open else '>='} {lo:g} and <= {hi:g}{u}"
+    if lo is not None:
+        return f"{'>' if lo_open else '>='} {lo:g}{u}"
+    return f"<= {hi:g}{u}" if hi is not None else "finite"
+
+
+# what a recording may ask for: a part of at least 1 MB / 1 s, at most 1 TB / a year
+ROTATE_MB_MAX = 1e6
+ROTATE_S_MAX = 366 * 86400.0
+
+
+def add_recording_options(p: argparse.ArgumentParser) -> None:
+    """--overwrite, --rotate-mb, --rotate-s: a recording (--telemetry, --can-log) never overwrites an earlier
+    one unless asked, and a daemon's recordings are cut into parts."""
+    p.add_argument("--overwrite", action="store_true",
+                   help="write --telemetry / --can-log at the given path even if a recording is there (default: "
+                        "the next free run.N.csv, so a restart never destroys the faulted run's recording)")
+    p.add_argument("--rotate-mb", type=float, metavar="MB",
+                   help="start the recording's next part (run.N.csv) after this many MB")
+    p.add_argument("--rotate-s", type=float, metavar="S", help="start the recording's next part after S seconds")
+
+
+def rotation_args(args: Any) -> tuple[int, float]:
+    """(max bytes, max seconds) of each recording part from --rotate-mb / --rotate-s (0: no limit)."""
+    mb = number_arg(getattr(args, "rotate_mb", None), "--rotate-mb", lo=1.0, hi=ROTATE_MB_MAX, unit="MB")
+    s = number_arg(getattr(args, "rotate_s", None), "--rotate-s", lo=1.0, hi=ROTATE_S_MAX, unit="s")
+    return int((mb or 0) * 1e6), float(s or 0.0)

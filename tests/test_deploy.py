@@ -57,7 +57,7 @@ def test_systemd_unit_has_the_realtime_and_notify_settings():
     env = dict(v.split("=", 1) for v in unit_settings()["Service"]["Environment"])
     argv = shlex.split(svc["ExecStart"].replace("${HIL_CONFIG}", env["HIL_CONFIG"]).replace("$HIL_ARGS", env["HIL_ARGS"]))
     args = build_parser().parse_args(argv[1:])
-    assert args.command == "run" and args.supervisor and args.telemetry
+    assert args.command == "run" and args.supervisor and args.telemetry and args.rotate_mb  # recordings rotate
 
 
 def test_systemd_unit_gives_the_service_a_cache_and_keeps_realtime_without_capabilities():

@@ -16,7 +16,8 @@ from rigs import socketcan_available, tcp_listening
 from hil.config import parse_config
 from hil.errors import ConfigError
 from hil.protocol import messages as M
-from hil.protocol.bus import RemoteBridge, bus_kwargs, drain, filters_for, open_bus
+from hil.protocol.bridge import RemoteBridge
+from hil.protocol.bus import bus_kwargs, drain, filters_for, open_bus
 from hil.protocol.codec import get_codec
 from hil.protocol.errors import BusError, ProtocolError
 from hil.settings.can import CanConfig

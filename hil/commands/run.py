@@ -20,7 +20,7 @@ import signal
 from dataclasses import replace
 from typing import Any
 
-from hil.cli_common import EXIT_FAULT_LATCHED, setup_logging
+from hil.cli_common import EXIT_FAULT_LATCHED, add_recording_options, rotation_args, setup_logging
 from hil.errors import ConfigError, HilError
 
 REQUIRES = ("hil.service",)
@@ -107,6 +107,16 @@ def _build_ahead(cfg: Any, strategy: str, notifier: Any, log: logging.Logger) ->
         log.info("%s: %s", strategy, report.note)
 
 
+def _fresh(path: str, overwrite: bool, what: str, log: logging.Logger) -> str:
+    """Where a recording asked for at ``path`` goes: never over an earlier one (recording.fresh_path)."""
+    from hil.protocol.recording import fresh_path
+
+    chosen = str(fresh_path(path, overwrite))
+    if chosen != str(path):
+        log.info("%s: %s holds an earlier recording: writing %s (--overwrite to replace it)", what, path, chosen)
+    return chosen
+
+
 def _run(args: Any) -> int:
     _setup_logging(args)
     log = logging.getLogger("hil.service")
@@ -122,7 +132,7 @@ def _run(args: Any) -> int:
 
     from hil.protocol.bus import open_bus
     from hil.protocol.codec import get_codec
-    from hil.protocol.recording import CanRecorder, check_log_path
+    from hil.protocol.recording import CanRecorder, Rotation, check_log_path
     from hil.service.notify import Notifier
     from hil.service.service import Service, StopFlag
     from hil.service.telemetry import CsvTelemetry, NullTelemetry
@@ -130,20 +140,25 @@ def _run(args: Any) -> int:
     notifier = Notifier()  # (an error before the loop ends the process: its socket closes with it)
     _build_ahead(cfg, args.strategy or cfg.control.strategy, notifier, log)
     ep_ids = get_codec(cfg.can.dbc or None).endpoint_for(cfg.can, "Controller").rx_ids
+    rotation = Rotation(*rotation_args(args))
+    can_log = telemetry_path = None
     if args.can_log:
         check_log_path(args.can_log)  # before any file is opened: one line (e.g. .mf4 without asammdf)
-    telemetry = CsvTelemetry(args.telemetry, flush_rows=max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz)))) \
-        if args.telemetry else NullTelemetry()
-    recorder = CanRecorder(args.can_log) if args.can_log else None
+        can_log = _fresh(args.can_log, args.overwrite, "CAN log", log)
+    if args.telemetry:
+        telemetry_path = _fresh(args.telemetry, args.overwrite, "telemetry", log)
+    telemetry = CsvTelemetry(telemetry_path, flush_rows=max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz))),
+                             rotation=rotation) if telemetry_path else NullTelemetry()
+    recorder = CanRecorder(can_log, rotation=rotation) if can_log else None
     # kernel filters where the kernel filters (socketcan); elsewhere python-can filters in software and its
     # recv(0) stops at the first dropped frame, so every frame is read and the Receiver ignores the others
     receive_ids = ep_ids if cfg.can.interface == "socketcan" else None
     bus = open_bus(cfg.can, receive_ids=receive_ids)
     stop = StopFlag()
+    previous: dict = {}
     try:
         svc = Service(cfg, bus, reference, strategy=args.strategy, telemetry=telemetry, can_log=recorder,
                       notifier=notifier)
-        previous = {}
 
         def on_stop(signum: int, frame: Any) -> None:
             stop.set(signal.Signals(signum).name)
@@ -157,23 +172,28 @@ def _run(args: Any) -> int:
         for sig, handler in ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGUSR1, on_reset),
                              (signal.SIGUSR2, on_run)):
             previous[sig] = signal.signal(sig, handler)
+        summary = svc.run(stop, duration=duration, cycles=args.cycles)
+    finally:
+        # the handlers stay until the files are flushed and the bus closed: a second SIGTERM during the
+        # shutdown only sets the stop flag again, it never skips the flush
         try:
-            summary = svc.run(stop, duration=duration, cycles=args.cycles)
+            try:
+                bus.shutdown()
+            except Exception:  # pragma: no cover - best effort on exit
+                pass
+            if recorder is not None:
+                recorder.close()
+            notifier.close()
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-    finally:
-        try:
-            bus.shutdown()
-        except Exception:  # pragma: no cover - best effort on exit
-            pass
-        if recorder is not None:
-            recorder.close()
-        notifier.close()
     print(summary.line())
     print("timing: " + summary.timing)
-    if args.telemetry:
-        print(f"telemetry: {args.telemetry} ({summary.telemetry_rows} rows)")
+    if telemetry_path:
+        parts = getattr(telemetry, "paths", [telemetry_path])
+        print(f"telemetry: {', '.join(map(str, parts))} ({summary.telemetry_rows} rows)")
+    if recorder is not None:
+        print(f"CAN log: {', '.join(map(str, recorder.paths))} ({recorder.count} frames)")
     if svc.link.supervisor_ignored:
         print(f"SupervisorRef: {svc.link.supervisor_ignored} frames ignored (started without --supervisor)")
     failures = {k: v for k, v in summary.e2e.items() if v}
@@ -206,6 +226,7 @@ def register(sub) -> None:
     p.add_argument("--telemetry", metavar="CSV", help="stream one row per cycle to this CSV file")
     p.add_argument("--can-log", metavar="FILE", help="record every frame at its bus time (python-can formats by "
                                                     "suffix: .blf .asc .log .csv .trc; .mf4 with the mdf extra)")
+    add_recording_options(p)
     p.add_argument("--interface", help="python-can interface (default: can.interface)")
     p.add_argument("--channel", help="bus channel (default: can.channel), e.g. ws://127.0.0.1:54701/")
     p.add_argument("--priority", type=int, help="SCHED_FIFO priority 1..99, 0 = normal (default: service.realtime)")

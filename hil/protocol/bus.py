@@ -6,9 +6,9 @@
 Transports (python-can picks the backend from ``interface``):
 
 - ``virtual``: in-process, fastest; every bus on the same channel name shares the frames.
-- ``remote`` (python-can-remote): across processes without SocketCAN. ``RemoteBridge`` hosts the
-  server on 127.0.0.1 inside one process (the plant) and shares that process's virtual channel with
-  every client: ``channel: ws://127.0.0.1:PORT/`` in the clients' config.
+- ``remote`` (python-can-remote): across processes without SocketCAN. ``RemoteBridge``
+  (``hil.protocol.bridge``) hosts the server on 127.0.0.1 inside one process (the plant) and shares that
+  process's virtual channel with every client: ``channel: ws://127.0.0.1:PORT/`` in the clients' config.
 - ``socketcand``: python-can's client of a socketcand daemon (IPv4, ``host``/``port``).
 - ``socketcan``: vcan0 / can0 where the kernel has it.
 
@@ -19,16 +19,45 @@ can, else in python-can's ``recv``); frames filtered out never reach the receive
 from __future__ import annotations
 
 import queue
-import threading
+import time
 from typing import Any, Callable, Iterable
 
 import can
+from can.interfaces.virtual import VirtualBus
 
-from hil.protocol.errors import BusError, ProtocolError
-from hil.settings.can import CanConfig, is_loopback
+from hil.protocol.errors import BusError
+from hil.settings.can import CanConfig
 
 STANDARD_MASK = 0x7FF
 MAX_DROPPED = 10_000  # frames a poll may skip (dropped by the filters) before it returns None
+
+
+class FastVirtualBus(VirtualBus):
+    """python-can's in-process ``virtual`` bus (same channel registry: it interoperates with every other
+    VirtualBus on the channel, and with python-can-remote clients of a RemoteBridge on it), whose
+    ``send`` builds each receiver's copy with the Message constructor instead of ``copy.deepcopy``
+    (about 2 us instead of 6 us a frame). Delivery, order and timestamps as VirtualBus."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        ts = msg.timestamp if self.preserve_timestamps else time.time()
+        own = self.queue
+        data = bytes(msg.data)
+        all_sent = True
+        for q in self.channel:
+            if q is own and not self.receive_own_messages:
+                continue
+            m = can.Message(timestamp=ts, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                            is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                            channel=self.channel_id, dlc=msg.dlc, data=data, is_fd=msg.is_fd,
+                            is_rx=q is not own, bitrate_switch=msg.bitrate_switch,
+                            error_state_indicator=msg.error_state_indicator, check=False)
+            try:
+                q.put(m, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
 
 
 def filters_for(ids: Iterable[int]) -> list[dict[str, Any]]:
@@ -103,8 +132,6 @@ def poller(bus: can.BusABC) -> Callable[[], can.Message | None]:
     - any other bus (one that overrides ``recv`` itself, as python-can-remote's client): ``recv(0)``
       (give it kernel or hardware filters, or none).
     """
-    from can.interfaces.virtual import VirtualBus
-
     q = getattr(bus, "queue", None)
     if isinstance(bus, VirtualBus) and isinstance(q, queue.Queue) and not getattr(bus, "_filters", None):
         if q.maxsize == 0:
@@ -160,61 +187,4 @@ def drain(bus: can.BusABC, limit: int = 10_000) -> list[can.Message]:
     return out
 
 
-class RemoteBridge:
-    """A python-can-remote server on a loopback address, served from a background thread.
-
-    Every client (``can.Bus(interface="remote", channel=bridge.url)``) gets a bus of
-    ``interface``/``channel`` inside this process; with the default ``virtual`` they all share the
-    frames of the in-process virtual channel, so the process hosting the bridge can also use that
-    channel directly (``can.Bus(interface="virtual", channel=...)``) at in-process speed.
-    Port 0 picks a free port (see ``url``).
-    """
-
-    def __init__(self, channel: str = "hil0", interface: str = "virtual", host: str = "127.0.0.1", port: int = 0):
-        if not is_loopback(host):
-            raise ProtocolError(f"RemoteBridge host {host!r}: must be a loopback address (127.0.0.1, ::1)")
-        try:
-            from can_remote import RemoteServer
-        except ImportError:
-            raise BusError("the remote transport needs python-can-remote (pip install python-can-remote)") from None
-        try:
-            self._server = RemoteServer(host=host, port=port, interface=interface, channel=channel)
-        except OSError as exc:
-            raise BusError(f"RemoteBridge on {host}:{port}: {exc.strerror or exc}") from None
-        self.host = host
-        self.port = int(self._server.server_port)
-        self.channel = channel
-        self._thread = threading.Thread(target=self._server.serve_forever, name="can-remote-bridge", daemon=True)
-        self._thread.start()
-
-    @property
-    def url(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"ws://{host}:{self.port}/"
-
-    @property
-    def clients(self) -> int:
-        """How many python-can-remote (websocket) clients are connected now."""
-        return len(self._server.clients)
-
-    def config(self, base: CanConfig) -> CanConfig:
-        """The `can:` settings ``base`` for a client of this bridge (interface remote, channel = url)."""
-        from dataclasses import replace
-
-        return replace(base, interface="remote", channel=self.url)
-
-    def close(self) -> None:
-        self._server.shutdown()
-        self._server.server_close()
-        for client in list(self._server.clients):
-            try:
-                client.terminate(None)
-            except Exception:  # pragma: no cover - best effort on a closing socket
-                pass
-        self._thread.join(timeout=2.0)
-
-    def __enter__(self) -> "RemoteBridge":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+__all__ = ["FastVirtualBus", "bus_kwargs", "drain", "filters_for", "open_bus", "poller"]

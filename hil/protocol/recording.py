@@ -61,14 +61,81 @@ MDF_EXTRA = "the mdf extra: pip install '.[mdf]' in the project folder"  # .mf4 
 
 
 def check_log_path(path: str | os.PathLike[str]) -> Path:
-    """The path of a CAN log to write, or ProtocolError (one line): an existing folder, and asammdf importable
-    for .mf4 (python-can judges the other suffixes when the file is opened)."""
+    """The path of a CAN log to write, or ProtocolError (one line): not a folder, in an existing folder, a
+    suffix python-can writes, and asammdf importable for .mf4."""
+    from can.io.logger import MESSAGE_WRITERS
+
     p = Path(path)
+    if p.is_dir():
+        raise ProtocolError(f"{p}: is a directory, expected a log file name ({_SUFFIXES})")
     if not p.parent.is_dir():
         raise ProtocolError(f"{p}: directory {p.parent} does not exist")
-    if p.suffix.lower() == ".mf4" and not mdf_available():
+    suffix = p.suffix.lower()
+    if suffix not in MESSAGE_WRITERS and not (suffix == ".gz" and p.suffixes[-2:-1]):
+        raise ProtocolError(f"{p}: unknown log format {suffix or '(no suffix)'}: use {_SUFFIXES}")
+    if suffix == ".mf4" and not mdf_available():
         raise ProtocolError(f"{p}: .mf4 logs need asammdf, not installed here: install {MDF_EXTRA}")
     return p
+
+
+_SUFFIXES = ".blf .asc .log .csv .trc, or .mf4 with the mdf extra"
+
+
+# --- recordings are never overwritten, and a daemon's are rotated -------------------------------------
+
+def numbered(path: str | os.PathLike[str], k: int) -> Path:
+    """Part ``k`` of a recording: ``run.csv`` -> ``run.<k>.csv`` (k = 0: the path itself)."""
+    p = Path(path)
+    if k == 0:
+        return p
+    return p.with_name(f"{p.stem}.{k}{p.suffix}") if p.suffix else p.with_name(f"{p.name}.{k}")
+
+
+def _highest(path: Path) -> int:
+    """The highest part number present of ``path`` (-1: none, 0: only the path itself)."""
+    best = 0 if path.exists() else -1
+    stem, suffix = (path.stem, path.suffix) if path.suffix else (path.name, "")
+    try:
+        names = os.listdir(path.parent)
+    except OSError:
+        return best
+    head = stem + "."
+    for name in names:
+        if name.startswith(head) and name.endswith(suffix):
+            middle = name[len(head):len(name) - len(suffix)] if suffix else name[len(head):]
+            if middle.isdigit():
+                best = max(best, int(middle))
+    return best
+
+
+def fresh_path(path: str | os.PathLike[str], overwrite: bool = False) -> Path:
+    """Where a new recording asked for at ``path`` goes without destroying an earlier one: the path itself
+    if nothing was recorded there (or ``overwrite``), else the part after the highest present
+    (``run.csv`` taken -> ``run.1.csv``; ``run.4.csv`` present -> ``run.5.csv``). A restarted daemon
+    (systemd's Restart=on-failure) thus keeps the faulted run's recording."""
+    p = Path(path)
+    if overwrite:
+        return p
+    return numbered(p, _highest(p) + 1)
+
+
+@dataclass(frozen=True)
+class Rotation:
+    """When a recording starts its next part (``fresh_path`` of its first): after ``max_bytes`` bytes or
+    ``max_seconds`` s of wall time (0: never), whichever comes first."""
+
+    max_bytes: int = 0
+    max_seconds: float = 0.0
+
+    def __bool__(self) -> bool:
+        return self.max_bytes > 0 or self.max_seconds > 0
+
+    def due(self, size: int | None, age: float) -> bool:
+        return bool((self.max_bytes > 0 and size is not None and size >= self.max_bytes)
+                    or (self.max_seconds > 0 and age >= self.max_seconds))
+
+
+ROTATE_CHECK = 1000  # frames / rows between two looks at a recording's size and age
 
 
 def mdf_available() -> bool:
@@ -82,14 +149,15 @@ class CanRecorder:
     """Writes frames to a python-can log file; the format follows the suffix; closes on exit paths.
     simulated: frames come with simulated times (``write_at``), recorded at ``epoch`` + t."""
 
-    def __init__(self, path: str | os.PathLike[str], channel: str | int | None = None, *, simulated: bool = False):
+    def __init__(self, path: str | os.PathLike[str], channel: str | int | None = None, *, simulated: bool = False,
+                 rotation: Rotation | None = None):
         self.path = check_log_path(path)
-        try:
-            self._writer = can.Logger(str(self.path)) if channel is None else can.Logger(str(self.path), channel=channel)
-        except ValueError as exc:  # unknown suffix: python-can's message names the format
-            raise ProtocolError(f"{self.path}: {exc}") from None
-        except (OSError, ImportError, NotImplementedError) as exc:  # NotImplementedError: a missing optional package
-            raise ProtocolError(f"{self.path}: cannot record ({exc})") from None
+        self.channel = channel
+        self.rotation = rotation or Rotation()
+        self.paths: list[Path] = [self.path]  # every part written, in order
+        self._writer = self._open(self.path)
+        self._opened = time.monotonic()
+        self._check_at = ROTATE_CHECK
         # after the writer: MF4 stores times relative to the writer's own clock, which then stay >= 0
         self.epoch: float | None = math.ceil(time.time() * 1000.0) / 1000.0 if simulated else None
         self.count = 0
@@ -97,6 +165,25 @@ class CanRecorder:
         self._lock = threading.Lock()
         self._closed = False
         atexit.register(self.close)
+
+    def _open(self, path: Path) -> Any:
+        try:
+            return can.Logger(str(path)) if self.channel is None else can.Logger(str(path), channel=self.channel)
+        except ValueError as exc:  # unknown suffix: python-can's message names the format
+            raise ProtocolError(f"{path}: {exc}") from None
+        except (OSError, ImportError, NotImplementedError) as exc:  # NotImplementedError: a missing optional package
+            raise ProtocolError(f"{path}: cannot record ({exc})") from None
+
+    def _rotate(self) -> None:
+        """The present part is complete (its writer stopped: flushed); the next part opens."""
+        self._writer.stop()
+        nxt = fresh_path(self.path)
+        self._writer = self._open(nxt)
+        self.paths.append(nxt)
+        self._opened = time.monotonic()
+        import logging
+
+        logging.getLogger("hil.protocol.recording").info("CAN log: part %d: %s", len(self.paths), nxt)
 
     def write(self, msg: can.Message, tx: bool = False) -> None:
         """Record one frame at its own timestamp (wall clock; 0: now); ``tx`` marks a frame this process sent."""
@@ -126,6 +213,12 @@ class CanRecorder:
                                   error_state_indicator=msg.error_state_indicator, check=False)
             self._writer.on_message_received(msg)
             self.count += 1
+            if self.count >= self._check_at:
+                self._check_at = self.count + ROTATE_CHECK
+                if self.rotation:
+                    size = getattr(self._writer, "file_size", None)
+                    if self.rotation.due(size() if size else None, time.monotonic() - self._opened):
+                        self._rotate()
 
     __call__ = write
 

@@ -38,8 +38,10 @@ controller's measurements, by the model's own equations (hil.model.equations).
 
 from __future__ import annotations
 
+import logging
 import math
 import os
+import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -48,7 +50,9 @@ from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
 from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import HilError
 from hil.model import Params, equations as eq
+from hil.protocol.recording import ROTATE_CHECK
 
+log = logging.getLogger("hil.service")
 NAN = math.nan
 EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state", "fault", "motor_state",
                  "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
@@ -123,36 +127,64 @@ class TelemetrySink:
 
 
 class CsvTelemetry(TelemetrySink):
-    def __init__(self, path: str, flush_rows: int = 100, digits: int = 10):
+    """One CSV row per cycle. ``rotation`` (hil.protocol.recording.Rotation): after so many bytes or seconds
+    the present file is closed (complete, with its header) and the next part opens (``run.csv`` ->
+    ``run.1.csv`` -> ...: recording.fresh_path); ``paths`` lists the parts written."""
+
+    def __init__(self, path: str, flush_rows: int = 100, digits: int = 10, rotation: Any = None):
         self.path = str(path)
         folder = os.path.dirname(os.path.abspath(self.path))
         if not os.path.isdir(folder):
             raise HilError(f"telemetry {self.path}: folder {folder} does not exist")
+        if os.path.isdir(self.path):
+            raise HilError(f"telemetry {self.path}: is a directory, expected a CSV file name")
         self.flush_rows = max(1, int(flush_rows))
         self.digits = digits
+        self.rotation = rotation
+        self.paths: list[str] = []
         self._fh = None
         self._pending: list[str] = []
         self.rows = 0
         self.closed = False
+        self._check_at = 0
 
     def open(self, columns: Sequence[str]) -> None:
         cols = tuple(columns)
         if ordered_columns(cols)[:len(CONTRACT_COLUMNS)] != list(CONTRACT_COLUMNS):
             raise HilError("telemetry: the contract's columns must come first")
         self.columns = cols
-        try:
-            self._fh = open(self.path, "w", encoding="utf-8", newline="")
-        except OSError as exc:
-            raise HilError(f"telemetry {self.path}: cannot write ({exc.strerror})") from None
-        self._fh.write(",".join(cols) + "\n")
-        self._fh.flush()
         self._fmt = ",".join([f"%.{self.digits}g"] * len(cols)) + "\n"
+        self._open_part(self.path)
+
+    def _open_part(self, path: str) -> None:
+        try:
+            self._fh = open(path, "w", encoding="utf-8", newline="")
+        except OSError as exc:
+            raise HilError(f"telemetry {path}: cannot write ({exc.strerror})") from None
+        self.paths.append(path)
+        self._fh.write(",".join(self.columns) + "\n")
+        self._fh.flush()
+        self._opened = time.monotonic()
+        self._check_at = self.rows + ROTATE_CHECK
+
+    def _rotate(self) -> None:
+        from hil.protocol.recording import fresh_path
+
+        self.flush()
+        self._fh.close()
+        nxt = str(fresh_path(self.path))
+        self._open_part(nxt)
+        log.info("telemetry: part %d: %s", len(self.paths), nxt)
 
     def row(self, values: Sequence[float]) -> None:
         self._pending.append(self._fmt % tuple(values))
         self.rows += 1
         if len(self._pending) >= self.flush_rows:
             self.flush()
+            if self.rotation and self.rows >= self._check_at:
+                self._check_at = self.rows + ROTATE_CHECK
+                if self.rotation.due(self._fh.tell(), time.monotonic() - self._opened):
+                    self._rotate()
 
     def flush(self) -> None:
         if self._fh is None or self.closed:
