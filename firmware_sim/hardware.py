@@ -17,6 +17,10 @@ and across processes (``runtime.run_lockstep``: waits for the controller's Drive
 
 Without a bus (``bus=None``) frames go nowhere but are returned by ``advance``/``start`` and fed in
 with ``receive``: the pure core, for tests.
+
+On a ``hil.protocol.direct`` port (the controller in this process, the bench's lockstep) the payloads are
+handed over as their frames would carry them, without frames: a scenario's faults on messages and
+``record`` need frames and are refused there; faults on nodes, encoders and the coil act as on a bus.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from hil.scenario import FaultInjection, Scenario
 from hil.protocol import e2e
 from hil.protocol.bus import poller
 from hil.protocol.codec import Codec, get_codec
+from hil.protocol.direct import DirectPort
 from hil.protocol.messages import CtrlHeartbeat, DriveCmd, StateRequest, Sync
 
 log = logging.getLogger("firmware_sim")
@@ -66,7 +71,9 @@ class VirtualHardware:
                  record: bool = False):
         self.cfg = cfg
         self.bus = bus
-        self._poll = poller(bus) if bus is not None else None  # the project's one non-blocking receive
+        # a DirectPort (hil.protocol.direct, one-process lockstep): payloads as the frames carry them, no frames
+        self.direct = isinstance(bus, DirectPort)
+        self._poll = (bus.poll if self.direct else poller(bus)) if bus is not None else None
         self.lockstep = lockstep
         self.drivers = cfg.drivers
         self.period = float(period) if period else cfg.service.period
@@ -101,6 +108,9 @@ class VirtualHardware:
         self._every = {n: max(1, round((self.codec.spec(n).period(self.period) or self.period) / self.period))
                        for n in ("MotorFb", "EncoderFb", "ClutchFb", "Sync")}
         self._msg_faults = {n: f for n in self.codec.messages if (f := self.schedule.for_message(n))}
+        if self.direct and (self._msg_faults or record):
+            what = "recording frames" if record else "faults on messages (" + ", ".join(self._msg_faults) + ")"
+            raise ValueError(f"virtual hardware on a direct port: {what} need frames on a bus")
         self._pending_tx: list[tuple[int, can.Message]] = []
         self._pending_rx: list[tuple[int, can.Message]] = []
         self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
@@ -150,12 +160,13 @@ class VirtualHardware:
         if poll is None:
             return 0
         n = 0
+        take = self._take_direct if self.direct else self.receive
         while True:
             msg = poll()
             if msg is None:
                 return n
             n += 1
-            self.receive(msg)
+            take(msg)
 
     def advance(self, emit: bool = True) -> list[can.Message]:
         """Step the plant one period with the drivers' setpoints, measure, check, and (``emit``) send
@@ -215,6 +226,15 @@ class VirtualHardware:
                 self.motor.on_bad_frame(t)
                 self.clutch.on_bad_frame(t)
             return
+        self._take(payload, t)
+
+    def _take_direct(self, payload: Any) -> None:
+        """One payload from a direct port (already as its frame would carry it)."""
+        self.received += 1
+        self._take(payload, self.plant.t)
+
+    def _take(self, payload: Any, t: float) -> None:
+        """A good command, request, heartbeat or Sync of the controller, to the drivers."""
         cls = payload.__class__
         if cls is DriveCmd:
             self.motor.on_command(payload, t)
@@ -304,6 +324,8 @@ class VirtualHardware:
 
     # --- sent frames ---------------------------------------------------------------------------------
     def _emit_cycle(self) -> list[can.Message]:
+        if self.direct:
+            return self._emit_direct()
         if not (self.schedule or self.record or self.tap is not None or self._pending_tx):
             return self._emit_plain()
         out: list[can.Message] = []
@@ -313,18 +335,38 @@ class VirtualHardware:
             self._pending_tx = [(k, m) for k, m in self._pending_tx if k > c]
             for m in due:
                 self._put(m, out)
+        for tx, name, payload in self._due():
+            self._send(tx, name, payload, out)
+        return out
+
+    def _due(self) -> list[tuple[Any, str, Any]]:
+        """(sender, message, payload) of the frames due in this cycle: MotorFb, EncoderFb, ClutchFb every
+        10 ms, the lockstep Sync; a silenced or powered-off node's left out."""
+        c = self.cycle
         silent = self._silenced(self.t) if self.schedule else ()
+        due = []
         if self.motor.powered and "MotorDriver" not in silent:
-            self._send(self._tx_MotorDriver, "MotorFb", self.motor.feedback(), out)
+            due.append((self._tx_MotorDriver, "MotorFb", self.motor.feedback()))
         if self.encoder.powered and "Encoder" not in silent:
-            self._send(self._tx_Encoder, "EncoderFb", self.encoder.feedback(), out)
+            due.append((self._tx_Encoder, "EncoderFb", self.encoder.feedback()))
         if c - self._clutch_sent >= self._every["ClutchFb"] and self.clutch.powered:
             self._clutch_sent = c  # due every 10 ms (after a real-time overrun: the first cycle sent)
             if "ClutchDriver" not in silent:
-                self._send(self._tx_ClutchDriver, "ClutchFb", self.clutch.feedback(), out)
+                due.append((self._tx_ClutchDriver, "ClutchFb", self.clutch.feedback()))
         if self.lockstep and "TimeMaster" not in silent:
-            self._send(self._tx_TimeMaster, "Sync", Sync(c % SYNC_MODULO), out)
+            due.append((self._tx_TimeMaster, "Sync", Sync(c % SYNC_MODULO)))
         self.commands_since_sync = 0
+        return due
+
+    def _emit_direct(self) -> list[Any]:
+        """``_emit_cycle`` on a direct port: the due payloads handed over as their frames would carry them
+        (no message faults there: refused when built); returns the payloads."""
+        send, sent = self.bus.send, self.sent
+        out = []
+        for _, name, payload in self._due():
+            send(payload)
+            sent[name] += 1
+            out.append(payload)
         return out
 
     def _emit_plain(self) -> list[can.Message]:

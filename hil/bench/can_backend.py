@@ -5,10 +5,14 @@ two sides together, and it imports ``firmware_sim`` only here, when the backend 
 
 Modes:
 
-* ``lockstep`` (default): both ends in this process on an in-process python-can ``virtual`` channel of
-  their own. No thread: the loop alternates ``service.cycle()`` (reads the feedback and the Sync,
-  commands) and ``hw.poll(); hw.advance()`` (the drivers take the commands, the plant steps one period,
-  feedback and the next Sync go out). Deterministic, as fast as the CPU allows.
+* ``lockstep`` (default): both ends in this process. No thread: the loop alternates ``service.cycle()``
+  (reads the feedback and the Sync, commands) and ``hw.poll(); hw.advance()`` (the drivers take the
+  commands, the plant steps one period, feedback and the next Sync go out). Deterministic, as fast as the
+  CPU allows. The two ends talk through ``hil.protocol.direct`` (each payload as its frame would carry it,
+  by the DBC's own conversion; no frames: nothing in one process corrupts or loses one), unless the run
+  needs frames: a CAN log, a fault on a message of the scenario (drop, delay, corrupt_crc,
+  freeze_counter), or ``frames=True``; then an in-process python-can ``virtual`` channel of their own, with
+  the codec and E2E on every frame. Both give the same rows (``tests/test_protocol_direct.py``).
 * ``realtime``: the virtual hardware in its own process (``firmware-sim --clock realtime --sync
   --serve-remote 0``, started by ``hil.bench.firmware_process``: real time, a Sync every period,
   python-can-remote on 127.0.0.1), the service here following the Sync frames over the remote bus. The
@@ -70,11 +74,13 @@ def _quiet_logs() -> None:
 
 def run_can(cfg: Config, scn: Scenario, strategy: str, *, mode: str = "lockstep", can_log: str | None = None,
             channel: str | None = None, truth: bool = True, quiet: bool = True,
-            plant_cfg: Config | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+            plant_cfg: Config | None = None, frames: bool = False) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Run scn with `strategy` through the service and the virtual hardware; (telemetry, info).
 
     plant_cfg (lockstep only): the virtual hardware's drive when it differs from the controller's config
-    (a hidden truth the controller does not know, e.g. for identification tests); default: cfg."""
+    (a hidden truth the controller does not know, e.g. for identification tests); default: cfg.
+    frames (lockstep): real frames on a virtual channel even where the run does not need them (a
+    ``channel`` given means frames too: another bus may listen there)."""
     if mode not in MODES:
         raise HilError(f"can mode {mode!r}: must be one of {', '.join(MODES)}")
     if quiet:
@@ -83,16 +89,31 @@ def run_can(cfg: Config, scn: Scenario, strategy: str, *, mode: str = "lockstep"
         if plant_cfg is not None:
             raise HilError("can realtime: the virtual hardware runs from the config file; plant_cfg is lockstep only")
         return _run_realtime(cfg, scn, strategy, can_log)
-    return _run_lockstep(cfg, scn, strategy, can_log=can_log, channel=channel, truth=truth, plant_cfg=plant_cfg)
+    return _run_lockstep(cfg, scn, strategy, can_log=can_log, channel=channel, truth=truth, plant_cfg=plant_cfg,
+                         frames=frames or needs_frames(scn, can_log) or channel is not None)
+
+
+def needs_frames(scn: Scenario, can_log: str | None = None) -> bool:
+    """A lockstep run needs real frames on a bus: a CAN log, or a fault on a message (it acts on frames)."""
+    from hil.scenario import MESSAGE_KINDS
+
+    return bool(can_log) or any(f.kind in MESSAGE_KINDS for f in scn.faults)
 
 
 def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | None, channel: str | None,
-                  truth: bool, plant_cfg: Config | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+                  truth: bool, plant_cfg: Config | None = None,
+                  frames: bool = True) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     Service, ScenarioReference, MemoryTelemetry = _service_api()
     VirtualHardware, open_bus = _firmware_api()
     ch = channel or f"hil-bench-{os.getpid()}-{next(_CHANNELS)}"
-    hw_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
-    svc_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+    if frames:
+        hw_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+        svc_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+    else:
+        from hil.protocol.codec import get_codec
+        from hil.protocol.direct import direct_pair
+
+        svc_bus, hw_bus = direct_pair(get_codec(cfg.can.dbc or None))
     recorder = None
     try:
         hw = VirtualHardware(plant_cfg if plant_cfg is not None else cfg, hw_bus, scn, lockstep=True)
@@ -154,7 +175,8 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
     if truth and states:
         data.update(_true_columns(hw.plant, states, len(data["t"])))
     st = hw.stats()
-    info = {"mode": "lockstep", "cycles": summary.cycles, "loop_wall": wall, "missed_syncs": missed,
+    info = {"mode": "lockstep", "transport": "frames" if frames else "direct", "cycles": summary.cycles,
+            "loop_wall": wall, "missed_syncs": missed,
             "state": summary.run_state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
             "frames_received_hw": st.received, "commands": st.commands, "e2e": summary.e2e,
             "transitions": len(summary.transitions), "can_log": can_log or ""}

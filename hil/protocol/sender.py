@@ -108,21 +108,27 @@ class Sender:
     @staticmethod
     def _explain(tx: _Tx, payload: Any) -> FrameError:
         """The FrameError for the first value of ``payload`` that cannot be encoded."""
-        name = tx.spec.name
-        for sig, v in zip(tx.spec.signals, tx.get(payload)):
-            unit = f" {sig.unit}" if sig.unit else ""
-            if sig.enum is not None:
-                if isinstance(v, bool) or v not in {int(m) for m in sig.enum}:
-                    ok = ", ".join(f"{m.name}={int(m)}" for m in sig.enum)
-                    return FrameError(name, sig.name, "encode", f"{v!r} is not a {sig.enum.__name__} ({ok})")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                return FrameError(name, sig.name, "encode", f"{v!r} is not a number")
-            if v != v:
-                if sig.sna is None:
-                    return FrameError(name, sig.name, "encode", "nan (not available) but the signal has no SNA value")
-                continue
-            if math.isinf(v) or not sig.raw_min <= round((v - sig.offset) / sig.scale) <= sig.raw_max:
-                return FrameError(name, sig.name, "encode",
-                                  f"{v!r}{unit} outside [{sig.minimum:g}, {sig.maximum:g}]{unit}")
-        return FrameError(name, "", "encode", f"cannot encode {payload!r}")
+        return unencodable(tx.spec, payload)
+
+
+def unencodable(spec: MessageSpec, payload: Any) -> FrameError:
+    """The FrameError (naming the frame and signal) for the first value of ``payload`` that cannot be encoded."""
+    name = spec.name
+    for sig in spec.signals:
+        v = getattr(payload, sig.name)
+        unit = f" {sig.unit}" if sig.unit else ""
+        if sig.enum is not None:
+            if isinstance(v, bool) or v not in {int(m) for m in sig.enum}:
+                ok = ", ".join(f"{m.name}={int(m)}" for m in sig.enum)
+                return FrameError(name, sig.name, "encode", f"{v!r} is not a {sig.enum.__name__} ({ok})")
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return FrameError(name, sig.name, "encode", f"{v!r} is not a number")
+        if v != v:
+            if sig.sna is None:
+                return FrameError(name, sig.name, "encode", "nan (not available) but the signal has no SNA value")
+            continue
+        if math.isinf(v) or not sig.raw_min <= round((v - sig.offset) / sig.scale) <= sig.raw_max:
+            return FrameError(name, sig.name, "encode",
+                              f"{v!r}{unit} outside [{sig.minimum:g}, {sig.maximum:g}]{unit}")
+    return FrameError(name, "", "encode", f"cannot encode {payload!r}")

@@ -294,3 +294,34 @@ def from_word(table: Sequence[DecodeRow], word: int) -> list[Any]:
             raise RawOutOfRange(name, f"raw {r} outside [{lo}, {hi}]")
         values.append(v)
     return values
+
+
+def quantiser(spec: MessageSpec) -> Any:
+    """The function payload -> payload as it comes out of a frame: each value through the one conversion,
+    ``from_word(to_word(values))`` (raw rounding, SNA, the enum member), with the same errors as ``to_word``
+    where a value cannot be encoded (the sender then names the signal). Generated once per message (as
+    collections.namedtuple builds its class), so a payload costs one call and no table walk: the frames'
+    values without the frames (``hil.protocol.direct``)."""
+    ns: dict[str, Any] = {"cls": spec.payload, "nan": math.nan}
+    lines = ["def quantise(p):"]
+    out = []
+    for k, s in enumerate(spec.signals):
+        v = f"p.{s.name}"
+        if s.enum is not None:
+            ns[f"e{k}"] = {int(m): m for m in s.enum}  # to_word's enum_in then from_word's enum_out
+            out.append(f"e{k}[{v}]")
+            continue
+        ns[f"s{k}"], ns[f"o{k}"] = s.scale, s.offset
+        # nan: the SNA raw (never inside the range: compile_signal), decoded as nan; no SNA: not encodable
+        nan_case = "        raise ValueError\n" if s.sna is None else f"        x{k} = nan\n"
+        lines.append(f"    v{k} = {v}\n"
+                     f"    if v{k} != v{k}:\n{nan_case}"
+                     f"    else:\n"
+                     f"        r{k} = round((v{k} - o{k}) / s{k})\n"
+                     f"        if r{k} < {s.raw_min} or r{k} > {s.raw_max}:\n"
+                     f"            raise ValueError\n"
+                     f"        x{k} = r{k} * s{k} + o{k}")
+        out.append(f"x{k}")
+    lines.append(f"    return cls({', '.join(out)})")
+    exec(compile("\n".join(lines) + "\n", f"<quantise {spec.name}>", "exec"), ns)  # noqa: S102 - from the DBC
+    return ns["quantise"]

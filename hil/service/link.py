@@ -15,7 +15,9 @@ in lockstep it is the cycle, unwrapped from its 20-bit counter (``sync_new``, ``
 skipped). A failing receive is a bus problem, counted like a failing send. SupervisorRef is the link's
 to gate: a service started without a supervisor (``supervisor=False``: `hil run --speed` / `--scenario`)
 drops those frames before any check and counts them (``supervisor_ignored``), so no node on the bus can
-stop, start or reset it by that frame (docs/wire-contract.md, "SupervisorRef").
+stop, start or reset it by that frame (docs/wire-contract.md, "SupervisorRef"). On a ``DirectPort``
+(``hil.protocol.direct``: the other end in this process, the bench's lockstep) the payloads come already as
+their frames would carry them and go out the same way: no frames, no receiver.
 
 Write, in this order: StateRequest (on change and at its DBC cycle time), CtrlHeartbeat (at its cycle time
 and on every change of state: ``heartbeat_due``), the diagnostics CtrlDiag and CtrlTiming at their cycle
@@ -36,6 +38,7 @@ import can
 
 from hil.protocol.bus import poller
 from hil.protocol.codec import Codec
+from hil.protocol.direct import DirectPort
 from hil.protocol.messages import (
     SYNC_CYCLE_MODULO,
     ClutchMode,
@@ -117,7 +120,11 @@ class Link:
         self.rx_ids = ep.rx_ids
         self.lockstep = lockstep
         self.can_log = can_log
-        self._poll = poller(bus)
+        # a DirectPort (hil.protocol.direct: one-process lockstep) hands over checked payloads, no frames
+        self.direct = isinstance(bus, DirectPort)
+        if self.direct and can_log is not None:
+            raise ValueError("a CAN log needs frames: a direct port carries none")
+        self._poll = bus.poll if self.direct else poller(bus)
         # where good payloads go (class -> handler) and where refused frames are reported
         self.route: dict[type, Callable[[Any], None]] = {}
         self.on_bad: Callable[[Any], None] = lambda failure: None
@@ -151,6 +158,14 @@ class Link:
     def read(self) -> None:
         """Take every waiting frame (at most MAX_FRAMES), never blocking."""
         poll = self._poll
+        if self.direct:
+            deliver = self.deliver
+            for _ in range(MAX_FRAMES):
+                payload = poll()
+                if payload is None:
+                    break
+                deliver(payload, 0.0)
+            return
         take = self.take
         rec = self.can_log
         try:
@@ -179,6 +194,11 @@ class Link:
             if f is not before:
                 self.on_bad(f)
             return
+        self.deliver(payload, msg.timestamp)
+
+    def deliver(self, payload: Any, ts: float) -> None:
+        """One good payload (received at ``ts``, time.time() based; 0: unknown): the Sync is the link's own,
+        the others go to their route."""
         cls = payload.__class__
         if cls is Sync:
             if self.lockstep:
@@ -187,7 +207,7 @@ class Link:
                     self.syncs_skipped += 1
                 self.sync_cycle = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
                 self.sync_new = True
-                self.sync_ts = msg.timestamp
+                self.sync_ts = ts
             return
         handler = self.route.get(cls)
         if handler is not None:
@@ -197,6 +217,9 @@ class Link:
         """Lockstep: block up to ``timeout`` s for the next Sync (frames before it are taken as they come);
         True if one came."""
         got = self.sync_new
+        if self.direct:  # one process: nothing arrives while this end waits
+            self.read()
+            return self.sync_new
         deadline = perf() + timeout
         bus = self.bus
         while not got:
@@ -276,6 +299,9 @@ class Link:
         self.send(DriveCmd(MotorMode.OFF, mode, 0.0, 0.0))
 
     def send(self, payload: Any) -> bool:
+        if self.direct:
+            self.bus.send(payload)  # a value it cannot carry is the FrameError encode raises
+            return True
         msg = self.encode(payload)
         try:
             self.bus.send(msg)

@@ -1,0 +1,82 @@
+"""The frames' values without the frames: two ends in one process that hand each other typed payloads,
+for a lockstep run whose both sides live in this process (the bench: the controller service and the
+virtual hardware, called in turn).
+
+    ctrl, drives = direct_pair()                      # the Controller's end, the drives' end
+    ctrl.send(DriveCmd(MotorMode.TORQUE, ClutchMode.CURRENT, 1.5, 0.8))
+    drives.poll()                                     # DriveCmd(...) as a frame would carry it, or None
+
+What a frame does to a payload between two calls in one process is kept; what cannot happen there is
+not paid for. Each payload goes through ``hil.protocol.spec.quantiser`` of its message, the one
+conversion physical -> raw -> physical: the receiving end gets bit for bit the values encode + check
+would give (the DBC's resolution, SNA as nan, enum members), and a value the sender could not encode is
+the sender's FrameError naming the frame and signal. An end sends only the messages its nodes send in the
+DBC. Order is kept (one queue per direction). Nothing else happens: no can.Message, no bytes, no CRC or
+alive counter (in one process nothing corrupts, loses or reorders a frame; the E2E checks and every
+frame-level fault of a scenario need the real frames: ``hil.bench.can_backend`` uses a bus then), no
+receive timestamp (a lockstep Sync's lateness reads 0).
+
+``tests/test_protocol_direct.py`` checks the quantiser against encode + check on random values of every
+message, and a lockstep run through this pair against the same run through frames, row by row.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, Callable
+
+from hil.protocol.codec import Codec, get_codec
+from hil.protocol.errors import ProtocolError
+from hil.protocol.sender import unencodable
+from hil.protocol.spec import quantiser
+
+UNENCODABLE = (ValueError, TypeError, KeyError, OverflowError)  # what to_word raises (as the sender)
+CONTROLLER = ("Controller",)
+DRIVES = ("MotorDriver", "ClutchDriver", "Encoder", "TimeMaster")
+
+
+class DirectPort:
+    """One end: ``send`` a payload of the messages its nodes send, ``poll`` the next one the other end sent."""
+
+    def __init__(self, codec: Codec, nodes: tuple[str, ...], inbox: deque, outbox: deque):
+        self.nodes = nodes
+        self.label = "+".join(nodes)
+        self._q: dict[type, tuple[Callable[[Any], Any], Any]] = {
+            s.payload: (quantiser(s), s) for s in codec.sent_by(*nodes)}
+        self._out = outbox.append
+        pop = inbox.popleft
+
+        def poll() -> Any:
+            try:
+                return pop()
+            except IndexError:
+                return None
+
+        self.poll = poll
+        self.sent = 0
+        self.closed = False
+
+    def send(self, payload: Any) -> None:
+        """Hand ``payload`` to the other end as its frame would carry it (FrameError if it cannot be sent)."""
+        found = self._q.get(payload.__class__)
+        if found is None:
+            raise ProtocolError(f"{self.label} does not send {type(payload).__name__}")
+        try:
+            self._out(found[0](payload))
+        except UNENCODABLE:
+            raise unencodable(found[1], payload) from None
+        self.sent += 1
+
+    def shutdown(self) -> None:
+        """As a python-can bus's: nothing to release (the queues go with the ends)."""
+        self.closed = True
+
+
+def direct_pair(codec: Codec | None = None, a: tuple[str, ...] = CONTROLLER,
+                b: tuple[str, ...] = DRIVES) -> tuple[DirectPort, DirectPort]:
+    """(the end of nodes ``a``, the end of nodes ``b``): default the Controller's and the drives' (the motor
+    and clutch drivers, the encoder node, the lockstep time master)."""
+    codec = codec if codec is not None else get_codec()
+    a_to_b: deque = deque()
+    b_to_a: deque = deque()
+    return DirectPort(codec, a, b_to_a, a_to_b), DirectPort(codec, b, a_to_b, b_to_a)
