@@ -14,9 +14,9 @@ the product's own entry point) with ``--interface remote``, ``--telemetry`` and,
 Reported per run from the service's telemetry CSV (one row per cycle): wake-up lateness median / p99 /
 max, overruns (ceil(late / period), skipped ahead), read / update / write and read+update+write execution
 time median / p99 / max, the cycles run, the predictive solver's status counts, any fault the service
-latched. The watchdogs are widened for the benchmark (service stale_cycles 200 and lost_time 1 s, the
-virtual drivers' command timeouts 1 s) so a stall of this VM or of the simulator process does not change
-the code path being timed; a latched fault is still reported.
+latched. The watchdogs are widened for the benchmark (service stale_timeout 0.2 s and lost_time 0.9 s inside
+the virtual drivers' command timeouts 1 s, as docs/safety.md nests them) so a stall of this VM or of the
+simulator process does not change the code path being timed; a latched fault is still reported.
 
 Goals (issue 6) with SCHED_FIFO on this kind of machine: p99 lateness <= 50 us, 0 overruns in 60 000
 cycles, read+update+write p99 <= 150 us (energy shaping) and <= 400 us (predictive, N = 20).
@@ -168,7 +168,7 @@ def main() -> int:
         cfg = yaml.safe_load(fh)
     svc = cfg.setdefault("service", {})
     wd = svc.setdefault("watchdog", {})
-    wd.update({"stale_cycles": 200, "lost_time": 1.0})
+    wd.update({"stale_timeout": 0.2, "lost_time": 0.9})
     # the virtual drivers' command watchdogs too: a stall of this VM must not end the drive's RUNNING state,
     # or the rest of the run would time a cycle without the strategy
     drv = cfg.setdefault("drivers", {})

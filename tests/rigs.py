@@ -45,7 +45,7 @@ def channel(tag: str = "svc") -> str:
 
 
 def config(service: dict | None = None, name: str = "paper-viscous", **sections):
-    """A shipped config with `service:` keys (dotted: 'watchdog.stale_cycles') and other sections edited."""
+    """A shipped config with `service:` keys (dotted: 'watchdog.stale_timeout') and other sections edited."""
     sections = dict(sections)
     if service:
         sections["service"] = service

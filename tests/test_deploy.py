@@ -246,7 +246,7 @@ def test_service_comes_up_with_an_unwritable_home_and_a_cold_cache(tmp_path, tmp
     from hil.bench.firmware_process import start_firmware_sim
 
     # watchdogs far above a VM stall (this test is about the start, see test_service_wall's SIGTERM test)
-    cfg = tmp_yaml(edited(control=SMALL_SOLVER, service={"watchdog": {"stale_cycles": 10000, "lost_time": 10.0}},
+    cfg = tmp_yaml(edited(control=SMALL_SOLVER, service={"watchdog": {"stale_timeout": 9.0, "lost_time": 9.0}},
                           drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
     home = tmp_path / "home"
     home.write_text("not a folder\n")

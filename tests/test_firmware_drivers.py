@@ -120,8 +120,8 @@ def test_clutch_current_follows_setpoint_with_coil_lag_and_slew(rig):
 
 def test_motor_watchdog_zeroes_torque_within_its_timeout_and_latches(rig):
     """Fact: once DriveCmd stops, the motor driver reports FAULT / CMD_TIMEOUT at the configured
-    timeout (20 ms) after the last command, its torque is below 1 % one period later (current loop),
-    and it stays in FAULT when the commands come back."""
+    timeout (drivers.motor.watchdog_timeout, 100 ms) after the last command, its torque is below 1 % one
+    period later (current loop), and it stays in FAULT when the commands come back."""
     hw, c = rig()
     enable(hw, c)
     for _ in range(10):
@@ -130,7 +130,7 @@ def test_motor_watchdog_zeroes_torque_within_its_timeout_and_latches(rig):
     timeout = hw.drivers.motor.watchdog_timeout
     tripped_at = None
     torque_after = None
-    for _ in range(40):
+    for _ in range(round(timeout / DT) + 20):
         f = cycle(hw, c)  # no command
         fb = latest(f, "MotorFb")
         t_frame = hw.t - DT
@@ -178,8 +178,9 @@ def test_reset_clears_only_once_the_cause_is_gone(rig):
     enable(hw, c)
     for _ in range(5):
         cycle(hw, c, 1.0)
-    for _ in range(60):
-        cycle(hw, c)  # both watchdogs trip (20 ms, 50 ms)
+    n = round(max(hw.drivers.motor.watchdog_timeout, hw.drivers.clutch.watchdog_timeout) / DT) + 10
+    for _ in range(n):
+        cycle(hw, c)  # both watchdogs trip (100 ms each)
     assert hw.motor.state.name == "FAULT" and hw.clutch.state.name == "FAULT"
     cycle(hw, c, request=("FAULT_RESET", "FAULT_RESET"))  # no command: cause present
     f = cycle(hw, c)

@@ -213,12 +213,13 @@ def test_open_coil_collapses_the_current_and_latches_open_coil(rig):
 
 
 def test_dropped_commands_trip_the_watchdog(rig):
-    """Fact: drop DriveCmd (on the way to the drivers) for 30 ms: the motor driver latches CMD_TIMEOUT
-    20 ms after the last command that got through."""
-    hw, c = rig("paper-viscous", scenario({"kind": "drop", "message": "DriveCmd", "start": 0.010, "end": 0.040}))
-    r = Run(hw, c).run(45)
+    """Fact: drop DriveCmd (on the way to the drivers) for 120 ms: the motor driver latches CMD_TIMEOUT
+    drivers.motor.watchdog_timeout (100 ms) after the last command that got through."""
+    hw, c = rig("paper-viscous", scenario({"kind": "drop", "message": "DriveCmd", "start": 0.010, "end": 0.130}))
+    r = Run(hw, c).run(135)
     trip = next(tr for tr in hw.transitions if tr.node == "MotorDriver" and tr.new == "FAULT")
-    assert trip.fault == "CMD_TIMEOUT" and trip.t == pytest.approx(0.009 + 0.020, abs=1e-9)
+    timeout = hw.drivers.motor.watchdog_timeout
+    assert trip.fault == "CMD_TIMEOUT" and trip.t == pytest.approx(0.009 + timeout, abs=1e-9)
     assert r.of("MotorFb")[-1][1]["motor_fault"] == "CMD_TIMEOUT"
 
 

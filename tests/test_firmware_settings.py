@@ -25,8 +25,8 @@ def test_defaults_are_the_documented_ones():
     safe reaction default to the config's motor.encoder_cpr and clutch.safe_state."""
     cfg = load_config(config_path("paper-viscous"))
     d = cfg.drivers
-    assert (d.motor.watchdog_timeout, d.motor.overspeed, d.motor.e2e_errors, d.motor.speed_window) == (0.02, 1.2, 5, 1)
-    assert (d.clutch.watchdog_timeout, d.clutch.open_coil_time, d.clutch.thermal.limit) == (0.05, 0.02, 130.0)
+    assert (d.motor.watchdog_timeout, d.motor.overspeed, d.motor.e2e_errors, d.motor.speed_window) == (0.1, 1.2, 5, 1)
+    assert (d.clutch.watchdog_timeout, d.clutch.open_coil_time, d.clutch.thermal.limit) == (0.1, 0.02, 130.0)
     assert d.encoder.cpr == cfg.motor.encoder_cpr
     assert d.clutch.safe_reaction == cfg.clutch.safe_state
     hold = parse_config(edited(clutch={"safe_state": "hold"}))
@@ -36,10 +36,10 @@ def test_defaults_are_the_documented_ones():
 def test_drivers_section_through_the_config_file(tmp_yaml):
     """Fact: a drivers: section in the config file is read by hil.config with the rest of the file (typed:
     Config.drivers), the same from the file as from the mapping."""
-    data = edited(drivers={"motor.watchdog_timeout": 0.1, "encoder.cpr": 1024, "clutch.thermal.limit": 150})
+    data = edited(drivers={"motor.watchdog_timeout": 0.2, "encoder.cpr": 1024, "clutch.thermal.limit": 150})
     path = tmp_yaml(data)
     d = load_config(path).drivers
-    assert (d.motor.watchdog_timeout, d.encoder.cpr, d.clutch.thermal.limit) == (0.1, 1024, 150.0)
+    assert (d.motor.watchdog_timeout, d.encoder.cpr, d.clutch.thermal.limit) == (0.2, 1024, 150.0)
     assert parse_config(data).drivers == d
 
 

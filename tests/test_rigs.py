@@ -47,8 +47,8 @@ def test_virtual_hardware_rig_reaches_running_and_tracks():
 
 def test_scripted_config_helper_applies_service_keys():
     """Fact: the test helper's dotted service keys reach the ServiceConfig."""
-    cfg = config({"watchdog.stale_cycles": 7, "safe_stop.torque_ramp": 0.0})
-    assert cfg.service.watchdog.stale_cycles == 7 and cfg.service.torque_ramp == 0.0
+    cfg = config({"watchdog.stale_timeout": 0.007, "safe_stop.torque_ramp": 0.0})
+    assert cfg.service.watchdog.stale_timeout == 0.007 and cfg.service.torque_ramp == 0.0
     assert math.isclose(cfg.service.period, DT)
     assert replace(cfg.service, rate_hz=500.0).period == pytest.approx(2e-3)
 

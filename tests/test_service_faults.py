@@ -23,31 +23,41 @@ def cmd_index_of_trip(rig) -> int:
     return k
 
 
-def test_lost_motor_feedback_zeroes_torque_within_3_cycles_and_faults():
-    """Fact: MotorFb silenced while running (virtual hardware) -> at most 3 cycles later the DriveCmd torque is
-    exactly 0, the service is in FAULT (STALE_FEEDBACK) and then SAFE_STOP with the clutch released."""
+@pytest.mark.parametrize("nodes", [("MotorDriver",), ("MotorDriver", "Encoder", "ClutchDriver")])
+def test_silent_feedback_zeroes_torque_within_the_staleness_limit_and_one_cycle(nodes):
+    """Fact (issue 12.5, the default limits, lockstep): MotorFb silenced (or all feedback: motor driver,
+    encoder node, clutch driver) while running -> the DriveCmd torque is exactly 0 within
+    watchdog.stale_timeout (50 ms) + one cycle of the last good MotorFb (the 2 ms ramp's second step; all
+    silent: ClutchFb, sent every 10 ms, had its last frame earlier and goes stale first), never again non-zero;
+    the service latches STALE_FEEDBACK, then SAFE_STOP with the clutch released, and says so in its
+    heartbeat."""
     t_loss = 0.3
-    scn = scenario({**RUN_30, "faults": [{"kind": "silence", "node": "MotorDriver", "start": t_loss}]})
-    rig = Rig(config(), scn)
+    faults = [{"kind": "silence", "node": n, "start": t_loss} for n in nodes]
+    rig = Rig(config(), scenario({**RUN_30, "faults": faults}))
     try:
+        lim = rig.svc.lim
+        stale = lim.stale_of("MotorFb")
         rig.step(int(t_loss / 1e-3) - 1)
         assert rig.svc.driving and abs(rig.cmds[-1].tau_m_cmd) > 0.0
         loss_cycle = rig.hw.cycle + 1  # the first cycle whose MotorFb is missing
-        rig.step(6)
-        t = rig.col("t")
-        cycles = rig.col("cycle")
+        rig.step(stale.cycles + 10)
+        cycles = list(rig.col("cycle"))
         tau = [c.tau_m_cmd for c in rig.cmds]
-        k_loss = int(list(cycles).index(loss_cycle))
+        k_loss = cycles.index(loss_cycle)
         assert all(abs(v) > 0 for v in tau[k_loss - 3:k_loss])  # torque flowed before the loss
         zero_at = next(k for k in range(k_loss, len(tau)) if tau[k] == 0.0)
-        assert zero_at - k_loss <= 3, f"torque zero {zero_at - k_loss} cycles after the loss"
+        since_last_good = (cycles[zero_at] - (loss_cycle - 1)) * 1e-3
+        assert since_last_good <= stale.seconds + 1e-3 + 1e-9, f"torque zero {since_last_good * 1e3:.0f} ms after"
+        if nodes == ("MotorDriver",):  # the limit itself, to the cycle: the trip, then the ramp's 2 cycles
+            assert all(abs(v) > 0 for v in tau[k_loss:k_loss + stale.cycles - 1])
+            assert cycles[zero_at] - (loss_cycle - 1) == stale.cycles + lim.ramp_cycles - 1
+            assert "MotorFb missing for 50 ms" in rig.svc.sm.fault_reason
         assert all(v == 0.0 for v in tau[zero_at:])
         assert rig.svc.fault == Fault.STALE_FEEDBACK
         assert rig.svc.state == State.SAFE_STOP
         assert rig.cmds[-1].clutch_mode == M.ClutchMode.RELEASE and rig.cmds[-1].motor_mode == M.MotorMode.OFF
         assert rig.heartbeats[-1].controller_state == M.ControllerState.SAFE_STOP
         assert rig.heartbeats[-1].controller_fault == M.ControllerFault.STALE_FEEDBACK
-        assert t[k_loss] == pytest.approx(loss_cycle * 1e-3)
     finally:
         rig.close()
 
@@ -102,9 +112,9 @@ def test_bad_crc_frame_is_never_used():
 def test_e2e_failures_beyond_threshold_trip():
     """Fact: a corrupted MotorFb CRC on every 3rd frame (virtual hardware fault injection; the frame after
     each is refused too, its counter jumps) never makes MotorFb stale but trips E2E once e2e_errors failures
-    fall within e2e_window cycles; torque ramps to zero."""
+    fall within e2e_window_s; torque ramps to zero."""
     scn = scenario({**RUN_30, "faults": [{"kind": "corrupt_crc", "message": "MotorFb", "every": 3, "start": 0.2}]})
-    rig = Rig(config({"watchdog.e2e_errors": 4, "watchdog.e2e_window": 100}), scn)
+    rig = Rig(config({"watchdog.e2e_errors": 4, "watchdog.e2e_window_s": 0.1}), scn)
     try:
         rig.step(199)
         assert rig.svc.state == State.RUNNING
@@ -343,7 +353,8 @@ def test_supervisor_reference_run_stop_and_reset_edge():
 
 def test_supervisor_reference_stale_trips():
     """Fact: when the supervisor is the reference source its SupervisorRef is watched: frames stopping while
-    running trip STALE_FEEDBACK after can.timeout_cycles of its 10 ms period."""
+    running trip STALE_FEEDBACK after the longer of watchdog.stale_timeout and can.timeout_cycles of its 10 ms
+    period (50 ms by default)."""
     ref = SupervisorReference()
     r = FakeRig(config(), ref)
     sup = r.fake.codec.endpoint("Supervisor")
@@ -352,7 +363,9 @@ def test_supervisor_reference_stale_trips():
             r.fake.bus.send(sup.encode(M.SupervisorRef(M.SupervisorRequest.RUN, 10.0)))
             r.step(1)
         assert r.svc.driving
-        r.step(29)
+        limit = r.svc.lim.stale_of("SupervisorRef").cycles
+        assert limit == 50
+        r.step(limit - 1)
         assert r.svc.state == State.RUNNING
         r.step(2)
         assert r.svc.fault == Fault.STALE_FEEDBACK

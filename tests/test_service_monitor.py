@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
 from rigs import config
 
+from hil.errors import ConfigError
 from hil.model import Params
 from hil.protocol import messages as M
 from hil.protocol.codec import get_codec
@@ -46,26 +48,38 @@ def heard(rx, mon, cycle, names=("MotorFb", "EncoderFb", "ClutchFb")):
     mon.refresh(cycle)
 
 
-def test_control_cycle_message_goes_stale_after_stale_cycles_and_clutch_after_its_own_period():
-    """Fact: MotorFb and EncoderFb (sent every control cycle) are stale after watchdog.stale_cycles cycles
-    without a good frame; ClutchFb (10 ms in drive.dbc) only after can.timeout_cycles of its own period."""
-    cfg, rx, mon = monitor(stale_cycles=3)
+def test_control_cycle_message_goes_stale_after_stale_timeout_and_clutch_after_its_own_period():
+    """Fact: MotorFb and EncoderFb (sent every control cycle) are stale after watchdog.stale_timeout seconds
+    (whole cycles) without a good frame; ClutchFb (10 ms in drive.dbc) only after the longer of that and
+    can.timeout_cycles of its own period (here 3 x 10 ms > 5 ms)."""
+    cfg, rx, mon = monitor(stale_timeout=0.005)
     assert "never received" in mon.stale(0) and mon.age("MotorFb", 0) == NEVER
     heard(rx, mon, 0)
-    assert mon.stale(2) == ""
-    assert mon.stale(3) == "MotorFb missing for 3 cycles (limit 3); EncoderFb missing for 3 cycles (limit 3)"
+    assert mon.stale(4) == ""
+    assert mon.stale(5) == ("MotorFb missing for 5 ms (5 cycles; limit 5 ms); EncoderFb missing for 5 ms "
+                            "(5 cycles; limit 5 ms)")
     limit = mon.watch["ClutchFb"].limit
-    assert limit > 3 and limit == round(cfg.can.timeout(get_codec(None).spec("ClutchFb"), DT) / DT)
-    heard(rx, mon, 3, ("MotorFb", "EncoderFb"))
-    assert mon.stale(limit - 1) == "MotorFb missing for %d cycles (limit 3); EncoderFb missing for %d cycles " \
-        "(limit 3)" % (limit - 4, limit - 4)
-    assert "ClutchFb missing" in mon.stale(limit)
+    assert limit > 5 and limit == round(cfg.can.timeout(get_codec(None).spec("ClutchFb"), DT) / DT)
+    assert "ClutchFb" not in mon.stale(limit - 1)
+    assert "ClutchFb missing for 30 ms (30 cycles; limit 30 ms)" in mon.stale(limit)
+
+
+def test_a_deprecated_stale_cycles_is_read_as_seconds_with_one_warning(caplog):
+    """Fact: the deprecated watchdog.stale_cycles (control cycles) still works: it is read as stale_timeout =
+    stale_cycles / rate_hz, with one warning line naming both keys; both keys at once is a problem."""
+    with caplog.at_level("WARNING", logger="hil.config"):
+        cfg, rx, mon = monitor(stale_cycles=7)
+    warned = [r.getMessage() for r in caplog.records if "deprecated" in r.getMessage()]
+    assert len(warned) == 1 and "stale_cycles" in warned[0] and "stale_timeout = 0.007 s" in warned[0]
+    assert cfg.service.watchdog.stale_timeout == 0.007 and mon.watch["MotorFb"].limit == 7
+    with pytest.raises(ConfigError, match="stale_cycles = 7: is deprecated and service.watchdog.stale_timeout"):
+        monitor(stale_cycles=7, stale_timeout=0.01)
 
 
 def test_e2e_window_counts_only_e2e_kinds_and_forgets_old_failures():
-    """Fact: e2e_errors E2E failures within e2e_window cycles are a cause; an unknown id is not an E2E
-    failure; failures older than the window are forgotten."""
-    _, rx, mon = monitor(e2e_errors=3, e2e_window=10)
+    """Fact: e2e_errors E2E failures within e2e_window_s (whole cycles) are a cause; an unknown id is not an
+    E2E failure; failures older than the window are forgotten."""
+    _, rx, mon = monitor(e2e_errors=3, e2e_window_s=0.01)
     crc = SimpleNamespace(kind="crc", frame="MotorFb", detail="bad CRC")
     mon.bad_frame(SimpleNamespace(kind="unknown_id", frame="0x7ff", detail=""), 0)
     assert mon.e2e_failures == 0
@@ -73,7 +87,7 @@ def test_e2e_window_counts_only_e2e_kinds_and_forgets_old_failures():
         mon.bad_frame(crc, c)
     assert mon.e2e_cause(2) == ""
     mon.bad_frame(crc, 5)
-    assert mon.e2e_cause(5) == "3 bad frames within 10 cycles (limit 3)"
+    assert mon.e2e_cause(5) == "3 bad frames within 10 cycles (0.01 s, limit 3)"
     assert mon.e2e_cause(11) == ""  # cycle 1 left the window: two remain
     assert mon.e2e_failures == 3
     rx.bad = ["DriveCmd"]
@@ -125,7 +139,7 @@ def test_observe_returns_the_cycles_health_and_the_feedback_with_ages():
     ages in cycles) and the strategies' Feedback: the latest good values, each with the age of its frame
     in seconds (EncoderFb's for both encoder speeds); before any frame the values are nan and the ages
     NEVER; a frame that comes later changes the next snapshot, not this one."""
-    _, rx, mon = monitor(stale_cycles=3)
+    _, rx, mon = monitor(stale_timeout=0.003)
     h, fb = mon.observe(0)
     assert h.stale and h.not_ready.startswith("not heard from") and h.age_motor == NEVER
     assert h.motor_state is None and fb.w_m != fb.w_m and fb.tau_m != fb.tau_m

@@ -103,8 +103,8 @@ def test_three_restarts_on_the_wall_clock_reset_the_command_timeout_their_absenc
     the fault a controller's absence causes, and its start ends it), then READY, ENABLE: RUNNING in 3 of 3.
     (Watchdogs widened where a loaded 2-core VM stalls both threads of this one process: the fact here is
     the restart, not the timing.)"""
-    cfg = config({"watchdog.lost_time": 0.5, "watchdog.stale_cycles": 300},
-                 drivers={"motor": {"watchdog_timeout": 0.3}, "clutch": {"watchdog_timeout": 0.3}})
+    cfg = config({"watchdog.lost_time": 0.4, "watchdog.stale_timeout": 0.3},
+                 drivers={"motor": {"watchdog_timeout": 0.5}, "clutch": {"watchdog_timeout": 0.5}})
     hw = _three_restarts(cfg, "wall")
     latched = [tr for tr in hw.transitions if tr.node == "MotorDriver" and "CMD_TIMEOUT" in tr.reason]
     assert len(latched) >= 3  # every crash latched it ...

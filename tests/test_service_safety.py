@@ -10,6 +10,7 @@ import pytest
 from rigs import config
 
 from hil.model import Params
+from hil.protocol.codec import get_codec
 from hil.protocol.messages import ClutchMode, DriverRequest, DriverState, EncoderStatus, MotorMode
 from hil.service import safety
 from hil.service.monitor import Health
@@ -37,6 +38,57 @@ def test_limits_are_the_config_in_cycles():
     assert (lim.ready_cycles, lim.enable_cycles) == (11, 100)
     assert lim.w_trip == pytest.approx(1.1 * cfg.motor.speed_max) and lim.w_clear == cfg.motor.speed_max
     assert lim.ramp_cycles == math.ceil(cfg.service.torque_ramp / DT - 1e-9)
+
+
+def test_default_limits_nest_inside_the_drives_command_timeouts():
+    """Fact: with the defaults every controller time limit sits inside the drives' command timeout (the last
+    line, 100 ms as moteus): feedback staleness 50 ms + the 2 ms ramp + one period, lost time 80 ms + one
+    period; the slower ClutchFb is judged after max(stale_timeout, 3 x its 10 ms period); the E2E window
+    is 0.1 s = 100 cycles."""
+    cfg = config()
+    lim = safety.Limits.from_config(cfg, DT, get_codec(None))
+    assert safety.nesting_problems(cfg, get_codec(None)) == []
+    assert lim.drive_timeout == 0.1 and lim.lost_time + DT <= lim.drive_timeout
+    assert [(s.name, s.cycles) for s in lim.stale] == [("MotorFb", 50), ("EncoderFb", 50), ("ClutchFb", 50),
+                                                      ("SupervisorRef", 50)]
+    assert all(s.seconds + cfg.service.torque_ramp + DT <= lim.drive_timeout for s in lim.stale)
+    assert lim.e2e_window_cycles == 100
+
+
+@pytest.mark.parametrize("edit, words", [
+    ({"service": {"watchdog": {"stale_timeout": 0.099}}},
+     "service.watchdog.stale_timeout = 0.099: with service.safe_stop.torque_ramp (0.002 s) and one period (1 ms) "
+     "must be inside drivers.motor.watchdog_timeout = 0.1 s"),
+    ({"service": {"watchdog": {"lost_time": 0.05, "stale_timeout": 0.03}}, "drivers": {"clutch.watchdog_timeout": 0.04}},
+     "service.watchdog.lost_time = 0.05: with one period (1 ms) must be inside drivers.clutch.watchdog_timeout = 0.04 s"),
+    ({"can": {"timeouts": {"ClutchFb": 0.2}}},
+     "can.timeouts.ClutchFb = 0.2: with service.safe_stop.torque_ramp"),
+    ({"can": {"timeout_cycles": 12}},
+     "can.timeout_cycles = 12: (ClutchFb stale after 0.12 s) with service.safe_stop.torque_ramp"),
+])
+def test_a_controller_limit_outside_the_drives_timeout_is_refused_in_one_line(tmp_yaml, edit, words):
+    """Fact: a config whose controller limit (a feedback message's staleness with the ramp, lost time) does not
+    sit inside the drives' command timeout is refused: `hil check-config` and the service say so in one line
+    naming both keys, and `hil run` exits 2 with it before opening a bus."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT, edited
+
+    from hil.commands.check_config import _problems
+    from hil.errors import ConfigError
+    from hil.service.reference import ConstantReference
+    from hil.service.service import Service
+
+    path = tmp_yaml(edited(**edit))
+    lines = _problems(path)
+    assert len(lines) == 1 and words in lines[0] and "docs/safety.md" in lines[0], lines
+    with pytest.raises(ConfigError, match="must be inside drivers"):
+        Service(config(**edit), None, ConstantReference(0.0), clock="lockstep")
+    if "lost_time" in words:  # one end-to-end: hil run refuses it in one line, exit 2
+        proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", path, "--speed", "0"],
+                              capture_output=True, text=True, cwd=ROOT, timeout=60)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and words in proc.stderr, proc.stderr
 
 
 def test_lost_time_and_a_failing_bus_come_first():

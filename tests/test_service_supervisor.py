@@ -33,7 +33,7 @@ def test_without_supervisor_its_frames_are_ignored_and_counted():
             _send(r, sup, R.STOP)
             r.step(1)
         assert r.svc.driving and r.svc.state == State.RUNNING
-        r.step(5, motor=False)  # MotorFb lost: STALE_FEEDBACK latches
+        r.step(r.svc.lim.stale_of("MotorFb").cycles + 1, motor=False)  # MotorFb lost: STALE_FEEDBACK latches
         assert r.svc.fault == Fault.STALE_FEEDBACK
         r.step(5)  # the cause is gone: a reset would now be accepted
         for req in (R.NONE, R.FAULT_RESET, R.NONE, R.FAULT_RESET, R.RUN):
@@ -78,7 +78,8 @@ def test_watched_supervisor_is_not_waited_for_and_its_silence_is_no_fault_while_
 
 
 def test_watched_supervisor_silent_while_running_stops_safely_and_a_reset_needs_no_supervisor():
-    """Fact: a watched supervisor silent while running (30 ms: can.timeout_cycles x its 10 ms) latches
+    """Fact: a watched supervisor silent while running (50 ms: the longer of watchdog.stale_timeout and
+    can.timeout_cycles x its 10 ms) latches
     STALE_FEEDBACK naming the supervisor; the torque ramps to exactly 0 and the service reaches SAFE_STOP. A reset
     is accepted with the supervisor still silent (a stopped drive does not need it), the drive then stays READY
     (no run on a silent supervisor, however enable auto wants to run) and runs again on the supervisor's RUN."""
@@ -89,7 +90,7 @@ def test_watched_supervisor_silent_while_running_stops_safely_and_a_reset_needs_
             _send(r, sup, R.RUN, 15.0)
             r.step(1)
         assert r.svc.driving and r.fake.cmds[-1].tau_m_cmd != 0.0
-        r.step(40)
+        r.step(r.svc.lim.stale_of("SupervisorRef").cycles + 10)
         assert r.svc.fault == Fault.STALE_FEEDBACK and "supervisor silent while running" in r.svc.sm.fault_reason
         assert r.svc.state == State.SAFE_STOP and r.fake.cmds[-1].tau_m_cmd == 0.0
         r.svc.request_reset("test reset")
@@ -115,7 +116,7 @@ def test_hold_supervisor_one_shot_commands():
         for _ in range(3):
             _send(r, sup, req, w)
             r.step(1)
-        r.step(60)  # silent longer than the 30 ms timeout
+        r.step(60)  # silent longer than its 50 ms timeout
 
     try:
         r.step(20)
@@ -126,7 +127,7 @@ def test_hold_supervisor_one_shot_commands():
         assert r.svc.state == State.READY and r.fake.cmds[-1].tau_m_cmd == 0.0
         one_shot(R.RUN, 12.0)
         assert r.svc.driving
-        r.step(5, motor=False)
+        r.step(r.svc.lim.stale_of("MotorFb").cycles + 1, motor=False)
         assert r.svc.fault == Fault.STALE_FEEDBACK
         for _ in range(3):  # FAULT_RESET while MotorFb is still missing: refused
             _send(r, sup, R.FAULT_RESET)

@@ -161,8 +161,8 @@ def test_service_defaults():
     sc = parse_config(data).service
     assert (sc.rate_hz, sc.clock, sc.enable, sc.torque_ramp) == (1000.0, "wall", "auto", 0.002)
     wd = sc.watchdog
-    assert (wd.stale_cycles, wd.e2e_errors, wd.e2e_window, wd.overspeed, wd.willis_cycles) == (3, 5, 100, 1.05, 5)
-    assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.01, 0.1, 0.1, 0.5)
+    assert (wd.stale_timeout, wd.e2e_errors, wd.e2e_window_s, wd.overspeed, wd.willis_cycles) == (0.05, 5, 0.1, 1.05, 5)
+    assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.08, 0.1, 0.1, 0.5)
     assert sc.realtime.timer_slack_ns == 1 and sc.realtime.priority == 0
 
 
@@ -170,6 +170,8 @@ def test_service_defaults():
     ({"rate_hz": -5}, "service.rate_hz", "must be > 0"),
     ({"clock": "sundial"}, "service.clock", "must be one of wall, lockstep"),
     ({"watchdog": {"stale_cycles": 0}}, "service.watchdog.stale_cycles", "must be > 0"),
+    ({"watchdog": {"stale_timeout": 0.0005}}, "service.watchdog.stale_timeout", "at least one control period"),
+    ({"watchdog": {"e2e_window_s": 0}}, "service.watchdog.e2e_window_s", "must be > 0"),
     ({"watchdog": {"lost_time": 0.001}}, "service.watchdog.lost_time", "two control periods"),
     ({"realtime": {"priority": 120}}, "service.realtime.priority", "<= 99"),
     ({"safe_stop": {"torque_ramp": -1}}, "service.safe_stop.torque_ramp", ">= 0"),

@@ -27,17 +27,19 @@ ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPAT
 
 def test_wall_clock_lost_time_ends_in_the_safe_state():
     """Fact: on the wall clock a cycle waking later than watchdog.lost_time (here one 1.2 s stall inside the
-    strategy, lost_time 0.8 s: above what a loaded shared VM stalls by itself, 222 ms seen) latches INTERNAL: the
-    torque command is zero from the next cycle on (no ramp: the time is lost), the clutch released,
-    SAFE_STOP; the virtual hardware runs in real time in a thread."""
+    strategy) latches INTERNAL: the torque command is zero from the next cycle on (no ramp: the time is lost),
+    the clutch released, SAFE_STOP; the virtual hardware runs in real time in a thread. The limits nest as
+    docs/safety.md says, each above the 400 ms a CI VM stalls this whole process by itself (the fact here is
+    the one stall put in): staleness and lost time 0.6 s inside the drives' command timeout 0.7 s, so no
+    drive trips on a stall before the service's lost-time check could (it did with the drives' old 20 ms);
+    during the 1.2 s the drive's timeout rightly trips, and the service's lost-time check, first in the cycle
+    after the stall, names the cause."""
     from firmware_sim.hardware import VirtualHardware
     from firmware_sim.runtime import StopFlag as HwStop, run_realtime
     from firmware_sim.transport import open_bus
 
-    # stale_cycles above the injected stall: a whole-process stall starves the feedback as well, and this test is
-    # about the lost time being noticed (the hardware thread's own watchdog trips meanwhile; the service's
-    # lost-time check comes first in the cycle after the stall)
-    cfg = config({"watchdog.lost_time": 0.8, "watchdog.stale_cycles": 10000})
+    cfg = config({"watchdog.lost_time": 0.6, "watchdog.stale_timeout": 0.6},
+                 drivers={"motor.watchdog_timeout": 0.7, "clutch.watchdog_timeout": 0.7})
     ch = channel("wall")
     hw_bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
     svc_bus = can.Bus(interface="virtual", channel=ch)
@@ -73,7 +75,7 @@ def test_wall_clock_lost_time_ends_in_the_safe_state():
     assert calls[0] >= 150
     d = tel.columns_dict()
     k = next(i for i, s in enumerate(d["state"]) if s >= float(State.FAULT))
-    assert d["late"][k] > 0.8
+    assert d["late"][k] > 0.6
     assert all(v == 0.0 for v in d["tau_out"][k:])
     assert d["tau_out"][k - 1] != 0.0
     assert d["overruns"][k] >= 100
@@ -93,7 +95,7 @@ def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
     # a shared VM stalls both processes together now and then (222 ms seen in CI): then feedback is truly missing
     # for that long and every watchdog would rightly trip. This test is about the exit path, so each watchdog
     # (the service's and the drivers') is set far above any stall
-    cfg_file = tmp_yaml(edited(service={"watchdog": {"stale_cycles": 10000, "lost_time": 10.0}},
+    cfg_file = tmp_yaml(edited(service={"watchdog": {"stale_timeout": 9.0, "lost_time": 9.0}},
                                drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
     sim, url = _start_firmware(cfg_file)
     csv_path = str(tmp_path / "run.csv")
@@ -183,7 +185,9 @@ def test_sd_notify_ready_watchdog_and_stopping(tmp_path, tmp_yaml):
     th = threading.Thread(target=listen, daemon=True)
     th.start()
     try:
-        cfg_file = tmp_yaml(edited(service={"watchdog": {"lost_time": 1.0}}))  # a loaded VM may stall the loop
+        # a loaded VM may stall the loop (400 ms in CI): lost time above that, inside the drives' timeout
+        cfg_file = tmp_yaml(edited(service={"watchdog": {"lost_time": 0.5}},
+                                   drivers={"motor.watchdog_timeout": 0.6, "clutch.watchdog_timeout": 0.6}))
         proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file,
                                "--speed", "0", "--duration", "1.0", "--channel", channel("notify")],
                               capture_output=True, text=True, env=env, cwd=ROOT, timeout=60)

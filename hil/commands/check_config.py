@@ -8,7 +8,8 @@ from hil.cli_common import EXIT_OK, EXIT_PROBLEMS
 
 
 def _problems(path: str) -> list[str]:
-    """The config reader's problems, then the names the file uses that its DBC lacks (hil.protocol.fit)."""
+    """The config reader's problems, then the names the file uses that its DBC lacks (hil.protocol.fit), then
+    the controller's time limits not inside the drives' command timeouts (hil.service.limits)."""
     from hil.config import load_config
     from hil.errors import ConfigError
     from hil.protocol.fit import reference_problems
@@ -17,7 +18,13 @@ def _problems(path: str) -> list[str]:
         cfg = load_config(path)
     except ConfigError as exc:
         return exc.problems
-    return reference_problems(cfg.can, cfg.source)
+    problems = reference_problems(cfg.can, cfg.source)
+    if problems:
+        return problems
+    from hil.protocol.codec import get_codec
+    from hil.service.limits import nesting_problems
+
+    return nesting_problems(cfg, get_codec(cfg.can.dbc or None))
 
 
 def _check_config(args) -> int:

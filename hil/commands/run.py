@@ -87,7 +87,9 @@ def _config(args: Any):
             raise HilError("--interface udp_multicast is refused: it joins a multicast group on the network")
         cfg = replace(cfg, can=can_cfg)
     codec = get_codec(cfg.can.dbc or None)
-    problems = config_problems(cfg, codec)
+    from hil.service.limits import nesting_problems
+
+    problems = config_problems(cfg, codec) + [p.removeprefix(f"{cfg.source}: ") for p in nesting_problems(cfg, codec)]
     if problems:
         raise ConfigError([f"{cfg.source}: {line}" for line in problems])
     return cfg

@@ -1,9 +1,10 @@
 """Clocks of the service and the real-time set-up of its process.
 
 WallClock: the service is the time master. Absolute deadlines on CLOCK_MONOTONIC (time.sleep to a
-deadline is clock_nanosleep(TIMER_ABSTIME) on CPython >= 3.11); a wake-up at least one period late counts
-ceil(late / period) overruns (ros2_control's count) and skips that many deadlines ahead to the next future deadline
-instead of bursting to catch up.
+deadline is clock_nanosleep(TIMER_ABSTIME) on CPython >= 3.11); a wake-up at least one period late is a
+late wake-up (counted), counts ceil(late / period) overruns (ros2_control's count) and skips that many
+deadlines ahead to the next future deadline instead of bursting to catch up. Whether a late wake-up is a
+fault is the policy's (``hil.service.safety.time_and_bus``: only beyond ``watchdog.lost_time``).
 
 Lockstep is not a clock here: the cycle runs once per Sync frame of the time master (see runtime).
 """
@@ -26,12 +27,14 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 
 @dataclass
 class Tick:
-    """One wake-up: the cycle index, its scheduled time (s since start), lateness (s), overruns so far."""
+    """One wake-up: the cycle index, its scheduled time (s since start), lateness (s), overruns so far, late
+    wake-ups (at least one period late) so far."""
 
     cycle: int
     t: float
     late: float
     overruns: int
+    late_wakeups: int = 0
 
 
 class WallClock:
@@ -45,6 +48,7 @@ class WallClock:
         self._sleep = sleep
         self.cycle = 0
         self.overruns = 0
+        self.late_wakeups = 0
         self._t0 = None
 
     def start(self) -> None:
@@ -63,13 +67,15 @@ class WallClock:
             while now < deadline:  # the busy-wait tail (spin_ns > 0); sleep alone returns at/after it
                 now = self._now()
         late = now - deadline
-        tick = Tick(self.cycle, self.cycle * self.period_ns / 1e9, late / 1e9, self.overruns)
+        tick = Tick(self.cycle, self.cycle * self.period_ns / 1e9, late / 1e9, self.overruns, self.late_wakeups)
         if late >= self.period_ns:
             # ros2_control's count: ceil(late / period) overruns, and that many deadlines skipped
             missed = -(-late // self.period_ns)
             self.overruns += missed
+            self.late_wakeups += 1
             self.cycle += missed  # skip ahead: the missed deadlines are not run in a burst
             tick.overruns = self.overruns
+            tick.late_wakeups = self.late_wakeups
         self.cycle += 1
         return tick
 

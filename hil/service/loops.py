@@ -46,6 +46,8 @@ class RunSummary:
     send_errors: int
     telemetry_rows: int
     run_state: str = ""  # the state when the run ended, before close() stopped a RUNNING service
+    late_wakeups: int = 0  # wall clock: wake-ups at least one period late (each skipped ahead; overruns counts
+    #                        the periods skipped)
 
     def line(self) -> str:
         rate = f"{self.cycles / self.wall:.0f} cycles/s wall" if self.wall > 0 else ""

@@ -15,9 +15,10 @@ residual count. Once per cycle ``observe(cycle)`` returns the cycle's two produc
 
 Pure bookkeeping: no I/O, no clock (cycles count time).
 
-Freshness: a control-cycle message (MotorFb, EncoderFb) goes stale after ``watchdog.stale_cycles``
-cycles without a good frame; a slower one (ClutchFb, SupervisorRef) after the longer of that and
-``can.timeout_cycles`` of its own DBC period; ``can.timeouts`` overrides either per message.
+Freshness: a control-cycle message (MotorFb, EncoderFb) goes stale after ``watchdog.stale_timeout``
+seconds without a good frame; a slower one (ClutchFb, SupervisorRef) after the longer of that and
+``can.timeout_cycles`` of its own DBC period; ``can.timeouts`` overrides either per message (the limits
+in cycles: ``hil.service.limits.Limits``, given or built from the config).
 
 The supervisor (``supervisor="watch"`` or ``"hold"``: `hil run --supervisor`) is not feedback: INIT does not
 wait for it and its silence is never ``stale``. Its freshness is ``supervisor_silent``; with ``"watch"``
@@ -35,11 +36,11 @@ from hil.config import Config
 from hil.control.types import Feedback
 from hil.model import Params
 from hil.protocol.messages import ClutchFb, DriverState, EncoderFb, EncoderStatus, MotorFb
+from hil.service.limits import FEEDBACK, Limits
 from hil.settings.service import WatchdogConfig
 
 log = logging.getLogger("hil.service")
 
-FEEDBACK = ("MotorFb", "EncoderFb", "ClutchFb")
 E2E_KINDS = frozenset(("crc", "counter_repeat", "counter_jump", "wrong_length", "out_of_range"))
 NEVER = 10 ** 9  # the age of a message never received (cycles)
 NAN = math.nan
@@ -50,7 +51,7 @@ class Health(NamedTuple):
     """One cycle's checks of the drive as seen from the bus (immutable; "" = all well, else the cause)."""
 
     cycle: int
-    e2e: str  # e2e_errors bad frames within e2e_window cycles, or can.e2e_fault_threshold in a row
+    e2e: str  # e2e_errors bad frames within e2e_window_s, or can.e2e_fault_threshold in a row
     stale: str  # a watched message missing for its limit (or never received)
     driver: str  # a driver in FAULT, the encoder node not OK, a measurement not available
     willis: str  # the Willis residual beyond tolerance for willis_cycles cycles
@@ -94,11 +95,12 @@ class LastGood:
 class Watch:
     """Freshness of one received message: the cycle of its last good frame."""
 
-    __slots__ = ("name", "limit", "new", "fresh_cycle", "heard")
+    __slots__ = ("name", "limit", "seconds", "new", "fresh_cycle", "heard")
 
-    def __init__(self, name: str, limit: int):
+    def __init__(self, name: str, limit: int, seconds: float = math.nan):
         self.name = name
         self.limit = limit  # cycles without a good frame that make it stale
+        self.seconds = seconds  # the limit as configured, s
         self.new = False  # a good frame came since the last cycle
         self.fresh_cycle = 0  # cycle of the last good frame (valid once heard)
         self.heard = False
@@ -108,28 +110,22 @@ class FeedbackMonitor:
     """The latest good feedback frames and their freshness, E2E failures in a window, Willis residual."""
 
     def __init__(self, cfg: Config, p: Params, wd: WatchdogConfig, codec, receiver, period: float,
-                 supervisor: str | None = None):
+                 supervisor: str | None = None, limits: Limits | None = None):
         self.wd = wd
         self.rx = receiver
         self.a, self.b = p.a, p.b  # Willis: w_o = a w_m + b w_f
-        overrides = dict(cfg.can.timeouts)
-
-        def limit(name: str) -> int:
-            spec = codec.spec(name)
-            if name in overrides:
-                seconds = overrides[name]
-            elif spec.control_cycle:
-                seconds = wd.stale_cycles * period
-            else:
-                seconds = max(wd.stale_cycles * period, cfg.can.timeout(spec, period))
-            return max(1, int(math.ceil(seconds / period - 1e-9)))
-
-        self.watch: dict[str, Watch] = {name: Watch(name, limit(name)) for name in FEEDBACK}
+        if limits is None or not limits.stale:
+            limits = Limits.from_config(cfg, period, codec)
+        self.e2e_window = limits.e2e_window_cycles  # cycles
+        self.period = period
+        stale = {s.name: s for s in limits.stale}
+        self.watch: dict[str, Watch] = {n: Watch(n, stale[n].cycles, stale[n].seconds) for n in FEEDBACK}
         self.watches = tuple(self.watch.values())
         if supervisor not in (None, "watch", "hold"):
             raise ValueError(f"supervisor {supervisor!r}: must be None, 'watch' or 'hold'")
         # the supervisor's freshness, apart from the feedback's (None: no supervisor, its frames never come)
-        self.w_supervisor = Watch("SupervisorRef", limit("SupervisorRef")) if supervisor else None
+        sup = stale["SupervisorRef"]
+        self.w_supervisor = Watch(sup.name, sup.cycles, sup.seconds) if supervisor else None
         self.supervisor_watched = supervisor == "watch"
         self.w_motor, self.w_encoder, self.w_clutch = (self.watch[n] for n in FEEDBACK)
         self.mfb: MotorFb | None = None
@@ -284,18 +280,21 @@ class FeedbackMonitor:
             if not w.heard:
                 out.append(f"{w.name} never received")
             elif cycle - w.fresh_cycle >= w.limit:
-                out.append(f"{w.name} missing for {cycle - w.fresh_cycle} cycles (limit {w.limit})")
+                age = cycle - w.fresh_cycle
+                out.append(f"{w.name} missing for {age * self.period * 1e3:.0f} ms ({age} cycles; limit "
+                           f"{w.seconds * 1e3:g} ms)")
         return "; ".join(out)
 
     def e2e_cause(self, cycle: int) -> str:
         q = self.e2e_recent
-        lo = cycle - self.wd.e2e_window + 1
+        lo = cycle - self.e2e_window + 1
         while q and q[0] < lo:
             q.popleft()
         if not q:
             return ""
         if len(q) >= self.wd.e2e_errors:
-            return f"{len(q)} bad frames within {self.wd.e2e_window} cycles (limit {self.wd.e2e_errors})"
+            return (f"{len(q)} bad frames within {self.e2e_window} cycles ({self.wd.e2e_window_s:g} s, "
+                    f"limit {self.wd.e2e_errors})")
         bad = self.rx.faulted()
         if bad:
             return f"{', '.join(bad)}: {self.rx.fault_threshold} bad frames in a row (can.e2e_fault_threshold)"

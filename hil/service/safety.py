@@ -8,8 +8,8 @@ Faults and the cause that must be gone before a reset is accepted:
     STALE_FEEDBACK  a watched message missing for its limit;     every watched message fresh (the
                     RUNNING with `--supervisor`: the supervisor   supervisor is not needed: a stopped
                     silent for its SupervisorRef timeout          drive does not wait for it)
-    E2E             >= e2e_errors bad frames in e2e_window       no bad frame within the window
-                    cycles, or can.e2e_fault_threshold in a row
+    E2E             >= e2e_errors bad frames in e2e_window_s,    no bad frame within the window
+                    or can.e2e_fault_threshold in a row
     DRIVER_FAULT    a driver in FAULT, the encoder node not OK,  the drivers leave FAULT after the
                     a speed/current not available, a driver       reset's FAULT_RESET (verified within
                     leaving ENABLED while running, or not         reset_timeout), speeds available
@@ -25,7 +25,8 @@ Faults and the cause that must be gone before a reset is accepted:
 The checks themselves are the monitor's (``hil.service.monitor.Health``); the order here is the policy:
 lost time and a failing bus first (in any state but a latched one), then in INIT the E2E window and
 readiness (``ready_timeout``), in READY / RUNNING the E2E window (bad frames also make a message
-stale), staleness, the drivers, overspeed, Willis.
+stale), staleness, the drivers, overspeed, Willis. The time limits and how they nest inside the drives'
+command timeouts: ``hil.service.limits`` (``Limits``, built once from the config; docs/safety.md).
 """
 
 from __future__ import annotations
@@ -33,10 +34,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hil.config import Config
 from hil.model import Params, equations as eq
 from hil.protocol.messages import ClutchFault, ClutchMode, DriverRequest, DriverState, EncoderStatus, MotorFault, \
     MotorMode
+from hil.service.limits import Limits, nesting_problems  # noqa: F401 - the policy's numbers, here
 from hil.service.monitor import Health
 from hil.service.state import Fault, State
 
@@ -51,39 +52,6 @@ class Trip:
     fault: Fault
     reason: str
     immediate: bool = False
-
-
-@dataclass(frozen=True)
-class Limits:
-    """The policy's numbers from the config: seconds as whole control cycles, speeds in rad/s."""
-
-    lost_time: float  # s: a wall-clock wake-up later than this is lost time
-    ready_timeout: float  # s (for the messages)
-    enable_timeout: float
-    reset_timeout: float
-    lockstep_timeout: float
-    overspeed: float  # the trip's multiple of motor.speed_max
-    ready_cycles: int  # INIT gives up after this many cycles
-    enable_cycles: int  # the drivers must report ENABLED within this many cycles of RUNNING
-    reset_cycles: int  # a reset's FAULT_RESET is verified within this many cycles
-    ramp_cycles: int  # the torque ramps to zero over this many cycles (0: at once)
-    w_trip: float  # rad/s: |w_m| above this trips OVERSPEED
-    w_clear: float  # rad/s: a reset needs |w_m| at most this (motor.speed_max)
-
-    @staticmethod
-    def from_config(cfg: Config, period: float) -> "Limits":
-        wd, sc = cfg.service.watchdog, cfg.service
-
-        def cycles(seconds: float) -> int:
-            return max(1, int(math.ceil(seconds / period - 1e-9)))
-
-        return Limits(
-            lost_time=wd.lost_time, ready_timeout=wd.ready_timeout, enable_timeout=wd.enable_timeout,
-            reset_timeout=wd.reset_timeout, lockstep_timeout=wd.lockstep_timeout, overspeed=wd.overspeed,
-            ready_cycles=cycles(wd.ready_timeout), enable_cycles=cycles(wd.enable_timeout),
-            reset_cycles=cycles(wd.reset_timeout),
-            ramp_cycles=int(math.ceil(sc.torque_ramp / period - 1e-9)) if sc.torque_ramp > 0 else 0,
-            w_trip=wd.overspeed * cfg.motor.speed_max, w_clear=cfg.motor.speed_max)
 
 
 @dataclass

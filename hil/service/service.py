@@ -83,7 +83,7 @@ class Service:
         self.period = period = sc.period
         self.sync_out = sc.sync  # wall clock: send the Sync frame that starts each cycle
         codec = get_codec(cfg.can.dbc or None)
-        problems = reference_problems(cfg.can, cfg.source)
+        problems = reference_problems(cfg.can, cfg.source) + safety.nesting_problems(cfg, codec)
         if problems:
             raise ConfigError(problems)
 
@@ -98,11 +98,13 @@ class Service:
         self.link = link = Link(bus, codec, cfg.can, period, lockstep=self.mode == "lockstep", can_log=can_log,
                                 supervisor=self.supervisor_source, supervisor_mode=self.supervisor_mode)
         self.rx = link.rx
-        self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_mode)
+        # the fault policy's numbers, every time limit in cycles (hil.service.limits; docs/safety.md)
+        self.lim = safety.Limits.from_config(cfg, period, codec)
+        self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_mode,
+                                         limits=self.lim)
         link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
         link.on_bad = mon.bad_frame
         self.h, self.fb = mon.health(-1), mon.feedback(-1)  # the cycle's (observe())
-        self.lim = safety.Limits.from_config(cfg, period)  # the fault policy's numbers
         self.ramp_cycles = self.lim.ramp_cycles
         self.safe_hold = cfg.clutch.safe_state == "hold"
         self.telemetry = telemetry if telemetry is not None else NullTelemetry()
@@ -122,6 +124,7 @@ class Service:
         self.t = 0.0
         self.cycles_run = 0
         self.overruns = 0
+        self.late_wakeups = 0  # wall clock: wake-ups at least one period late (skipped ahead, not faults)
         self.tau_out = 0.0  # torque sent in the last DriveCmd
         self.i_out = 0.0
         self.motor_mode = MotorMode.OFF
@@ -220,7 +223,7 @@ class Service:
                     self.can_log.close()
                 except Exception:  # pragma: no cover - best effort on exit
                     pass
-            log.info("timing: %s", self.times.report(self.overruns))
+            log.info("timing: %s", self.times.report(self.overruns, late_wakeups=self._wakeups()))
             self.notifier.stopping(f"{self.state.name} {self.fault.name}")
         return self.summary()
 
@@ -228,10 +231,13 @@ class Service:
         state = self.state  # after close(): the state the drivers were left in (a RUNNING service stops)
         return RunSummary(self.mode, self.cycles_run, self.t, self.perf() - self._first_wall, self.overruns,
                           state.name, self.fault.name, self.end_reason or "running",
-                          self.times.report(self.overruns),
+                          self.times.report(self.overruns, late_wakeups=self._wakeups()),
                           [(a.name, b.name, r) for a, b, r in self.sm.transitions], self.rx.totals(),
                           self.link.send_errors, self.telemetry.rows,
-                          (self._run_state or state).name)
+                          (self._run_state or state).name, self.late_wakeups)
+
+    def _wakeups(self) -> int | None:
+        return self.late_wakeups if self.mode == "wall" else None
 
     def _final_frames(self) -> None:
         """Torque off and the drivers told to disable (a clutch held in its safe state stays enabled: its
@@ -271,6 +277,7 @@ class Service:
             cycle = tick.cycle
             late = tick.late
             self.overruns = tick.overruns
+            self.late_wakeups = tick.late_wakeups
         if self.cycle_no >= 0 and cycle > self.cycle_no + 1 and tick is None:
             link.syncs_skipped += cycle - self.cycle_no - 1
         if self.first_cycle is None:
@@ -531,7 +538,7 @@ class Service:
             if self.cycles_run > 1 and log.isEnabledFor(logging.INFO):
                 # about 0.3 ms once per log_every, after this cycle's command is out
                 log.info("timing (last %d cycles): %s", self.log_every,
-                         self.times.report(self.overruns, last=self.log_every))
+                         self.times.report(self.overruns, last=self.log_every, late_wakeups=self._wakeups()))
             self._log_next = self.cycles_run + self.log_every
 
     # ------------------------------------------------------------------------------------------------

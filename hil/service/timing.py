@@ -63,7 +63,8 @@ class CycleTimes:
                                 int(total.size)) if total.size else Summary(0.0, 0.0, 0.0, 0))
         return out
 
-    def report(self, overruns: int, last: int | None = None) -> str:
+    def report(self, overruns: int, last: int | None = None, late_wakeups: int | None = None) -> str:
         s = self.summary(last)
+        wakeups = f" in {late_wakeups} late wake-ups" if late_wakeups is not None else ""
         return "; ".join(f"{name} {s[name].us()}" for name in ("late", "read", "update", "write", "cycle")) + \
-            f"; overruns {overruns}"
+            f"; overruns {overruns}{wakeups}"

@@ -2,7 +2,9 @@
 
     drivers:
       motor:
-        watchdog_timeout: 0.02     # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched)
+        watchdog_timeout: 0.1      # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched): the
+                                   #   last line when the controller is silent (moteus' default; docs/safety.md);
+                                   #   the controller's own limits sit inside it (service.watchdog)
         overspeed: 1.2             # trip OVERSPEED at this multiple of motor.speed_max (speed estimate)
         speed_limit_band: 0.05     # torque folds back linearly to 0 over the last 5 % below speed_max
                                    #   (only torque that drives the rotor faster; braking stays)
@@ -12,7 +14,8 @@
                                    #   without one
         speed_window: 1            # periods of the encoder count difference of the speed estimate
       clutch:
-        watchdog_timeout: 0.05     # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched)
+        watchdog_timeout: 0.1      # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched), then
+                                   #   safe_reaction
         safe_reaction: release     # on a fault: release (current 0) | hold (keep the present current);
                                    #   default: clutch.safe_state
         overcurrent: 1.1           # trip OVERCURRENT above this multiple of clutch.current_max
@@ -57,7 +60,7 @@ SAFE_REACTIONS = ("release", "hold")
 
 @dataclass(frozen=True)
 class MotorDriverConfig:
-    watchdog_timeout: float = 0.02
+    watchdog_timeout: float = 0.1  # s
     overspeed: float = 1.2
     speed_limit_band: float = 0.05
     overcurrent: float = 1.25
@@ -77,7 +80,7 @@ class ThermalConfig:
 
 @dataclass(frozen=True)
 class ClutchDriverConfig:
-    watchdog_timeout: float = 0.05
+    watchdog_timeout: float = 0.1  # s
     safe_reaction: str = ""  # "" = clutch.safe_state (resolved by the reader)
     overcurrent: float = 1.1
     open_coil_time: float = 0.02

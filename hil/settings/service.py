@@ -11,23 +11,29 @@
         timer_slack_ns: 1        # prctl(PR_SET_TIMERSLACK)
         spin_us: 0               # us before each deadline spent polling the clock instead of sleeping
                                  # (hides the wake-up latency; costs spin_us / period of a CPU)
-      watchdog:
-        stale_cycles: 3          # a control-cycle feedback frame (MotorFb, EncoderFb) missing this many
-                                 # cycles in a row is stale -> fault; slower frames (ClutchFb,
-                                 # SupervisorRef) go stale after can.timeout_cycles of their own DBC
-                                 # period; can.timeouts overrides either per message
-        e2e_errors: 5            # E2E failures within e2e_window cycles -> fault
-        e2e_window: 100
+      watchdog:                  # every time limit in seconds; docs/safety.md says how they nest inside the
+                                 # drives' command timeouts (drivers.*.watchdog_timeout, the last line)
+        stale_timeout: 0.05      # s without a good frame of a control-cycle feedback message (MotorFb,
+                                 # EncoderFb) -> stale -> fault; slower frames (ClutchFb, SupervisorRef) go
+                                 # stale after the longer of this and can.timeout_cycles of their own DBC
+                                 # period; can.timeouts overrides either per message. With
+                                 # safe_stop.torque_ramp and one period inside every drive's watchdog_timeout
+        e2e_errors: 5            # E2E failures within e2e_window_s -> fault
+        e2e_window_s: 0.1        # s
         overspeed: 1.05          # trip at this fraction of motor.speed_max (w_m) ...
         willis_tolerance: 5.0    # rad/s: |w_o - (a w_m + b w_f)| beyond this (+ 2 % of |w_o|) ...
-        willis_cycles: 5         # ... for this many consecutive cycles -> fault
+        willis_cycles: 5         # ... in this many consecutive cycles -> fault (a count of readings, not a time)
         ready_timeout: 2.0       # s to hear from every driver before INIT gives up
         lockstep_timeout: 0.5    # s (wall) without a Sync frame in lockstep -> BUS fault (the time master
                                  # is gone): torque off at once, clutch safe, SAFE_STOP
-        lost_time: 0.01          # s: a wall-clock wake-up later than this (a huge overrun, a suspended
-                                 # VM) -> INTERNAL fault: torque off at once, clutch safe, SAFE_STOP
+        lost_time: 0.08          # s: a wall-clock wake-up later than this (the controller was silent that
+                                 # long) -> INTERNAL fault: torque off at once, clutch safe, SAFE_STOP; a late
+                                 # wake-up under it skips ahead and is counted (overruns). With one period
+                                 # inside every drive's watchdog_timeout: beyond it the drive has stopped
         enable_timeout: 0.1      # s for the drivers to report ENABLED after RUNNING is entered
         reset_timeout: 0.1       # s a reset waits for the drivers to leave FAULT after its FAULT_RESET
+        # deprecated, still read (one warning line): stale_cycles (control cycles; -> stale_timeout) and
+        # e2e_window (control cycles; -> e2e_window_s)
       safe_stop:
         torque_ramp: 0.002       # s: torque command ramped to zero within this time
       log_every: 1.0             # s between timing-statistics log lines
@@ -38,9 +44,12 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 from hil.schema import Section
+
+log = logging.getLogger("hil.config")
 
 CLOCKS = ("wall", "lockstep")
 ENABLE_MODES = ("auto", "command")
@@ -56,17 +65,20 @@ class RealtimeConfig:
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    stale_cycles: int = 3
+    stale_timeout: float = 0.05  # s
     e2e_errors: int = 5
-    e2e_window: int = 100
+    e2e_window_s: float = 0.1  # s
     overspeed: float = 1.05
     willis_tolerance: float = 5.0
     willis_cycles: int = 5
     ready_timeout: float = 2.0
     lockstep_timeout: float = 0.5
-    lost_time: float = 0.01
+    lost_time: float = 0.08  # s
     enable_timeout: float = 0.1
     reset_timeout: float = 0.1
+    # the key that set stale_timeout / e2e_window_s when a deprecated one did (for the problem lines)
+    stale_key: str = field(default="stale_timeout", compare=False)
+    e2e_window_key: str = field(default="e2e_window_s", compare=False)
 
 
 @dataclass(frozen=True)
@@ -101,10 +113,17 @@ def load_service(sec: Section) -> ServiceConfig:
     rt.finish()
     wd = sec.section("watchdog", required=False)
     w = d.watchdog
+    n_before = len(sec.problems.lines)
+    rate_hz = sec.number("rate_hz", d.rate_hz, positive=True, hi=20000.0)
+    rate_ok = len(sec.problems.lines) == n_before
+    stale_timeout, stale_key = _seconds_or_cycles(wd, "stale_timeout", w.stale_timeout, "stale_cycles", rate_hz,
+                                                  rate_ok, hi=60.0)
+    e2e_window_s, e2e_key = _seconds_or_cycles(wd, "e2e_window_s", w.e2e_window_s, "e2e_window", rate_hz,
+                                               rate_ok, hi=3600.0)
     watchdog = WatchdogConfig(
-        stale_cycles=wd.number("stale_cycles", w.stale_cycles, integer=True, positive=True, hi=10000),
+        stale_timeout=stale_timeout,
         e2e_errors=wd.number("e2e_errors", w.e2e_errors, integer=True, positive=True),
-        e2e_window=wd.number("e2e_window", w.e2e_window, integer=True, positive=True),
+        e2e_window_s=e2e_window_s,
         overspeed=wd.number("overspeed", w.overspeed, lo=0.5, hi=2.0),
         willis_tolerance=wd.number("willis_tolerance", w.willis_tolerance, positive=True),
         willis_cycles=wd.number("willis_cycles", w.willis_cycles, integer=True, positive=True),
@@ -113,14 +132,12 @@ def load_service(sec: Section) -> ServiceConfig:
         lost_time=wd.number("lost_time", w.lost_time, positive=True, hi=60.0),
         enable_timeout=wd.number("enable_timeout", w.enable_timeout, positive=True, hi=60.0),
         reset_timeout=wd.number("reset_timeout", w.reset_timeout, positive=True, hi=60.0),
+        stale_key=stale_key, e2e_window_key=e2e_key,
     )
     wd.finish()
     ss = sec.section("safe_stop", required=False)
     torque_ramp = ss.number("torque_ramp", d.torque_ramp, nonneg=True, hi=10.0)
     ss.finish()
-    n_problems = len(sec.problems.lines)
-    rate_hz = sec.number("rate_hz", d.rate_hz, positive=True, hi=20000.0)
-    rate_ok = len(sec.problems.lines) == n_problems
     cfg = ServiceConfig(
         rate_hz=rate_hz,
         clock=sec.choice("clock", CLOCKS, d.clock),
@@ -136,8 +153,31 @@ def load_service(sec: Section) -> ServiceConfig:
     if rate_ok and realtime.spin_us * 1e-6 >= 0.5 / rate_hz:
         rt.problems.add(rt.key("spin_us"), realtime.spin_us,
                         f"must be under half the control period ({0.5e6 / rate_hz:g} us at rate_hz {rate_hz:g})")
+    for key, value in ((watchdog.stale_key, watchdog.stale_timeout), (watchdog.e2e_window_key, watchdog.e2e_window_s)):
+        if rate_ok and key in ("stale_timeout", "e2e_window_s") and value < 1.0 / rate_hz - 1e-12:
+            wd.problems.add(wd.key(key), value, f"must be at least one control period ({1e3 / rate_hz:g} ms at "
+                                                f"rate_hz {rate_hz:g})")
     if rate_ok and cfg.watchdog.lost_time < 2.0 / cfg.rate_hz:
         wd.problems.add(wd.key("lost_time"), cfg.watchdog.lost_time,
                          f"must be at least two control periods ({2e3 / cfg.rate_hz:g} ms at rate_hz {cfg.rate_hz:g})")
     sec.finish()
     return cfg
+
+
+def _seconds_or_cycles(wd: Section, key: str, default: float, old_key: str, rate_hz: float, rate_ok: bool,
+                       hi: float) -> tuple[float, str]:
+    """A watchdog time in seconds (``key``), or from its deprecated form in control cycles (``old_key``,
+    mapped at rate_hz, one warning line); both given is a problem. Returns (seconds, the key used)."""
+    if not wd.has(old_key):
+        return wd.number(key, default, positive=True, hi=hi), key
+    n = len(wd.problems.lines)
+    cycles = wd.number(old_key, 1, integer=True, positive=True, hi=1_000_000)
+    if len(wd.problems.lines) > n:
+        return default, old_key
+    if wd.has(key):
+        wd.check(False, old_key, cycles, f"is deprecated and {wd.key(key)} is given too: keep {wd.key(key)} only")
+        return wd.number(key, default, positive=True, hi=hi), key
+    seconds = cycles / rate_hz if rate_ok else default
+    log.warning("%s: %s (control cycles) is deprecated: read as %s = %g s (%d cycles at rate_hz %g); write %s",
+                wd.problems.source or "config", wd.key(old_key), key, seconds, cycles, rate_hz, wd.key(key))
+    return seconds, old_key
