@@ -192,6 +192,34 @@ class VirtualHardware:
             self.encoder.measure(t, plant.th_f, plant.th_o)
         return self._emit_cycle() if emit else []
 
+    def catch_up(self, periods: int) -> list[can.Message]:
+        """Real time, woken late: step ``periods`` (>= 1) plant periods at once, the last one as ``advance``
+        (only the newest frames go out, the others are not sent), and hand the drivers the frames that
+        queued meanwhile as they came: the i-th of the m queued DriveCmds (with the frames before it) in
+        period ``periods - m + i`` (aligned to the end; a surplus in the first), the frames after the last
+        in the last period. So the command watchdogs see the controller's own silence, not this loop's
+        lateness; ``periods`` 1 is ``poll`` + ``advance``."""
+        poll = self._poll
+        queued: list[can.Message] = []
+        if poll is not None:
+            while (msg := poll()) is not None:
+                queued.append(msg)
+        drive_id = self.codec.spec("DriveCmd").frame_id
+        cmds = [k for k, m in enumerate(queued) if m.arbitration_id == drive_id]
+        m = len(cmds)
+        j = 0  # the next queued frame to hand in
+        for k in range(periods - 1):
+            due = k - (periods - m)  # the last DriveCmd due by this period
+            if due >= 0:
+                upto = cmds[min(due, m - 1)] + 1
+                while j < upto:
+                    self.receive(queued[j])
+                    j += 1
+            self.advance(emit=False)
+        for msg in queued[j:]:
+            self.receive(msg)
+        return self.advance()
+
     def step(self) -> list[can.Message]:
         """``poll`` then ``advance``."""
         self.poll()

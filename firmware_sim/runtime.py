@@ -9,9 +9,14 @@ SIGINT/SIGTERM handlers of ``install_signal_handlers``, or by the caller).
   seconds (the drivers' watchdogs then see the gap in simulated time); 0: wait forever.
 * ``run_realtime``: one period per control period of wall time, absolute deadlines
   (``time.sleep`` to the deadline, timer slack 1 ns where prctl exists), frames at their DBC cycle
-  times, no Sync unless asked (in real time the controller is the time master). When the loop falls
-  behind it steps the plant for every missed period (physical time does not wait) but sends only the
-  newest frames, and counts the missed periods as overruns.
+  times, no Sync unless asked (in real time the controller is the time master). A late wake-up is not a
+  fault of the drives: the loop integrates the lost time in substeps of one period (physical time does
+  not wait; ``VirtualHardware.catch_up``), hands the drivers the frames that queued meanwhile one
+  DriveCmd per period (their command watchdogs judge the controller's silence, not this loop's), sends
+  only the newest frames, and counts the wake-up (``late_wakeups``) and the periods (``overruns``). One
+  catch-up integrates at most ``max_catch_up`` seconds (bounded work: about 10 us of CPU per period on this VM);
+  beyond that the simulated time falls behind the wall clock by the excess (``lost``, one warning line
+  each time): the drives and the plant pause for it, as a suspended machine would.
 
 For a single-process bench, skip these loops and alternate ``hw.poll()``/``hw.advance()`` with the
 controller's cycle yourself.
@@ -35,6 +40,7 @@ __all__ = ["RunStats", "StopFlag", "install_signal_handlers", "run_lockstep", "r
 
 log = logging.getLogger("firmware_sim")
 WAKE = 0.05  # s: the longest a blocking receive waits before looking at the stop flag again
+MAX_CATCH_UP = 1.0  # s of lost wall time one real-time catch-up integrates (beyond: the simulated time pauses)
 
 
 def install_signal_handlers(stop: StopFlag) -> Callable[[], None]:
@@ -71,6 +77,8 @@ class RunStats:
     wall: float = 0.0  # s
     waited_out: int = 0  # lockstep: periods stepped without a DriveCmd (command_timeout)
     overruns: int = 0  # real time: periods stepped late without sending their frames
+    late_wakeups: int = 0  # real time: wake-ups at least one period late (each one catch-up)
+    lost: float = 0.0  # real time: s of wall time beyond max_catch_up, not simulated
     lateness: list[float] = field(default_factory=list, repr=False)  # real time: wake-up lateness, s
 
     def summary(self, period: float) -> str:
@@ -85,7 +93,9 @@ class RunStats:
                 med = late[len(late) // 2]
                 p99 = late[min(len(late) - 1, int(math.ceil(0.99 * len(late))) - 1)]
                 text += f", lateness median {med * 1e6:.0f} us p99 {p99 * 1e6:.0f} us max {late[-1] * 1e6:.0f} us"
-            text += f", {self.overruns} overruns"
+            text += f", {self.overruns} overruns in {self.late_wakeups} late wake-ups"
+            if self.lost:
+                text += f", {self.lost:.3f} s not simulated (beyond max_catch_up)"
         return text
 
 
@@ -124,16 +134,18 @@ def run_lockstep(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFl
 
 
 def run_realtime(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFlag | None = None,
-                 send_sync: bool = False, keep_lateness: bool = True) -> RunStats:
+                 send_sync: bool = False, keep_lateness: bool = True,
+                 max_catch_up: float = MAX_CATCH_UP) -> RunStats:
     """Real time: one plant period per control period of wall time (absolute deadlines, skip-ahead of
-    the frames, catch-up of the physics)."""
+    the frames, catch-up of the physics in substeps, at most ``max_catch_up`` s at once)."""
     hw.lockstep = send_sync
     set_timer_slack(1)
     stats = RunStats("realtime")
     period = hw.period
+    cap = max(0, int(max_catch_up / period))  # periods one catch-up may integrate
     clock = time.perf_counter
     hw.start()
-    t0 = clock()
+    t0 = start = clock()
     while not _done(hw, cycles, stop):
         deadline = t0 + (hw.cycle + 1) * period
         now = clock()
@@ -142,16 +154,23 @@ def run_realtime(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFl
             now = clock()
         if keep_lateness:
             stats.lateness.append(now - deadline)
-        due = int((now - t0) / period)  # periods of wall time elapsed
+        behind = int((now - t0) / period) - hw.cycle - 1  # periods of wall time missed before this one
+        if behind > cap:
+            skipped = behind - cap
+            t0 += skipped * period  # the excess is not simulated: the simulated time falls behind the wall
+            stats.lost += skipped * period
+            log.warning("woke %.3f s late: %.3f s integrated, %.3f s not simulated (max_catch_up %g s)",
+                        now - deadline, cap * period, skipped * period, max_catch_up)
+            behind = cap
         if cycles is not None:
-            due = min(due, cycles)
-        hw.poll()
-        behind = due - hw.cycle - 1
-        for _ in range(max(0, behind)):
-            hw.advance(emit=False)
-            stats.overruns += 1
-            stats.cycles += 1
-        hw.advance()
-        stats.cycles += 1
-    stats.wall = clock() - t0
+            behind = min(behind, cycles - hw.cycle - 1)  # not beyond the run's end
+        if behind > 0:
+            stats.late_wakeups += 1
+            stats.overruns += behind
+            hw.catch_up(behind + 1)
+        else:
+            hw.poll()
+            hw.advance()
+        stats.cycles += behind + 1
+    stats.wall = clock() - start
     return stats

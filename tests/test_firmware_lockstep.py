@@ -203,6 +203,83 @@ def test_realtime_loop_keeps_the_dbc_cycle_times():
     assert np.median(gaps) == pytest.approx(0.010, abs=0.002)
 
 
+def _enabled(ch: str):
+    """Real-time hardware (not stepped by a loop: the test steps it) and a scripted controller on ``ch``, the
+    motor driver ENABLED and 20 periods of torque commands behind."""
+    cfg = load_config(config_path("paper-viscous"))
+    hw_bus, c_bus = (can.Bus(interface="virtual", channel=ch) for _ in range(2))
+    hw = VirtualHardware(cfg, hw_bus, lockstep=False)
+    c = ScriptedClient(c_bus)
+    hw.start()
+    for k in range(20):
+        c.read()
+        if k in (0, 1):
+            c.request("READY", "READY") if k == 0 else c.request("ENABLE", "ENABLE")
+        c.command(1.0, 0.0)
+        hw.poll()
+        hw.advance()
+    assert hw.motor.state.name == "ENABLED"
+    return hw, c, (hw_bus, c_bus)
+
+
+@pytest.mark.parametrize("controller", ["sending", "silent"])
+def test_a_late_simulator_integrates_the_lost_time_and_judges_only_the_controllers_silence(controller):
+    """Fact (issue 12.4): the real-time simulator woken 150 periods late (longer than the 100 ms command
+    timeout) steps the plant all 150 + 1 periods at once, sends only the newest frames, and hands its
+    drivers the frames that queued meanwhile one DriveCmd per period: a controller that kept sending keeps
+    the motor driver ENABLED (its own lateness is no fault); a controller that was silent too is caught,
+    CMD_TIMEOUT latched at the simulated time of the last command + watchdog_timeout, to the period."""
+    hw, c, buses = _enabled(fresh_channel("late"))
+    try:
+        t_last = hw.t - hw.period  # the last command was consumed before the period that ended at hw.t
+        c.read()
+        if controller == "sending":
+            for _ in range(150):
+                c.command(1.0, 0.0)
+        cycle0, sent0 = hw.cycle, dict(hw.sent)
+        hw.catch_up(151)
+        assert hw.cycle == cycle0 + 151
+        assert hw.sent["MotorFb"] - sent0["MotorFb"] == 1  # only the newest frames go out
+        timeout = hw.drivers.motor.watchdog_timeout
+        if controller == "sending":
+            assert hw.motor.state.name == "ENABLED" and hw.commands >= 150 + 20
+        else:
+            trip = next(tr for tr in hw.transitions if tr.node == "MotorDriver" and tr.new == "FAULT")
+            assert "CMD_TIMEOUT" in trip.reason
+            assert t_last + timeout - 1e-9 <= trip.t <= t_last + timeout + hw.period + 1e-9
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def test_a_catch_up_integrates_at_most_max_catch_up_and_the_simulated_time_pauses_for_the_rest():
+    """Fact (issue 12.4): one catch-up of the real-time loop integrates at most max_catch_up seconds (bounded
+    work); a 0.3 s stall of the simulator with max_catch_up 0.05 s leaves the simulated time behind the wall
+    clock by the excess, counted in `lost` (at least 0.25 s less the margin of one period each way; a VM
+    stall can only add to it), one late wake-up counted, and simulated time + lost = wall time."""
+    cfg = load_config(config_path("paper-viscous"))
+    ch = fresh_channel("cap")
+    bus = can.Bus(interface="virtual", channel=ch)
+    try:
+        hw = VirtualHardware(cfg, bus, lockstep=False)
+        poll = hw.poll
+        stalled = []
+
+        def stall_once():
+            if hw.cycle == 50 and not stalled:
+                stalled.append(True)
+                time.sleep(0.3)
+            return poll()
+
+        hw.poll = stall_once
+        stats = run_realtime(hw, cycles=300, max_catch_up=0.05)
+    finally:
+        bus.shutdown()
+    assert stalled and stats.late_wakeups >= 1 and stats.cycles == 300
+    assert stats.lost >= 0.3 - 0.05 - 2 * hw.period
+    assert abs(hw.t + stats.lost - stats.wall) < 0.02 + 2 * hw.period
+
+
 @pytest.mark.skipif(not socketcan_available("vcan0"), reason="no SocketCAN vcan0 on this machine")
 def test_lockstep_on_socketcan_vcan0():
     """Fact: where the kernel has SocketCAN, the same lockstep runs on vcan0 (kernel bus, two sockets)."""
