@@ -96,7 +96,7 @@ def test_lost_time_and_a_failing_bus_come_first():
     failing 3 cycles in a row are BUS; lockstep (no lateness) and two failing cycles are not faults."""
     _, lim = limits(lost_time=0.01)
     trip = safety.time_and_bus(0.0125, 7, False, 0, lim)
-    assert trip.fault == Fault.INTERNAL and trip.immediate and "woke 12.5 ms late" in trip.reason
+    assert trip.fault == Fault.INTERNAL and trip.immediate and "12.5 ms behind the deadline" in trip.reason
     assert "7 overruns" in trip.reason
     assert safety.time_and_bus(None, 0, True, 2, lim) is None
     assert safety.time_and_bus(0.009, 0, True, 3, lim) == safety.Trip(Fault.BUS, "CAN send failing for 3 cycles")

@@ -17,7 +17,8 @@ import gc
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Callable
 
 log = logging.getLogger("hil.service")
 
@@ -28,13 +29,22 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 @dataclass
 class Tick:
     """One wake-up: the cycle index, its scheduled time (s since start), lateness (s), overruns so far, late
-    wake-ups (at least one period late) so far."""
+    wake-ups (at least one period late) so far; with the clock's deadline and time source, ``lag()``."""
 
     cycle: int
     t: float
     late: float
     overruns: int
     late_wakeups: int = 0
+    deadline_ns: int = 0
+    now: Callable[[], int] | None = field(default=None, repr=False, compare=False)
+
+    def lag(self) -> float:
+        """s behind this tick's deadline now: the wake-up's lateness and the time the cycle has run since (a
+        process stopped mid-cycle, SIGSTOP or a suspended VM, shows here, not only at the next wake-up)."""
+        if self.now is None:
+            return self.late
+        return max(self.late, (self.now() - self.deadline_ns) / 1e9)
 
 
 class WallClock:
@@ -67,7 +77,8 @@ class WallClock:
             while now < deadline:  # the busy-wait tail (spin_ns > 0); sleep alone returns at/after it
                 now = self._now()
         late = now - deadline
-        tick = Tick(self.cycle, self.cycle * self.period_ns / 1e9, late / 1e9, self.overruns, self.late_wakeups)
+        tick = Tick(self.cycle, self.cycle * self.period_ns / 1e9, late / 1e9, self.overruns, self.late_wakeups,
+                    deadline, self._now)
         if late >= self.period_ns:
             # ros2_control's count: ceil(late / period) overruns, and that many deadlines skipped
             missed = -(-late // self.period_ns)

@@ -66,11 +66,11 @@ class Enabling:
 # --- the fault policy ---------------------------------------------------------------------------------
 
 def time_and_bus(late: float | None, overruns: int, failing: bool, failing_cycles: int, lim: Limits) -> Trip | None:
-    """Lost time (wall clock: ``late`` s after the deadline; None in lockstep) and a failing bus; asked in
-    every state but a latched one, before anything else."""
+    """Lost time (wall clock: ``late`` s behind the cycle's deadline, after its read; None in lockstep) and a
+    failing bus; asked in every state but a latched one, before anything else."""
     if late is not None and late > lim.lost_time:
-        return Trip(Fault.INTERNAL, f"lost time: woke {late * 1e3:.1f} ms late (lost_time {lim.lost_time * 1e3:g} "
-                                    f"ms), {overruns} overruns", immediate=True)
+        return Trip(Fault.INTERNAL, f"lost time: {late * 1e3:.1f} ms behind the deadline (lost_time "
+                                    f"{lim.lost_time * 1e3:g} ms), {overruns} overruns", immediate=True)
     if failing and failing_cycles >= SEND_FAILURES_TO_TRIP:
         return Trip(Fault.BUS, f"CAN send failing for {failing_cycles} cycles")
     return None

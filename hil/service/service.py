@@ -326,7 +326,8 @@ class Service:
             self._reset_progress(cycle)
             return
         link = self.link
-        trip = safety.time_and_bus(late if tick is not None else None, tick.overruns if tick is not None else 0,
+        # lost time: how far behind its deadline the cycle is now, after its read (a stop mid-cycle counts)
+        trip = safety.time_and_bus(tick.lag() if tick is not None else None, tick.overruns if tick is not None else 0,
                                    link.failing, link.failing_cycles, self.lim)
         if trip is None and st == State.INIT:
             if self._init_cycle is None:
