@@ -187,4 +187,41 @@ def drain(bus: can.BusABC, limit: int = 10_000) -> list[can.Message]:
     return out
 
 
-__all__ = ["FastVirtualBus", "bus_kwargs", "drain", "filters_for", "open_bus", "poller"]
+__all__ = ["FastVirtualBus", "ListenOnlyBus", "bus_kwargs", "drain", "filters_for", "open_bus", "open_listen_only",
+           "poller"]
+
+
+class ListenOnlyBus:
+    """A python-can bus that can only listen: ``send`` raises ProtocolError, whatever the interface, so a tool
+    built on it (``hil monitor``) cannot put a frame on the bus by any path. Everything a listener needs is
+    passed through: ``recv``, ``set_filters``, ``shutdown``, the context manager, ``channel_info``; nothing
+    else of the wrapped bus is reachable (no attribute fallthrough: ``send_periodic`` and the like are absent).
+    Where the hardware has a listen-only mode (``can.BusState.PASSIVE`` on PCAN, Kvaser, ...) the interface's
+    own keyword (``state``) can be passed to ``open_bus`` too; this wrapper holds on every interface."""
+
+    def __init__(self, bus: can.BusABC):
+        self._bus = bus
+        self.channel_info = getattr(bus, "channel_info", "")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise ProtocolError("listen-only bus: this tool never sends")
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self._bus.recv(timeout)
+
+    def set_filters(self, filters: Any = None) -> None:
+        self._bus.set_filters(filters)
+
+    def shutdown(self) -> None:
+        self._bus.shutdown()
+
+    def __enter__(self) -> "ListenOnlyBus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+
+def open_listen_only(cfg: CanConfig, **overrides: Any) -> ListenOnlyBus:
+    """``open_bus`` wrapped in a ListenOnlyBus (every frame received: a listener watches all of them)."""
+    return ListenOnlyBus(open_bus(cfg, **overrides))

@@ -1,0 +1,137 @@
+"""The text of `hil monitor`: one snapshot of ``hil.console.view`` as lines (``render``), with small live
+plots of speed and torque (``History``, ``spark``), and the curses loop around them (``run``).
+
+curses is the standard library's: no dependency, any terminal (an ssh session on the drive PC too); the
+same ``render`` gives the `--once` text and the live screen, so what a script sees is what the operator
+sees. Keys: q quits, r restarts the worst-case timing and the plots' history.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any, Callable, Sequence
+
+BLOCKS = "▁▂▃▄▅▆▇█"
+PLOTTED = (("w_o", "w_ref", "rad/s"), ("tau_m", "tau_cmd", "N m"))
+
+
+def _f(v: Any, digits: int = 2, width: int = 7) -> str:
+    if v is None:
+        return "-".rjust(width)
+    if isinstance(v, str):
+        return v.rjust(width)
+    return f"{v:{width}.{digits}f}"
+
+
+def _ms(v: Any) -> str:
+    return "-" if v is None else f"{v * 1e3:.2f} ms"
+
+
+def spark(values: Sequence[float | None], lo: float, hi: float) -> str:
+    """One character per value, the block's height its place in [lo, hi]; a space where there is none."""
+    out = []
+    span = hi - lo if hi > lo else 1.0
+    for v in values:
+        if v is None or not math.isfinite(v):
+            out.append(" ")
+            continue
+        k = int((v - lo) / span * (len(BLOCKS) - 1) + 0.5)
+        out.append(BLOCKS[min(len(BLOCKS) - 1, max(0, k))])
+    return "".join(out)
+
+
+class History:
+    """The plotted values of the last ``n`` snapshots (one column each)."""
+
+    def __init__(self, n: int = 60):
+        self.n = n
+        self.rows: dict[str, deque] = {k: deque(maxlen=n) for pair in PLOTTED for k in pair[:2]}
+
+    def add(self, snap: dict) -> None:
+        for k, q in self.rows.items():
+            q.append(snap["values"].get(k))
+
+    def clear(self) -> None:
+        for q in self.rows.values():
+            q.clear()
+
+
+def render(snap: dict, history: History | None = None, source: str = "", width: int = 100) -> list[str]:
+    """The monitor's screen as text lines (at most ``width`` characters each)."""
+    c, d, v, bus = snap["controller"], snap["drives"], snap["values"], snap["bus"]
+    lines = [f"hil monitor  {source}  (listen-only, q quits)",
+             f"listening {snap['listening']:.1f} s, {snap['frames']} frames, cycle "
+             f"{snap['cycle'] if snap['cycle'] is not None else '-'}", ""]
+    fault = c["fault"] or "-"
+    lines.append(f"controller  {c['state'] or '-':9s} fault {fault:14s} supervisor {c['supervisor_mode'] or '-':8s} "
+                 f"strategy {c['strategy_status'] or '-'}")
+    if c["cause"]:
+        lines.append(f"  cause     {c['cause']}")
+    lines.append(f"  timing    late {_ms(c['late_max'])} (worst {_ms(c['late_worst'])})   busy {_ms(c['busy_max'])} "
+                 f"(worst {_ms(c['busy_worst'])})   overruns {c['overruns'] if c['overruns'] is not None else '-'}")
+    lines.append(f"            solve {_ms(c['solve_max'])} (worst {_ms(c['solve_worst'])})")
+    lines.append(f"drives      motor {d['motor_state'] or '-'} ({d['motor_fault'] or '-'}) {d['motor_mode'] or '-'}   "
+                 f"clutch {d['clutch_state'] or '-'} ({d['clutch_fault'] or '-'}) {d['clutch_mode'] or '-'}   "
+                 f"encoder {d['encoder_status'] or '-'}")
+    lines.append(f"speed       w_ref {_f(v['w_ref'])}  w_o {_f(v['w_o'])}  e {_f(v['e'])}  w_m {_f(v['w_m'])}  "
+                 f"w_f {_f(v['w_f'])}  slip {_f(v['slip'])}  rad/s")
+    lines.append(f"torque      tau_cmd {_f(v['tau_cmd'], 3)}  tau_m {_f(v['tau_m'], 3)}  T_hat {_f(v['T_hat'], 3)}  N m")
+    lines.append(f"clutch      i_cmd {_f(v['i_cmd'], 3)}  i_clutch {_f(v['i_clutch'], 3)} A   c_cmd {_f(v['c_cmd'], 3)}  "
+                 f"coupling {_f(v['coupling'], 3)}  N m s/rad")
+    if history is not None:
+        for key, ref, unit in PLOTTED:
+            a, b = list(history.rows[key]), list(history.rows[ref])
+            finite = [x for x in a + b if x is not None and math.isfinite(x)]
+            lo, hi = (min(finite), max(finite)) if finite else (0.0, 1.0)
+            lines.append(f"{key:7s} {spark(a, lo, hi):{history.n}s}  {lo:8.2f} .. {hi:.2f} {unit}")
+            lines.append(f"{ref:7s} {spark(b, lo, hi):{history.n}s}")
+    lines.append("")
+    lines.append(f"{'message':14s} {'age':>9s} {'rate':>7s} {'DBC':>6s}  {'ok':>8s} {'bad':>5s}   (rate: frames/s "
+                 "over the window)")
+    for name, m in snap["messages"].items():
+        age = "never" if m["age"] is None else f"{m['age'] * 1e3:.1f} ms"
+        exp = "-" if m["expected"] is None else f"{m['expected']:.0f}"
+        lines.append(f"{name:14s} {age:>9s} {m['rate']:7.0f} {exp:>6s}  {m['ok']:8d} {m['bad']:5d}")
+    lines.append("E2E         " + "  ".join(f"{k} {n}" for k, n in snap["e2e"].items()))
+    lines.append(f"bus         load {100 * bus['load']:.1f} % (DBC worst case {100 * bus['worst_case']:.1f} %), "
+                 f"{bus['frames_per_s']:.0f} frames/s at {bus['bitrate'] / 1000:g} kbit/s")
+    lines.append(f"            unknown ids {bus['unknown_id']}, error frames {bus['error_frames']}")
+    return [ln[:width] for ln in lines]
+
+
+def run(poll: Callable[[float], None], snapshot: Callable[[], dict], source: str, refresh: float,
+        on_snapshot: Callable[[dict], None] | None = None, reset: Callable[[], None] | None = None) -> None:
+    """The live screen: ``poll(seconds)`` takes frames for that long, then the screen is redrawn from
+    ``snapshot()`` (also handed to ``on_snapshot``: --record); q quits, r resets the worst cases."""
+    import curses
+
+    def loop(scr) -> None:
+        curses.curs_set(0)
+        scr.nodelay(True)
+        history = History()
+        while True:
+            poll(refresh)
+            snap = snapshot()
+            history.add(snap)
+            if on_snapshot is not None:
+                on_snapshot(snap)
+            h, w = scr.getmaxyx()
+            history.n = max(10, min(120, w - 42))
+            for q in history.rows.values():
+                if q.maxlen != history.n:
+                    history.rows = {k: deque(list(x)[-history.n:], maxlen=history.n) for k, x in history.rows.items()}
+                    break
+            scr.erase()
+            for y, line in enumerate(render(snap, history, source, w - 1)[:h - 1]):
+                scr.addstr(y, 0, line)
+            scr.refresh()
+            key = scr.getch()
+            if key in (ord("q"), ord("Q"), 27):
+                return
+            if key in (ord("r"), ord("R")):
+                history.clear()
+                if reset is not None:
+                    reset()
+
+    curses.wrapper(loop)

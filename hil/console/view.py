@@ -1,0 +1,260 @@
+"""What a listener learns of the controller and the drives from the bus alone (the core of `hil monitor`).
+
+    view = BusView(codec, cfg)            # cfg: a Config (rates, E2E rules, the clutch law) or None (DBC defaults)
+    for msg in frames:
+        view.take(msg)                    # any frame, in bus order; a bad one is counted by kind, never used
+    snap = view.snapshot(now)             # one JSON-able dict (SI units; nan and "never" as None)
+
+Pure bookkeeping, no I/O, no clock of its own: times are the frames' bus timestamps (``msg.timestamp``,
+s) and the ``now`` a snapshot is asked for. Every frame goes through the project's receiver with every
+message addressed (a monitor's receiver: CRC, counter, length, ranges, by kind), so the view shows only
+values that passed the same checks the controller applies.
+
+The snapshot (keys are a contract of `hil monitor --once --json`, README):
+
+* ``controller``: state and latched fault (CtrlHeartbeat), the fault's ``cause`` as far as the bus shows it
+  (the drivers' fault codes, the feedback this listener sees stale, its own E2E failures, |w_m|), the
+  supervisor mode and strategy status (CtrlDiag, CtrlTiming), the loop's timing: the last CtrlTiming's
+  maxima and the worst seen since the monitor started, overruns (unwrapped from their 12 bits);
+* ``drives``: the drivers' states and fault codes, the encoder node's status, the commanded modes;
+* ``values``: w_ref, w_m, w_f, w_o, the tracking error e = w_ref - w_o, slip w_f - w_o, tau_cmd (what
+  DriveCmd asks), tau_m (what MotorFb reports delivered), T_hat, i_cmd, i_clutch, c_cmd (the coupling
+  demand) and, with a config, ``coupling``: the clutch law's torque at the measured current and slip over
+  the slip (N m s/rad, nan where the slip is under the config's slip floor);
+* ``messages``: per message, the age of its last good frame, its rate over the last ``window`` s against
+  the DBC's (``expected``: control-cycle frames at service.rate_hz), good and bad frames;
+* ``e2e``: refused frames by kind over all messages (and ``lost``: frames a counter step showed missing);
+* ``bus``: the load over the window (worst-case stuffed bits of the frames seen / bitrate, as `hil dbc`
+  counts), frames/s, the DBC's worst case at the configured rates, unknown ids, error frames;
+* ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from enum import IntEnum
+from typing import Any
+
+import can
+
+from hil.protocol import messages as M
+from hil.protocol.busload import bus_load, frame_bits
+from hil.protocol.codec import Codec
+from hil.protocol.e2e import FAILURE_KINDS
+
+NAN = math.nan
+FEEDBACK = ("MotorFb", "EncoderFb", "ClutchFb")
+OVERRUN_MODULO = 4096  # CtrlTiming.overruns is 12 bits
+
+
+def _num(v: Any) -> Any:
+    """A JSON value: enum members by name, nan/inf as None, numbers as they are."""
+    if isinstance(v, IntEnum):
+        return v.name
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+class BusView:
+    """The latest good payload of every message of the DBC, with its timing, and what follows from them."""
+
+    def __init__(self, codec: Codec, cfg: Any = None, window: float = 1.0):
+        from hil.settings.can import CanConfig
+        from hil.settings.service import ServiceConfig
+
+        self.codec = codec
+        self.cfg = cfg
+        can_cfg = cfg.can if cfg is not None else CanConfig()
+        self.rate_hz = cfg.service.rate_hz if cfg is not None else ServiceConfig().rate_hz
+        self.bitrate = can_cfg.bitrate
+        self.window = float(window)
+        self.rx = codec.receiver_for(can_cfg)  # every message, the config's E2E rules (MaxDeltaCounter, resync)
+        period = 1.0 / self.rate_hz
+        self.expected = {s.name: (1.0 / s.period(period) if s.period(period) else None)
+                         for s in codec.messages.values()}
+        self.stale_after = {s.name: can_cfg.timeout(s, period) for s in codec.messages.values()}
+        self.worst_case = bus_load(codec, self.bitrate, self.rate_hz).fraction
+        self.latest: dict[str, Any] = {}
+        self.stamp: dict[str, float] = {}
+        self._times: dict[str, deque] = {name: deque() for name in codec.messages}
+        self._bits: deque = deque()
+        self._bits_sum = 0
+        self.frames = 0
+        self.first = NAN
+        self.last = NAN
+        self.cycle: int | None = None
+        self.overruns: int | None = None
+        self._overruns_raw: int | None = None
+        self.worst = {"late_max": NAN, "solve_max": NAN, "busy_max": NAN}
+        self._terms = None
+        if cfg is not None:
+            from hil.model import Params
+            from hil.service.telemetry import MeasuredTerms
+
+            self._terms = MeasuredTerms(Params.from_config(cfg), cfg.clutch.type, cfg.control.slip_floor, period,
+                                        cfg.service.derivative_tau)
+            self._slip_floor = cfg.control.slip_floor
+
+    # --- frames in ----------------------------------------------------------------------------------
+
+    def take(self, msg: can.Message) -> Any:
+        """One frame off the bus: checked, counted; the payload when good (else None)."""
+        ts = msg.timestamp
+        self.frames += 1
+        if self.first != self.first:
+            self.first = ts
+        self.last = ts
+        if not msg.is_error_frame:
+            bits = frame_bits(min(len(msg.data), 8), msg.is_extended_id)
+            self._bits.append((ts, bits))
+            self._bits_sum += bits
+        payload = self.rx.check(msg)
+        if payload is None:
+            return None
+        name = payload.__class__.__name__
+        self.latest[name] = payload
+        self.stamp[name] = ts
+        self._times[name].append(ts)
+        if name == "Sync":
+            self.cycle = payload.cycle if self.cycle is None else M.unwrap_cycle(self.cycle, payload.cycle)
+        elif name == "CtrlTiming":
+            raw = int(payload.overruns)
+            if self._overruns_raw is None:
+                self.overruns = raw
+            else:
+                self.overruns += (raw - self._overruns_raw) % OVERRUN_MODULO
+            self._overruns_raw = raw
+            for k in self.worst:
+                v = getattr(payload, k)
+                if v == v and not v <= self.worst[k]:
+                    self.worst[k] = v
+        return payload
+
+    # --- one snapshot -------------------------------------------------------------------------------
+
+    def _prune(self, now: float) -> None:
+        lo = now - self.window
+        for q in self._times.values():
+            while q and q[0] < lo:
+                q.popleft()
+        b = self._bits
+        while b and b[0][0] < lo:
+            self._bits_sum -= b.popleft()[1]
+
+    def age(self, name: str, now: float) -> float | None:
+        ts = self.stamp.get(name)
+        return None if ts is None else max(0.0, now - ts)
+
+    def _get(self, name: str, field: str) -> Any:
+        p = self.latest.get(name)
+        return getattr(p, field) if p is not None else None
+
+    def values(self) -> dict[str, Any]:
+        g = self._get
+        w_ref, w_m, w_f, w_o = g("CtrlDiag", "w_ref"), g("MotorFb", "w_m"), g("EncoderFb", "w_f"), g("EncoderFb", "w_o")
+        i_clutch = g("ClutchFb", "i_clutch")
+
+        def diff(a, b):
+            return a - b if a is not None and b is not None else None
+
+        slip = diff(w_f, w_o)
+        coupling = None
+        if self._terms is not None and None not in (w_m, w_f, i_clutch) and slip is not None \
+                and abs(slip) >= self._slip_floor:
+            T_c = self._terms.clutch_torque(i_clutch, slip, w_m, w_f, g("MotorFb", "tau_m") or 0.0, NAN)
+            coupling = T_c / slip if T_c == T_c else None
+        out = {"w_ref": w_ref, "w_m": w_m, "w_f": w_f, "w_o": w_o, "e": diff(w_ref, w_o), "slip": slip,
+               "tau_cmd": g("DriveCmd", "tau_m_cmd"), "tau_m": g("MotorFb", "tau_m"), "T_hat": g("CtrlDiag", "T_hat"),
+               "i_cmd": g("DriveCmd", "i_clutch_cmd"), "i_clutch": i_clutch, "c_cmd": g("CtrlDiag", "c_cmd"),
+               "coupling": coupling}
+        return {k: _num(v) for k, v in out.items()}
+
+    def cause(self, now: float) -> str:
+        """What the bus shows of the latched fault's cause ("" when no fault)."""
+        fault = self._get("CtrlHeartbeat", "controller_fault")
+        if fault is None or fault == M.ControllerFault.NONE:
+            return ""
+        g = self._get
+        out = []
+        if fault == M.ControllerFault.DRIVER_FAULT:
+            if g("MotorFb", "motor_state") == M.DriverState.FAULT:
+                out.append(f"MotorDriver FAULT ({g('MotorFb', 'motor_fault').name})")
+            if g("ClutchFb", "clutch_state") == M.DriverState.FAULT:
+                out.append(f"ClutchDriver FAULT ({g('ClutchFb', 'clutch_fault').name})")
+            status = g("EncoderFb", "encoder_status")
+            if status not in (None, M.EncoderStatus.OK):
+                out.append(f"Encoder {status.name}")
+            if not out:
+                out.append("no driver in FAULT now: a driver not ENABLED in time, or one that left ENABLED")
+        elif fault == M.ControllerFault.STALE_FEEDBACK:
+            for name in FEEDBACK:
+                age = self.age(name, now)
+                if age is None:
+                    out.append(f"{name} never seen here")
+                elif age > self.stale_after[name]:
+                    out.append(f"{name} silent for {age * 1e3:.0f} ms")
+            mode = g("CtrlTiming", "supervisor_mode")
+            if mode == M.SupervisorMode.WATCHED:
+                age = self.age("SupervisorRef", now)
+                if age is None or age > self.stale_after["SupervisorRef"]:
+                    out.append("supervisor silent" + ("" if age is None else f" for {age * 1e3:.0f} ms"))
+            if not out:
+                out.append("every feedback frame fresh here (the controller missed them, or they came back)")
+        elif fault == M.ControllerFault.E2E:
+            bad = {k: v for k, v in self.rx.totals().items() if v}
+            out.append("bad frames seen here: " + (", ".join(f"{k} {v}" for k, v in bad.items()) if bad else "none"))
+        elif fault == M.ControllerFault.OVERSPEED:
+            w_m = g("MotorFb", "w_m")
+            out.append(f"|w_m| = {abs(w_m):.1f} rad/s now" if w_m is not None and w_m == w_m else "w_m not seen")
+        elif fault == M.ControllerFault.WILLIS and self.cfg is not None:
+            w_m, w_f, w_o = g("MotorFb", "w_m"), g("EncoderFb", "w_f"), g("EncoderFb", "w_o")
+            if None not in (w_m, w_f, w_o):
+                a, b = self.cfg.gear.a, self.cfg.gear.b
+                out.append(f"w_o - (a w_m + b w_f) = {w_o - (a * w_m + b * w_f):.2f} rad/s now")
+        elif fault == M.ControllerFault.BUS:
+            out.append("the controller's sends failing, or (lockstep) no Sync from the time master")
+        elif fault == M.ControllerFault.INTERNAL:
+            late = self.worst["late_max"]
+            out.append("lost time or a strategy error (the controller's log names it)"
+                       + (f"; worst lateness seen {late * 1e3:.2f} ms" if late == late else ""))
+        return "; ".join(out)
+
+    def snapshot(self, now: float | None = None) -> dict[str, Any]:
+        """Everything the view knows at ``now`` (default: the last frame's time), JSON-able."""
+        if now is None:
+            now = self.last if self.last == self.last else 0.0
+        self._prune(now)
+        g = self._get
+        span = min(self.window, now - self.first) if self.first == self.first else 0.0
+        span = span if span > 0 else self.window
+        timing = self.latest.get("CtrlTiming")
+        controller = {
+            "state": _num(g("CtrlHeartbeat", "controller_state")),
+            "fault": _num(g("CtrlHeartbeat", "controller_fault")),
+            "cause": self.cause(now),
+            "supervisor_mode": _num(g("CtrlTiming", "supervisor_mode")),
+            "strategy_status": _num(g("CtrlDiag", "strategy_status")),
+            "overruns": self.overruns,
+            **{k: _num(getattr(timing, k)) if timing is not None else None for k in self.worst},
+            **{k.replace("_max", "_worst"): _num(v) for k, v in self.worst.items()},
+        }
+        drives = {k: _num(g(m, k)) for m, k in (("MotorFb", "motor_state"), ("MotorFb", "motor_fault"),
+                                                ("ClutchFb", "clutch_state"), ("ClutchFb", "clutch_fault"),
+                                                ("EncoderFb", "encoder_status"), ("DriveCmd", "motor_mode"),
+                                                ("DriveCmd", "clutch_mode"))}
+        messages = {}
+        for name in self.codec.messages:
+            st = self.rx.stats(name)
+            messages[name] = {"age": _num(self.age(name, now)), "rate": len(self._times[name]) / span,
+                              "expected": self.expected[name], "ok": st.ok, "bad": st.failures}
+        e2e = dict(self.rx.totals())
+        e2e["lost"] = sum(self.rx.stats(n).lost for n in self.codec.messages)
+        bus = {"load": self._bits_sum / span / self.bitrate, "frames_per_s": len(self._bits) / span,
+               "worst_case": self.worst_case, "bitrate": self.bitrate, "unknown_id": self.rx.unknown_id,
+               "error_frames": self.rx.error_frames}
+        return {"time": now, "listening": (now - self.first) if self.first == self.first else 0.0,
+                "frames": self.frames, "cycle": self.cycle, "controller": controller, "drives": drives,
+                "values": self.values(), "messages": messages, "e2e": {k: e2e[k] for k in (*FAILURE_KINDS, "lost")},
+                "bus": bus}
