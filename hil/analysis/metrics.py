@@ -214,3 +214,34 @@ def format_table(metrics: Mapping[str, float | None], names=CONTRACT_METRICS) ->
         v = metrics.get(n)
         lines.append(f"{n:<{width}}  {'-' if v is None else f'{v:.6g}'}")
     return "\n".join(lines)
+
+
+def sampled_power_balance(tel: Mapping[str, np.ndarray]) -> dict | None:
+    """The power balance from the samples alone (a log has no energy integrals): per telemetry interval the
+    finite-difference dE/dt against the interval's mean of P_motor - P_load - P_clutch (- P_mesh - P_visc -
+    P_dry where the log has them), over the intervals whose both ends have every term finite (a service's
+    rows before it drives have no load estimate). {"max_residual": W, "rms_residual": W, "relative": the largest
+    of max |P_motor|,
+    "intervals": used, "of": all, "terms": the extra terms}; None where no interval has them all."""
+    need = ("t", "E", "P_motor", "P_load", "P_clutch")
+    if not all(k in tel for k in need) or len(tel["t"]) < 2:
+        return None
+    a = {k: np.asarray(tel[k], dtype=float) for k in need}
+    p = a["P_motor"] - a["P_load"] - a["P_clutch"]
+    extra = ""
+    for k in ("P_mesh", "P_visc", "P_dry"):
+        if k in tel:
+            p = p - np.asarray(tel[k], dtype=float)
+            extra += f" - {k}"
+    ok = np.isfinite(p) & np.isfinite(a["E"]) & np.isfinite(a["t"])
+    dt = np.diff(a["t"])
+    use = ok[1:] & ok[:-1] & (dt > 0)
+    if not use.any():
+        return None
+    res = (np.diff(a["E"])[use] / dt[use]) - 0.5 * (p[1:] + p[:-1])[use]
+    worst = float(np.max(np.abs(res)))
+    pm = np.abs(a["P_motor"][ok])
+    scale = float(np.max(pm)) if len(pm) else 0.0
+    return {"max_residual": worst, "rms_residual": float(np.sqrt(np.mean(res ** 2))),
+            "relative": worst / scale if scale > 0 else None, "intervals": int(use.sum()),
+            "of": int(len(dt)), "terms": extra}

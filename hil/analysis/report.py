@@ -163,22 +163,29 @@ def image(path: str, alt: str, base: str) -> str:
     return f"![{alt}]({os.path.relpath(path, base)})"
 
 
+def run_metrics(tel: Mapping[str, np.ndarray], torque_max: float, power_max: float | None = None) -> dict:
+    """The contract's metrics and the bench's extras of one run, as the bench computes them
+    (hil.bench.runner: compute_metrics, then extended_metrics)."""
+    m = dict(compute_metrics(tel, torque_max))
+    m.update(extended_metrics(tel, torque_max, power_max))
+    return m
+
+
 def telemetry_report(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: str, torque_max: float,
                      power_max: float | None = None, title: str = "Telemetry report",
-                     rms_window: float = 1.0) -> str:
+                     rms_window: float = 1.0, kinds: Sequence[str] | None = None, intro: Sequence[str] = (),
+                     metrics: Mapping[str, Mapping[str, float | None]] | None = None) -> str:
     """report.md (metrics side by side, the standard plots) for any set of telemetry, e.g. service logs
-    read with hil.analysis.telemetry.read_csv. Returns the report's path."""
+    read with hil.analysis.telemetry.read_csv. ``kinds``: the plots (default all), ``intro``: lines after the
+    title, ``metrics``: each run's metrics when already computed (``run_metrics``). Returns the report's path."""
     from hil.analysis import plots
 
     os.makedirs(out_dir, exist_ok=True)
-    columns = {}
-    for label, tel in runs.items():
-        m = dict(compute_metrics(tel, torque_max))
-        m.update(extended_metrics(tel, torque_max, power_max))
-        columns[label] = m
-    lines = [f"# {title}", "", metrics_table(columns), ""]
-    made = plots.standard_plots(runs, out_dir, "log", torque_max=torque_max, power_max=power_max,
-                                rms_window=rms_window)
+    columns = dict(metrics) if metrics is not None else {
+        label: run_metrics(tel, torque_max, power_max) for label, tel in runs.items()}
+    lines = [f"# {title}", "", *intro, metrics_table(columns), ""]
+    made = plots.standard_plots(runs, out_dir, "log", kinds=plots.PLOTS if kinds is None else kinds,
+                                torque_max=torque_max, power_max=power_max, rms_window=rms_window)
     if made.error:
         lines += [f"(plots skipped: {made.error})", ""]
     for path, caption in made.files:

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.analysis.metrics import compute_metrics, extended_metrics
+from hil.analysis.report import run_metrics
 from hil.config import Config
 from hil.errors import HilError
 from hil.scenario import Scenario, Variant
@@ -173,8 +173,7 @@ def run(cfg: Config, scn: Scenario, variant: Variant | None = None, *, backend: 
             opts["plant_cfg"] = pcfg
         tel, info = run_can(vcfg, scn, variant.strategy, **opts)
     wall = time.perf_counter() - start
-    metrics = dict(compute_metrics(tel, cfg.motor.torque_max))
-    metrics.update(extended_metrics(tel, cfg.motor.torque_max, cfg.motor.power_max))
+    metrics = run_metrics(tel, cfg.motor.torque_max, cfg.motor.power_max)  # the one definition (hil report too)
     return BenchRun(scenario=scn.name, label="open loop" if open_loop else variant.label,
                     strategy="open_loop" if open_loop else variant.strategy, backend=backend, telemetry=tel,
                     metrics=metrics, wall=wall, info=info)

@@ -137,7 +137,7 @@ def _run(args: Any) -> int:
     from hil.protocol.recording import CanRecorder, Rotation, check_log_path
     from hil.service.notify import Notifier
     from hil.service.service import Service, StopFlag
-    from hil.service.telemetry import CsvTelemetry, NullTelemetry
+    from hil.service.telemetry import NullTelemetry, telemetry_sink
 
     notifier = Notifier()  # (an error before the loop ends the process: its socket closes with it)
     _build_ahead(cfg, args.strategy or cfg.control.strategy, notifier, log)
@@ -149,8 +149,8 @@ def _run(args: Any) -> int:
         can_log = _fresh(args.can_log, args.overwrite, "CAN log", log)
     if args.telemetry:
         telemetry_path = _fresh(args.telemetry, args.overwrite, "telemetry", log)
-    telemetry = CsvTelemetry(telemetry_path, flush_rows=max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz))),
-                             rotation=rotation) if telemetry_path else NullTelemetry()
+    flush_rows = max(1, int(round(cfg.service.flush_every * cfg.service.rate_hz)))
+    telemetry = telemetry_sink(telemetry_path, flush_rows, rotation) if telemetry_path else NullTelemetry()
     recorder = CanRecorder(can_log, rotation=rotation) if can_log else None
     # kernel filters where the kernel filters (socketcan); elsewhere python-can filters in software and its
     # recv(0) stops at the first dropped frame, so every frame is read and the Receiver ignores the others
@@ -192,7 +192,7 @@ def _run(args: Any) -> int:
     print(summary.line())
     print("timing: " + summary.timing)
     if telemetry_path:
-        parts = getattr(telemetry, "paths", [telemetry_path])
+        parts = telemetry.mdf_paths() if hasattr(telemetry, "mdf_paths") else getattr(telemetry, "paths", [telemetry_path])
         print(f"telemetry: {', '.join(map(str, parts))} ({summary.telemetry_rows} rows)")
     if recorder is not None:
         print(f"CAN log: {', '.join(map(str, recorder.paths))} ({recorder.count} frames)")
@@ -225,7 +225,8 @@ def register(sub) -> None:
                                                                "else until SIGTERM/SIGINT)")
     p.add_argument("--forever", action="store_true", help="ignore the scenario's duration (hold its last value)")
     p.add_argument("--cycles", type=int, help="stop after this many cycles")
-    p.add_argument("--telemetry", metavar="CSV", help="stream one row per cycle to this CSV file")
+    p.add_argument("--telemetry", metavar="FILE", help="stream one row per cycle to this CSV file (units in "
+                                                      "FILE.units.json); .mf4: ASAM MDF 4 with units (mdf extra)")
     p.add_argument("--can-log", metavar="FILE", help="record every frame at its bus time (python-can formats by "
                                                     "suffix: .blf .asc .log .csv .trc; .mf4 with the mdf extra)")
     add_recording_options(p)

@@ -25,7 +25,7 @@ from typing import Any, Callable, Iterable
 import can
 from can.interfaces.virtual import VirtualBus
 
-from hil.protocol.errors import BusError
+from hil.protocol.errors import BusError, ProtocolError
 from hil.settings.can import CanConfig
 
 STANDARD_MASK = 0x7FF

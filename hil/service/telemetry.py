@@ -46,7 +46,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns
+from hil.analysis.telemetry import CONTRACT_COLUMNS, ordered_columns, write_units
 from hil.control.types import STATUSES, Command, Feedback
 from hil.errors import HilError
 from hil.model import Params, equations as eq
@@ -164,6 +164,10 @@ class CsvTelemetry(TelemetrySink):
         self.paths.append(path)
         self._fh.write(",".join(self.columns) + "\n")
         self._fh.flush()
+        try:
+            write_units(path, self.columns)  # the units sidecar <path>.units.json (hil.analysis.telemetry)
+        except OSError as exc:
+            raise HilError(f"telemetry {path}: cannot write its units sidecar ({exc.strerror})") from None
         self._opened = time.monotonic()
         self._check_at = self.rows + ROTATE_CHECK
 
@@ -204,6 +208,59 @@ class CsvTelemetry(TelemetrySink):
             pass
         self._fh.close()
         self.closed = True
+
+
+class MdfTelemetry(CsvTelemetry):
+    """``--telemetry x.mf4``: rows streamed as CsvTelemetry does to ``x.mf4.csv`` (constant memory, flushed,
+    nothing lost if the process dies), converted at close into ASAM MDF 4 with each column's unit
+    (hil.analysis.telemetry.write_mdf, asammdf: the optional extra ``mdf``); the CSV is removed once the
+    .mf4 is written (kept, with a warning, if the conversion fails)."""
+
+    def __init__(self, path: str, flush_rows: int = 100, digits: int = 10, rotation: Any = None):
+        if not mdf_telemetry_available():
+            raise HilError(f"telemetry {path}: .mf4 needs asammdf, not installed here: install the mdf extra: "
+                           "pip install '.[mdf]' in the project folder")
+        self.mdf_path = str(path)
+        super().__init__(f"{path}.csv", flush_rows, digits, rotation)
+
+    def mdf_paths(self) -> list[str]:
+        """The .mf4 of each part: x.mf4, then x.1.mf4, x.2.mf4, ... (rotation)."""
+        base = self.mdf_path[:-4] if self.mdf_path.lower().endswith(".mf4") else self.mdf_path
+        return [self.mdf_path if k == 0 else f"{base}.{k}.mf4" for k in range(len(self.paths))]
+
+    def close(self) -> None:
+        was_open = self._fh is not None and not self.closed
+        super().close()
+        if not was_open:
+            return
+        from hil.analysis.telemetry import read_csv, units_path, write_mdf
+
+        for part, mdf in zip(self.paths, self.mdf_paths()):
+            try:
+                write_mdf(mdf, read_csv(part))
+            except Exception as exc:  # the CSV keeps the run: never lose it to a failed conversion
+                log.warning("telemetry: %s not written (%s); the rows are in %s", mdf, exc, part)
+                continue
+            for f in (part, units_path(part)):
+                try:
+                    os.remove(f)
+                except OSError:
+                    pass
+
+
+def mdf_telemetry_available() -> bool:
+    """asammdf imports here (about 0.3 s: asked only for an .mf4 path)."""
+    try:
+        import asammdf  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def telemetry_sink(path: str, flush_rows: int, rotation: Any = None) -> CsvTelemetry:
+    """The file sink of ``--telemetry PATH``: MDF 4 for .mf4, else CSV."""
+    cls = MdfTelemetry if str(path).lower().endswith(".mf4") else CsvTelemetry
+    return cls(path, flush_rows, rotation=rotation)
 
 
 class MemoryTelemetry(TelemetrySink):
