@@ -93,7 +93,9 @@ def render(snap: dict, history: History | None = None, source: str = "", width: 
         age = "never" if m["age"] is None else f"{m['age'] * 1e3:.1f} ms"
         exp = "-" if m["expected"] is None else f"{m['expected']:.0f}"
         lines.append(f"{name:14s} {age:>9s} {m['rate']:7.0f} {exp:>6s}  {m['ok']:8d} {m['bad']:5d}")
-    lines.append("E2E         " + "  ".join(f"{k} {n}" for k, n in snap["e2e"].items()))
+    kinds = list(snap["e2e"].items())
+    lines.append("E2E         " + "  ".join(f"{k} {n}" for k, n in kinds[:4]))
+    lines.append("            " + "  ".join(f"{k} {n}" for k, n in kinds[4:]))
     lines.append(f"bus         load {100 * bus['load']:.1f} % (DBC worst case {100 * bus['worst_case']:.1f} %), "
                  f"{bus['frames_per_s']:.0f} frames/s at {bus['bitrate'] / 1000:g} kbit/s")
     lines.append(f"            unknown ids {bus['unknown_id']}, error frames {bus['error_frames']}")

@@ -201,7 +201,7 @@ class BusView:
                 if age is None or age > self.stale_after["SupervisorRef"]:
                     out.append("supervisor silent" + ("" if age is None else f" for {age * 1e3:.0f} ms"))
             if not out:
-                out.append("every feedback frame fresh here (the controller missed them, or they came back)")
+                out.append("every feedback frame fresh here: the controller missed them, or they came back")
         elif fault == M.ControllerFault.E2E:
             bad = {k: v for k, v in self.rx.totals().items() if v}
             out.append("bad frames seen here: " + (", ".join(f"{k} {v}" for k, v in bad.items()) if bad else "none"))
