@@ -73,7 +73,8 @@ def test_view_shows_the_controllers_state_speeds_reference_and_timing():
         assert v["coupling"] is not None and v["coupling"] > 0  # the viscous law at 0.4 A
         assert sum(snap["e2e"].values()) == 0
         assert snap["messages"]["MotorFb"]["ok"] >= 150 and snap["messages"]["SupervisorRef"]["age"] is None
-        assert snap["cycle"] == r.fake.cycle - 1
+        assert snap["cycle"] == r.fake.cycle - 1 and snap["at_sync"]["cycle"] == r.col("cycle")[-1]
+        assert snap["at_sync"]["w_o"] == pytest.approx(r.col("w_o")[-1], abs=0.02)  # the same cycle's frame
     finally:
         listener.shutdown()
         r.close()

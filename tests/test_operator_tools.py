@@ -72,8 +72,8 @@ def _tmux_capture(bus: list[str], out_file: str) -> str:
 def test_monitor_ctl_and_report_against_hil_run_and_firmware_sim_in_lockstep(tmp_path, tmp_yaml):
     """Fact: against `hil run --supervisor hold` and firmware-sim in lockstep, `hil monitor --once --json` shows
     READY and the HOLD supervisor mode; `hil ctl --speed 40` starts the drive and the telemetry's w_ref becomes
-    40 rad/s and w_o follows it (within 2 rad/s); the monitor then shows RUNNING and w_m, w_f, w_o within one
-    encoder quantum (2 pi rate / cpr) of the telemetry row of the cycle it reports; the terminal UI renders
+    40 rad/s and w_o follows it (within 2 rad/s); the monitor then shows RUNNING and w_m, w_f, w_o (as of the
+    Sync it reports) within one encoder quantum (2 pi rate / cpr) of the telemetry row of that cycle; the terminal UI renders
     under tmux and quits on 'q'; `hil report` of the telemetry CSV gives the bench's own metrics of it.
     (A shared CI machine stalls a process 100-400 ms: the lockstep watchdogs are set far above that; not the
     fact under test.)"""
@@ -115,11 +115,11 @@ def test_monitor_ctl_and_report_against_hil_run_and_firmware_sim_in_lockstep(tmp
         sim.stop(timeout=20)
     assert svc.returncode == 0, "".join(err_lines[-20:])
     tel = read_csv(csv_path)
-    k = int(snap["cycle"])
-    row = int(list(tel["cycle"]).index(k))
+    at = snap["at_sync"]
+    row = int(list(tel["cycle"]).index(int(at["cycle"])))
     quantum = 2 * math.pi * 1000.0 / 4096
     for name in ("w_m", "w_f", "w_o"):
-        assert abs(snap["values"][name] - tel[name][row]) <= quantum + 1e-9, (name, snap["values"][name], tel[name][row])
+        assert abs(at[name] - tel[name][row]) <= quantum + 1e-9, (name, at[name], tel[name][row])
     running = tel["state"] == 2.0
     assert set(tel["w_ref"][running]) == {40.0} and abs(tel["w_o"][running][-1] - 40.0) < 2.0
     out_dir = tmp_path / "report"

@@ -26,7 +26,10 @@ The snapshot (keys are a contract of `hil monitor --once --json`, README):
 * ``e2e``: refused frames by kind over all messages (and ``lost``: frames a counter step showed missing);
 * ``bus``: the load over the window (worst-case stuffed bits of the frames seen / bitrate, as `hil dbc`
   counts), frames/s, the DBC's worst case at the configured rates, unknown ids, error frames;
-* ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped.
+* ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped; ``at_sync``:
+  that cycle and the speeds w_m, w_f, w_o as of its Sync (the cycle's feedback precedes its Sync), the very
+  values of the controller's telemetry row of that cycle (``values`` has the latest frames, which may be a
+  cycle further).
 """
 
 from __future__ import annotations
@@ -85,6 +88,7 @@ class BusView:
         self.first = NAN
         self.last = NAN
         self.cycle: int | None = None
+        self.at_sync: dict[str, Any] | None = None  # the speeds as of the latest Sync (its cycle's feedback)
         self.overruns: int | None = None
         self._overruns_raw: int | None = None
         self.worst = {"late_max": NAN, "solve_max": NAN, "busy_max": NAN}
@@ -119,6 +123,10 @@ class BusView:
         self._times[name].append(ts)
         if name == "Sync":
             self.cycle = payload.cycle if self.cycle is None else M.unwrap_cycle(self.cycle, payload.cycle)
+            # the cycle's feedback came before its Sync (docs/wire-contract.md): the speeds of this very cycle
+            m, e = self.latest.get("MotorFb"), self.latest.get("EncoderFb")
+            self.at_sync = {"cycle": self.cycle, "w_m": _num(m.w_m) if m else None,
+                            "w_f": _num(e.w_f) if e else None, "w_o": _num(e.w_o) if e else None}
         elif name == "CtrlTiming":
             raw = int(payload.overruns)
             if self._overruns_raw is None:
@@ -255,6 +263,7 @@ class BusView:
                "worst_case": self.worst_case, "bitrate": self.bitrate, "unknown_id": self.rx.unknown_id,
                "error_frames": self.rx.error_frames}
         return {"time": now, "listening": (now - self.first) if self.first == self.first else 0.0,
-                "frames": self.frames, "cycle": self.cycle, "controller": controller, "drives": drives,
+                "frames": self.frames, "cycle": self.cycle, "at_sync": self.at_sync, "controller": controller,
+                "drives": drives,
                 "values": self.values(), "messages": messages, "e2e": {k: e2e[k] for k in (*FAILURE_KINDS, "lost")},
                 "bus": bus}
