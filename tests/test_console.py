@@ -226,3 +226,53 @@ def test_monitor_arguments_are_one_line_errors(capsys):
         assert hil_main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and msg in err[0], err
+
+
+def _monitor(args: list[str], r: FakeRig, cycles_per_s: float = 1000.0, limit: float = 10.0) -> int:
+    """`hil monitor ARGS` in a thread on the rig's channel while the rig steps at about ``cycles_per_s``."""
+    out: list[int] = []
+    th = threading.Thread(target=lambda: out.append(hil_main(["monitor", "--interface", "virtual", "--channel",
+                                                               r.bus.channel_id, *args])), daemon=True)
+    th.start()
+    t_end = time.monotonic() + limit
+    next_t = time.monotonic()
+    while th.is_alive() and time.monotonic() < t_end:
+        r.step(1)
+        next_t += 1.0 / cycles_per_s
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    th.join(1.0)
+    assert out, "hil monitor did not finish"
+    return out[0]
+
+
+def test_monitor_once_records_what_it_saw_and_never_sends(tmp_path, capsys):
+    """Fact: `hil monitor --once --json --record view.jsonl` prints the snapshot it keeps (one JSON line, the same
+    state); `--record bus.log` keeps every frame it received (candump format, decodable through the DBC); on a
+    quiet channel a bystander receives nothing while the monitor runs (it never sends), and it exits 1 with one
+    line (nothing heard)."""
+    import json
+
+    from hil.protocol.recording import decode_log
+
+    r = FakeRig(config(), ConstantReference(10.0))
+    try:
+        r.to_running()
+        jl, log = tmp_path / "view.jsonl", tmp_path / "bus.log"
+        assert _monitor(["--once", "--json", "--window", "0.3", "--record", str(jl)], r) == 0
+        shown = json.loads(capsys.readouterr().out)
+        kept = [json.loads(ln) for ln in jl.read_text().splitlines()]
+        assert len(kept) == 1 and kept[0]["controller"] == shown["controller"] and shown["controller"]["state"] == "RUNNING"
+        assert _monitor(["--once", "--window", "0.3", "--record", str(log)], r) == 0
+        frames = list(decode_log(str(log)))
+        assert len(frames) > 100 and all(f.payload is not None for f in frames)
+        assert {"MotorFb", "DriveCmd", "CtrlDiag"} <= {f.name for f in frames}
+    finally:
+        r.close()
+    ch = f"quiet-{time.monotonic_ns()}"
+    bystander = can.Bus(interface="virtual", channel=ch)
+    try:
+        assert hil_main(["monitor", "--interface", "virtual", "--channel", ch, "--once", "--window", "0.2"]) == 1
+        assert bystander.recv(0.1) is None
+        assert "no frame heard" in capsys.readouterr().err
+    finally:
+        bystander.shutdown()
