@@ -238,7 +238,7 @@ class MotorDriver(DriverCore):
                  w_range: float = math.inf, tau_range: float = math.inf):
         self.motor = motor
         self.drv = drv
-        self.encoder = Encoder(motor.encoder_cpr, period, drv.speed_window)
+        self.encoder = Encoder(motor.encoder_cpr, period, drv.speed_window, drv.speed_estimator, drv.pll_bandwidth)
         self.w = NAN  # speed estimate, rad/s
         self.tau = 0.0  # delivered torque, N m
         self.injected: tuple[int, ...] = ()
@@ -432,9 +432,9 @@ class EncoderNode:
     node = "Encoder"
 
     def __init__(self, cpr: int, period: float, window: int, listener: Listener | None = None,
-                 w_range: float = math.inf):
-        self.enc_f = Encoder(cpr, period, window)
-        self.enc_o = Encoder(cpr, period, window)
+                 w_range: float = math.inf, estimator: str = "m_method", bandwidth: float = 300.0):
+        self.enc_f = Encoder(cpr, period, window, estimator, bandwidth)
+        self.enc_o = Encoder(cpr, period, window, estimator, bandwidth)
         self.listener = listener
         self.transitions: list[Transition] = []
         self.w_range = w_range

@@ -97,7 +97,8 @@ class VirtualHardware:
         self.clutch = ClutchDriver(cfg.clutch, d.clutch, self.period, self._on_transition,
                                    i_range=cfb.signal("i_clutch").maximum)
         self.encoder = EncoderNode(d.encoder.cpr, self.period, d.encoder.speed_window, self._on_transition,
-                                   w_range=efb.signal("w_f").maximum)
+                                   w_range=efb.signal("w_f").maximum, estimator=d.encoder.speed_estimator,
+                                   bandwidth=d.encoder.pll_bandwidth)
         self._nodes = {"MotorDriver": self.motor, "ClutchDriver": self.clutch, "Encoder": self.encoder}
         self._new_senders()
         # the drivers check the controller's frames by the same E2E rules as the controller checks theirs

@@ -226,7 +226,8 @@ def parse_config(data: Any, source: str = "") -> Config:
     control = load_control(top.section("control", required=False))
     can = load_can(top.section("can", required=False))
     service = load_service(top.section("service", required=False))
-    drivers = load_drivers(top.section("drivers", required=False), motor.encoder_cpr, clutch.safe_state)
+    drivers = load_drivers(top.section("drivers", required=False), motor.encoder_cpr, clutch.safe_state,
+                           service.period if service.rate_hz > 0 else None)
     top.finish()
     problems.raise_if_any()
     return Config(name or source, gear, inertia, friction, motor, clutch, simulation, control, can, service,

@@ -13,6 +13,12 @@
         e2e_window: 0.1            # ... within this many seconds -> E2E fault; cleared after a window
                                    #   without one
         speed_window: 1            # periods of the encoder count difference of the speed estimate
+        speed_estimator: m_method  # the speed the drive reports: m_method (the count difference over
+                                   #   speed_window periods) | pll (ODrive's tracking loop on the count,
+                                   #   hil/model/encoder.py: kp = 2 bandwidth, ki = bandwidth^2)
+        pll_bandwidth: 300.0       # rad/s, the PLL's; its speed lags about 2 / bandwidth (6.7 ms); stable
+                                   #   while 2 bandwidth / service.rate_hz < 1 (the drives sample the encoders
+                                   #   once a control period here)
       clutch:
         watchdog_timeout: 0.1      # s without a valid DriveCmd while ENABLED -> CMD_TIMEOUT (latched), then
                                    #   safe_reaction
@@ -33,6 +39,8 @@
       encoder:
         cpr: 0                     # counts per revolution of the w_f and w_o encoders; 0 = motor.encoder_cpr
         speed_window: 1            # periods of the count difference
+        speed_estimator: m_method  # m_method | pll, as drivers.motor's
+        pll_bandwidth: 300.0       # rad/s
       lockstep:
         command_timeout: 1.0       # wall s a cross-process lockstep run waits for the controller's
                                    #   DriveCmd after a Sync before stepping without it (0 = forever)
@@ -56,6 +64,7 @@ from dataclasses import dataclass, field
 from hil.schema import Section
 
 SAFE_REACTIONS = ("release", "hold")
+SPEED_ESTIMATORS = ("m_method", "pll")  # hil.model.encoder
 
 
 @dataclass(frozen=True)
@@ -67,6 +76,8 @@ class MotorDriverConfig:
     e2e_errors: int = 5
     e2e_window: float = 0.1
     speed_window: int = 1
+    speed_estimator: str = "m_method"
+    pll_bandwidth: float = 300.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,8 @@ class ClutchDriverConfig:
 class EncoderConfig:
     cpr: int = 0  # 0 = motor.encoder_cpr (resolved by the reader)
     speed_window: int = 1
+    speed_estimator: str = "m_method"
+    pll_bandwidth: float = 300.0
 
 
 @dataclass(frozen=True)
@@ -110,9 +123,22 @@ class DriversConfig:
     lockstep: LockstepConfig = field(default_factory=LockstepConfig)
 
 
-def load_drivers(sec: Section, encoder_cpr: int, safe_state: str) -> DriversConfig:
+def _estimator(sec: Section, d: MotorDriverConfig | EncoderConfig, period: float | None) -> dict:
+    """speed_estimator and pll_bandwidth: positive and, for a PLL (with the control ``period``), stable:
+    2 bandwidth period < 1."""
+    kind = sec.choice("speed_estimator", SPEED_ESTIMATORS, d.speed_estimator)
+    bw = sec.number("pll_bandwidth", d.pll_bandwidth, positive=True, hi=1e6)
+    if kind == "pll" and period and bw == bw:
+        sec.check(2.0 * bw * period < 1.0, "pll_bandwidth", sec.data.get("pll_bandwidth", bw),
+                  f"unstable at the drives' sample rate: needs 2 bandwidth / service.rate_hz < 1 "
+                  f"(at most {0.5 / period:g} rad/s here)")
+    return {"speed_estimator": kind, "pll_bandwidth": bw}
+
+
+def load_drivers(sec: Section, encoder_cpr: int, safe_state: str, period: float | None = None) -> DriversConfig:
     """Validate a `drivers:` section (problems recorded in ``sec.problems``); ``encoder_cpr`` and
-    ``safe_state`` (motor.encoder_cpr, clutch.safe_state) resolve the two defaults that follow them."""
+    ``safe_state`` (motor.encoder_cpr, clutch.safe_state) resolve the two defaults that follow them;
+    ``period`` (the control period, s): the drives' sample period, for the PLL's stability."""
     d = DriversConfig()
     m = sec.section("motor", required=False)
     md = d.motor
@@ -124,6 +150,7 @@ def load_drivers(sec: Section, encoder_cpr: int, safe_state: str) -> DriversConf
         e2e_errors=m.number("e2e_errors", md.e2e_errors, integer=True, positive=True, hi=100000),
         e2e_window=m.number("e2e_window", md.e2e_window, positive=True, hi=3600.0),
         speed_window=m.number("speed_window", md.speed_window, integer=True, positive=True, hi=1000),
+        **_estimator(m, md, period),
     )
     m.finish()
     c = sec.section("clutch", required=False)
@@ -158,6 +185,7 @@ def load_drivers(sec: Section, encoder_cpr: int, safe_state: str) -> DriversConf
     encoder = EncoderConfig(
         cpr=int(cpr) or encoder_cpr,
         speed_window=e.number("speed_window", ed.speed_window, integer=True, positive=True, hi=1000),
+        **_estimator(e, ed, period),
     )
     e.finish()
     ls = sec.section("lockstep", required=False)
