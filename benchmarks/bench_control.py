@@ -8,7 +8,9 @@ speed reference with steps of the load, so the predictive QP's active set keeps 
 as in the service's loop; the model step and telemetry are outside the timed region. The predictive
 strategy is timed at horizons N = 10, 20, 40 (compiled step when gcc is there; its one-off build and
 compile time is printed separately). Goals (issue 3): predictive N = 20 p99 <= 0.2 ms; energy_shaping
-median <= 20 us.
+median <= 20 us. Then the service's feedback estimator (hil.service.estimator, issue 12): the monitor's
+``estimator.feedback`` + ``commanded`` per cycle, timed inside a lockstep run of the service and the virtual
+hardware (baseline strategy, the same scenario), for each kind and the drives' speed estimates.
 
 Caveat printed with the figures: a shared, noisy 2-core VM; medians are stable, p99 and max depend on
 what else runs (other processes, CPU frequency, page faults on first touch), so compare ratios within
@@ -136,7 +138,65 @@ def main(argv=None) -> int:
         print(f"{label:<22} {np.median(us):>10.1f} {np.percentile(us, 99):>10.1f} {us.max():>10.1f}  {extra}",
               flush=True)
     print("goals: predictive N=20 p99 <= 200 us; energy_shaping median <= 20 us")
+    print(f"{'estimator':<22} {'median us':>10} {'p99 us':>10} {'max us':>10}  notes")
+    for kind, drives in (("held", "m_method"), ("kalman", "m_method"), ("kalman", "pll"), ("measured", "m_method")):
+        data = dict(raw)
+        data["service"] = {**(data.get("service") or {}), "estimator": {"kind": kind}}
+        data["drivers"] = {"motor": {"speed_estimator": drives}, "encoder": {"speed_estimator": drives}}
+        us, note = estimator_run(parse_config(data, args.config), args.cycles)
+        print(f"{kind + ' (' + drives + ')':<22} {np.median(us):>10.1f} {np.percentile(us, 99):>10.1f} "
+              f"{us.max():>10.1f}  {note}", flush=True)
     return 0
+
+
+def estimator_run(cfg, cycles: int) -> tuple[np.ndarray, str]:
+    """The estimator's time per cycle (us) inside a lockstep run of the service and the virtual hardware."""
+    import logging
+
+    from firmware_sim.hardware import VirtualHardware
+    from hil.protocol.direct import direct_pair
+    from hil.service.reference import ScenarioReference
+    from hil.service.service import Service
+
+    logging.getLogger("hil.service").setLevel(logging.WARNING)
+    scn = parse_scenario(dict(SCENARIO, duration=(cycles + 100) * cfg.service.period), "bench")
+    svc_bus, hw_bus = direct_pair()
+    hw = VirtualHardware(cfg, hw_bus, scn, lockstep=True)
+    svc = Service(cfg, svc_bus, ScenarioReference(scn), strategy="baseline", clock="lockstep")
+    est = svc.mon.estimator
+    feedback, commanded = est.feedback, est.commanded
+    ns = np.zeros(cycles + 100, dtype=np.int64)
+    k = [0]
+    t_fb = [0]
+
+    def timed_feedback(mon, cycle):
+        t0 = time.perf_counter_ns()
+        fb = feedback(mon, cycle)
+        t_fb[0] = time.perf_counter_ns() - t0
+        return fb
+
+    def timed_commanded(*a):
+        t0 = time.perf_counter_ns()
+        commanded(*a)
+        if k[0] < len(ns):
+            ns[k[0]] = t_fb[0] + time.perf_counter_ns() - t0
+        k[0] += 1
+
+    est.feedback, est.commanded = timed_feedback, timed_commanded
+    svc.start()
+    hw.start()
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(cycles + 100):
+            svc.cycle()
+            hw.poll()
+            hw.advance()
+    finally:
+        gc.enable()
+    svc.close()
+    stats = est.stats() if hasattr(est, "stats") else {}
+    return ns[100:min(k[0], len(ns))] / 1e3, ", ".join(f"{a} {b}" for a, b in stats.items())
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from hil.errors import HilError
 
-REQUIRES = ("hil.control",)
+REQUIRES = ("hil.control", "hil.service")
 
 
 def _build(args) -> int:
@@ -37,6 +37,11 @@ def _build(args) -> int:
             print(f"{rep.strategy}: {b.name} {how}: {b.path}")
         if rep.built and rep.note:
             print(f"{rep.strategy}: {rep.note}")
+    from hil.service.estimator import build_ahead
+
+    for b in build_ahead(cfg):  # the feedback estimator's step (service.estimator), whatever the strategy
+        how = f"built in {b.seconds:.1f} s" if b.compiled else "already built"
+        print(f"estimator: {b.name} {how}: {b.path}")
     print(f"compile cache: {codegen.cache_dir()} (for {cfg.service.rate_hz:g} Hz, {cfg.source})")
     return 0
 

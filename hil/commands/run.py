@@ -105,6 +105,9 @@ def _build_ahead(cfg: Any, strategy: str, notifier: Any, log: logging.Logger) ->
     with notifier.extending_start(f"building the compiled code of {strategy} (first start; `hil build` ahead)",
                                   needed=lambda: codegen.compiles() > before):
         (report,) = build_for_run(cfg, [strategy])  # each compile is one log line (hil.codegen)
+        from hil.service.estimator import build_ahead
+
+        build_ahead(cfg)  # the feedback estimator's step (service.estimator)
     if report.note:
         log.info("%s: %s", strategy, report.note)
 

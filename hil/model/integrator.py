@@ -205,6 +205,23 @@ def _build_crossing(p, ops, x, x1, u, h):
     return x2
 
 
+def period_expr(p, x, tau_cmd, i_sp, T_L, h, substeps: int):
+    """The state after one control period of ``substeps`` substeps of length h, the commands and the load
+    held, as CasADi SX expressions of the state x (SX, NX) and the inputs: the very substep the plant
+    integrates (a friction clutch's crossing taken where the slip reaches zero), for a model-based
+    estimator's prediction and its Jacobian."""
+    import casadi as ca
+
+    ops = eq.casadi_ops()
+    u = ca.vertcat(tau_cmd, i_sp, T_L, tau_cmd, i_sp, T_L, tau_cmd, i_sp, T_L)
+    for _ in range(substeps):
+        x1, crossed = _build_substep(p, ops, x, u, h)
+        if p.clutch == "friction":
+            x1 = ops.if_else(crossed, _build_crossing(p, ops, x, x1, u, h), x1)
+        x = x1
+    return x
+
+
 def sample_aux(p, ops, x, T_L):
     """(tau_m, i_clutch, T_c, dw_m, dw_f) at states x (columns of STATE; floats or numpy arrays)."""
     w_m, w_f, tau, i, mode = x[0], x[1], x[4], x[5], x[6]

@@ -8,10 +8,10 @@ residual count. Once per cycle ``observe(cycle)`` returns the cycle's two produc
   cause), the drivers' reported states and the messages' ages: what the fault policy
   (``hil.service.safety``) judges; which check trips which fault, and when, is decided there, not here;
 * the typed ``Feedback`` the strategy gets (speeds, coil current, delivered torque, each value's age).
-  It comes from the monitor's ``estimator``: today ``LastGood``, the latest good values as they are,
-  held until the next frame. This is the seam of a model-based estimator (a prediction with the
-  commands sent, corrected by the three encoders, which also bridges missing frames): the same call,
-  other numbers.
+  It comes from the monitor's ``estimator`` (``hil.service.estimator``, ``service.estimator.kind``): a
+  Kalman filter on hil.model (a prediction with the commands sent, ``commanded``, corrected by the three
+  encoders; it also bridges missing frames), the frames' values bridged by it, or the latest good values
+  held (``Held``, the default of a monitor built alone): the same call, other numbers.
 
 Pure bookkeeping: no I/O, no clock (cycles count time).
 
@@ -35,7 +35,8 @@ from typing import Any, Callable, NamedTuple
 from hil.config import Config
 from hil.control.types import Feedback
 from hil.model import Params
-from hil.protocol.messages import ClutchFb, DriverState, EncoderFb, EncoderStatus, MotorFb
+from hil.protocol.messages import ClutchFb, ClutchMode, DriverState, EncoderFb, EncoderStatus, MotorFb, MotorMode
+from hil.service.estimator import Held
 from hil.service.limits import FEEDBACK, Limits
 from hil.settings.service import WatchdogConfig
 
@@ -75,21 +76,7 @@ class Health(NamedTuple):
         return self.fresh_motor > cycle and self.fresh_clutch > cycle
 
 
-class LastGood:
-    """Feedback from the latest good frames as they are: each value held until its next frame, with its
-    age (s since the frame of its cycle). No model: a missing frame is only older, never bridged."""
-
-    def __init__(self, period: float):
-        self.period = period
-
-    def feedback(self, mon: "FeedbackMonitor", cycle: int) -> Feedback:
-        m, e, c = mon.mfb, mon.efb, mon.cfb
-        per = self.period
-        age_e = (cycle - mon.w_encoder.fresh_cycle) * per
-        return Feedback(m.w_m if m is not None else NAN, e.w_f if e is not None else NAN,
-                        e.w_o if e is not None else NAN, c.i_clutch if c is not None else NAN,
-                        (cycle - mon.w_motor.fresh_cycle) * per, age_e, age_e,
-                        (cycle - mon.w_clutch.fresh_cycle) * per, m.tau_m if m is not None else NAN)
+LastGood = Held  # the estimator without a model: the latest good frames' values held (its former name)
 
 
 class Watch:
@@ -110,7 +97,7 @@ class FeedbackMonitor:
     """The latest good feedback frames and their freshness, E2E failures in a window, Willis residual."""
 
     def __init__(self, cfg: Config, p: Params, wd: WatchdogConfig, codec, receiver, period: float,
-                 supervisor: str | None = None, limits: Limits | None = None):
+                 supervisor: str | None = None, limits: Limits | None = None, estimator: Any = None):
         self.wd = wd
         self.rx = receiver
         self.a, self.b = p.a, p.b  # Willis: w_o = a w_m + b w_f
@@ -137,7 +124,8 @@ class FeedbackMonitor:
         self.willis_count = 0
         self.heard_all = False  # every watched message heard at least once
         self.cycle = -1  # the last cycle refreshed (a frame refused now counts for the next one)
-        self.estimator = LastGood(period)  # latest frames -> the strategies' Feedback (the estimator's seam)
+        # latest frames -> the strategies' Feedback (the estimator's seam; hil.service.estimator)
+        self.estimator = estimator if estimator is not None else Held(period)
         self._route = {MotorFb: self.take_motor, EncoderFb: self.take_encoder, ClutchFb: self.take_clutch}
 
     # --- the latest frames (from the link) -----------------------------------------------------------
@@ -180,6 +168,10 @@ class FeedbackMonitor:
     def feedback(self, cycle: int) -> Feedback:
         """The strategies' Feedback at ``cycle`` from the latest frames (the estimator's)."""
         return self.estimator.feedback(self, cycle)
+
+    def commanded(self, motor_mode: MotorMode, clutch_mode: ClutchMode, tau: float, i: float) -> None:
+        """The DriveCmd the link just sent: the estimator's prediction over the coming period acts on it."""
+        self.estimator.commanded(motor_mode, clutch_mode, tau, i)
 
     def health(self, cycle: int, residual: float | None = None) -> Health:
         """The checks at ``cycle`` on the latest frames (no bookkeeping: may be asked again); ``residual``:

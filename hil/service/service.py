@@ -51,6 +51,7 @@ from hil.service.clock import Tick
 from hil.service.controller import Controller
 from hil.service.link import Link
 from hil.service.loops import RunSummary, StopFlag
+from hil.service.estimator import make_estimator
 from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
@@ -101,7 +102,7 @@ class Service:
         # the fault policy's numbers, every time limit in cycles (hil.service.limits; docs/safety.md)
         self.lim = safety.Limits.from_config(cfg, period, codec)
         self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_mode,
-                                         limits=self.lim)
+                                         limits=self.lim, estimator=make_estimator(cfg, self.p, period))
         link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
         link.on_bad = mon.bad_frame
         self.h, self.fb = mon.health(-1), mon.feedback(-1)  # the cycle's (observe())
@@ -517,6 +518,7 @@ class Service:
                                      self._reset_deadline is not None, self._start_reset)
         self.link.write(cycle, req, self.sm.state, self.sm.fault, self.motor_mode, self.clutch_mode, self.tau_out,
                         self.i_out)
+        self.mon.commanded(self.motor_mode, self.clutch_mode, self.tau_out, self.i_out)
 
     # --- housekeeping -------------------------------------------------------------------------------
 
@@ -531,7 +533,7 @@ class Service:
         cols = command_columns(cmd, self.open_loop, self.tau_out)
         w_ref, T_L = self.ctrl.reference_of(cycle, t, cols[2])
         self.recorder.record(t, cycle, w_ref, T_L, cols, self.fb, self.h, self.tau_out, self.i_out, self.sm.state,
-                             self.sm.fault, late, tr, tu, tw, self.overruns)
+                             self.sm.fault, late, tr, tu, tw, self.overruns, self.mon.estimator)
         self.link.note(cols[3], w_ref, cols[2], cols[1], late, cols[4], tr + tu + tw, self.overruns)  # CtrlDiag, CtrlTiming
         if self._wd_on:
             self._feed_watchdog(now)

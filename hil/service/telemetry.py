@@ -9,16 +9,21 @@ order of ROW (a column without a rule, or a rule without a column, is an error w
 built, never a shifted column).
 
 Columns: speeds, tau_m (what the driver reports delivering) and i_clutch are the controller's
-measurements (latest good frames); tau_cmd is the strategy's demand before any limit (outside RUNNING:
-the ramp value), tau_out and i_cmd what was sent; T_c is the clutch law at the measured current and slip
-(a stuck friction clutch: the rigid-body torque from the load, within its capacity); E, P_motor, P_load,
+measurements (latest good frames, whatever the estimator); tau_cmd is the strategy's demand before any
+limit (outside RUNNING: the ramp value), tau_out and i_cmd what was sent; T_c is the clutch law at the
+measured current and slip (a stuck friction clutch: the rigid-body torque from the load, within its
+capacity); E, P_motor, P_load,
 P_clutch from the measured w_m, w_f by model.md (w_o and s by Willis, as hil.model.equations.powers);
 P_fw = -J_f w_f dw_f/dt with a first-order filtered (service.derivative_tau) difference of the measured
 w_f; T_L is the scenario's load when the reference is a scenario, else the strategy's load estimate T_hat
 (nan when none). Then e = w_ref - w_o, the slip, T_hat, tau_out, the strategy's status (index in
 hil.control.types.STATUSES; an open-loop run OPEN_LOOP_STATUS, outside RUNNING -1) and solve time, state,
 fault, the drivers' states, message ages (cycles since the last good frame), E2E failures so far, the
-cycle number, wake-up lateness, read / update / write times (s) and overruns.
+cycle number, wake-up lateness, read / update / write times (s) and overruns; then what the strategy
+ran on: w_m_est, w_f_est, w_o_est (the estimator's speeds, hil.service.estimator: the frames' with
+service.estimator.kind held), T_L_est (the Kalman filter's load estimate, N m; nan without one) and
+bridged (which feedback this cycle's values carried forward by the model because its frame was missing:
+1 MotorFb, 2 EncoderFb, 3 both; 0 none).
 
 Sinks:
 
@@ -56,7 +61,8 @@ log = logging.getLogger("hil.service")
 NAN = math.nan
 EXTRA_COLUMNS = ("e", "slip", "T_hat", "tau_out", "status", "solve_time", "state", "fault", "motor_state",
                  "clutch_state", "encoder_status", "age_motor", "age_encoder", "age_clutch", "e2e_failures",
-                 "cycle", "late", "t_read", "t_update", "t_write", "overruns")
+                 "cycle", "late", "t_read", "t_update", "t_write", "overruns", "w_m_est", "w_f_est", "w_o_est", "T_L_est",
+                 "bridged")
 COLUMNS = CONTRACT_COLUMNS + EXTRA_COLUMNS
 STATUS_CODE = {s: float(k) for k, s in enumerate(STATUSES)}
 OPEN_LOOP_STATUS = float(len(STATUSES))  # status column of an open-loop scenario run
@@ -310,13 +316,14 @@ def command_columns(cmd: Command | None, open_loop: bool, tau_out: float) -> tup
 
 
 # Each column of COLUMNS by name: the expression that gives it from one cycle's values, the arguments of
-# CycleRecorder.record (fb: the cycle's Feedback, h: its Health, cmd: command_columns(), phys: physics()).
+# CycleRecorder.record (meas: the latest frames' values, fb: the cycle's Feedback (the estimator's), est: the
+# estimator, h: the Health, cmd: command_columns(), phys: physics()).
 ROW = {
-    "t": "t", "w_ref": "w_ref", "w_m": "fb.w_m", "w_f": "fb.w_f", "w_o": "fb.w_o", "tau_cmd": "cmd[0]",
-    "tau_m": "fb.tau_m", "c_cmd": "cmd[1]", "i_cmd": "i_out", "i_clutch": "fb.i_clutch", "T_c": "phys[0]",
+    "t": "t", "w_ref": "w_ref", "w_m": "meas.w_m", "w_f": "meas.w_f", "w_o": "meas.w_o", "tau_cmd": "cmd[0]",
+    "tau_m": "meas.tau_m", "c_cmd": "cmd[1]", "i_cmd": "i_out", "i_clutch": "meas.i_clutch", "T_c": "phys[0]",
     "T_L": "T_L", "E": "phys[1]", "P_motor": "phys[2]", "P_load": "phys[3]", "P_clutch": "phys[4]",
     "P_fw": "phys[5]",
-    "e": "w_ref - fb.w_o", "slip": "phys[6]", "T_hat": "cmd[2]", "tau_out": "tau_out", "status": "cmd[3]",
+    "e": "w_ref - meas.w_o", "slip": "phys[6]", "T_hat": "cmd[2]", "tau_out": "tau_out", "status": "cmd[3]",
     "solve_time": "cmd[4]", "state": "float(state)", "fault": "float(fault)",
     "motor_state": "NAN if h.motor_state is None else float(h.motor_state)",
     "clutch_state": "NAN if h.clutch_state is None else float(h.clutch_state)",
@@ -324,9 +331,10 @@ ROW = {
     "age_motor": "h.age_motor", "age_encoder": "h.age_encoder", "age_clutch": "h.age_clutch",
     "e2e_failures": "h.e2e_failures", "cycle": "cycle", "late": "late", "t_read": "t_read", "t_update": "t_update",
     "t_write": "t_write", "overruns": "overruns",
+    "w_m_est": "fb.w_m", "w_f_est": "fb.w_f", "w_o_est": "fb.w_o", "T_L_est": "est_T_L", "bridged": "bridged",
 }
 RECORD_ARGS = ("t", "cycle", "w_ref", "T_L", "cmd", "fb", "h", "tau_out", "i_out", "state", "fault", "late", "t_read",
-               "t_update", "t_write", "overruns")
+               "t_update", "t_write", "overruns", "meas", "est_T_L", "bridged")
 
 
 def _row_builder(columns: Sequence[str]) -> Callable[..., tuple]:
@@ -365,11 +373,17 @@ class CycleRecorder:
 
     def record(self, t: float, cycle: int, w_ref: float, T_L: float, cmd: tuple, fb: Feedback, h: Any,
                tau_out: float, i_out: float, state: int, fault: int, late: float, t_read: float, t_update: float,
-               t_write: float, overruns: int) -> None:
-        """One cycle's row (the arguments: RECORD_ARGS; ``cmd``: command_columns(), ``h``: the Health)."""
-        phys = self.physics(fb.w_m, fb.w_f, fb.tau_m, fb.i_clutch, T_L)
+               t_write: float, overruns: int, est: Any = None) -> None:
+        """One cycle's row (the arguments: RECORD_ARGS; ``cmd``: command_columns(), ``h``: the Health, ``est``
+        the monitor's estimator: its ``meas`` (the frames' values), ``T_L`` and ``bridged``; None: the
+        Feedback is the frames' values, nothing bridged)."""
+        if est is None:
+            meas, est_T_L, bridged = fb, NAN, 0.0
+        else:
+            meas, est_T_L, bridged = est.meas, est.T_L, float(est.bridged)
+        phys = self.physics(meas.w_m, meas.w_f, meas.tau_m, meas.i_clutch, T_L)
         values = self._row(t, cycle, w_ref, T_L, cmd, fb, h, tau_out, i_out, state, fault, late, t_read, t_update,
-                           t_write, overruns, phys)
+                           t_write, overruns, meas, est_T_L, bridged, phys)
         if self.extra is not None:
             values = values + tuple(self.extra())
         self.sink.row(values)

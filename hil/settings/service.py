@@ -40,6 +40,13 @@
       flush_every: 0.1           # s between telemetry flushes to disk (also on a fault and on exit)
       derivative_tau: 0.01       # s: first-order filter of the measured dw_f/dt behind P_fw
       sync: false                # wall clock: also send the Sync frame at the start of every cycle
+      estimator:                 # what the strategies get from the frames (hil/service/estimator.py)
+        kind: kalman             # kalman: a Kalman filter on hil.model fuses the three encoder speeds,
+                                 #   predicts with the commands sent, bridges a missing frame;
+                                 # measured: the frames' values, a missing frame bridged by the model;
+                                 # held: the frames' values held (no model: a missing frame is only older)
+        load_noise: 2.0          # N m/sqrt(s): how fast the unknown load torque may change (its random walk)
+        model_noise: 0.5         # rad/s/sqrt(s): speed changes the model does not explain, per body
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ from hil.schema import Section
 log = logging.getLogger("hil.config")
 
 CLOCKS = ("wall", "lockstep")
+ESTIMATORS = ("kalman", "measured", "held")
 ENABLE_MODES = ("auto", "command")
 
 @dataclass(frozen=True)
@@ -82,6 +90,13 @@ class WatchdogConfig:
 
 
 @dataclass(frozen=True)
+class EstimatorConfig:
+    kind: str = "kalman"
+    load_noise: float = 2.0
+    model_noise: float = 0.5
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     rate_hz: float = 1000.0
     clock: str = "wall"
@@ -93,6 +108,7 @@ class ServiceConfig:
     flush_every: float = 0.1
     derivative_tau: float = 0.01
     sync: bool = False
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     @property
     def period(self) -> float:
@@ -138,6 +154,14 @@ def load_service(sec: Section) -> ServiceConfig:
     ss = sec.section("safe_stop", required=False)
     torque_ramp = ss.number("torque_ramp", d.torque_ramp, nonneg=True, hi=10.0)
     ss.finish()
+    es = sec.section("estimator", required=False)
+    e = d.estimator
+    estimator = EstimatorConfig(
+        kind=es.choice("kind", ESTIMATORS, e.kind),
+        load_noise=es.number("load_noise", e.load_noise, positive=True, hi=1e6),
+        model_noise=es.number("model_noise", e.model_noise, positive=True, hi=1e6),
+    )
+    es.finish()
     cfg = ServiceConfig(
         rate_hz=rate_hz,
         clock=sec.choice("clock", CLOCKS, d.clock),
@@ -149,6 +173,7 @@ def load_service(sec: Section) -> ServiceConfig:
         flush_every=sec.number("flush_every", d.flush_every, positive=True, hi=60.0),
         derivative_tau=sec.number("derivative_tau", d.derivative_tau, nonneg=True, hi=10.0),
         sync=sec.boolean("sync", d.sync),
+        estimator=estimator,
     )
     if rate_ok and realtime.spin_us * 1e-6 >= 0.5 / rate_hz:
         rt.problems.add(rt.key("spin_us"), realtime.spin_us,

@@ -1,0 +1,475 @@
+"""What the strategies get from the frames: the monitor's estimator (``FeedbackMonitor.estimator``).
+
+    est = make_estimator(cfg, p, period)          # service.estimator.kind
+    fb = est.feedback(mon, cycle)                 # once per cycle, the cycle's frames taken (monitor.observe)
+    est.commanded(motor_mode, clutch_mode, tau, i)   # the DriveCmd just sent: it acts over the coming period
+
+Kinds (``service.estimator.kind``):
+
+* ``kalman`` (default): an extended Kalman filter on hil.model fuses the three encoder speeds, predicting
+  with the commands sent; its estimates are of now (ages 0), a missing frame is bridged by its prediction;
+* ``measured``: the frames' values as they come; a MotorFb or EncoderFb missing this cycle is bridged by the
+  filter's prediction (the filter runs underneath); the coil current as ClutchFb reports it, with its age;
+* ``held``: the frames' values held until the next (no model: a missing frame is only older).
+
+``bridged`` (the telemetry's column): which feedback the cycle's values carried forward by the model
+because its frame was missing: 1 MotorFb, 2 EncoderFb, 3 both (always 0 with ``held``).
+
+The filter. State x = (w_m, w_f, T_L): the motor and flywheel speeds (the drive's two degrees of freedom;
+w_o = a w_m + b w_f by Willis) and the load torque on the output, which the controller does not know,
+modelled as a random walk. Beside it, as the plant integrator carries them (no covariance): the
+delivered motor torque, the coil current and a friction clutch's stick/slip mode; the torque and the
+current are reset to the drivers' reports when a fresh MotorFb / ClutchFb comes (between ClutchFb frames,
+every 10 ms, the current is carried forward through the coil model by the setpoints sent).
+
+* Prediction: one control period of the plant's own integrator (``hil.model.integrator.period_expr``:
+  RK4 substeps, the current loop and coil lags, the torque limit, the clutch law of the configured type,
+  the friction clutch's event-located stick-slip) with the DriveCmd sent (torque demand, coil current
+  setpoint; 0 with the motor OFF or the clutch RELEASEd, the present current when HELD) and the load
+  estimate; the covariance through its Jacobian (CasADi AD) plus process noise ``model_noise^2 dt`` on
+  each speed and ``load_noise^2 dt`` on T_L. A friction clutch enters each period stuck when the estimated
+  slip is under ``control.slip_floor`` and the torque that keeps it stuck is within its capacity (then
+  from the momentum-conserving projection onto zero slip), else slipping.
+* Correction: each of the three speeds as its drive reports it (``drivers:``): the M-method speed is the
+  mean over its window of W periods, so its model is w - (W dt / 2) dw/dt at the sample (dw/dt by the
+  model); a PLL's speed (type 2: no lag at a constant acceleration) is w. Noise: the count's
+  quantisation, uniform over one count, variance (2 pi / cpr)^2 / 12 of the angle, through the drive's
+  estimator (the sum of squares of its speed response to one count: 2 / (W dt)^2 for the M-method, q^2 / 6
+  with q = 2 pi / (cpr W dt) its speed quantum; the PLL's from its loop), plus the DBC's resolution^2 / 12;
+  treated as white (the M-method's is not: consecutive errors cancel, which only makes the filter
+  conservative). One scalar update per measurement present this cycle (a good frame since the last
+  cycle, a finite value); a missing one is not applied, and the prediction alone carries it.
+* Guard: an innovation beyond ``RESET_SIGMA`` standard deviations (the model lost the drive: a wrong
+  config, a driver that stopped obeying) starts the filter again from the measurements (counted).
+
+One compiled CasADi call per cycle (``hil.codegen``, cached; evaluated in process without a compiler),
+structure keyed by the clutch type, table length and substeps: ``benchmarks/bench_control.py`` times it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hil.config import Config
+from hil.control.types import Feedback
+from hil.model import Params, equations as eq
+from hil.model.encoder import Pll
+from hil.model.integrator import IX, NX, choose_substeps, compile_function, period_expr
+from hil.codegen import BUILD_LOCK
+from hil.protocol.messages import ClutchMode, MotorMode
+
+log = logging.getLogger("hil.service")
+
+NAN = math.nan
+KINDS = ("kalman", "measured", "held")
+RESET_SIGMA = 60.0  # an innovation this many standard deviations off: the filter starts again
+MAX_GAP = 1000  # periods predicted at most between two cycles (a longer gap: the filter starts again)
+TWO_PI = 2.0 * math.pi
+CHANNELS = ("w_m", "w_f", "w_o")  # MotorFb w_m, EncoderFb w_f and w_o
+# theta: model_noise, load_noise, slip floor, period; then per channel: variance, lag, PLL kp, ki, detector noise
+NTHETA = 4 + 5 * 3
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One reported speed as the drive computes it: ``kind`` m_method or pll (hil.model.encoder)."""
+
+    kind: str
+    var: float  # (rad/s)^2: the reported value's noise (M-method: the count's through the window; PLL: the DBC's)
+    lag: float  # s: the M-method's window mean behind the sample (PLL: 0, its states are the filter's)
+    kp: float = 0.0  # the PLL's gains (1/s, 1/s^2) and the variance of its detector's quantisation (rad^2)
+    ki: float = 0.0
+    detector_var: float = 0.0
+
+
+def channels(cfg: Config, period: float) -> tuple[Channel, Channel, Channel]:
+    """The three reported speeds (w_m, w_f, w_o) as the drives compute them (``drivers:``): each one's noise:
+    the count's quantisation, uniform over one count, variance (2 pi / cpr)^2 / 12 of the angle, through
+    the M-method's difference (2 / (W dt)^2: q^2 / 6, q the speed quantum), or, for a PLL, entering its
+    detector (twice that: the count's and the position estimate's own rounding); plus the DBC's
+    resolution^2 / 12 of each signal."""
+    from hil.protocol.codec import get_codec
+
+    codec = get_codec(cfg.can.dbc or None)
+    d = cfg.drivers
+    res = (codec.spec("MotorFb").signal("w_m").resolution, codec.spec("EncoderFb").signal("w_f").resolution,
+           codec.spec("EncoderFb").signal("w_o").resolution)
+    out = []
+    for (cpr, drv), r in zip(((cfg.motor.encoder_cpr, d.motor), (d.encoder.cpr, d.encoder), (d.encoder.cpr, d.encoder)),
+                             res):
+        q_var = (TWO_PI / cpr) ** 2 / 12.0
+        if drv.speed_estimator == "pll":
+            pll = Pll(period, drv.pll_bandwidth)
+            out.append(Channel("pll", r * r / 12.0, 0.0, pll.kp, pll.ki, 2.0 * q_var))
+        else:
+            W = drv.speed_window
+            out.append(Channel("m_method", q_var * 2.0 / (W * period) ** 2 + r * r / 12.0, 0.5 * W * period))
+    return out[0], out[1], out[2]
+
+
+_FUNCTIONS: dict[tuple, Any] = {}
+
+
+def ekf_function(p: Params, substeps: int, pll: tuple[bool, bool, bool] = (False, False, False),
+                 compile: bool | None = None):
+    """The filter's step as one CasADi function (compiled when possible), built once per structure (the
+    clutch type and table length, the substeps, which channels are a PLL):
+
+    step(x[n], P[n*n], act[2], u[2], z[3], m[3], p, theta) -> (x+[n], P+[n*n], act+[2], nu[3])
+
+    x = (w_m, w_f, T_L, then the position error and speed of each PLL channel) at the last cycle, P its
+    covariance (row-major); act = (delivered torque, coil current) then; u = (torque demand, coil setpoint)
+    sent; z = (w_m, w_f, w_o) as reported now and m their masks (1: present); p = Params.vector(); theta
+    (NTHETA). Out: the posterior at this cycle, the actuators now, each innovation in standard deviations
+    (0 where absent)."""
+    key = (p.clutch, p.n_table, substeps, tuple(pll), compile)
+    found = _FUNCTIONS.get(key)
+    if found is not None:
+        return found
+    with BUILD_LOCK:
+        if key not in _FUNCTIONS:
+            _FUNCTIONS[key] = compile_function(_build(p, substeps, tuple(pll)), compile)
+        return _FUNCTIONS[key]
+
+
+def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool]):
+    import casadi as ca
+
+    view, pv = Params.symbolic(p.n_table, p.clutch)
+    ops = eq.casadi_ops()
+    n = 3 + 2 * sum(pll)
+    x = ca.SX.sym("x", n)
+    Pm = ca.reshape(ca.SX.sym("P", n * n), n, n).T
+    act = ca.SX.sym("act", 2)
+    u = ca.SX.sym("u", 2)
+    z = ca.SX.sym("z", 3)
+    m = ca.SX.sym("m", 3)
+    th = ca.SX.sym("theta", NTHETA)
+    q_w, q_L, floor, dt = th[0], th[1], th[2], th[3]
+    var, lag, kp, ki, qn = ([th[4 + 5 * j + f] for j in range(3)] for f in range(5))
+    tau0, i0 = act[0], act[1]
+
+    def full(w_m, w_f, mode):
+        """The integrator's state at these speeds, the angles from 0 (their increments come out)."""
+        xs = [0.0] * NX
+        xs[IX["w_m"]], xs[IX["w_f"]], xs[IX["tau_m"]], xs[IX["i_clutch"]], xs[IX["mode"]] = w_m, w_f, tau0, i0, mode
+        return ca.vertcat(*xs)
+
+    w_m, w_f, T_L = x[0], x[1], x[2]
+    if p.clutch == "friction":  # the mode this period starts in (see the module docstring)
+        s = eq.slip(view, w_m, w_f)
+        _, T_stick = eq.locked(view, ops, w_m, w_f, tau0, T_L)
+        cap = eq.clutch_capacity(view, ops, i0)
+        stuck = ca.logic_and(ops.fabs(s) < floor, ops.fabs(T_stick) <= cap)
+        mode = ops.if_else(stuck, 0.0, ops.if_else(ops.fabs(s) >= floor, ops.sign(s), ops.sign(T_stick)))
+        J_tot = view.J_m + view.J_f + view.J_o
+        w_lock = ((view.J_m + view.a * view.J_o) * w_m + (view.J_f + view.b * view.J_o) * w_f) / J_tot
+        w_m, w_f = ops.if_else(stuck, w_lock, w_m), ops.if_else(stuck, w_lock, w_f)
+    else:
+        mode = 0.0
+    x1 = period_expr(view, full(w_m, w_f, mode), u[0], u[1], T_L, dt / substeps, substeps)
+    # each drive's PLL over the period, sampling the count at its end (hil.model.encoder.Pll, linear):
+    # d = e + dtheta - dt v; e' = (1 - dt kp) d; v' = v + dt ki d; its detector's rounding enters d
+    dth = (x1[IX["th_m"]], x1[IX["th_f"]], eq.output_speed(view, x1[IX["th_m"]], x1[IX["th_f"]]))
+    rows = [x1[IX["w_m"]], x1[IX["w_f"]], T_L]  # the load: a random walk
+    qdiag = [q_w * q_w * dt, q_w * q_w * dt, q_L * q_L * dt]
+    where: list[int | None] = []
+    k = 3
+    for j in range(3):
+        if not pll[j]:
+            where.append(None)
+            continue
+        e, v = x[k], x[k + 1]
+        d = e + dth[j] - dt * v
+        rows += [(1 - dt * kp[j]) * d, v + dt * ki[j] * d]
+        qdiag += [0.0, 0.0]
+        where.append(k)
+        k += 2
+    xp = ca.vertcat(*rows)
+    F = ca.jacobian(xp, x)
+    Q = ca.diag(ca.vertcat(*qdiag))
+    for j, k in enumerate(where):
+        if k is not None:  # the detector's noise: G = (-dt kp, dt ki)
+            g = ca.vertcat(-dt * kp[j], dt * ki[j])
+            Q[k:k + 2, k:k + 2] = Q[k:k + 2, k:k + 2] + qn[j] * ca.mtimes(g, g.T)
+    Pp = ca.mtimes([F, Pm, F.T]) + Q
+    act1 = ca.vertcat(x1[IX["tau_m"]], x1[IX["i_clutch"]])
+
+    # measurements: an M-method speed is the mean over its window (w - lag dw/dt by the model at the sample),
+    # linearised at the prediction; a PLL's is its speed state
+    y = ca.SX.sym("y", 3)
+    xy = ca.vertcat(y[0], y[1], x1[IX["tau_m"]], x1[IX["i_clutch"]], x1[IX["mode"]])
+    _, _, _, dw_m, dw_f = _aux(view, ops, xy, y[2])
+    w_o = eq.output_speed(view, y[0], y[1])
+    hy = ca.vertcat(y[0] - lag[0] * dw_m, y[1] - lag[1] * dw_f, w_o - lag[2] * eq.output_speed(view, dw_m, dw_f))
+    Hy = ca.substitute(ca.jacobian(hy, y), y, xp[:3])
+    h0 = ca.substitute(hy, y, xp[:3])
+    xk, Pk = xp, Pp
+    nus = []
+    for j in range(3):
+        if where[j] is None:
+            Hj = ca.horzcat(Hy[j, :], ca.SX(1, n - 3))
+            hj = h0[j] + ca.mtimes(Hj, xk - xp)
+        else:
+            Hj = ca.SX(1, n)
+            Hj[0, where[j] + 1] = 1.0
+            hj = xk[where[j] + 1]
+        S = ca.mtimes([Hj, Pk, Hj.T]) + var[j]
+        nu = z[j] - hj
+        K = ca.mtimes(Pk, Hj.T) / S * m[j]
+        xk = xk + K * nu
+        Pk = Pk - ca.mtimes(K, K.T) * S
+        nus.append(nu / ca.sqrt(S) * m[j])
+    Pk = 0.5 * (Pk + Pk.T)
+    tag = f"{p.clutch}{p.n_table}s{substeps}" + "".join("p" if f else "m" for f in pll)
+    return ca.Function(f"hil_ekf_{tag}", [x, ca.reshape(Pm.T, n * n, 1), act, u, z, m, pv, th],
+                       [xk, ca.reshape(Pk.T, n * n, 1), act1, ca.vertcat(*nus)], {"cse": True})
+
+
+def _aux(p, ops, xy, T_L):
+    """(tau, i, T_c, dw_m, dw_f) at (w_m, w_f, tau, i, mode) (hil.model.integrator.sample_aux's order)."""
+    from hil.model.integrator import sample_aux
+
+    xs = [xy[0], xy[1], 0.0, 0.0, xy[2], xy[3], xy[4]]
+    return sample_aux(p, ops, xs, T_L)
+
+
+class Held:
+    """The latest good frames' values as they are: each value held until its next frame, with its age (s
+    since the frame of its cycle). No model: a missing frame is only older, never bridged."""
+
+    kind = "held"
+    bridged = 0
+    T_L = NAN
+
+    def __init__(self, period: float):
+        self.period = period
+        self.meas: Feedback | None = None  # the latest frames' values (the Feedback itself here)
+
+    def commanded(self, motor_mode: MotorMode, clutch_mode: ClutchMode, tau: float, i: float) -> None:
+        pass
+
+    def feedback(self, mon: Any, cycle: int) -> Feedback:
+        m, e, c = mon.mfb, mon.efb, mon.cfb
+        per = self.period
+        age_e = (cycle - mon.w_encoder.fresh_cycle) * per
+        fb = self.meas = Feedback(m.w_m if m is not None else NAN, e.w_f if e is not None else NAN,
+                                  e.w_o if e is not None else NAN, c.i_clutch if c is not None else NAN,
+                                  (cycle - mon.w_motor.fresh_cycle) * per, age_e, age_e,
+                                  (cycle - mon.w_clutch.fresh_cycle) * per, m.tau_m if m is not None else NAN)
+        return fb
+
+    def stats(self) -> dict[str, int]:
+        return {}
+
+
+class Kalman:
+    """The filter (module docstring); ``kind`` kalman (its estimates) or measured (the frames, bridged)."""
+
+    def __init__(self, cfg: Config, p: Params, period: float, kind: str = "kalman", compile: bool | None = None):
+        if kind not in ("kalman", "measured"):
+            raise ValueError(f"estimator kind {kind!r}")
+        self.kind = kind
+        self.estimates = kind == "kalman"
+        self.p = p
+        self.a, self.b = p.a, p.b
+        self.period = period
+        self.held = Held(period)
+        ec = cfg.service.estimator
+        self.channels = chans = channels(cfg, period)
+        self.pll = tuple(c.kind == "pll" for c in chans)
+        self.n = n = 3 + 2 * sum(self.pll)
+        self.substeps = choose_substeps(p, period)
+        fun = ekf_function(p, self.substeps, self.pll, compile)
+        # two sets of (x, P, act): each call reads one and writes the other (no copies)
+        self._sets = [(np.zeros(n), np.zeros(n * n), np.zeros(2)) for _ in range(2)]
+        self.inp = np.zeros(8)  # u (2), z (3), m (3): written per cycle
+        self.pvec = p.vector()
+        self.theta = np.array([ec.model_noise, ec.load_noise, cfg.control.slip_floor, period]
+                              + [v for c in chans for v in (c.var, c.lag, c.kp, c.ki, c.detector_var)])
+        self.nu = np.zeros(3)
+        self._calls = []
+        for k in (0, 1):
+            buf, trig = fun.buffer()
+            src, dst = self._sets[k], self._sets[1 - k]
+            ins = (src[0], src[1], src[2], self.inp[0:2], self.inp[2:5], self.inp[5:8], self.pvec, self.theta)
+            for n, a in enumerate(ins):
+                buf.set_arg(n, memoryview(a))
+            for n, a in enumerate((dst[0], dst[1], dst[2], self.nu)):
+                buf.set_res(n, memoryview(a))
+            self._calls.append((buf, trig))
+        self._k = 0  # the set holding the present state
+        self.load0_var = (2.0 * p.tau_max) ** 2  # the load before the first correction: anything the motor holds
+        self.i_max = p.i_max
+        self.resets = 0
+        self.steps = 0
+        self.reset()
+
+    @property
+    def x(self) -> np.ndarray:
+        """(w_m, w_f, T_L, the PLL channels' position errors and speeds) now."""
+        return self._sets[self._k][0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._sets[self._k][1]
+
+    @property
+    def act(self) -> np.ndarray:
+        """(delivered motor torque, coil current) now."""
+        return self._sets[self._k][2]
+
+    def reset(self) -> None:
+        self.ready = False
+        self.cycle = -1
+        self.motor_mode, self.clutch_mode, self.tau_cmd, self.i_cmd = MotorMode.OFF, ClutchMode.RELEASE, 0.0, 0.0
+        self.bridged = 0
+        self.T_L = NAN
+        self.fb: Feedback | None = None
+        self.meas: Feedback | None = None  # the latest frames' values (the telemetry's measured columns)
+
+    def stats(self) -> dict[str, int]:
+        return {"estimator_steps": self.steps, "estimator_resets": self.resets}
+
+    def commanded(self, motor_mode: MotorMode, clutch_mode: ClutchMode, tau: float, i: float) -> None:
+        """The DriveCmd just sent (its modes and setpoints): what acts over the coming period."""
+        self.motor_mode, self.clutch_mode, self.tau_cmd, self.i_cmd = motor_mode, clutch_mode, tau, i
+
+    def _start(self, mfb: Any, efb: Any, cfb: Any) -> bool:
+        """The filter's first state from the frames (False while a speed is missing)."""
+        if mfb is None or efb is None:
+            return False
+        w_m, w_f = mfb.w_m, efb.w_f
+        if not (w_m - w_m == 0.0 and w_f - w_f == 0.0):
+            return False
+        x, P, act = self._sets[self._k]
+        n = self.n
+        x[:] = 0.0
+        x[:3] = (w_m, w_f, 0.0)
+        P[:] = 0.0
+        c = self.channels
+        P[0], P[n + 1], P[2 * n + 2] = max(c[0].var, 1e-4), max(c[1].var, 1e-4), self.load0_var
+        k = 3
+        for j, reported in enumerate((w_m, w_f, efb.w_o)):  # a PLL locked on its shaft: no error, its speed
+            if self.pll[j]:
+                x[k + 1] = reported if reported == reported else (w_m, w_f, self.a * w_m + self.b * w_f)[j]
+                P[k * n + k] = c[j].detector_var
+                P[(k + 1) * n + k + 1] = 1e-4 + c[j].var
+                k += 2
+        tau = mfb.tau_m
+        i = cfb.i_clutch if cfb is not None else 0.0
+        act[:] = (tau if tau == tau else 0.0, i if i == i else 0.0)
+        self.ready = True
+        return True
+
+    def _one(self) -> None:
+        """One period: prediction with u, correction with z where m; the posterior into the other set."""
+        self._calls[self._k][1]()
+        self._k ^= 1
+        self.steps += 1
+
+    def feedback(self, mon: Any, cycle: int) -> Feedback:
+        if cycle == self.cycle and self.fb is not None:
+            return self.fb  # asked again within the cycle (no new frames taken)
+        mfb, efb, cfb = mon.mfb, mon.efb, mon.cfb
+        wm, we, wc = mon.w_motor, mon.w_encoder, mon.w_clutch
+        fresh_m = wm.fresh_cycle == cycle and wm.heard and mfb is not None
+        fresh_e = we.fresh_cycle == cycle and we.heard and efb is not None
+        fresh_c = wc.fresh_cycle == cycle and wc.heard and cfb is not None
+        gap = cycle - self.cycle
+        self.cycle = cycle
+        self.meas = self.held.feedback(mon, cycle)
+        if not self.ready or gap > MAX_GAP or gap < 1:
+            self.ready = False
+            if not self._start(mfb, efb, cfb):
+                self.fb = self.meas
+                self.bridged = 0
+                return self.fb
+            return self._out(mon, cycle, fresh_m, fresh_e, mfb, efb, cfb)
+        # the setpoints the drivers act on over these periods (as the drivers read the DriveCmd)
+        tau = self.tau_cmd
+        u0 = tau if self.motor_mode == MotorMode.TORQUE and tau == tau else 0.0
+        cm = self.clutch_mode
+        if cm == ClutchMode.CURRENT:
+            i = self.i_cmd
+            u1 = 0.0 if not i > 0.0 else (self.i_max if i > self.i_max else i)
+        else:
+            u1 = float(self.act[1]) if cm == ClutchMode.HOLD else 0.0
+        inp = self.inp
+        if gap > 1:  # cycles without a run (skipped Syncs, overruns): prediction only
+            inp[:] = (u0, u1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            for _ in range(gap - 1):
+                self._one()
+        z0 = z1 = z2 = m0 = m1 = m2 = 0.0
+        if fresh_m:
+            w = mfb.w_m
+            if w - w == 0.0:
+                z0, m0 = w, 1.0
+        if fresh_e:
+            w, v = efb.w_f, efb.w_o
+            if w - w == 0.0:
+                z1, m1 = w, 1.0
+            if v - v == 0.0:
+                z2, m2 = v, 1.0
+        inp[:] = (u0, u1, z0, z1, z2, m0, m1, m2)
+        self._one()
+        n0, n1, n2 = self.nu.tolist()  # the innovations in standard deviations
+        if n0 > RESET_SIGMA or n0 < -RESET_SIGMA or n1 > RESET_SIGMA or n1 < -RESET_SIGMA or n2 > RESET_SIGMA \
+                or n2 < -RESET_SIGMA:
+            self.resets += 1
+            if self.resets == 1 or self.resets % 100 == 0:
+                log.warning("estimator: innovation of %.0f standard deviations: started again from the frames "
+                            "(%d so far)", max(abs(n0), abs(n1), abs(n2)), self.resets)
+            self._start(mfb, efb, cfb)
+        if fresh_m or fresh_c:
+            act = self.act
+            if fresh_m:
+                tau = mfb.tau_m
+                if tau == tau:
+                    act[0] = tau  # the delivered torque as the driver reports it
+            if fresh_c:
+                i = cfb.i_clutch
+                if i == i:
+                    act[1] = i
+        return self._out(mon, cycle, fresh_m, fresh_e, mfb, efb, cfb)
+
+    def _out(self, mon: Any, cycle: int, fresh_m: bool, fresh_e: bool, mfb: Any, efb: Any, cfb: Any) -> Feedback:
+        x, _, act = self._sets[self._k]
+        w_m, w_f, T_L = x[:3].tolist()
+        tau, i = act.tolist()
+        self.T_L = T_L
+        self.bridged = (0 if fresh_m else 1) | (0 if fresh_e else 2)
+        if self.estimates:
+            fb = Feedback(w_m, w_f, self.a * w_m + self.b * w_f, i, 0.0, 0.0, 0.0, 0.0, tau)
+        else:
+            fb = Feedback(mfb.w_m if fresh_m else w_m, efb.w_f if fresh_e else w_f,
+                          efb.w_o if fresh_e else self.a * w_m + self.b * w_f,
+                          cfb.i_clutch if cfb is not None else NAN, 0.0, 0.0, 0.0,
+                          (cycle - mon.w_clutch.fresh_cycle) * self.period, tau)
+        self.fb = fb
+        return fb
+
+
+def make_estimator(cfg: Config, p: Params, period: float, kind: str | None = None, compile: bool | None = None):
+    """The estimator of ``service.estimator.kind`` (or ``kind``)."""
+    kind = kind or cfg.service.estimator.kind
+    if kind == "held":
+        return Held(period)
+    return Kalman(cfg, p, period, kind, compile)
+
+
+def build_ahead(cfg: Config) -> tuple:
+    """Build (or load from the compile cache) the filter's compiled step for ``cfg`` at the service's
+    period, as the service will ask for it (``hil build``, ``hil run`` before the bus): the hil.codegen.Built
+    records of what was loaded (none with service.estimator.kind held)."""
+    from hil import codegen
+
+    seen = len(codegen.builds())
+    make_estimator(cfg, Params.from_config(cfg), cfg.service.period)
+    return tuple(codegen.builds()[seen:])
+
