@@ -27,13 +27,14 @@ CONTRACT_COLUMNS = ("t", "w_ref", "w_m", "w_f", "w_o", "tau_cmd", "tau_m", "c_cm
 
 _POWER = {k: "W" for k in ("P_motor", "P_load", "P_clutch", "P_fw", "P_mesh", "P_visc", "P_dry")}
 _WORK = {k: "J" for k in ("W_motor", "W_mesh", "W_load", "W_clutch", "W_visc", "W_dry", "E", "E_true")}
-_SPEED = {k: "rad/s" for k in ("w_ref", "w_m", "w_f", "w_o", "e", "slip", "w_m_true", "w_f_true", "w_o_true")}
+_SPEED = {k: "rad/s" for k in ("w_ref", "w_m", "w_f", "w_o", "e", "slip", "w_m_true", "w_f_true", "w_o_true",
+                                "w_m_est", "w_f_est", "w_o_est")}
 _TORQUE = {k: "N m" for k in ("tau_cmd", "tau_m", "T_c", "T_L", "T_hat", "tau_out", "lambda", "tau_m_true", "T_c_true",
-                              "T_L_true")}
+                              "T_L_true", "T_L_est")}
 _CURRENT = {k: "A" for k in ("i_cmd", "i_clutch", "i_clutch_true")}
 _SECONDS = {k: "s" for k in ("t", "solve_time", "late", "t_read", "t_update", "t_write")}
 _CODES = {k: "-" for k in ("status", "state", "fault", "motor_state", "clutch_state", "encoder_status", "e2e_failures",
-                           "cycle", "overruns", "clutch_mode")}
+                           "cycle", "overruns", "clutch_mode", "bridged")}
 _AGES = {k: "cycles" for k in ("age_motor", "age_encoder", "age_clutch")}
 UNITS: dict[str, str] = {**_SPEED, **_TORQUE, **_CURRENT, **_POWER, **_WORK, **_SECONDS, **_CODES, **_AGES,
                          "c_cmd": "N m s/rad"}

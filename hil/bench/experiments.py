@@ -147,8 +147,11 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
     n_exp_tasks = len(tasks)
     study_runs: list = []
     if studies:
-        study_runs = S.bandwidth_study(cfg, scenarios) + S.coupling_study(cfg, scenarios)
-        tasks += [RunTask(sr.cfg, sr.scn, sr.variant, backend, scale) for sr in study_runs]
+        from hil.bench.feedback import feedback_study
+
+        study_runs = S.bandwidth_study(cfg, scenarios) + S.coupling_study(cfg, scenarios) + \
+            feedback_study(cfg, scenarios)
+        tasks += [RunTask(sr.cfg, sr.scn, sr.variant, sr.backend or backend, scale) for sr in study_runs]
     jobs = jobs or default_jobs()
     sweep_scn = None
     views: list = []
@@ -157,15 +160,16 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
         views = [(mm, axes, grid(axes)) for mm, axes in sweep_views(quick, sweep_levels)]
     n_points = sum(len(v[2]) for v in views)
 
-    def cost(scn: Scenario, variant: Variant | None) -> float:
-        return expected_cost(variant.strategy if variant else "baseline", backend, scn.duration * scale)
+    def cost(scn: Scenario, variant: Variant | None, on: str | None = None) -> float:
+        return expected_cost(variant.strategy if variant else "baseline", on or backend, scn.duration * scale)
 
     sweep_cost = sum(cost(sweep_scn, v) for v in sweep_scn.compare) * n_points if sweep_scn else 0.0
     own_pool = executor is None and jobs > 1
     ex = process_pool(jobs) if own_pool else executor
     workers = jobs if ex is not None else 1
     bar = Progress(len(tasks) + n_points * (len(sweep_scn.compare) if sweep_scn else 0), stream=stream,
-                   enabled=progress, cost=sum(cost(t.scn, t.variant) for t in tasks) + sweep_cost, workers=workers)
+                   enabled=progress, cost=sum(cost(t.scn, t.variant, t.backend) for t in tasks) + sweep_cost,
+                   workers=workers)
     sweeps: list = []
     sweep_findings: list[Finding] = []
     try:
@@ -179,10 +183,10 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
                 prime_workers(ex, jobs, tasks)
         bar.start_work()  # the warm-up (compiling, loading in each worker) is not the pace of the runs
         # the costliest runs first, so parallel workers finish together
-        order = sorted(range(len(tasks)), key=lambda k: -cost(tasks[k].scn, tasks[k].variant))
+        order = sorted(range(len(tasks)), key=lambda k: -cost(tasks[k].scn, tasks[k].variant, tasks[k].backend))
         done = execute(run_task, [tasks[k] for k in order], ex, 1 if ex is None else jobs,
                        lambda t, r: bar.step(f"{t.scn.name}: {t.variant.label if t.variant else 'open loop'}",
-                                             cost=cost(t.scn, t.variant)))
+                                             cost=cost(t.scn, t.variant, t.backend)))
         results: list[BenchRun] = [None] * len(tasks)  # type: ignore[list-item]
         for k, r in zip(order, done):
             results[k] = r

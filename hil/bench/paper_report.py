@@ -266,6 +266,9 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
             L.append(image(path, caption, out))
             L.append("")
     L += _studies_section(res, cfg)
+    from hil.bench.feedback import feedback_section
+
+    L += feedback_section(res.studies, cfg)
     for sw in res.sweeps:
         L += _sweep_section(res, sw, cfg)
     L.append("## Notes")

@@ -36,6 +36,8 @@ class StudyRun:
     scn: Scenario
     variant: Variant
     value: float = 0.0  # the setting's number (the bandwidth factor; 0 for the coupling study)
+    backend: str = ""  # the run's own backend ("": the experiments'; the feedback study: offline and can)
+    metrics: tuple[str, ...] = ()  # the row's metrics ((): STUDY_METRICS)
 
 
 def baseline_gains(cfg: Config) -> tuple[float, float]:
@@ -110,5 +112,5 @@ def rows(runs: Sequence[StudyRun], results: Sequence[Any]) -> list[dict[str, Any
     out = []
     for sr, r in zip(runs, results):
         out.append({"study": sr.study, "setting": sr.setting, "scenario": sr.scenario_key, "value": sr.value,
-                    "metrics": {k: r.metrics.get(k) for k in STUDY_METRICS}})
+                    "metrics": {k: r.metrics.get(k) for k in sr.metrics or STUDY_METRICS}})
     return out
