@@ -254,3 +254,17 @@ def test_one_torque_limit_for_floats_arrays_and_symbols():
     f = ca.Function("lim", [x], [eq.torque_limit(p, eq.casadi_ops(), x)])
     assert np.allclose(floats, [float(f(v)) for v in w], rtol=1e-15, atol=0.0)
     assert floats[-4] == p.tau_max and floats[0] == pytest.approx(p.tau_max / 3)
+
+
+def test_the_float_table_lookup_is_the_generic_sum_bit_for_bit():
+    """Fact: table_value's float path (it stops at the first segment the current does not reach) gives the
+    generic piecewise-linear sum exactly, inside, on and beyond the breakpoints, for nan and infinities."""
+    from types import SimpleNamespace
+
+    generic = SimpleNamespace(**vars(eq.FLOAT))  # the same functions, not the FLOAT object: the generic path
+    p = Params.from_config(load_config(config_path("paper-viscous")))
+    xs, ys = p.table_x, p.table_y
+    rng = np.random.default_rng(4)
+    for x in [*rng.uniform(-1.0, 4.0, 500), *xs, -0.0, 0.0, 3.5, math.inf, -math.inf, math.nan]:
+        a, b = eq.table_value(eq.FLOAT, xs, ys, float(x)), eq.table_value(generic, xs, ys, float(x))
+        assert (a != a and b != b) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b)), x

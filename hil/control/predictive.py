@@ -40,6 +40,8 @@ import math
 from collections import deque
 from typing import Callable
 
+import numpy as np
+
 from hil.config import Config
 from hil.control.clutch_map import ClutchMap
 from hil.control.common import reference_parts
@@ -84,6 +86,7 @@ class Predictive(Strategy):
         # the coil over one control period (hil.model's actuator): lag factor and slew band
         self.coil_decay = math.exp(-self.dt / p.tau_coil) if p.tau_coil > 0 else 0.0
         self.coil_band = p.slew * self.dt if p.slew > 0 else math.inf
+        self._P_ref = self.solver.P[7:]  # the reference at the stage ends (a view, written in place)
         self.reset()
 
     @property
@@ -153,9 +156,10 @@ class Predictive(Strategy):
         r_int = self.r_int
         N, m = self.N, self.m
         if preview is not None and self.use_preview and len(preview) >= N * m:
-            P[7:] = preview[m - 1:N * m:m]
             if r_int:
-                P[7:] += r_int
+                np.add(preview[m - 1:N * m:m], r_int, out=self._P_ref)
+            else:
+                self._P_ref[:] = preview[m - 1:N * m:m]
         elif dw is not None:
             for k in range(N):
                 P[7 + k] = w + r_int + dw * self.stage * (k + 1)
@@ -182,7 +186,7 @@ class Predictive(Strategy):
             solve_time = NAN
         self.counters["solves"] += 1
         U = sol.U_new
-        tau, c = U[0], U[1]
+        tau, c = U[:2].tolist()
         lim = eq.torque_limit(self.p, eq.FLOAT, w_m)
         kkt = sol.kkt[0]
         if not kkt <= self.kkt_tol:  # NaN fails too

@@ -58,7 +58,20 @@ def sg(p, ops, w):
 
 # --- tables and clutch laws ----------------------------------------------------------------------
 def table_value(ops, xs, ys, x):
-    """Piecewise-linear table y(x), held constant outside [xs[0], xs[-1]] (xs strictly increasing)."""
+    """Piecewise-linear table y(x), held constant outside [xs[0], xs[-1]] (xs strictly increasing). With
+    FLOAT (the 1 kHz hot path) the same sum stops at the first segment x does not reach: the rest add
+    zero (nan stays nan)."""
+    if ops is FLOAT:
+        if x != x:
+            return x
+        y = ys[0]
+        for k in range(len(xs) - 1):
+            d = x - xs[k]
+            if d <= 0.0:
+                break
+            dx = xs[k + 1] - xs[k]
+            y = y + (ys[k + 1] - ys[k]) / dx * (d if d < dx else dx)
+        return y
     y = ys[0]
     for k in range(len(xs) - 1):
         dx = xs[k + 1] - xs[k]
