@@ -20,7 +20,8 @@ import argparse
 import logging
 from typing import Any
 
-from hil.cli_common import Parser, add_recording_options, rotation_args, run_reporting, setup_logging
+from hil.cli_common import MAX_DURATION, Parser, add_recording_options, number_arg, rotation_args, run_reporting, \
+    setup_logging
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("lockstep", "realtime"), help="time mode (default: from service.clock)")
     p.add_argument("--interface", help="python-can interface (default: the config's can.interface)")
     p.add_argument("--channel", help="bus channel (default: the config's can.channel)")
+    p.add_argument("--allow-remote-host", action="store_true",
+                   help="a remote or socketcand host on another machine is allowed (can.allow_remote_host)")
     p.add_argument("--serve-remote", type=int, metavar="PORT",
                    help="host a python-can-remote server on 127.0.0.1:PORT (0: any free port) sharing the "
                         "simulator's virtual channel")
@@ -77,6 +80,7 @@ def _run(args: Any) -> int:
     from hil.protocol.fit import reference_problems
     from hil.protocol.recording import CanRecorder, Rotation, check_log_path, fresh_path
     from hil.scenario import load_scenario
+    from hil.settings.can import with_overrides
 
     log = logging.getLogger("firmware_sim")
     cfg = load_config(args.config)
@@ -86,10 +90,9 @@ def _run(args: Any) -> int:
     scn = load_scenario(args.scenario) if args.scenario else None
     faults = scn.faults if scn is not None else ()
     clock = args.clock or ("realtime" if cfg.service.clock == "wall" else "lockstep")
-    for name in ("duration", "command_timeout"):
-        value = getattr(args, name)
-        if value is not None and not value >= 0:
-            raise HilError(f"--{name.replace('_', '-')} = {value}: must be >= 0")
+    number_arg(args.duration, "--duration", lo=0.0, lo_open=True, hi=MAX_DURATION, unit="s (without it: the "
+                                                                                       "scenario's, or until SIGTERM)")
+    number_arg(args.command_timeout, "--command-timeout", lo=0.0, hi=3600.0, unit="s (0: wait for ever)")
     if args.serve_remote is not None and not 0 <= args.serve_remote <= 65535:
         raise HilError(f"--serve-remote = {args.serve_remote}: must be a port 0..65535")
 
@@ -118,7 +121,8 @@ def _run(args: Any) -> int:
             host = RemoteBridge(channel=channel, port=args.serve_remote, bitrate=cfg.can.bitrate)
             where = host.url
         else:
-            bus = open_bus(cfg.can, interface=args.interface, channel=args.channel, receive_ids=_rx_ids(cfg))
+            can_cfg = with_overrides(cfg.can, args.interface, args.channel, args.allow_remote_host)
+            bus = open_bus(can_cfg, receive_ids=_rx_ids(cfg))
             where = f"{args.interface or cfg.can.interface}:{args.channel or cfg.can.channel}"
             if (args.interface or cfg.can.interface) == "virtual":
                 log.warning("the virtual bus is in-process only: no other process can reach it (use --serve-remote)")

@@ -18,7 +18,7 @@ import numpy as np
 from hil.config import Config
 from hil.model import Integrator, Params
 from hil.model import equations as eq
-from hil.model.integrator import IX
+from hil.model.integrator import IX, MAX_STATE_SPEED, check_state
 
 TWO_PI = 2.0 * math.pi
 _W, _F, _TM, _TF, _TAU, _I = IX["w_m"], IX["w_f"], IX["th_m"], IX["th_f"], IX["tau_m"], IX["i_clutch"]
@@ -57,7 +57,7 @@ class VirtualPlant:
         self.p = Params.from_config(cfg)
         self.period = float(period)
         substeps = cfg.simulation.substeps if abs(cfg.simulation.dt - self.period) < 1e-15 else 0
-        self.integ = Integrator(self.p, self.period, substeps, compile)
+        self.integ = Integrator(self.p, self.period, substeps, compile, what="service.rate_hz: the virtual plant's period")
         self.load = load if load is not None else (lambda t: 0.0)
         self.cycle = 0
         self._t = 0.0
@@ -107,8 +107,13 @@ class VirtualPlant:
         x = self.integ.step(x, tau_sp, i_sp, T_L0, T_L1)
         if self.coil_open:
             x[_I] = 0.0
+        xl = x.tolist()
+        total = sum(xl)
+        if total - total != 0.0 or not -MAX_STATE_SPEED <= xl[_W] <= MAX_STATE_SPEED \
+                or not -MAX_STATE_SPEED <= xl[_F] <= MAX_STATE_SPEED:
+            check_state(x, round((self.cycle + 1) * self.period, 12))  # a diverged plant stops the simulator
         self.x = x
-        self._xl = x.tolist()
+        self._xl = xl
         self.cycle += 1
         self._t = round(self.cycle * self.period, 12)
 

@@ -74,7 +74,10 @@ def number_arg(value: float | int | None, flag: str, *, lo: float | None = None,
     if isinstance(value, float) and not math.isfinite(value):
         raise HilError(f"{flag} {value}: must be a finite number ({rule})")
     if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
-        raise HilError(f"{flag} {value:g}: must be {rule}")
+        digits = str(value)
+        shown = f"{value:g}" if isinstance(value, float) or abs(value) < 10 ** 15 else f"{digits[:12]}... " \
+                                                                                       f"({len(digits)} digits)"
+        raise HilError(f"{flag} {shown}: must be {rule}")
     return value
 
 
@@ -86,6 +89,9 @@ def _range_text(lo: float | None, hi: float | None, lo_open: bool, unit: str) ->
         return f"{'>' if lo_open else '>='} {lo:g}{u}"
     return f"<= {hi:g}{u}" if hi is not None else "finite"
 
+
+# the longest run a command line may ask for (116 days); a daemon that runs longer is given no --duration
+MAX_DURATION = 1e7  # s
 
 # what a recording may ask for: a part of at least 1 MB / 1 s, at most 1 TB / a year
 ROTATE_MB_MAX = 1e6

@@ -110,15 +110,27 @@ class Config:
     source: str = field(default="", compare=False)
 
 
-def _triple(sec: Section, positive: bool) -> Triple:
-    vals = [sec.number(n, positive=positive, nonneg=not positive) for n in ("motor", "flywheel", "output")]
+# Physical ranges of the sections' numbers (SI): generous bounds of a laboratory drive, so that every
+# number is finite and a value of 1e200 is refused with its rule instead of overflowing a computation
+MAX_TEETH = 10_000
+MAX_INERTIA = 1e4  # kg m^2
+MAX_VISCOUS = 1e4  # N m s/rad
+MAX_TORQUE = 1e5  # N m
+MAX_SPEED = 1e5  # rad/s
+MAX_POWER = 1e8  # W
+MAX_CURRENT = 1e4  # A
+MAX_COUPLING = 1e6  # N m s/rad
+
+
+def _triple(sec: Section, positive: bool, hi: float) -> Triple:
+    vals = [sec.number(n, positive=positive, nonneg=not positive, hi=hi) for n in ("motor", "flywheel", "output")]
     sec.finish()
     return Triple(*vals)
 
 
 def _gear(sec: Section) -> GearConfig:
-    zs = sec.number("z_sun", integer=True, positive=True, fallback=1)
-    zr = sec.number("z_ring", integer=True, positive=True, fallback=3)
+    zs = sec.number("z_sun", integer=True, positive=True, hi=MAX_TEETH, fallback=1)
+    zr = sec.number("z_ring", integer=True, positive=True, hi=MAX_TEETH, fallback=3)
     eta = sec.number("efficiency", lo=0.0, lo_open=True, hi=1.0)
     if sec.check(zs < zr, "z_ring", zr, f"must be greater than gear.z_sun ({zs}): 0 < z_sun < z_ring"):
         sec.check((zr - zs) % 2 == 0, "z_ring", zr,
@@ -130,12 +142,12 @@ def _gear(sec: Section) -> GearConfig:
 def _motor(sec: Section) -> MotorConfig:
     d = MotorConfig  # the class: its field defaults (the required fields have none)
     m = MotorConfig(
-        torque_max=sec.number("torque_max", positive=True),
-        power_max=sec.number("power_max", positive=True),
-        speed_max=sec.number("speed_max", positive=True),
-        torque_constant=sec.number("torque_constant", positive=True),
+        torque_max=sec.number("torque_max", positive=True, hi=MAX_TORQUE),
+        power_max=sec.number("power_max", positive=True, hi=MAX_POWER),
+        speed_max=sec.number("speed_max", positive=True, hi=MAX_SPEED),
+        torque_constant=sec.number("torque_constant", positive=True, hi=1e3),
         current_loop_tau=sec.number("current_loop_tau", d.current_loop_tau, nonneg=True, hi=1.0),
-        encoder_cpr=sec.number("encoder_cpr", d.encoder_cpr, integer=True, positive=True),
+        encoder_cpr=sec.number("encoder_cpr", d.encoder_cpr, integer=True, positive=True, hi=1 << 30),
     )
     sec.finish()
     return m
@@ -144,9 +156,9 @@ def _motor(sec: Section) -> MotorConfig:
 def _clutch(sec: Section) -> ClutchConfig:
     d = ClutchConfig  # the class: its field defaults (the required fields have none)
     ctype = sec.choice("type", CLUTCH_TYPES)
-    i_max = sec.number("current_max", positive=True)
-    cmin = sec.number("coupling_min", nonneg=True, fallback=0.0)
-    cmax = sec.number("coupling_max", positive=True)
+    i_max = sec.number("current_max", positive=True, hi=MAX_CURRENT)
+    cmin = sec.number("coupling_min", nonneg=True, hi=MAX_COUPLING, fallback=0.0)
+    cmax = sec.number("coupling_max", positive=True, hi=MAX_COUPLING)
     sec.check(cmin < cmax, "coupling_min", cmin, f"must be < clutch.coupling_max ({cmax:g})")
     table_key, meaning = CLUTCH_TABLE[ctype]
     table = sec.table(table_key)
@@ -172,13 +184,13 @@ def _clutch(sec: Section) -> ClutchConfig:
             sec.problems.add(sec.key(other_key), sec.data[other_key], f"belongs to clutch type {other_type}, not {ctype}")
     viscosity, slip_smooth = d.viscosity, d.slip_smooth
     if ctype == "mr":
-        viscosity = sec.number("viscosity", d.viscosity, nonneg=True)
-        slip_smooth = sec.number("slip_smooth", positive=True)
+        viscosity = sec.number("viscosity", d.viscosity, nonneg=True, hi=MAX_COUPLING)
+        slip_smooth = sec.number("slip_smooth", positive=True, hi=1e4)
     c = ClutchConfig(
         type=ctype,
         current_max=i_max,
         coil_tau=sec.number("coil_tau", d.coil_tau, nonneg=True, hi=10.0),
-        coil_slew=sec.number("coil_slew", d.coil_slew, nonneg=True),
+        coil_slew=sec.number("coil_slew", d.coil_slew, nonneg=True, hi=1e9),
         coupling_min=cmin,
         coupling_max=cmax,
         table=table,
@@ -199,8 +211,8 @@ def _interp(x: float, table: tuple[tuple[float, float], ...]) -> float:
 def _simulation(sec: Section) -> SimulationConfig:
     d = SimulationConfig()
     s = SimulationConfig(
-        dt=sec.number("dt", d.dt, positive=True, hi=0.1),
-        substeps=sec.number("substeps", d.substeps, integer=True, nonneg=True, hi=10000),
+        dt=sec.number("dt", d.dt, lo=1e-6, hi=0.1),
+        substeps=sec.number("substeps", d.substeps, integer=True, nonneg=True, hi=200),  # integrator.MAX_SUBSTEPS
     )
     sec.finish()
     return s
@@ -212,12 +224,12 @@ def parse_config(data: Any, source: str = "") -> Config:
     top = Section(data, "", problems)
     name = top.string("name", "")
     gear = _gear(top.section("gear"))
-    inertia = _triple(top.section("inertia"), positive=True)
+    inertia = _triple(top.section("inertia"), positive=True, hi=MAX_INERTIA)
     fr = top.section("friction")
     friction = FrictionConfig(
-        viscous=_triple(fr.section("viscous"), positive=False),
-        coulomb=_triple(fr.section("coulomb"), positive=False),
-        smooth_speed=fr.number("smooth_speed", FrictionConfig.smooth_speed, positive=True),
+        viscous=_triple(fr.section("viscous"), positive=False, hi=MAX_VISCOUS),
+        coulomb=_triple(fr.section("coulomb"), positive=False, hi=MAX_TORQUE),
+        smooth_speed=fr.number("smooth_speed", FrictionConfig.smooth_speed, positive=True, hi=1e3),
     )
     fr.finish()
     motor = _motor(top.section("motor"))

@@ -20,3 +20,12 @@ class ConfigError(HilError):
 
 class ScenarioError(ConfigError):
     """A scenario file broke a rule (same shape as ConfigError)."""
+
+
+class WorkLimitError(HilError):
+    """An input asks for more work than a run may take (substeps per period, periods, memory): the message
+    says what was asked, the limit and what to change."""
+
+
+class DivergedError(HilError):
+    """A run went non-finite: the message names the first non-finite state and its time."""

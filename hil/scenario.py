@@ -79,7 +79,7 @@ import numpy as np
 
 from hil.errors import ScenarioError
 from hil.protocol.messages import ClutchFault, MotorFault
-from hil.schema import _MISSING, Problems, Section, load_yaml
+from hil.schema import _MISSING, MAGNITUDE, Problems, Section, load_yaml
 from hil.shipped import resolve
 
 
@@ -242,8 +242,8 @@ def parse_signal(value: Any, key: str, problems: Problems) -> Signal:
     if value is _MISSING:  # already recorded as required
         return Constant(0.0)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if not math.isfinite(value):
-            problems.add(key, value, "must be finite")
+        if not Section.finite(value):
+            problems.add(key, value, f"must be a finite number within +-{MAGNITUDE:g}")
             return Constant(0.0)
         return Constant(float(value))
     if not isinstance(value, dict) or len(value) != 1:

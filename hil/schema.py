@@ -22,9 +22,78 @@ from hil.errors import ConfigError
 _MISSING = object()
 
 
+MAX_DEPTH = 32  # nesting levels of a YAML file (the deepest shipped file has 7)
+MAX_NODES = 100_000  # nodes of a file with every alias expanded (the largest shipped file has about 600)
+# the largest magnitude a number of a config or scenario may have where its key states no range of its own: no
+# quantity of this project (N m, rad/s, kg m^2, A, s, W) comes near it, and 1e308 or a 309-digit integer is
+# refused here instead of overflowing a computation later
+MAGNITUDE = 1e9
+
+
 class _Loader(yaml.SafeLoader):
     """yaml.SafeLoader (no object tags) reading floats as YAML 1.2 does: PyYAML's YAML 1.1 rules take
-    `1e-4` (no dot) for a string, which a user writing an inertia would never expect."""
+    `1e-4` (no dot) for a string, which a user writing an inertia would never expect.
+
+    Bounded: at most MAX_DEPTH nesting levels and MAX_NODES nodes with the aliases expanded (an alias
+    bomb: nine levels of seven aliases each are 40 million nodes), no alias inside the node it names (a
+    recursive structure), no key twice in one mapping (PyYAML keeps the last silently)."""
+
+    def compose_document(self):
+        self._depth = 0
+        self._nodes = 0
+        self._open: list[str] = []  # anchors whose node is being composed
+        self._sizes: dict[str, int] = {}  # anchor -> its node's size with aliases expanded
+        return super().compose_document()
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            if event.anchor in self._open:
+                raise yaml.composer.ComposerError(None, None, f"alias *{event.anchor} inside the node it names "
+                                                              "(a recursive structure)", event.start_mark)
+            self._count(self._sizes.get(event.anchor, 1), event)
+            return super().compose_node(parent, index)
+        self._depth += 1
+        if self._depth > MAX_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels", event.start_mark)
+        anchor = getattr(event, "anchor", None)
+        before = self._nodes
+        self._count(1, event)
+        if anchor is not None:
+            self._open.append(anchor)
+        try:
+            node = super().compose_node(parent, index)
+        finally:
+            if anchor is not None:
+                self._open.remove(anchor)
+            self._depth -= 1
+        if anchor is not None:
+            self._sizes[anchor] = self._nodes - before
+        return node
+
+    def _count(self, n: int, event) -> None:
+        self._nodes += n
+        if self._nodes > MAX_NODES:
+            raise yaml.composer.ComposerError(None, None, f"more than {MAX_NODES} values with its aliases expanded",
+                                              event.start_mark)
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, Any] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:  # an unhashable key: PyYAML's own error follows
+                    continue
+                if first is not None:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"key {key!r} given twice (first on line {first.line + 1}): each key once",
+                        key_node.start_mark)
+                seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
@@ -55,6 +124,8 @@ def load_yaml(path: str, what: str = "file") -> Any:
         raise ConfigError([f"{path}:{where}: not valid YAML ({problem})"]) from None
     except UnicodeDecodeError:
         raise ConfigError([f"{path}: not a UTF-8 text file"]) from None
+    except RecursionError:  # a structure the bounds above did not catch
+        raise ConfigError([f"{path}: not a {what}: nested too deeply"]) from None
 
 
 def _show(value: Any) -> str:
@@ -147,11 +218,16 @@ class Section:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.problems.add(key, value, "must be a number" if not integer else "must be an integer")
             return fallback
+        if isinstance(value, float) and not math.isfinite(value):
+            self.problems.add(key, value, "must be finite")
+            return fallback
+        # a key without a range of its own on a side is bounded there by MAGNITUDE (compared exactly: a
+        # 309-digit integer does not overflow here)
+        if (hi is None and value > MAGNITUDE) or (lo is None and not (positive or nonneg) and value < -MAGNITUDE):
+            self.problems.add(key, value, f"must be within +-{MAGNITUDE:g} (no quantity of this project comes near it)")
+            return fallback
         if integer and not (isinstance(value, int) or float(value).is_integer()):
             self.problems.add(key, value, "must be an integer")
-            return fallback
-        if not math.isfinite(value):
-            self.problems.add(key, value, "must be finite")
             return fallback
         if positive and not value > 0:
             self.problems.add(key, value, "must be > 0")
@@ -166,6 +242,12 @@ class Section:
             self.problems.add(key, value, f"must be <= {hi:g}")
             return fallback
         return int(value) if integer else float(value)
+
+    @staticmethod
+    def finite(v: Any) -> bool:
+        """A number (not a bool) that is finite and within +-MAGNITUDE (a huge integer too, exactly)."""
+        return (isinstance(v, (int, float)) and not isinstance(v, bool) and -MAGNITUDE <= v <= MAGNITUDE
+                and (not isinstance(v, float) or math.isfinite(v)))
 
     def choice(self, name: str, options: Iterable[str], default: Any = _MISSING) -> str:
         options = tuple(options)
@@ -210,10 +292,10 @@ class Section:
             ok = (
                 isinstance(row, (list, tuple))
                 and len(row) == 2
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in row)
+                and all(self.finite(v) for v in row)
             )
             if not ok:
-                self.problems.add(f"{key}[{k}]", row, "must be a pair [x, y] of finite numbers")
+                self.problems.add(f"{key}[{k}]", row, f"must be a pair [x, y] of finite numbers within +-{MAGNITUDE:g}")
                 return None
             rows.append((float(row[0]), float(row[1])))
         for k in range(1, len(rows)):

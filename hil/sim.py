@@ -22,7 +22,7 @@ from hil.control.types import STATUSES, Feedback, Reference, Strategy
 from hil.errors import HilError
 from hil.model import Integrator, Params, RunResult, equations as eq
 from hil.model.clutch import current_for_value
-from hil.model.integrator import IX, sample_aux
+from hil.model.integrator import IX, check_run, check_state, periods_for, sample_aux
 from hil.scenario import Scenario
 
 
@@ -72,6 +72,7 @@ def _open_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int):
     U = integ.pack_inputs(*(inputs(t) for t in integ.substep_times(N)))
     x0 = integ.initial_state(*scn.initial, tau_m=0.0, i_clutch=0.0, T_L=scn.load(0.0))
     run = integ.run(x0, U)
+    check_run(run.x, run.t)
     tau_cmd, i_cmd, T_L = inputs(run.t)
     c_cmd = ol.coupling(run.t) if ol.coupling is not None else np.full(N + 1, np.nan)
     return telemetry_from_run(p, run, scn.reference(run.t), tau_cmd, c_cmd, i_cmd, T_L)
@@ -118,6 +119,7 @@ def closed_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int,
         T_hat[k], status[k] = cmd.T_hat, code[cmd.status]
         if k < N:
             x = integ.step(x, cmd.tau_m, i_sp, load_list[k], load_list[k + 1])
+            check_state(x, float(t[k + 1]))
     aux = np.column_stack(sample_aux(p, eq.NUMPY, xs.T, load))
     run = RunResult(t=t, x=xs, aux=aux)
     tel = telemetry_from_run(p, run, w_all[:N + 1], tau_cmd, c_cmd, i_cmd, load)
@@ -144,6 +146,7 @@ def excitation_loop(cfg: Config, scn: Scenario, integ: Integrator, N: int) -> di
         tau_cmd[k], i_cmd[k], _ = loop.update(k, float(x[iw]))
         if k < N:
             x = integ.step(x, tau_cmd[k], i_cmd[k], load[k], load[k + 1])
+            check_state(x, float(t[k + 1]))
     T_L = np.asarray(load)
     aux = np.column_stack(sample_aux(p, eq.NUMPY, xs.T, T_L))
     run = RunResult(t=t, x=xs, aux=aux)
@@ -156,7 +159,7 @@ def simulate(cfg: Config, scn: Scenario, strategy: str | None = None, compile: b
     the plant's (model mismatch; the control period is cfg's simulation.dt); None: cfg."""
     p = Params.from_config(cfg)
     dt = cfg.simulation.dt
-    N = int(round(scn.duration / dt))
+    N = periods_for(scn.duration, dt, f"{scn.source or 'scenario'}: duration")
     if N < 1:
         raise HilError(f"{scn.source}: duration = {scn.duration}: must be at least one period ({dt} s)")
     integ = Integrator(p, dt, cfg.simulation.substeps, compile)

@@ -109,8 +109,10 @@ def settling_band(w_ref: np.ndarray) -> float:
 
 
 def settling_time(t: np.ndarray, e: np.ndarray, w_ref: np.ndarray) -> float | None:
+    """The time from which |e| stays within the settling band; None if it never does. A sample whose error
+    is not a number (a diverged or missing value) is outside the band: never reported as settled."""
     band = settling_band(np.asarray(w_ref))
-    outside = np.nonzero(np.abs(e) > band)[0]
+    outside = np.nonzero(~(np.abs(e) <= band))[0]
     if len(outside) == 0:
         return float(t[0])
     last = outside[-1]

@@ -16,11 +16,13 @@ config, bus, arguments: one line each), 3 stopped with a fault still latched.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 from dataclasses import replace
 from typing import Any
 
-from hil.cli_common import EXIT_FAULT_LATCHED, add_recording_options, rotation_args, setup_logging
+from hil.cli_common import MAX_DURATION, EXIT_FAULT_LATCHED, add_recording_options, number_arg, rotation_args, \
+    setup_logging
 from hil.errors import ConfigError, HilError
 
 REQUIRES = ("hil.service",)
@@ -49,6 +51,7 @@ def _config(args: Any):
     from hil.config import load_config
     from hil.protocol.codec import get_codec
     from hil.protocol.fit import config_problems
+    from hil.settings.can import with_overrides
 
     cfg = load_config(args.config)
     sc = cfg.service
@@ -65,6 +68,11 @@ def _config(args: Any):
         rt_changes["priority"] = args.priority
     if args.cpu is not None:
         rt_changes["cpu"] = args.cpu
+    cpu = rt_changes.get("cpu", rt.cpu)
+    ncpu = os.cpu_count() or 1
+    if not -1 <= cpu < ncpu:
+        what = "--cpu" if "cpu" in rt_changes else f"{cfg.source}: service.realtime.cpu ="
+        raise HilError(f"{what} {cpu}: must be -1 (any CPU) or a CPU of this machine, 0..{ncpu - 1}")
     if args.lock_memory:
         rt_changes["lock_memory"] = True
     if args.spin_us is not None:
@@ -76,16 +84,8 @@ def _config(args: Any):
         changes["realtime"] = replace(rt, **rt_changes)
     if changes:
         cfg = replace(cfg, service=replace(sc, **changes))
-    can_changes = {}
-    if args.interface:
-        can_changes["interface"] = args.interface
-    if args.channel:
-        can_changes["channel"] = args.channel
-    if can_changes:
-        can_cfg = replace(cfg.can, **can_changes)
-        if can_cfg.interface == "udp_multicast":
-            raise HilError("--interface udp_multicast is refused: it joins a multicast group on the network")
-        cfg = replace(cfg, can=can_cfg)
+    # --interface / --channel: the config's transport rule (loopback unless allowed), one line naming the flag
+    cfg = replace(cfg, can=with_overrides(cfg.can, args.interface, args.channel, args.allow_remote_host))
     codec = get_codec(cfg.can.dbc or None)
     from hil.service.limits import nesting_problems
 
@@ -127,10 +127,9 @@ def _run(args: Any) -> int:
     log = logging.getLogger("hil.service")
     cfg = _config(args)
     reference = _reference(args, cfg)
-    for name in ("duration",):
-        value = getattr(args, name)
-        if value is not None and not value > 0:
-            raise HilError(f"--{name} {value}: must be > 0")
+    number_arg(args.duration, "--duration", lo=0.0, lo_open=True, hi=MAX_DURATION, unit="s (without it: until "
+                                                                                       "SIGTERM)")
+    number_arg(args.cycles, "--cycles", lo=1, hi=MAX_DURATION * cfg.service.rate_hz)
     duration = args.duration
     if duration is None and reference.duration is not None and not args.forever:
         duration = reference.duration
@@ -235,6 +234,9 @@ def register(sub) -> None:
     add_recording_options(p)
     p.add_argument("--interface", help="python-can interface (default: can.interface)")
     p.add_argument("--channel", help="bus channel (default: can.channel), e.g. ws://127.0.0.1:54701/")
+    p.add_argument("--allow-remote-host", action="store_true",
+                   help="a remote (ws://HOST:PORT/) or socketcand host on another machine (a CAN gateway) is allowed "
+                        "(can.allow_remote_host; the transport has no authentication: see the README)")
     p.add_argument("--priority", type=int, help="SCHED_FIFO priority 1..99, 0 = normal (default: service.realtime)")
     p.add_argument("--cpu", type=int, help="pin the loop to this CPU (default: service.realtime.cpu)")
     p.add_argument("--lock-memory", action="store_true", help="mlockall (default: service.realtime.lock_memory)")

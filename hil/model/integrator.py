@@ -78,7 +78,101 @@ def stiffness_rate(p: Params, smooth_sign: bool = True) -> float:
 def choose_substeps(p: Params, dt: float) -> int:
     n_clutch = dt * stiffness_rate(p, smooth_sign=False) / RATE_CLUTCH
     n_all = dt * stiffness_rate(p) / RATE_ALL
-    return max(1, int(math.ceil(max(n_clutch, n_all) - 1e-9)))
+    n = max(n_clutch, n_all)
+    if not math.isfinite(n) or n > 1e15:  # a stiffness bound that overflowed: refused by substeps_for
+        return 10 ** 15
+    return max(1, int(math.ceil(n - 1e-9)))
+
+
+# The most RK4 substeps a period may take: the period kernel unrolls them into one compiled function and
+# the shipped pairs need 3 at 1 kHz; a drive that needs more is stiffer than the model is meant for here
+# (a smooth-sign speed near zero, a huge viscous term or torque on a tiny inertia).
+MAX_SUBSTEPS = 200
+
+
+def substeps_for(p: Params, dt: float, substeps: int = 0, what: str = "simulation.dt") -> int:
+    """The substeps per period of ``dt`` (``substeps`` if given, else from the stiffness bound), or
+    WorkLimitError naming what was asked and why when more than MAX_SUBSTEPS."""
+    from hil.errors import WorkLimitError
+
+    try:
+        with np.errstate(all="ignore"):
+            n = int(substeps) if substeps else choose_substeps(p, dt)
+    except (np.linalg.LinAlgError, ValueError, OverflowError, ZeroDivisionError):
+        n = 10 ** 15
+    if n > MAX_SUBSTEPS:
+        shown = "more than 1e15" if n >= 10 ** 15 else f"{n}"
+        raise WorkLimitError(f"the model needs {shown} RK4 substeps per period of {dt * 1e3:g} ms ({what}): more "
+                             f"than {MAX_SUBSTEPS}, the bounded work of one period. Its stiffness (friction.smooth_speed, "
+                             "friction.viscous, clutch coupling, motor.torque_max against the inertias) is beyond "
+                             "what this model integrates: raise friction.smooth_speed or the inertias, or lower the "
+                             "damping terms")
+    return n
+
+
+# A state the model may reach: finite, and its speeds within 10x the largest config speed (hil.config.MAX_SPEED):
+# beyond, a run has diverged (an absurd load or initial speed, a limit far beyond the drive's), and it is
+# stopped with the first such state named instead of writing NaN telemetry and exiting 0
+MAX_STATE_SPEED = 1e6  # rad/s
+
+
+def divergence(x: np.ndarray, t: float) -> str:
+    """"" for a state the model may reach, else the line naming its first bad value and the time."""
+    for k, v in enumerate(x[:2]):  # w_m, w_f
+        if not abs(v) <= MAX_STATE_SPEED:
+            return _diverged(STATE[k], float(v), t)
+    for k in range(2, len(x)):
+        if not math.isfinite(x[k]):
+            return _diverged(STATE[k], float(x[k]), t)
+    return ""
+
+
+def _diverged(name: str, v: float, t: float) -> str:
+    what = "not finite" if not math.isfinite(v) else f"beyond {MAX_STATE_SPEED:g} rad/s"
+    return (f"the run diverged at t = {t:.6g} s: {name} = {v:.6g} ({what}; the first such state). The inputs drive the "
+            "model beyond any physical value: check the load, the initial speeds and the config's limits")
+
+
+def check_run(x: np.ndarray, t: np.ndarray) -> None:
+    """DivergedError at the first period of a run (states x (N+1, NX) at times t) that left the model's range."""
+    from hil.errors import DivergedError
+
+    ok = np.isfinite(x).all(axis=1) & (np.abs(x[:, :2]) <= MAX_STATE_SPEED).all(axis=1)
+    if not ok.all():
+        k = int(np.argmin(ok))
+        raise DivergedError(divergence(x[k], float(t[k])))
+
+
+def check_state(x: np.ndarray, t: float) -> None:
+    """DivergedError if one state left the model's range (the per-period check of a closed loop)."""
+    s = float(x.sum())
+    if s - s != 0.0 or abs(x[0]) > MAX_STATE_SPEED or abs(x[1]) > MAX_STATE_SPEED:  # nan or inf anywhere
+        why = divergence(x, t)
+        if why:
+            from hil.errors import DivergedError
+
+            raise DivergedError(why)
+
+
+# The most periods one run held in memory may have (hil simulate, the bench): about 400 bytes of telemetry
+# and states per period, so 2e6 periods are about 0.8 GB (2000 s at 1 kHz; the longest shipped scenario is 60 s).
+MAX_PERIODS = 2_000_000
+BYTES_PER_PERIOD = 400
+
+
+def periods_for(duration: float, dt: float, what: str = "duration") -> int:
+    """The periods of a run of ``duration`` s at ``dt`` s, or WorkLimitError (what was asked, the limit,
+    the memory it would take) when more than MAX_PERIODS."""
+    from hil.errors import WorkLimitError
+
+    n = duration / dt if dt > 0 else math.inf
+    if not n <= MAX_PERIODS:
+        gb = n * BYTES_PER_PERIOD / 1e9
+        cap_gb = MAX_PERIODS * BYTES_PER_PERIOD / 1e9
+        raise WorkLimitError(f"{what} {duration:g} s at {dt * 1e3:g} ms per period is {n:.3g} periods, about {gb:.3g} "
+                             f"GB held in memory: more than {MAX_PERIODS:.0e} periods ({cap_gb:g} GB). Shorten the run "
+                             "or lengthen simulation.dt")
+    return int(round(n))
 
 
 # --- the symbolic substep --------------------------------------------------------------------------
@@ -334,10 +428,11 @@ class RunResult:
 class Integrator:
     """Advances the model by periods of dt, each made of ``substeps`` RK4 substeps."""
 
-    def __init__(self, params: Params, dt: float, substeps: int = 0, compile: bool | None = None):
+    def __init__(self, params: Params, dt: float, substeps: int = 0, compile: bool | None = None,
+                 what: str = "simulation.dt"):
         self.p = params
         self.dt = float(dt)
-        self.substeps = int(substeps) if substeps else choose_substeps(params, dt)
+        self.substeps = substeps_for(params, dt, substeps, what)
         self.h = self.dt / self.substeps
         self._pvec = params.vector()
         self._sub, self._chunk = kernels(params, compile)

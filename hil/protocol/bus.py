@@ -102,6 +102,8 @@ def open_bus(cfg: CanConfig, receive_ids: Iterable[int] | None = None, **overrid
     channel = kwargs.get("channel", "(from can.conf)")
     if interface == "udp_multicast":
         raise BusError("interface udp_multicast is refused: it joins a multicast group on the network")
+    if interface == "socketcand":
+        _probe(kwargs.get("host", cfg.host), int(kwargs.get("port", cfg.port)), interface, channel)
     try:
         bus = can.Bus(**kwargs)
     except Exception as exc:  # CanInterfaceNotImplementedError, CanInitializationError, OSError, ValueError, ...
@@ -114,6 +116,22 @@ def open_bus(cfg: CanConfig, receive_ids: Iterable[int] | None = None, **overrid
             bus.shutdown()
             raise BusError(f"can bus {interface}:{channel}: cannot set receive filters ({exc})") from None
     return bus
+
+
+PROBE_TIMEOUT = 1.0  # s: how long a TCP daemon (socketcand) may take to accept before the bus is refused
+
+
+def _probe(host: str, port: int, interface: str, channel: Any) -> None:
+    """One TCP connection to a daemon before python-can's client (which retries and logs a warning per try,
+    500 000 lines in 10 s): a daemon that is not there is one BusError line within PROBE_TIMEOUT."""
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=PROBE_TIMEOUT):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise BusError(f"can bus {interface}:{channel}: no daemon at {host}:{port} ({why})") from None
 
 
 def poller(bus: can.BusABC) -> Callable[[], can.Message | None]:

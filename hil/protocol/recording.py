@@ -211,14 +211,14 @@ class CanRecorder:
                                   channel=msg.channel if channel is None else channel, dlc=msg.dlc, data=msg.data,
                                   is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
                                   error_state_indicator=msg.error_state_indicator, check=False)
-            self._writer.on_message_received(msg)
-            self.count += 1
-            if self.count >= self._check_at:
+            if self.count >= self._check_at:  # before the frame: a part opens only with a frame to hold
                 self._check_at = self.count + ROTATE_CHECK
                 if self.rotation:
                     size = getattr(self._writer, "file_size", None)
                     if self.rotation.due(size() if size else None, time.monotonic() - self._opened):
                         self._rotate()
+            self._writer.on_message_received(msg)
+            self.count += 1
 
     __call__ = write
 
@@ -279,16 +279,37 @@ def exit_on_signals(exit_code: int = 128 + signal.SIGTERM) -> Iterator[None]:
 
 
 def read_log(path: str | os.PathLike[str]) -> Iterator[can.Message]:
-    """The frames of a python-can log file (format by suffix)."""
+    """The frames of a python-can log file (format by suffix). A file python-can cannot read (empty,
+    truncated, not text, not of its suffix's format) or that holds no frame is one ProtocolError line
+    naming the file, what was wrong and how many frames came before."""
     p = Path(path)
     if not p.is_file():
         raise ProtocolError(f"{p}: no such log file")
+    if p.stat().st_size == 0:
+        raise ProtocolError(f"{p}: empty file, no frames")
+    n = 0
     try:
         reader = can.LogReader(str(p))
     except ValueError as exc:
         raise ProtocolError(f"{p}: {exc}") from None
-    with reader:
-        yield from reader
+    except Exception as exc:  # a reader's own parse error at the file's header (struct.error, BLFParseError, ...)
+        raise ProtocolError(f"{p}: not a readable {p.suffix} log ({_what(exc)})") from None
+    try:
+        with reader:
+            for msg in reader:
+                n += 1
+                yield msg
+    except ProtocolError:
+        raise
+    except Exception as exc:  # UnicodeDecodeError in a text log, a truncated BLF container, a malformed line
+        raise ProtocolError(f"{p}: not a readable {p.suffix} log after {n} frames ({_what(exc)})") from None
+    if n == 0:
+        raise ProtocolError(f"{p}: no frames (not a {p.suffix} log python-can can read, or an empty one)")
+
+
+def _what(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text[:120]}" if text else type(exc).__name__
 
 
 @dataclass(frozen=True)

@@ -107,7 +107,7 @@ def setup_realtime(priority: int = 0, cpu: int = -1, lock_memory: bool = False, 
     if cpu >= 0:
         try:
             os.sched_setaffinity(0, {cpu})
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, OverflowError) as exc:
             problems.append(f"realtime.cpu = {cpu}: {exc}")
     if lock_memory:
         try:

@@ -187,14 +187,15 @@ class CsvTelemetry(TelemetrySink):
         log.info("telemetry: part %d: %s", len(self.paths), nxt)
 
     def row(self, values: Sequence[float]) -> None:
+        if self.rotation and self.rows >= self._check_at:  # before the row: a part opens only with a row to hold
+            self._check_at = self.rows + ROTATE_CHECK
+            self.flush()
+            if self.rotation.due(self._fh.tell(), time.monotonic() - self._opened):
+                self._rotate()
         self._pending.append(self._fmt % tuple(values))
         self.rows += 1
         if len(self._pending) >= self.flush_rows:
             self.flush()
-            if self.rotation and self.rows >= self._check_at:
-                self._check_at = self.rows + ROTATE_CHECK
-                if self.rotation.due(self._fh.tell(), time.monotonic() - self._opened):
-                    self._rotate()
 
     def flush(self) -> None:
         if self._fh is None or self.closed:

@@ -12,8 +12,10 @@ Every key has a default, so a config without a `can:` section runs on the in-pro
                                 #   here override it
       receive_own_messages: false
       fd: false                 # must stay false: drive.dbc defines classic CAN frames
-      host: 127.0.0.1           # socketcand server address (loopback only)
+      host: 127.0.0.1           # socketcand server address
       port: 29536               # socketcand server port
+      allow_remote_host: false  # true: a remote channel (ws://HOST:PORT/) or socketcand host may be another
+                                #   machine (a CAN gateway); false: loopback only (see below)
       dbc: ""                   # DBC file (relative: to the config file); "" = the project's dbc/drive.dbc
       e2e_max_delta_counter: 3  # counter steps accepted as in sequence (AUTOSAR MaxDeltaCounter), 1..14:
                                 #   up to 2 lost frames in a row and the next good frame is used
@@ -26,9 +28,13 @@ Every key has a default, so a config without a `can:` section runs on the in-pro
       timeout_cycles: 3         # a message is stale after this many of its periods without a good frame
       timeouts: {}              # per-message override in seconds, e.g. {MotorFb: 0.005}
 
-The remote (python-can-remote) and socketcand transports are for processes on one machine here:
-their addresses must be loopback (127.0.0.1, ::1, localhost). ``udp_multicast`` is refused (it joins a
-multicast group on the default network interface).
+The remote (python-can-remote) and socketcand transports carry the drive's commands over TCP without any
+authentication or encryption: anyone who reaches that port can command torque, and anyone on the path
+can read or change the frames (the E2E CRC is no protection against a deliberate sender). So their
+addresses must be loopback (127.0.0.1, ::1, localhost) unless ``allow_remote_host: true`` (or `hil run
+--allow-remote-host`) says the lab reaches its CAN through a gateway on another host on purpose, on a
+network it controls. One rule for the config and the command line (``bus_problems``).
+``udp_multicast`` is refused (it joins a multicast group on the default network interface).
 """
 
 from __future__ import annotations
@@ -58,6 +64,7 @@ class CanConfig:
     host: str = "127.0.0.1"  # socketcand
     port: int = 29536  # socketcand
     dbc: str = ""  # resolved path of the DBC, "" = the project's
+    allow_remote_host: bool = False
     e2e_max_delta_counter: int = 3
     e2e_resync_after: float = 0.5  # s; 0 = never
     e2e_fault_threshold: int = 3
@@ -92,34 +99,80 @@ def _resolve_dbc(path: str, source: str) -> str:
     return os.path.join(os.path.dirname(os.path.abspath(source)), path)
 
 
-def load_can(sec: Section) -> CanConfig:
+def bus_problems(interface: str, channel: str, host: str, allow_remote_host: bool,
+                 host_given: bool = True) -> list[tuple[str, str, str]]:
+    """(key, value, rule) of each way a bus's interface / channel / host breaks the transport rules (the one
+    rule of the config's `can:` section and of `--interface` / `--channel` on a command line)."""
     import can
 
+    out = []
+    if interface in UNSAFE_INTERFACES:
+        out.append(("interface", interface, UNSAFE_INTERFACES[interface]))
+    elif interface not in can.VALID_INTERFACES:
+        out.append(("interface", interface, "must be a python-can interface: "
+                    + ", ".join(sorted(can.VALID_INTERFACES - set(UNSAFE_INTERFACES)))))
+    remote_rule = ("is not a loopback address: the remote transport has no authentication (anyone reaching it "
+                   "commands torque); set can.allow_remote_host: true (hil run --allow-remote-host) for a gateway "
+                   "on purpose")
+    if interface == "remote":
+        url = urlsplit(channel if "://" in channel else "ws://" + channel)
+        try:
+            port = url.port  # ValueError for a port outside 0..65535
+        except ValueError:
+            port = None
+        if not (url.scheme in ("ws", "wss") and url.hostname and port and 1 <= port <= 65535):
+            out.append(("channel", channel, "for interface remote must be ws://HOST:PORT/ with a port 1..65535 "
+                                            "(python-can-remote server), e.g. ws://127.0.0.1:54701/"))
+        elif not allow_remote_host and not is_loopback(url.hostname or ""):
+            out.append(("channel", channel, f"host {url.hostname} {remote_rule}"))
+    if (interface == "socketcand" or host_given) and not allow_remote_host and not is_loopback(host):
+        out.append(("host", host, f"{host} {remote_rule}"))
+    return out
+
+
+def with_overrides(cfg: CanConfig, interface: str | None = None, channel: str | None = None,
+                   allow_remote_host: bool = False) -> CanConfig:
+    """``cfg`` with a command line's --interface / --channel / --allow-remote-host, checked by the same rule
+    as the config's (``bus_problems``); a problem is a ConfigError naming the flag."""
+    from dataclasses import replace
+
+    from hil.errors import ConfigError
+
+    changes: dict[str, Any] = {}
+    if interface:
+        changes["interface"] = interface
+    if channel:
+        changes["channel"] = str(channel)
+    if allow_remote_host:
+        changes["allow_remote_host"] = True
+    if not changes:
+        return cfg
+    new = replace(cfg, **changes)
+    flags = {"interface": "--interface", "channel": "--channel", "host": "can.host"}
+    problems = [f"{flags[key] if key in changes else 'can.' + key} = {value!r}: {rule}"
+                for key, value, rule in bus_problems(new.interface, new.channel, new.host, new.allow_remote_host,
+                                                     host_given="host" in new.explicit)]
+    if problems:
+        raise ConfigError(problems)
+    return new
+
+
+def load_can(sec: Section) -> CanConfig:
     d = CanConfig()
     explicit = frozenset(k for k in sec.data if isinstance(k, str))
     interface = sec.string("interface", d.interface)
-    if interface in UNSAFE_INTERFACES:
-        sec.check(False, "interface", interface, UNSAFE_INTERFACES[interface])
-    else:
-        sec.check(interface in can.VALID_INTERFACES, "interface", interface,
-                  "must be a python-can interface: " + ", ".join(sorted(can.VALID_INTERFACES - set(UNSAFE_INTERFACES))))
     channel_value = sec.raw("channel", d.channel)
     if isinstance(channel_value, bool) or not isinstance(channel_value, (str, int)):
         sec.check(False, "channel", channel_value, "must be a string or an integer")
         channel_value = d.channel
     channel = str(channel_value)
-    if interface == "remote":
-        url = urlsplit(channel if "://" in channel else "ws://" + channel)
-        if sec.check(url.scheme in ("ws", "wss") and url.hostname and url.port, "channel", channel,
-                     "for interface remote must be ws://127.0.0.1:PORT/ (python-can-remote server)"):
-            sec.check(is_loopback(url.hostname or ""), "channel", channel,
-                      "the remote server must be on a loopback address (127.0.0.1, ::1)")
     bitrate = sec.number("bitrate", d.bitrate, integer=True, lo=10_000, hi=MAX_CLASSIC_BITRATE)
     fd = sec.boolean("fd", d.fd)
     sec.check(not fd, "fd", fd, "CAN FD is not supported: drive.dbc defines classic CAN frames")
     host = sec.string("host", d.host)
-    if interface == "socketcand" or sec.has("host"):
-        sec.check(is_loopback(host), "host", host, "must be a loopback address (127.0.0.1, ::1, localhost)")
+    allow_remote = sec.boolean("allow_remote_host", d.allow_remote_host)
+    for key, value, rule in bus_problems(interface, channel, host, allow_remote, host_given=sec.has("host")):
+        sec.check(False, key, value, rule)
     port = sec.number("port", d.port, integer=True, lo=1, hi=65535)
     dbc = _resolve_dbc(sec.string("dbc", d.dbc), sec.problems.source)
     if dbc:
@@ -134,6 +187,7 @@ def load_can(sec: Section) -> CanConfig:
         fd=False,
         host=host,
         port=int(port),
+        allow_remote_host=allow_remote,
         dbc=dbc,
         e2e_max_delta_counter=int(sec.number("e2e_max_delta_counter", d.e2e_max_delta_counter, integer=True, lo=1,
                                              hi=14)),

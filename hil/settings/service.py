@@ -121,7 +121,7 @@ def load_service(sec: Section) -> ServiceConfig:
     r = d.realtime
     realtime = RealtimeConfig(
         priority=rt.number("priority", r.priority, integer=True, nonneg=True, hi=99),
-        cpu=rt.number("cpu", r.cpu, integer=True, lo=-1),
+        cpu=rt.number("cpu", r.cpu, integer=True, lo=-1, hi=1023),  # Linux CPU_SETSIZE; hil run: this machine's
         lock_memory=rt.boolean("lock_memory", r.lock_memory),
         timer_slack_ns=rt.number("timer_slack_ns", r.timer_slack_ns, integer=True, positive=True),
         spin_us=rt.number("spin_us", r.spin_us, integer=True, nonneg=True, hi=10000),
