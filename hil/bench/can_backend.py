@@ -179,7 +179,8 @@ def _run_lockstep(cfg: Config, scn: Scenario, strategy: str, *, can_log: str | N
             "loop_wall": wall, "missed_syncs": missed,
             "state": summary.run_state, "fault": summary.fault, "frames_sent_hw": int(sum(st.sent.values())),
             "frames_received_hw": st.received, "commands": st.commands, "e2e": summary.e2e,
-            "transitions": len(summary.transitions), "can_log": can_log or ""}
+            "transitions": len(summary.transitions), "can_log": can_log or "",
+            "estimator": {"kind": svc.mon.estimator.kind, **svc.mon.estimator.stats()}}
     if recorder is not None:  # frame time = can_log_epoch + simulated time (Unix s)
         info.update(can_log_epoch=recorder.epoch, can_log_frames=recorder.count)
     return data, info
