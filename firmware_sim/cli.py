@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 from typing import Any
 
 from hil.cli_common import MAX_DURATION, Parser, add_recording_options, number_arg, rotation_args, run_reporting, \
@@ -182,6 +183,9 @@ def _run(args: Any) -> int:
         finally:
             if restore is not None:
                 restore()
+                if stop:  # a stop signal began the shutdown: later ones are ignored until the process has exited
+                    for sig in (signal.SIGTERM, signal.SIGINT):
+                        signal.signal(sig, signal.SIG_IGN)
     return 0
 
 

@@ -122,3 +122,27 @@ def test_firmware_sim_can_log_path_problems_are_one_line(tmp_path, bad, words):
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2 and words in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_burst_of_sigterms_never_skips_hil_runs_flush(tmp_path):
+    """Fact: hil run hit by a burst of SIGTERMs stops at the first and keeps its handlers until its CAN log and
+    telemetry are flushed and the bus closed: exit 0, and the log holds every frame it says it recorded."""
+    log_path = tmp_path / "run.blf"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", config_path("paper-viscous"),
+                             "--speed", "0", "--clock", "wall", "--can-log", str(log_path), "--telemetry",
+                             str(tmp_path / "run.csv")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT)
+    try:
+        for line in proc.stderr:
+            if "state INIT" in line:
+                break
+        time.sleep(0.5)
+        for _ in range(30):
+            proc.send_signal(signal.SIGTERM)
+            time.sleep(0.003)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-600:]
+    stated = int(out.split("CAN log: ")[1].split("(")[1].split(" frames")[0])
+    assert stated > 100 and len(list(read_log(log_path))) == stated

@@ -190,7 +190,10 @@ def _run(args: Any) -> int:
             notifier.close()
         finally:
             for sig, handler in previous.items():
-                signal.signal(sig, handler)
+                # a stop signal began the shutdown: later ones are ignored until the process has exited (Python
+                # puts SIG_DFL back at its own exit for a handler of its own, not for SIG_IGN)
+                stopping = stop and sig in (signal.SIGTERM, signal.SIGINT)
+                signal.signal(sig, signal.SIG_IGN if stopping else handler)
     print(summary.line())
     print("timing: " + summary.timing)
     if telemetry_path:

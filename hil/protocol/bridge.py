@@ -51,6 +51,7 @@ QUEUE_FRAMES = 4096  # frames waiting for one client (under 2 MB); beyond, the o
 SEND_TIMEOUT = 1.0  # s a send to one client may block before the client is dropped as stalled
 SEND_BUFFER = 256 * 1024  # bytes of the kernel's send buffer per client (about 10 000 frames)
 BURST = 0.05  # s of frames at max_rate a client may send at once
+RECV_BUFFER = 64 * 1024  # bytes the kernel holds from one client: the backlog a flood leaves is small
 
 
 def max_frame_rate(bitrate: float) -> float:
@@ -74,6 +75,70 @@ class DroppingQueue(queue.Queue):
                 self.dropped += 1
             self._put(item)
             self.not_empty.notify()
+
+
+class FrameReader:
+    """The client -> bridge direction of a websocket (RFC 6455 frames, masked as a client sends them), read in
+    chunks of up to 64 kB: ``frames()`` yields (opcode, payload) for each frame of the chunk, unmasking only
+    the payloads the caller keeps (``keep(opcode)``), so a frame dropped unread costs its header's parse
+    only. python-can-remote's own reader takes three socket calls and a per-byte unmasking loop per frame."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.buf = bytearray()
+
+    def read(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for data and append what came; False once the peer has closed."""
+        import select
+
+        if not select.select([self.sock], [], [], timeout)[0]:
+            return True
+        chunk = self.sock.recv(65536)
+        if not chunk:
+            return False
+        self.buf += chunk
+        return True
+
+    def frames(self, keep: Callable[[int], bool]) -> Any:
+        buf = self.buf
+        pos, n = 0, len(buf)
+        while n - pos >= 2:
+            b0, b1 = buf[pos], buf[pos + 1]
+            length = b1 & 0x7F
+            head = 2
+            if length == 126:
+                if n - pos < 4:
+                    break
+                length = int.from_bytes(buf[pos + 2:pos + 4], "big")
+                head = 4
+            elif length == 127:
+                if n - pos < 10:
+                    break
+                length = int.from_bytes(buf[pos + 2:pos + 10], "big")
+                head = 10
+                if length > MAX_WS_FRAME:
+                    raise ProtocolError(f"websocket frame of {length} bytes")
+            masked = b1 & 0x80
+            start = pos + head + (4 if masked else 0)
+            end = start + length
+            if end > n:
+                break
+            opcode = b0 & 0x0F
+            if not b0 & 0x80:
+                raise ProtocolError("fragmented websocket frame (python-can-remote never sends one)")
+            payload = None
+            if keep(opcode):
+                payload = bytes(buf[start:end])
+                if masked and length:
+                    mask = bytes(buf[start - 4:start]) * (length // 4 + 1)
+                    payload = (int.from_bytes(payload, "big") ^ int.from_bytes(mask[:length], "big")).to_bytes(
+                        length, "big")
+            pos = end
+            yield opcode, payload
+        del buf[:pos]
+
+
+MAX_WS_FRAME = 1 << 20  # bytes: a CAN frame's websocket frame is 25; an event a few hundred
 
 
 def bounded_virtual_bus(channel: str, frames: int, **kwargs: Any) -> can.BusABC:
@@ -150,41 +215,71 @@ class _Client:
 
     def from_client(self) -> None:
         """The client's frames -> the channel: at most its share of max_rate frames per second of the bus's
-        own time (token bucket, burst BURST s); beyond, read and dropped."""
-        from can_remote.websocket import WebsocketClosed
+        own time (token bucket, burst BURST s); beyond, read and dropped unparsed (FrameReader)."""
+        from can_remote.protocol import BINARY_MSG_STRUCT, BINARY_MESSAGE_TYPE
 
         b = self.bridge
-        bus, recv, clock = self.bus, self.proto.recv, b.clock
+        bus, clock = self.bus, b.clock
         cap = max(8.0, b.max_rate * BURST)
-        tokens, last = cap, clock()
+        state = {"tokens": cap, "last": clock()}
+        reader = FrameReader(self.sock)
+        unpack = BINARY_MSG_STRUCT.unpack_from
+        flags_of = (0x1, 0x2, 0x4, 0x8, 0x10, 0x20)
+
+        def keep(opcode: int) -> bool:
+            """A binary frame (a CAN frame) is kept only while the client has tokens; any other opcode is."""
+            if opcode != 0x2:
+                return True
+            if state["tokens"] < 1.0:
+                now = clock()
+                if now > state["last"]:  # a share of what the bus carries in the time since (clients now)
+                    state["tokens"] = min(cap, state["tokens"] + (now - state["last"]) * b.max_rate
+                                          / max(1, len(b._clients)))
+                state["last"] = now
+                if state["tokens"] < 1.0:
+                    self.refused += 1
+                    if self.refused == 1 or self.refused % 100_000 == 0:
+                        log.warning("bridge: client %s sends more than its share of what the bus carries "
+                                    "(%.0f frames/s): %d frames dropped so far", self.name, b.max_rate, self.refused)
+                    return False
+            state["tokens"] -= 1.0
+            return True
+
         try:
             while self.running:
-                event = recv(0.25)
-                if event is None:
-                    continue
-                if isinstance(event, can.Message):
-                    if tokens < 1.0:
-                        now = clock()
-                        if now > last:  # a share of what the bus carries in the time since (clients connected now)
-                            tokens = min(cap, tokens + (now - last) * b.max_rate / max(1, len(b._clients)))
-                        last = now
-                        if tokens < 1.0:
-                            self.refused += 1
-                            if self.refused == 1 or self.refused % 100_000 == 0:
-                                log.warning("bridge: client %s sends more than its share of what the bus carries "
-                                            "(%.0f frames/s): %d frames dropped so far", self.name, b.max_rate,
-                                            self.refused)
-                            continue
-                    tokens -= 1.0
-                    bus.send(event)
-                # periodic tasks of python-can-remote are not offered: a simulator's bus has no use for them
-        except WebsocketClosed:
-            pass
+                if not reader.read(0.25):
+                    break  # the client closed its side
+                for opcode, payload in reader.frames(keep):
+                    if payload is None:
+                        continue  # a CAN frame over the client's share: dropped unread
+                    if opcode == 0x2:
+                        if payload and payload[0] == BINARY_MESSAGE_TYPE and len(payload) >= 15:
+                            ts, arb_id, dlc, flags = unpack(payload, 1)
+                            ext, rtr, err, fd, brs, esi = (bool(flags & f) for f in flags_of)
+                            bus.send(can.Message(timestamp=ts, arbitration_id=arb_id, dlc=dlc, is_extended_id=ext,
+                                                 is_remote_frame=rtr, is_error_frame=err, is_fd=fd, bitrate_switch=brs,
+                                                 error_state_indicator=esi, data=payload[15:], check=False))
+                    elif opcode == 0x1:
+                        self._event(payload)
+                    elif opcode == 0x9:  # PING
+                        self.ws.send_frame(0xA, payload)
+                    elif opcode == 0x8:  # CLOSE
+                        self.running = False
+                        break
         except Exception as exc:  # a reset connection, a malformed frame, a closed bus
             if self.running:
                 self.why = self.why or _why(exc)
         finally:
             self.running = False
+
+    def _event(self, payload: bytes) -> None:
+        """A JSON event of a client of the text protocol (can.json.v1): its CAN messages go onto the channel;
+        periodic tasks are not offered (a simulator's bus has no use for them)."""
+        import json
+
+        event = json.loads(payload.decode("utf-8"))
+        if isinstance(event, dict) and event.get("type") == "message":
+            self.bus.send(can.Message(**event["payload"]))
 
     # --- tear-down ---------------------------------------------------------------------------------
     def _close_socket(self, status: int | None = None, reason: str = "") -> None:
@@ -308,6 +403,7 @@ class RemoteBridge:
         usec = int(round((self.send_timeout - sec) * 1e6))
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", sec, usec))
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.send_buffer)  # what the kernel holds for it
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER)  # ... and from it
         ws = WebSocket(None, protocol, sock=sock)
         name = handler.address_string() + f":{handler.client_address[1]}"
         client = _Client(self, ws, sock, name)
