@@ -34,7 +34,11 @@ def main() -> int:
     args = ap.parse_args()
     budget = 20.0 if args.quick else args.budget
     logging.disable(logging.CRITICAL)  # the commands' own log lines: not what is counted
-    fz = Fuzzer(args.seed, limit=args.limit)
+    import shutil
+    import tempfile
+
+    work = tempfile.mkdtemp(prefix="hil-fuzz-")
+    fz = Fuzzer(args.seed, limit=args.limit, workdir=work)
     report = fz.run(budget, on_case=lambda n: print(f"\r{n} cases", end="", file=sys.stderr, flush=True)
                     if n % 50 == 0 else None)
     print(file=sys.stderr)
@@ -42,6 +46,10 @@ def main() -> int:
           f"{platform.python_implementation()} {platform.python_version()}, {os.cpu_count()} CPUs")
     print("\n".join(report.lines()))
     print("machine caveat: the case count depends on the machine and its load; the seed fixes the order of the cases")
+    if not (report.by_kind["traceback"] or report.by_kind["nonfinite"]):
+        shutil.rmtree(work, ignore_errors=True)  # kept when a failure is to be reproduced from its input
+    else:
+        print(f"inputs kept in {work}")
     return 1 if report.by_kind["traceback"] or report.by_kind["nonfinite"] else 0
 
 
