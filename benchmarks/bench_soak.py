@@ -17,8 +17,12 @@ trips on, seen once in a 30 s run at load average 3.6).
 
 Printed per run, from the service's telemetry (one row per cycle) and both processes' logs:
 
-- false trips: faults latched by the service or by a virtual driver while nothing was injected (goal 0),
-  each with its reason;
+- trips: faults latched by the service or by a virtual driver while nothing was injected, each with its
+  time and reason, and reset 0.5 s later (SIGUSR1) so the soak goes on. False trips (goal 0): a controller
+  limit tripped where the drive's own timeout did not; losses: the controller was silent beyond the drive's
+  command timeout (the drive stopped too: a real loss on this machine, a stall of the service's process);
+  feedback paused by the simulator: a staleness trip when firmware-sim itself woke 20 ms or more late (its
+  "woke ... late" log line), the feedback really stopped (real drives, other devices, would not pause);
 - the service's wake-up lateness median / p99 / max, its late wake-ups (at least one period late: skipped
   ahead, counted, a fault only beyond lost_time) and overruns (the periods skipped);
 - cycles with a feedback frame missing (MotorFb or EncoderFb not fresh in that cycle, from the telemetry's
@@ -30,9 +34,9 @@ Printed per run, from the service's telemetry (one row per cycle) and both proce
   and on the wall clock as a third client of the bus saw it (limit: drivers.motor.watchdog_timeout); after
   SIGCONT the service's fault, whether it held 1 s, and SIGUSR1 -> in control again.
 
---examples N runs each cross-process example of README.md (a `firmware-sim ... &` line, the `hil run` line
-after it, `kill %1`) N times as written, but with a free port, the telemetry in a temp folder and this
-interpreter for `.venv/bin/`; clean = hil run exits 0 in control with no fault, no driver fault in
+--examples N runs each cross-process example of README.md (`mkdir -p`, a `firmware-sim ... &` line, the
+`hil run` line after it, `kill %1`) N times as written, but with a free port, a temp folder for the relative
+telemetry path and this interpreter for `.venv/bin/`; clean = hil run exits 0 in control with no fault, no driver fault in
 firmware-sim's log.
 """
 
@@ -156,22 +160,29 @@ def soak(args, cfg: str, scn: str, out: str, load: bool, rt: bool) -> dict:
     try:
         proc = hil_run(cfg, sim.url, ["--scenario", scn, "--duration", f"{seconds:g}", "--telemetry", csv_path],
                        err_path, rt)
+        resetter = Resetter(proc, err_path)
         try:
             out_text, _ = proc.communicate(timeout=seconds + 120)
         except subprocess.TimeoutExpired:
             proc.kill()
             out_text, _ = proc.communicate()
+        finally:
+            resetter.stop()
     finally:
         _, sim_err = sim.stop(timeout=20)
         if burner is not None:
             burner.kill()
             burner.wait()
+    with open(os.path.join(out, f"soak-{tag}.sim.log"), "w") as fh:
+        fh.write(sim_err)
     hil_err = lines_of(err_path)
     tel = read_columns(csv_path)
-    period = load_config(cfg).service.period
+    c = load_config(cfg)
+    period = c.service.period
     running = tel["state"] == RUNNING
-    trips = [ln.split(": ", 1)[1] for ln in hil_err if "-> FAULT:" in ln]
-    sim_trips = [ln.split(": ", 1)[1] for ln in sim_err.splitlines() if "-> FAULT" in ln]
+    events = trip_events(hil_err, sim_err.splitlines())
+    losses = [e for e in events if e[2] == "loss"]
+    paused = [e for e in events if e[2] == "simulator"]
     missing = running & ((tel["age_motor"] > 0) | (tel["age_encoder"] > 0))
     late = tel["late"]
     summary = next((ln for ln in out_text.splitlines() if ln.startswith("wall:")), "")
@@ -181,7 +192,11 @@ def soak(args, cfg: str, scn: str, out: str, load: bool, rt: bool) -> dict:
     return {
         "run": tag, "seconds": seconds, "exit": proc.returncode, "summary": summary,
         "cycles": int(late.size), "running_cycles": int(running.sum()),
-        "false_trips": len(trips) + len(sim_trips), "trips": trips + sim_trips,
+        "false_trips": len(events) - len(losses) - len(paused), "losses": len(losses), "sim_paused": len(paused),
+        "trips": [f"{t} {why}" + {"loss": " [+ the drive's own timeout: silent beyond its last line]",
+                                  "simulator": " [the simulator itself paused: the feedback really stopped]"}.get(kind, "")
+                  for t, why, kind in events],
+        "drive_timeout": c.drivers.motor.watchdog_timeout,
         "late": late_stats(late), "late_wakeups": int((late >= period).sum()),
         "overruns": int(tel["overruns"][-1]) if late.size else 0,
         "missing_frame_cycles": int(missing.sum()),
@@ -189,6 +204,64 @@ def soak(args, cfg: str, scn: str, out: str, load: bool, rt: bool) -> dict:
         "sim_overruns": int(m.group(1)) if m else None, "sim_late_wakeups": int(m.group(2)) if m else None,
         "realtime_refused": refused, "telemetry": csv_path,
     }
+
+
+STAMP = re.compile(r"^(\d\d):(\d\d):(\d\d)\.(\d{3}) ")
+
+
+def _stamp(line: str) -> float | None:
+    m = STAMP.match(line)
+    return None if m is None else int(m[1]) * 3600 + int(m[2]) * 60 + int(m[3]) + int(m[4]) / 1e3
+
+
+def trip_events(hil_lines: list[str], sim_lines: list[str]) -> list[tuple[str, str, str]]:
+    """One event per fault latched (the service's, or a driver's not within 1 s of one): (its time stamp, the
+    reason, its kind): "loss" when a driver latched CMD_TIMEOUT in the same second (the controller was silent
+    beyond the drive's own last line: the drive stopped on it too), "simulator" for a STALE_FEEDBACK within
+    0.3 s of the simulator's own late wake-up of 20 ms or more (firmware-sim's "woke ... late" line: the
+    drives' feedback really paused, as real drives, other devices, would not), else "false"."""
+    svc = [(_stamp(ln), ln) for ln in hil_lines if "-> FAULT:" in ln]
+    drv = [(_stamp(ln), ln) for ln in sim_lines if "-> FAULT" in ln]
+    paused = [_stamp(ln) for ln in sim_lines if " late: " in ln and "periods integrated" in ln]
+    out = []
+    used = set()
+    for t, ln in svc:
+        near = [k for k, (td, _) in enumerate(drv) if t is not None and td is not None and abs(td - t) <= 1.0]
+        used.update(near)
+        kind = "false"
+        if any("CMD_TIMEOUT" in drv[k][1] for k in near):
+            kind = "loss"
+        elif "STALE_FEEDBACK" in ln and any(tp is not None and t is not None and abs(tp - t) <= 0.3 for tp in paused):
+            kind = "simulator"
+        out.append((ln[:12], ln.split("-> FAULT: ", 1)[1], kind))
+    for k, (t, ln) in enumerate(drv):
+        if k not in used:
+            out.append((ln[:12], ln.split(": ", 1)[1], "loss" if "CMD_TIMEOUT" in ln else "false"))
+    return out
+
+
+class Resetter:
+    """Keeps a soak measuring after a trip: each fault the service latches is followed 0.5 s later by
+    SIGUSR1 (a reset: accepted once the cause is gone, its FAULT_RESET clears a driver's CMD_TIMEOUT)."""
+
+    def __init__(self, proc: subprocess.Popen, err_path: str):
+        self.proc, self.path = proc, err_path
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._watch, daemon=True)
+        self._th.start()
+
+    def _watch(self) -> None:
+        seen = 0
+        while not self._stop.wait(0.1):
+            lines = lines_of(self.path)
+            new = [ln for ln in lines[seen:] if "-> FAULT:" in ln]
+            seen = len(lines)
+            if new and not self._stop.wait(0.5) and self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGUSR1)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._th.join(2.0)
 
 
 # --- the stop times of issue 12.5 -------------------------------------------------------------------------
@@ -319,8 +392,9 @@ def frozen_controller(cfg: str, out: str, load: bool, rt: bool, tag: str) -> dic
 
 # --- the README's examples -------------------------------------------------------------------------------
 
-def readme_examples() -> list[tuple[str, str]]:
-    """(the firmware-sim line, the hil run command) of each cross-process example in README.md."""
+def readme_examples() -> list[tuple[list[str], str, str]]:
+    """(the `mkdir -p` folders before it, the firmware-sim line, the hil run command) of each cross-process
+    example in README.md."""
     with open(os.path.join(ROOT, "README.md")) as fh:
         text = fh.read().replace("\\\n", " ")
     lines = [ln.strip() for ln in text.splitlines()]
@@ -328,8 +402,9 @@ def readme_examples() -> list[tuple[str, str]]:
     for k, ln in enumerate(lines):
         if ln.startswith(".venv/bin/firmware-sim") and ln.endswith("&"):
             run = next((x for x in lines[k + 1:k + 3] if x.startswith(".venv/bin/hil run")), None)
-            if run is not None:
-                out.append((ln[:-1].strip(), re.sub(r"\s+", " ", run)))
+            dirs = lines[k - 1].split()[2:] if k > 0 and lines[k - 1].startswith("mkdir -p ") else []
+            if run is not None and not run.endswith("&"):  # a run in the foreground (not the operator tools')
+                out.append((dirs, ln[:-1].strip(), re.sub(r"\s+", " ", run)))
     return out
 
 
@@ -340,13 +415,14 @@ def free_port() -> int:
 
 
 def localize(cmd: str, port_from: str, port: int, tmp: str) -> list[str]:
-    """The README's command for this run: this interpreter for .venv/bin/, a free port, telemetry in ``tmp``."""
+    """The README's command for this run: this interpreter for .venv/bin/, a free port, the telemetry's relative
+    path under ``tmp`` (as from a fresh checkout: its folder exists only if the example makes it)."""
     words = shlex.split(cmd.replace(port_from, str(port)))
     exe = {".venv/bin/firmware-sim": [sys.executable, "-m", "firmware_sim.cli"], ".venv/bin/hil": HIL[:]}
     words = exe[words[0]] + words[1:]
     if "--telemetry" in words:
         k = words.index("--telemetry") + 1
-        words[k] = os.path.join(tmp, os.path.basename(words[k]))
+        words[k] = os.path.join(tmp, words[k])
     return words
 
 
@@ -356,12 +432,14 @@ def run_examples(n: int) -> int:
         print("no cross-process example found in README.md")
         return 1
     bad = 0
-    for sim_line, run_line in examples:
+    for dirs, sim_line, run_line in examples:
         port_from = re.search(r"--serve-remote (\d+)", sim_line).group(1)
         clean = 0
         problems: list[str] = []
         for _ in range(n):
             with tempfile.TemporaryDirectory() as tmp:
+                for d in dirs:  # mkdir -p
+                    os.makedirs(os.path.join(tmp, d), exist_ok=True)
                 port = free_port()
                 sim = subprocess.Popen(localize(sim_line, port_from, port, tmp), stdout=subprocess.PIPE,
                                        stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
@@ -394,7 +472,10 @@ def report(r: dict, silent: dict, frozen: dict) -> None:
     med, p99, mx = r["late"]
     print(f"\n== {r['run']}: {r['seconds']:g} s, {r['cycles']} cycles ({r['running_cycles']} RUNNING), "
           f"hil run exit {r['exit']}")
-    print(f"  false trips: {r['false_trips']}" + "".join(f"\n    {t}" for t in r["trips"]))
+    print(f"  false trips: {r['false_trips']} (a controller limit tripped, the drive's own timeout did not); "
+          f"losses: {r['losses']} (the controller silent beyond the drive's {ms(r['drive_timeout'])}: both "
+          f"stopped); feedback paused by the simulator: {r['sim_paused']} (each trip reset 0.5 s later by SIGUSR1, "
+          "the soak goes on)" + "".join(f"\n    {t}" for t in r["trips"]))
     print(f"  lateness median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {mx * 1e3:.1f} ms; "
           f"late wake-ups {r['late_wakeups']}, overruns {r['overruns']}")
     bridged = "n/a (no `bridged` column yet)" if r["bridged_cycles"] is None else str(r["bridged_cycles"])
@@ -402,6 +483,8 @@ def report(r: dict, silent: dict, frozen: dict) -> None:
     print(f"  simulator: {r['sim_late_wakeups']} late wake-ups, {r['sim_overruns']} periods caught up")
     for line in r["realtime_refused"]:
         print(f"  {line}")
+    if not silent and not frozen:
+        return  # --no-stops
     if silent.get("stop") is not None:
         print(f"  all feedback silent: {silent['fault']}, torque 0 {ms(silent['stop'])} after the last MotorFb "
               f"(limit {ms(silent['limit'])}: stale_timeout + 1 cycle)")
@@ -459,7 +542,8 @@ def main() -> int:
     with open(os.path.join(out, "results.json"), "w") as fh:
         json.dump(results, fh, indent=1, default=str)
     print(f"\ntelemetry, logs and results.json in {out}")
-    return 0 if all(x["soak"]["false_trips"] == 0 for x in results) else 1
+    return 0 if all(x["soak"]["false_trips"] == 0 and x["soak"]["losses"] == 0 and x["soak"]["sim_paused"] == 0
+                    for x in results) else 1
 
 
 if __name__ == "__main__":

@@ -16,7 +16,9 @@ SIGINT/SIGTERM handlers of ``install_signal_handlers``, or by the caller).
   only the newest frames, and counts the wake-up (``late_wakeups``) and the periods (``overruns``). One
   catch-up integrates at most ``max_catch_up`` seconds (bounded work: about 10 us of CPU per period on this VM);
   beyond that the simulated time falls behind the wall clock by the excess (``lost``, one warning line
-  each time): the drives and the plant pause for it, as a suspended machine would.
+  each time): the drives and the plant pause for it, as a suspended machine would. A wake-up 20 ms or more
+  late is one info line (the drives' feedback paused that long). What is alive when the loop starts is
+  frozen out of the garbage collector (``gc.freeze``): a full collection would pause the drives.
 
 For a single-process bench, skip these loops and alternate ``hw.poll()``/``hw.advance()`` with the
 controller's cycle yourself.
@@ -25,6 +27,7 @@ controller's cycle yourself.
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import math
 import signal
@@ -41,6 +44,7 @@ __all__ = ["RunStats", "StopFlag", "install_signal_handlers", "run_lockstep", "r
 log = logging.getLogger("firmware_sim")
 WAKE = 0.05  # s: the longest a blocking receive waits before looking at the stop flag again
 MAX_CATCH_UP = 1.0  # s of lost wall time one real-time catch-up integrates (beyond: the simulated time pauses)
+LOG_LATE = 0.02  # s: a real-time wake-up this late is one log line (the drives' feedback paused that long)
 
 
 def install_signal_handlers(stop: StopFlag) -> Callable[[], None]:
@@ -141,10 +145,22 @@ def run_realtime(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFl
     hw.lockstep = send_sync
     set_timer_slack(1)
     stats = RunStats("realtime")
-    period = hw.period
-    cap = max(0, int(max_catch_up / period))  # periods one catch-up may integrate
-    clock = time.perf_counter
+    cap = max(0, int(max_catch_up / hw.period))  # periods one catch-up may integrate
     hw.start()
+    # everything alive now out of the collector's reach: a full collection of the process (about 11 ms here, more
+    # under load) would be a pause of the drives; what the loop allocates per period is no cycle and stays cheap
+    gc.collect()
+    gc.freeze()
+    try:
+        return _realtime_loop(hw, stats, cycles, stop, cap, max_catch_up, keep_lateness)
+    finally:
+        gc.unfreeze()
+
+
+def _realtime_loop(hw: VirtualHardware, stats: RunStats, cycles: int | None, stop: StopFlag | None, cap: int,
+                   max_catch_up: float, keep_lateness: bool) -> RunStats:
+    period = hw.period
+    clock = time.perf_counter
     t0 = start = clock()
     while not _done(hw, cycles, stop):
         deadline = t0 + (hw.cycle + 1) * period
@@ -165,6 +181,9 @@ def run_realtime(hw: VirtualHardware, *, cycles: int | None = None, stop: StopFl
         if cycles is not None:
             behind = min(behind, cycles - hw.cycle - 1)  # not beyond the run's end
         if behind > 0:
+            if behind * period >= LOG_LATE:
+                log.info("woke %.1f ms late: %d periods integrated, their frames not sent", (now - deadline) * 1e3,
+                         behind)
             stats.late_wakeups += 1
             stats.overruns += behind
             hw.catch_up(behind + 1)
