@@ -95,7 +95,8 @@ def test_beyond_the_limit_the_stale_feedback_still_trips_while_the_gap_is_bridge
     after = tel["t"] > 0.3005
     assert np.all(tel["bridged"][after].astype(int) & 1)
     tripped = np.flatnonzero(tel["fault"] != 0)[0]
-    assert 0.3 < tel["t"][tripped] < 0.36 and tel["age_motor"][tripped] >= 1
+    limit = config().service.watchdog.stale_timeout
+    assert 0.3 < tel["t"][tripped] < 0.3 + limit + 0.01 and tel["age_motor"][tripped] >= 1
 
 
 def test_held_is_the_frames_as_they_are():

@@ -27,7 +27,7 @@ def cmd_index_of_trip(rig) -> int:
 def test_silent_feedback_zeroes_torque_within_the_staleness_limit_and_one_cycle(nodes):
     """Fact (issue 12.5, the default limits, lockstep): MotorFb silenced (or all feedback: motor driver,
     encoder node, clutch driver) while running -> the DriveCmd torque is exactly 0 within
-    watchdog.stale_timeout (50 ms) + one cycle of the last good MotorFb (the 2 ms ramp's second step; all
+    watchdog.stale_timeout (80 ms) + one cycle of the last good MotorFb (the 2 ms ramp's second step; all
     silent: ClutchFb, sent every 10 ms, had its last frame earlier and goes stale first), never again non-zero;
     the service latches STALE_FEEDBACK, then SAFE_STOP with the clutch released, and says so in its
     heartbeat."""
@@ -51,7 +51,7 @@ def test_silent_feedback_zeroes_torque_within_the_staleness_limit_and_one_cycle(
         if nodes == ("MotorDriver",):  # the limit itself, to the cycle: the trip, then the ramp's 2 cycles
             assert all(abs(v) > 0 for v in tau[k_loss:k_loss + stale.cycles - 1])
             assert cycles[zero_at] - (loss_cycle - 1) == stale.cycles + lim.ramp_cycles - 1
-            assert "MotorFb missing for 50 ms" in rig.svc.sm.fault_reason
+            assert f"MotorFb missing for {stale.seconds * 1e3:.0f} ms" in rig.svc.sm.fault_reason
         assert all(v == 0.0 for v in tau[zero_at:])
         assert rig.svc.fault == Fault.STALE_FEEDBACK
         assert rig.svc.state == State.SAFE_STOP
@@ -354,7 +354,7 @@ def test_supervisor_reference_run_stop_and_reset_edge():
 def test_supervisor_reference_stale_trips():
     """Fact: when the supervisor is the reference source its SupervisorRef is watched: frames stopping while
     running trip STALE_FEEDBACK after the longer of watchdog.stale_timeout and can.timeout_cycles of its 10 ms
-    period (50 ms by default)."""
+    period (80 ms by default)."""
     ref = SupervisorReference()
     r = FakeRig(config(), ref)
     sup = r.fake.codec.endpoint("Supervisor")
@@ -364,7 +364,7 @@ def test_supervisor_reference_stale_trips():
             r.step(1)
         assert r.svc.driving
         limit = r.svc.lim.stale_of("SupervisorRef").cycles
-        assert limit == 50
+        assert limit == 80
         r.step(limit - 1)
         assert r.svc.state == State.RUNNING
         r.step(2)

@@ -42,15 +42,15 @@ def test_limits_are_the_config_in_cycles():
 
 def test_default_limits_nest_inside_the_drives_command_timeouts():
     """Fact: with the defaults every controller time limit sits inside the drives' command timeout (the last
-    line, 100 ms as moteus): feedback staleness 50 ms + the 2 ms ramp + one period, lost time 80 ms + one
+    line, 100 ms as moteus): feedback staleness 80 ms + the 2 ms ramp + one period, lost time 80 ms + one
     period; the slower ClutchFb is judged after max(stale_timeout, 3 x its 10 ms period); the E2E window
     is 0.1 s = 100 cycles."""
     cfg = config()
     lim = safety.Limits.from_config(cfg, DT, get_codec(None))
     assert safety.nesting_problems(cfg, get_codec(None)) == []
     assert lim.drive_timeout == 0.1 and lim.lost_time + DT <= lim.drive_timeout
-    assert [(s.name, s.cycles) for s in lim.stale] == [("MotorFb", 50), ("EncoderFb", 50), ("ClutchFb", 50),
-                                                      ("SupervisorRef", 50)]
+    assert [(s.name, s.cycles) for s in lim.stale] == [("MotorFb", 80), ("EncoderFb", 80), ("ClutchFb", 80),
+                                                      ("SupervisorRef", 80)]
     assert all(s.seconds + cfg.service.torque_ramp + DT <= lim.drive_timeout for s in lim.stale)
     assert lim.e2e_window_cycles == 100
 

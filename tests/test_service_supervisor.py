@@ -78,7 +78,7 @@ def test_watched_supervisor_is_not_waited_for_and_its_silence_is_no_fault_while_
 
 
 def test_watched_supervisor_silent_while_running_stops_safely_and_a_reset_needs_no_supervisor():
-    """Fact: a watched supervisor silent while running (50 ms: the longer of watchdog.stale_timeout and
+    """Fact: a watched supervisor silent while running (80 ms: the longer of watchdog.stale_timeout and
     can.timeout_cycles x its 10 ms) latches
     STALE_FEEDBACK naming the supervisor; the torque ramps to exactly 0 and the service reaches SAFE_STOP. A reset
     is accepted with the supervisor still silent (a stopped drive does not need it), the drive then stays READY
@@ -116,7 +116,7 @@ def test_hold_supervisor_one_shot_commands():
         for _ in range(3):
             _send(r, sup, req, w)
             r.step(1)
-        r.step(60)  # silent longer than its 50 ms timeout
+        r.step(r.svc.lim.stale_of("SupervisorRef").cycles + 10)  # silent longer than its timeout (80 ms)
 
     try:
         r.step(20)
@@ -133,7 +133,7 @@ def test_hold_supervisor_one_shot_commands():
             _send(r, sup, R.FAULT_RESET)
             r.step(1, motor=False)
         assert r.svc.fault == Fault.STALE_FEEDBACK
-        r.step(60)
+        r.step(r.svc.lim.stale_of("SupervisorRef").cycles + 10)  # silent longer than its timeout
         one_shot(R.FAULT_RESET)  # the same request again, after a silence: an edge, accepted
         assert r.svc.fault == Fault.NONE
     finally:

@@ -161,7 +161,7 @@ def test_service_defaults():
     sc = parse_config(data).service
     assert (sc.rate_hz, sc.clock, sc.enable, sc.torque_ramp) == (1000.0, "wall", "auto", 0.002)
     wd = sc.watchdog
-    assert (wd.stale_timeout, wd.e2e_errors, wd.e2e_window_s, wd.overspeed, wd.willis_cycles) == (0.05, 5, 0.1, 1.05, 5)
+    assert (wd.stale_timeout, wd.e2e_errors, wd.e2e_window_s, wd.overspeed, wd.willis_cycles) == (0.08, 5, 0.1, 1.05, 5)
     assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.08, 0.1, 0.1, 0.5)
     assert sc.realtime.timer_slack_ns == 1 and sc.realtime.priority == 0
 

@@ -13,7 +13,7 @@
                                  # (hides the wake-up latency; costs spin_us / period of a CPU)
       watchdog:                  # every time limit in seconds; docs/safety.md says how they nest inside the
                                  # drives' command timeouts (drivers.*.watchdog_timeout, the last line)
-        stale_timeout: 0.05      # s without a good frame of a control-cycle feedback message (MotorFb,
+        stale_timeout: 0.08      # s without a good frame of a control-cycle feedback message (MotorFb,
                                  # EncoderFb) -> stale -> fault; slower frames (ClutchFb, SupervisorRef) go
                                  # stale after the longer of this and can.timeout_cycles of their own DBC
                                  # period; can.timeouts overrides either per message. With
@@ -73,7 +73,7 @@ class RealtimeConfig:
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    stale_timeout: float = 0.05  # s
+    stale_timeout: float = 0.08  # s
     e2e_errors: int = 5
     e2e_window_s: float = 0.1  # s
     overspeed: float = 1.05
