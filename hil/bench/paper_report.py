@@ -199,7 +199,7 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
     L.append("## What the runs show, claim by claim")
     L.append("")
     L.append("Each verdict is computed from the metrics and the telemetry by the rule stated with it "
-             "(`hil/bench/claims.py`, `RULES`); nothing is written by hand. A rule that holds by construction "
+             "(`hil/bench/claims/`, `RULES`); nothing is written by hand. A rule that holds by construction "
              "(\"can fail?\" no: a strategy's own constraint, a property of any model with inertia, an input the "
              "scenario fixes) is shown as *by construction* and not counted. Explanations come from the ablation "
              "and counterfactual runs listed under each experiment.")
