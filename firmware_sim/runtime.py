@@ -26,7 +26,6 @@ controller's cycle yourself.
 
 from __future__ import annotations
 
-import ctypes
 import gc
 import logging
 import math
@@ -37,7 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_sim.hardware import VirtualHardware
-from hil.service.loops import StopFlag  # one stop flag for the service's loops and these
+from hil.clock import StopFlag, set_timer_slack  # the service's loops share both
 
 __all__ = ["RunStats", "StopFlag", "install_signal_handlers", "run_lockstep", "run_realtime", "set_timer_slack"]
 
@@ -63,15 +62,6 @@ def install_signal_handlers(stop: StopFlag) -> Callable[[], None]:
             signal.signal(sig, h)
 
     return restore
-
-
-def set_timer_slack(ns: int = 1) -> bool:
-    """prctl(PR_SET_TIMERSLACK, ns) for this thread (Linux); False where unavailable."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # 29 = PR_SET_TIMERSLACK
-    except (OSError, AttributeError):
-        return False
 
 
 @dataclass

@@ -11,6 +11,10 @@ from conftest import ROOT
 PACKAGES = ("hil", "firmware_sim")
 # the composition roots: the only hil modules that wire the controller side to the virtual hardware
 COMPOSITION_ROOTS = {"hil.bench.can_backend"}
+# the floors of hil that the virtual hardware stands on (docs/architecture.md): the model, the contract, the
+# config and scenario readers, the command-line conventions, the clock; never the controller above them
+FIRMWARE_SIM_MAY_IMPORT = ("hil.errors", "hil.schema", "hil.shipped", "hil.cli_common", "hil.clock", "hil.settings",
+                           "hil.config", "hil.model", "hil.protocol", "hil.scenario")
 
 
 def _modules() -> dict[str, str]:
@@ -109,3 +113,14 @@ def test_hil_imports_firmware_sim_only_in_the_composition_roots():
     graph = import_graph()
     users = {m for m, deps in graph.items() if m.startswith("hil") and any(d.startswith("firmware_sim") for d in deps)}
     assert users == COMPOSITION_ROOTS
+
+
+def test_firmware_sim_stands_only_on_the_lower_floors():
+    """Fact: the virtual hardware shares the controller's model, contract, readers and clock but not the
+    controller itself: no firmware_sim module imports hil.service, hil.control, hil.bench or any other hil
+    package above the floors it may stand on."""
+    graph = import_graph()
+    allowed = FIRMWARE_SIM_MAY_IMPORT
+    above = {(m, d) for m, deps in graph.items() if m.startswith("firmware_sim") for d in deps
+             if d.startswith("hil") and not any(d == a or d.startswith(a + ".") for a in allowed)}
+    assert above == set()

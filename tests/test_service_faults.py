@@ -479,7 +479,7 @@ def test_raw_can_log_records_both_directions(tmp_path):
 
 def test_wall_clock_sync_option_sends_one_sync_per_cycle():
     """Fact: with service.sync the wall-clock service starts each cycle with a Sync carrying its cycle number."""
-    from hil.service.clock import Tick
+    from hil.clock import Tick
 
     r = FakeRig(config({"sync": True}), ConstantReference(0.0), clock="wall")
     try:

@@ -16,7 +16,7 @@ from rigs import scenario
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
 from hil.config import parse_config
 from hil.errors import ConfigError
-from hil.service.clock import GcPause, WallClock, setup_realtime
+from hil.clock import GcPause, WallClock, setup_realtime
 from hil.service.notify import Notifier
 from hil.service.reference import ConstantReference, ScenarioReference
 from hil.service.state import Fault, State, StateMachine

@@ -1,5 +1,5 @@
-"""The blocking loops around the service's one cycle (``Service.cycle``), and the stop flag they share
-with the virtual hardware's loops (``firmware_sim.runtime`` imports it from here).
+"""The blocking loops around the service's one cycle (``Service.cycle``). The stop flag they share with the
+virtual hardware's loops (``firmware_sim.runtime``) is ``hil.clock.StopFlag`` (re-exported here).
 
 * wall clock: the service is the time master. Real-time set-up (``setup_realtime``: priority, CPU,
   mlockall, timer slack; what cannot be applied is one warning each), gc paused, absolute deadlines
@@ -18,16 +18,14 @@ ramp cycles + 3), and ``Service.close`` sends the final frames.
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from hil.service.clock import GcPause, Tick, WallClock, setup_realtime
+from hil.clock import GcPause, StopFlag, Tick, WallClock, setup_realtime  # StopFlag: re-exported here
 
 log = logging.getLogger("hil.service")
 
 WAKE = 0.05  # s: the longest a blocking lockstep wait sleeps before it looks at the stop flag
-POLL = 0.005  # s: the step of StopFlag.wait
 
 
 @dataclass
@@ -54,34 +52,6 @@ class RunSummary:
         return (f"{self.mode}: {self.cycles} cycles ({self.t:.3f} s) in {self.wall:.3f} s wall ({rate}); "
                 f"final state {self.state}" + (f" fault {self.fault}" if self.fault != "NONE" else "")
                 + f"; ended: {self.reason}")
-
-
-class StopFlag:
-    """Set once (by a signal handler, another thread or the caller), with the reason; ``bool(flag)``
-    tells whether it is set. Setting takes no lock (two plain assignments under the GIL), so a signal
-    handler may set it while the flag is being waited on."""
-
-    def __init__(self) -> None:
-        self.reason = ""
-        self._set = False
-
-    def set(self, reason: str = "stop requested") -> None:
-        if not self._set:
-            self.reason = reason
-            self._set = True
-
-    def __bool__(self) -> bool:
-        return self._set
-
-    def wait(self, timeout: float) -> bool:
-        """Sleep until the flag is set or ``timeout`` s have passed (looking every POLL s); whether set."""
-        end = time.monotonic() + timeout
-        while not self._set:
-            left = end - time.monotonic()
-            if left <= 0:
-                break
-            time.sleep(min(left, POLL))
-        return self._set
 
 
 class Service(Protocol):

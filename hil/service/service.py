@@ -47,7 +47,7 @@ from hil.protocol.codec import get_codec
 from hil.protocol.fit import reference_problems
 from hil.protocol.messages import ClutchMode, DriverState, MotorMode, SupervisorRef, SupervisorRequest
 from hil.service import loops, safety
-from hil.service.clock import Tick
+from hil.clock import Tick
 from hil.service.controller import Controller
 from hil.service.link import Link
 from hil.service.loops import RunSummary, StopFlag

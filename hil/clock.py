@@ -1,4 +1,7 @@
-"""Clocks of the service and the real-time set-up of its process.
+"""The wall clock of a fixed-rate loop, the real-time set-up of its process and the stop flag its loop
+looks at: what the controller service's loops (``hil.service.loops``) and the virtual hardware's
+(``firmware_sim.runtime``) share. The standard library only, at the ground floor, so that the virtual
+hardware takes them without importing the controller service.
 
 WallClock: the service is the time master. Absolute deadlines on CLOCK_MONOTONIC (time.sleep to a
 deadline is clock_nanosleep(TIMER_ABSTIME) on CPython >= 3.11); a wake-up at least one period late is a
@@ -24,6 +27,7 @@ log = logging.getLogger("hil.service")
 
 PR_SET_TIMERSLACK = 29
 MCL_CURRENT, MCL_FUTURE = 1, 2
+POLL = 0.005  # s: the step of StopFlag.wait
 
 
 @dataclass
@@ -95,15 +99,24 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
+def set_timer_slack(ns: int = 1) -> str:
+    """prctl(PR_SET_TIMERSLACK, ns) for the calling thread (Linux: sleeps to a deadline wake within ns, not
+    the default 50 us); "" when applied, else one line saying why not (never raises)."""
+    try:
+        if _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) != 0:
+            return f"timer slack {ns} ns: prctl failed (errno {ctypes.get_errno()})"
+    except (OSError, AttributeError) as exc:
+        return f"timer slack: {exc}"
+    return ""
+
+
 def setup_realtime(priority: int = 0, cpu: int = -1, lock_memory: bool = False, timer_slack_ns: int = 1) -> list[str]:
     """Apply what the process may: returns one line per setting that could not be applied (never raises:
     the service still runs, with a warning, as an unprivileged user)."""
     problems = []
-    try:
-        if _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(timer_slack_ns), 0, 0, 0) != 0:
-            problems.append(f"timer slack {timer_slack_ns} ns: prctl failed (errno {ctypes.get_errno()})")
-    except (OSError, AttributeError) as exc:
-        problems.append(f"timer slack: {exc}")
+    slack = set_timer_slack(timer_slack_ns)
+    if slack:
+        problems.append(slack)
     if cpu >= 0:
         try:
             os.sched_setaffinity(0, {cpu})
@@ -140,3 +153,31 @@ class GcPause:
             gc.enable()
         gc.unfreeze()
         return False
+
+
+class StopFlag:
+    """Set once (by a signal handler, another thread or the caller), with the reason; ``bool(flag)``
+    tells whether it is set. Setting takes no lock (two plain assignments under the GIL), so a signal
+    handler may set it while the flag is being waited on."""
+
+    def __init__(self) -> None:
+        self.reason = ""
+        self._set = False
+
+    def set(self, reason: str = "stop requested") -> None:
+        if not self._set:
+            self.reason = reason
+            self._set = True
+
+    def __bool__(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep until the flag is set or ``timeout`` s have passed (looking every POLL s); whether set."""
+        end = time.monotonic() + timeout
+        while not self._set:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(min(left, POLL))
+        return self._set
