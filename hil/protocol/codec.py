@@ -108,28 +108,24 @@ class Codec:
         specs = self.sent_by(*nodes) if nodes else tuple(self.messages.values())
         return Sender(specs, label="+".join(nodes) or "any node")
 
-    def receiver(self, *nodes: str, max_delta_counter: int = 1, fault_threshold: int = 3,
-                 resync_after: float | None = None) -> "Receiver":
-        """Checker/decoder of the messages addressed to ``nodes`` (no nodes: all, a bus monitor). The
-        defaults are the strictest rules (no lost frame, no resynchronisation); a service takes the
-        config's with ``receiver_for``."""
-        return Receiver(self.received_by(*nodes), set(self.by_id), label="+".join(nodes) or "monitor",
-                        max_delta_counter=max_delta_counter, fault_threshold=fault_threshold,
-                        resync_after=resync_after)
+    def receiver(self, *nodes: str, **rules: Any) -> "Receiver":
+        """Checker/decoder of the messages addressed to ``nodes`` (no nodes: all, a bus monitor). ``rules``:
+        the E2E rules, ``Receiver``'s keywords (max_delta_counter, fault_threshold, resync_after); without
+        them, ``Receiver``'s defaults, the strictest rules (no lost frame, no resynchronisation); a service
+        takes the config's with ``receiver_for``."""
+        return Receiver(self.received_by(*nodes), set(self.by_id), label="+".join(nodes) or "monitor", **rules)
 
     def receiver_for(self, can_cfg: Any, *nodes: str) -> "Receiver":
         """``receiver`` with the E2E rules of a ``can:`` config section (CanConfig): MaxDeltaCounter, the
         fault threshold, the resynchronisation time."""
         return self.receiver(*nodes, **e2e_rules(can_cfg))
 
-    def endpoint(self, *nodes: str, max_delta_counter: int = 1, fault_threshold: int = 3,
-                 resync_after: float | None = None) -> "Endpoint":
-        """Sender + receiver of one node (or of several nodes played by one process)."""
+    def endpoint(self, *nodes: str, **rules: Any) -> "Endpoint":
+        """Sender + receiver of one node (or of several nodes played by one process); ``rules`` as for
+        ``receiver``."""
         if not nodes:
             raise ProtocolError("endpoint: name at least one node")
-        return Endpoint(self.sender(*nodes),
-                        self.receiver(*nodes, max_delta_counter=max_delta_counter, fault_threshold=fault_threshold,
-                                      resync_after=resync_after))
+        return Endpoint(self.sender(*nodes), self.receiver(*nodes, **rules))
 
     def endpoint_for(self, can_cfg: Any, *nodes: str) -> "Endpoint":
         """``endpoint`` with the E2E rules of a ``can:`` config section (CanConfig)."""

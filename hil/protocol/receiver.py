@@ -40,6 +40,7 @@ from hil.protocol import e2e
 from hil.protocol.errors import FrameError, ProtocolError
 from hil.protocol.messages import Payload
 from hil.protocol.spec import MessageSpec, RawOutOfRange, decode_table, from_word, raw_to_slots, slot_fields
+from hil.settings.can import CanConfig
 
 NAN = math.nan
 
@@ -113,10 +114,13 @@ class Receiver:
     ``fault_threshold``: ``e2e_faulted(name)`` once that many bad frames of one message came in a row.
     ``resync_after``: seconds of a sender's silence after which its next frame (CRC good) is the new
     counter reference (at least max_delta_counter + 1 cycle times of the message); None: never.
+    The defaults are the strictest rules (the fault threshold is the ``can:`` section's own default); the
+    config's are ``hil.protocol.codec.e2e_rules``.
     """
 
     def __init__(self, specs: Iterable[MessageSpec], all_ids: set[int] | None = None, label: str = "",
-                 max_delta_counter: int = 1, fault_threshold: int = 3, resync_after: float | None = None):
+                 max_delta_counter: int = 1, fault_threshold: int = CanConfig.e2e_fault_threshold,
+                 resync_after: float | None = None):
         if not 1 <= max_delta_counter <= 14:
             raise ProtocolError(f"max_delta_counter = {max_delta_counter}: must be in 1..14")
         if fault_threshold < 1:
