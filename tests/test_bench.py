@@ -203,7 +203,7 @@ def test_verdicts_follow_the_metrics(cfg):
 
 # --- the sweep ---------------------------------------------------------------------------------------------
 def test_apply_point_scales_what_each_axis_names(cfg):
-    from hil.bench.sweep import apply_point
+    from hil.bench.robustness import apply_point
 
     scn = load_scenario(scenario_path("exp6"))
     c, s = apply_point(cfg, scn, {"flywheel_inertia": 0.3, "viscous_friction": -0.2, "load_amplitude": 0.5,
@@ -219,7 +219,7 @@ def test_apply_point_scales_what_each_axis_names(cfg):
 
 
 def test_grid_levels_and_nominal_point():
-    from hil.bench.sweep import default_axes, grid
+    from hil.bench.robustness import default_axes, grid
 
     assert len(grid(default_axes(3))) == 81
     pts = grid(default_axes(2))
@@ -227,12 +227,12 @@ def test_grid_levels_and_nominal_point():
 
 
 def test_sweep_worst_case_is_the_same_serially_and_in_parallel(cfg):
-    from hil.bench.sweep import Axis, sweep
+    from hil.bench.robustness import Axis, sweep
 
     scn = load_scenario(scenario_path("exp6"))
     variants = (Variant("A", "baseline"), Variant("ES", "energy_shaping"))
     axes = (Axis("flywheel_inertia", (-0.3, 0.3)), Axis("load_amplitude", (-0.5, 0.5)))
-    from hil.bench.sweep import grid
+    from hil.bench.robustness import grid
 
     pts = grid(axes, include_nominal=False)
     serial = sweep(cfg, scn, variants, pts, axes=axes, jobs=1, duration_scale=0.35)
@@ -250,12 +250,9 @@ def test_sweep_shares_one_predictive_solver_per_structure_over_the_grid(cfg, mon
     """The predictive solver is keyed by (N, substeps, coil lag, compile mode) only, the model's numbers
     being run-time parameters: the whole default grid of exp6 needs one, built once before the tasks run,
     in the config's compile mode unless the sweep is told otherwise."""
-    import importlib
-
+    import hil.bench.robustness as sw
     from hil.bench.warmup import solver_structure, warm_up
     from hil.control import rti
-
-    sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
 
     scn = load_scenario(scenario_path("exp6"))
     pts = sw.grid(sw.default_axes())
@@ -277,13 +274,10 @@ def test_can_backend_warm_up_builds_the_solver_of_the_service_rate(cfg, monkeypa
     """Fact: on the CAN backend the strategy runs at service.rate_hz, not simulation.dt; the warm-up builds
     that solver structure (here 250 Hz: a 4x longer stage needs 5 RK4 substeps, not 2), so parallel workers
     find it built instead of compiling it side by side."""
-    import importlib
-
+    import hil.bench.robustness as sw
     import hil.control.rti as rti
     from hil.bench.experiments import RunTask
     from hil.bench.warmup import solver_structure, warm_up
-
-    sw = importlib.import_module("hil.bench.sweep")  # hil.bench.sweep is also the package's function
     from hil.control import make_strategy
     from hil.model import Params
 
@@ -432,7 +426,7 @@ def test_mismatch_keeps_the_controller_on_the_nominal_config(cfg):
     the baseline holds the nominal coupling_max (2.0) against a plant whose clutch is 25 % weaker; in the
     matched view it is handed the perturbed config and holds that clutch's coupling_max (1.5)."""
     from hil.bench.runner import run
-    from hil.bench.sweep import apply_point
+    from hil.bench.robustness import apply_point
 
     scn = load_scenario(scenario_path("exp6"))
     pcfg, pscn = apply_point(cfg, scn, {"clutch_bounds": -0.25})

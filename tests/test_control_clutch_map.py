@@ -8,7 +8,7 @@ import pytest
 
 from conftest import PAIRS, config_path
 from hil.config import load_config
-from hil.control.clutch_map import ClutchMap
+from hil.control.clutch_inverse import ClutchMap
 from hil.control.common import motor_torque_for
 from hil.model import Params, equations as eq
 from hil.model.clutch import current_for_value

@@ -124,3 +124,25 @@ def test_firmware_sim_stands_only_on_the_lower_floors():
     above = {(m, d) for m, deps in graph.items() if m.startswith("firmware_sim") for d in deps
              if d.startswith("hil") and not any(d == a or d.startswith(a + ".") for a in allowed)}
     assert above == set()
+
+
+def test_no_package_name_shadows_its_own_module():
+    """Fact: every name a package binds that is also one of its modules' names is that module (a function
+    named like its module would make `import pkg.mod as m` hand back the function: hil.bench.sweep was)."""
+    import importlib
+    import types
+
+    shadowed = []
+    for mod, path in sorted(_modules().items()):
+        if not path.endswith("__init__.py"):
+            continue
+        pkg = importlib.import_module(mod)
+        for f in os.listdir(os.path.dirname(path)):
+            name = f[:-3] if f.endswith(".py") else f
+            if name.startswith("_") or not (f.endswith(".py") or os.path.isfile(os.path.join(os.path.dirname(path), f,
+                                                                                              "__init__.py"))):
+                continue
+            bound = pkg.__dict__.get(name)
+            if bound is not None and not (isinstance(bound, types.ModuleType) and bound.__name__ == f"{mod}.{name}"):
+                shadowed.append(f"{mod}.{name}")
+    assert shadowed == []

@@ -60,7 +60,7 @@ def test_sweep_on_two_threads_is_bit_identical_to_the_serial_sweep():
     """Fact: a robustness sweep (predictive included, the config's compile mode) on ThreadPoolExecutor(2)
     returns every metric of the serial sweep bit for bit (before the fix about 300 values of the full sweep
     differed, violation_indicator 0 -> 0.52)."""
-    from hil.bench.sweep import Axis, grid, sweep
+    from hil.bench.robustness import Axis, grid, sweep
 
     cfg = load_config(config_path("paper-viscous"))
     scn = load_scenario(scenario_path("exp6"))

@@ -10,7 +10,7 @@ The CAN backend is the composition root (hil.service + firmware_sim); it is impo
 """
 
 from hil.bench.runner import BACKENDS, BenchRun, run, variant_config
-from hil.bench.sweep import Axis, SweepResult, apply_point, default_axes, grid, sweep
+from hil.bench.robustness import Axis, SweepResult, apply_point, default_axes, grid, sweep
 
 
 def run_experiments(*args, **kwargs):

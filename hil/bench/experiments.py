@@ -13,7 +13,7 @@ content equals one already made is not run again (the report says which run each
 
 The pieces: ``hil.bench.catalog`` (the experiments and their result records), ``hil.bench.claims`` (the
 paper's claims and their rules), ``hil.bench.paper_report`` (report.md, metrics.json, plots, the summary),
-``hil.bench.sweep`` (the robustness grid), ``hil.bench.parallel`` (the worker processes) and
+``hil.bench.robustness`` (the robustness grid: ``sweep``), ``hil.bench.parallel`` (the worker processes) and
 ``hil.bench.warmup`` (each predictive solver built once before the workers start).
 """
 
@@ -34,8 +34,8 @@ from hil.bench.paper_report import write_metrics_json, write_outputs
 from hil.bench.parallel import default_jobs, execute, process_pool
 from hil.bench.progress import Progress
 from hil.bench.runner import BenchRun, expected_cost, run
-from hil.bench.sweep import ALL_AXES, PAPER_AXES, default_axes, grid
-from hil.bench.sweep import sweep as run_sweep
+from hil.bench.robustness import ALL_AXES, PAPER_AXES, default_axes, grid
+from hil.bench.robustness import sweep as run_sweep
 from hil.bench.warmup import warm_up
 from hil.config import Config, load_config
 from hil.errors import HilError

@@ -20,7 +20,7 @@ from hil.analysis.report import (UNITS, findings_summary, fmt, image, metrics_ta
                                  TABLE_METRICS, verdict_counts)
 from hil.bench.catalog import RMS_WINDOW, ExperimentsResult, experiment
 from hil.bench.claims import describe_point
-from hil.bench.sweep import WORST_METRICS
+from hil.bench.robustness import WORST_METRICS
 from hil.config import Config
 from hil.errors import HilError
 from hil.scenario import Variant
@@ -372,7 +372,7 @@ _FOCUS_METRICS = {
 
 
 def _solver_sentence(solvers: Sequence[dict]) -> str:
-    """How the sweep ran the predictive solver (hil.bench.sweep.warm_up's record)."""
+    """How the sweep ran the predictive solver (hil.bench.robustness.warm_up's record)."""
     if not solvers:
         return "No predictive run on the grid."
     parts = []

@@ -9,7 +9,7 @@
 The loops that run a strategy: ``hil.sim.closed_loop`` (offline, on the model) and ``hil.service``.
 """
 
-from hil.control.clutch_map import ClutchMap
+from hil.control.clutch_inverse import ClutchMap
 from hil.control.factory import clutch_map, make_strategy
 from hil.settings.control import STRATEGIES, ControlConfig
 from hil.control.types import STATUSES, Command, Feedback, Reference, Strategy

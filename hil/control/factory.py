@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 from hil.config import Config
-from hil.control.clutch_map import ClutchMap
+from hil.control.clutch_inverse import ClutchMap
 from hil.settings.control import STRATEGIES
 from hil.control.types import Strategy
 from hil.errors import HilError

@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from hil.config import Config
-from hil.control.clutch_map import ClutchMap
+from hil.control.clutch_inverse import ClutchMap
 from hil.control.common import reference_parts
 from hil.control.energy_shaping import EnergyShaping
 from hil.control.rti import RtiSolver

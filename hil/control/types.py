@@ -63,7 +63,7 @@ class Command:
     tau_m: the motor torque demand BEFORE any limit (N m); the motor driver (and the service) limit it to
     torque_limit(w_m) = min(torque_max, power_max / |w_m|).
     coupling: the clutch coupling demand c (N m s/rad), within [coupling_min, coupling_max]: the clutch
-    should act like T_c = c s. The clutch map inverse (hil.control.clutch_map) turns it into a coil current
+    should act like T_c = c s. The clutch map inverse (hil.control.clutch_inverse) turns it into a coil current
     for the configured clutch type at the measured slip.
     T_c: alternatively a clutch torque demand (N m, +T_c on the output); NaN = use coupling.
     Diagnostics: e the tracking error w_ref - w_o (rad/s), T_hat the load estimate (N m), status one of

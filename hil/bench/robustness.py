@@ -1,7 +1,7 @@
 """Robustness sweep (paper, section 5): a grid of parameter variations around the nominal config, every
 compared configuration run at every grid point, and the worst case over the grid per configuration.
 
-    from hil.bench.sweep import default_axes, grid, sweep
+    from hil.bench.robustness import default_axes, grid, sweep
     res = sweep(cfg, scn, scn.compare, grid(default_axes()))             # parallel processes (all cores)
     res = sweep(cfg, scn, scn.compare, points, executor=my_executor)     # any concurrent.futures.Executor
     res = sweep(cfg, scn, scn.compare, points, jobs=1)                   # serially, in this process
