@@ -1,4 +1,4 @@
-"""The physics of shared/design/model.md: parameters, equations (one source), integrator."""
+"""The physics of docs/model.md: parameters, equations (one source), integrator."""
 
 from hil.model import equations
 from hil.model.integrator import AUX, IX, NX, STATE, Integrator, RunResult, choose_substeps, stiffness_rate

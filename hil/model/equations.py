@@ -1,4 +1,4 @@
-"""The equations of ``shared/design/model.md``, written once.
+"""The equations of docs/model.md, written once.
 
 Every function takes the parameters ``p`` (a ``Params`` or its symbolic view) and an ``ops`` backend
 (``FLOAT``, ``NUMPY`` or ``casadi_ops()``), so the same lines give Python floats for the controllers,
