@@ -35,101 +35,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hil.identify.kernel import NS, NZ, SensitivityRun
+from hil.identify.parameters import Mapping, Theta, hold, parameter_set
 from hil.identify.record import Record, RecordError
+from hil.identify.solver import inverse, levenberg_marquardt, reduced_information, screen
 from hil.model import Params
 
-NAMES = Params.scalar_names()
-K_TABLE = len(NAMES)  # index of table_x[0] in Params.vector(); table_y follows
+__all__ = ["FitResult", "Mapping", "Problem", "Segment", "Theta", "fit", "parameter_set", "torque_commands",
+           "validate"]
+
 START_CAPACITY = 0.7  # the friction clutch's capacity table starts at this fraction of BASE's
-
-
-@dataclass
-class Theta:
-    """One fitted quantity (in natural units; its config key says where it goes)."""
-
-    name: str  # Params name (J_m, ...) or table_y[k]
-    key: tuple  # config path, e.g. ("inertia", "motor") or ("clutch", "coupling_table", k)
-    unit: str
-    base: float
-    lo: float
-    hi: float
-    scale: float  # typical magnitude (screening, reports)
-    fixed: bool = False
-    note: str = ""
-
-
-FRICTION_KEYS = {"b_m": ("viscous", "motor"), "b_f": ("viscous", "flywheel"), "b_o": ("viscous", "output"),
-                 "T_dm": ("coulomb", "motor"), "T_df": ("coulomb", "flywheel"), "T_do": ("coulomb", "output")}
-
-
-def parameter_set(p: Params, table_key: str) -> list[Theta]:
-    """The quantities fitted for this clutch type, with bounds and typical magnitudes."""
-    out = [Theta(n, ("inertia", k), "kg m^2", getattr(p, n), 1e-3 * getattr(p, n), 1e3 * getattr(p, n), getattr(p, n))
-           for n, k in (("J_m", "motor"), ("J_f", "flywheel"), ("J_o", "output"))]
-    for n, (kind, body) in FRICTION_KEYS.items():
-        v = getattr(p, n)
-        typ = max(v, 1e-5 if kind == "viscous" else 1e-3)
-        out.append(Theta(n, ("friction", kind, body), "N m s/rad" if kind == "viscous" else "N m", v, 0.0, 1e3 * typ,
-                         typ))
-    out.append(Theta("eta", ("gear", "efficiency"), "", p.eta, 0.5, 1.0, 0.05))
-    ys = p.table_y
-    unit = {"viscous": "N m s/rad", "mr": "N m", "friction": "N m"}[p.clutch]
-    y_max = max(ys)
-    for k, y in enumerate(ys):
-        inc = y if k == 0 else y - ys[k - 1]
-        out.append(Theta(f"table_y[{k}]", ("clutch", table_key, k), unit, inc, 0.0, 10.0 * y_max + 1.0,
-                         max(y_max / len(ys), 1e-6)))
-    if p.clutch == "viscous":
-        _hold(out[-len(ys)], "the zero-current coupling c(0) is a viscous damper like b_m, b_f, b_o (with two "
-                             "speeds, four dampers make one 2x2 damping matrix): held at BASE, the b absorb it")
-    if p.clutch == "mr":
-        out.append(Theta("c_v", ("clutch", "viscosity"), "N m s/rad", p.c_v, 0.0, 1.0, max(p.c_v, 1e-3)))
-        _hold(out[-1], "the post-yield viscosity c_v is a viscous damper like b_m, b_f, b_o (with two speeds, four "
-                       "dampers make one 2x2 damping matrix): held at BASE, the b absorb it")
-    return out
-
-
-def _hold(th: Theta, why: str) -> None:
-    th.fixed = True
-    th.note = why
-
-
-class Mapping:
-    """theta (the increments form of the table) <-> the Params vector; d p_sel / d theta."""
-
-    def __init__(self, p: Params, thetas: list[Theta]):
-        self.p = p
-        self.thetas = thetas
-        nt = p.n_table
-        self.index: list[int] = []  # the p-vector entries the kernel differentiates
-        for th in thetas:
-            if not th.name.startswith("table_y["):
-                self.index.append(NAMES.index(th.name))
-        self.n_scalar = len(self.index)
-        self.index += [K_TABLE + nt + k for k in range(nt)]
-        n = len(thetas)
-        self.T = np.zeros((len(self.index), n))  # d p_sel / d theta
-        k_tab = [j for j, th in enumerate(thetas) if th.name.startswith("table_y[")]
-        j_s = 0
-        for j, th in enumerate(thetas):
-            if not th.name.startswith("table_y["):
-                self.T[j_s, j] = 1.0
-                j_s += 1
-        for r in range(nt):  # y_r = sum of the increments 0..r
-            for c in range(r + 1):
-                self.T[self.n_scalar + r, k_tab[c]] = 1.0
-        self.base_vec = p.vector()
-
-    def vector(self, theta: np.ndarray) -> np.ndarray:
-        v = self.base_vec.copy()
-        v[self.index] = self.T @ theta
-        return v
-
-    def params(self, theta: np.ndarray) -> Params:
-        v = self.vector(theta)
-        vals = {n: float(v[k]) for k, n in enumerate(NAMES)}
-        nt = self.p.n_table
-        return self.p.replace(**vals, table_y=tuple(float(y) for y in v[K_TABLE + nt:K_TABLE + 2 * nt]))
 
 
 @dataclass
@@ -326,133 +240,6 @@ class Problem:
         return r.reshape(-1), A, B
 
 
-def _blocks(prob: Problem, r, A, B, free):
-    """Per segment: (its rows of r, of A over `free`, its initial-speed columns: two, or their sum where a
-    friction clutch starts stuck and w_m0 = w_f0 is one unknown)."""
-    Af = A[:, free]
-    for s, sg in enumerate(prob.segments):
-        w = prob.rows_of[s]
-        rows = (w[:, None] * 3 + np.arange(3)).reshape(-1)
-        Bs = B[rows]
-        yield r[rows], Af[rows], (Bs.sum(axis=1, keepdims=True) if sg.stuck else Bs)
-
-
-def _solve_reduced(prob: Problem, r, A, B, free, lam):
-    """Damped Gauss-Newton step: (delta theta over `free`, per segment delta x); each segment's initial
-    speeds eliminated (Schur complement), Marquardt damping on both."""
-    nf = len(free)
-    Af = A[:, free]
-    H = Af.T @ Af
-    Hr = H.copy()
-    gr = Af.T @ r
-    blocks = []
-    for rs, As, Bs in _blocks(prob, r, A, B, free):
-        Hxx = Bs.T @ Bs
-        inv = np.linalg.inv(Hxx + lam * np.diag(np.diag(Hxx)) + 1e-12 * np.eye(len(Hxx)))
-        Hxt = Bs.T @ As
-        gx = Bs.T @ rs
-        Hr -= Hxt.T @ inv @ Hxt
-        gr -= Hxt.T @ inv @ gx
-        blocks.append((inv, Hxt, gx))
-    D = np.diag(np.diag(H)).copy()
-    D[D <= 0] = 1.0
-    M = Hr + lam * D + 1e-14 * np.trace(H) / max(nf, 1) * np.eye(nf)
-    dth = -np.linalg.solve(M, gr)
-    return dth, [-inv @ (gx + Hxt @ dth) for inv, Hxt, gx in blocks]
-
-
-def _apply_dx(prob: Problem, dxs):
-    for sg, dx in zip(prob.segments, dxs):
-        if sg.stuck:
-            sg.x = sg.x + dx[0]
-        else:
-            sg.x = sg.x + dx
-
-
-def _reduced_information(prob: Problem, A, B, r, free):
-    """Schur-reduced information matrix of the free thetas and the per-segment reduced scores."""
-    H = np.zeros((len(free), len(free)))
-    scores = []
-    for rs, As, Bs in _blocks(prob, r, A, B, free):
-        Hxx = Bs.T @ Bs + 1e-12 * np.eye(Bs.shape[1])
-        P = As - Bs @ np.linalg.solve(Hxx, Bs.T @ As)  # A_s with the initial speeds projected out
-        H += P.T @ P
-        scores.append(P.T @ rs)
-    return H, np.array(scores)
-
-
-def _inverse(H: np.ndarray) -> np.ndarray:
-    """H^-1 with Jacobi scaling and a tiny ridge: a direction without information gets a huge variance
-    (not the zero a pseudo-inverse would give it)."""
-    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
-    Hs = H / np.outer(d, d)
-    try:
-        inv = np.linalg.inv(Hs + 1e-12 * np.eye(len(H)))
-    except np.linalg.LinAlgError:
-        return np.full(H.shape, np.inf)
-    with np.errstate(over="ignore"):
-        return inv / np.outer(d, d)
-
-
-def _lm(prob: Problem, theta, free, lo, hi, scale, *, tol: float, max_iter: int, log=None, start=None):
-    """Levenberg-Marquardt iterations on the active segments (start: (r, A, B) already evaluated at theta);
-    returns (theta, r, A, B, cost, iterations, evaluations)."""
-    if start is None:
-        r, A, B = prob.evaluate(theta)
-        evals = 1
-    else:
-        (r, A, B), evals = start, 0
-    cost = 0.5 * float(r @ r)
-    lam = 1e-3
-    it = 0
-    for it in range(1, max_iter + 1):
-        # bounds: a parameter on its bound with the gradient pushing out stays out of this step
-        g = A.T @ r
-        act = [j for j in free if not ((theta[j] <= lo[j] and g[j] > 0) or (theta[j] >= hi[j] and g[j] < 0))]
-        improved = False
-        rel_drop = 0.0
-        while lam < 1e8:
-            dth, dxs = _solve_reduced(prob, r, A, B, act, lam)
-            new = theta.copy()
-            new[act] = np.clip(theta[act] + dth, lo[act], hi[act])
-            old_x = [sg.x.copy() for sg in prob.segments]
-            _apply_dx(prob, dxs)
-            r2, A2, B2 = prob.evaluate(new)
-            evals += 1
-            c2 = 0.5 * float(r2 @ r2)
-            if np.isfinite(c2) and c2 < cost:
-                rel_drop = (cost - c2) / cost
-                step = float(np.max(np.abs(new - theta) / scale)) if len(act) else 0.0
-                theta, r, A, B, cost = new, r2, A2, B2, c2
-                lam = max(lam / 3.0, 1e-9)
-                improved = True
-                if log:
-                    log(f"iteration {it} ({len(prob.segments)} segments): cost {cost:.6g} (step {step:.2g}, "
-                        f"lambda {lam:.1g})")
-                break
-            for sg, x in zip(prob.segments, old_x):
-                sg.x = x
-            lam *= 4.0
-        if not improved or rel_drop < tol:
-            break
-    return theta, r, A, B, cost, it, evals
-
-
-def _screen(prob: Problem, A, B, r, free: list[int], scale, max_rel_sigma: float) -> list[int]:
-    """Identifiability screening at the a-priori noise: the thetas whose sigma exceeds max_rel_sigma times
-    their typical size, removed from `free` one by one (worst first)."""
-    H, _ = _reduced_information(prob, A, B, r, free)
-    held = []
-    for _ in range(len(free)):
-        rel = np.sqrt(np.maximum(np.diag(prob.sigma0 ** 2 * _inverse(H)), 0.0)) / scale[free]
-        worst = int(np.argmax(rel))
-        if not rel[worst] > max_rel_sigma:
-            break
-        held.append(free.pop(worst))
-        H = np.delete(np.delete(H, worst, 0), worst, 1)
-    return held
-
-
 def _slips_near(prob: Problem, th: Theta) -> bool:
     """A friction plate's table increment k: does the record show the plate slipping (beyond two speed
     quanta) at coil currents between the breakpoints k - 1 and k + 1?"""
@@ -496,7 +283,8 @@ def fit(prob: Problem, *, max_iter: int = 30, max_rel_sigma: float = 2.0, coarse
     evals = 1
     iterations = 0
     if len(stages) > 1:  # a coarse first stage on every coarse-th segment
-        theta, r, A, B, cost, it, ev = _lm(prob, theta, free, lo, hi, scale, tol=1e-3, max_iter=max_iter, log=log)
+        theta, r, A, B, cost, it, ev = levenberg_marquardt(prob, theta, free, lo, hi, scale, tol=1e-3, max_iter=max_iter,
+                                                           log=log)
         iterations += it
         evals += ev
     prob.use(stages[-1])
@@ -507,13 +295,13 @@ def fit(prob: Problem, *, max_iter: int = 30, max_rel_sigma: float = 2.0, coarse
         # is seen only where the model lets it slip)
         r, A, B = prob.evaluate(theta)
         evals += 1
-        held = _screen(prob, A, B, r, free, scale, max_rel_sigma)
+        held = screen(prob, A, B, r, free, scale, max_rel_sigma)
         # a friction plate's capacity the model never lets slip where the record shows slip: the model is too
         # strong there (a stuck plate has no gradient); start it lower and fit again
         weak = [j for j in held if attempt == 0 and _slips_near(prob, thetas[j])]
         for j in held:
             if j not in weak:
-                _hold(thetas[j], "not excited by this record: held at BASE")
+                hold(thetas[j], "not excited by this record: held at BASE")
                 messages.append(f"{thetas[j].name}: not identifiable from this record: held at BASE")
                 theta[j] = thetas[j].base
         if weak:
@@ -525,15 +313,15 @@ def fit(prob: Problem, *, max_iter: int = 30, max_rel_sigma: float = 2.0, coarse
             state = None
         else:
             state = (r, A, B)
-        theta, r, A, B, cost, it, ev = _lm(prob, theta, free, lo, hi, scale, tol=1e-5, max_iter=max_iter, log=log,
-                                           start=state)
+        theta, r, A, B, cost, it, ev = levenberg_marquardt(prob, theta, free, lo, hi, scale, tol=1e-5,
+                                                           max_iter=max_iter, log=log, start=state)
         iterations += it
         evals += ev
         if not weak:
             break
     # covariance: cluster-robust over the segments, sandwiched by the reduced information
-    H, scores = _reduced_information(prob, A, B, r, free)
-    Hinv = _inverse(H)
+    H, scores = reduced_information(prob, A, B, r, free)
+    Hinv = inverse(H)
     meat = scores.T @ scores * len(scores) / max(1, len(scores) - 1)
     cov = Hinv @ meat @ Hinv
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
