@@ -7,6 +7,8 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -277,3 +279,23 @@ def test_the_shipped_files_pass_every_new_bound():
 
     for path in glob.glob(os.path.join(os.path.dirname(scenario_path("step")), "*.yaml")):
         load_scenario(path)
+
+
+def test_hil_run_in_lockstep_without_a_time_master_ends_with_one_line_and_exit_3(tmp_path, tmp_yaml):
+    """Fact: `hil run --clock lockstep --duration 5` on a channel no time master serves (no Sync ever) does not
+    wait for ever: at service.watchdog.time_master_timeout it ends, exit 3 (the loss is latched: SAFE_STOP,
+    STALE_FEEDBACK), one summary line names the cause and the key, no traceback, the telemetry file is there."""
+    cfg = tmp_yaml(edited(service={"watchdog": {"ready_timeout": 0.1, "lockstep_timeout": 0.1,
+                                                "time_master_timeout": 0.3}}))
+    csv = tmp_path / "run.csv"
+    # a process of its own (a timeout ends it): before the fix this waited for ever
+    proc = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--config", cfg, "--speed", "10", "--clock",
+                           "lockstep", "--duration", "5", "--interface", "virtual", "--channel", "no-master",
+                           "--telemetry", str(csv), "-q"], capture_output=True, text=True, timeout=60)
+    code, out, err = proc.returncode, proc.stdout, proc.stderr
+    assert "Traceback" not in err
+    assert code == 3, out + err
+    ended = [line for line in out.splitlines() if "ended: " in line]
+    assert len(ended) == 1 and "final state SAFE_STOP fault STALE_FEEDBACK" in ended[0]
+    assert "ended: time master lost: no Sync for " in ended[0] and "time_master_timeout 0.3 s" in ended[0]
+    assert csv.read_text().startswith("t,")

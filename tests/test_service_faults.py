@@ -6,12 +6,15 @@ from __future__ import annotations
 import math
 import time
 
+import can
 import pytest
-from rigs import FakeRig, Rig, config, scenario
+from rigs import FakeRig, Rig, channel, config, scenario
 
 from hil.protocol import messages as M
 from hil.service.reference import ConstantReference, SupervisorReference
+from hil.service.service import Service
 from hil.service.state import Fault, State
+from hil.service.telemetry import MemoryTelemetry
 
 RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 2.0}
 
@@ -307,6 +310,74 @@ def test_lockstep_run_loop_lost_sync_ends_safe():
         assert summary.fault == "BUS"
         assert rig.cmds[-1].tau_m_cmd == 0.0 and rig.cmds[-1].motor_mode == M.MotorMode.OFF
     finally:
+        rig.close()
+
+
+def _backstop(after: float = 20.0):
+    """A stop flag a timer sets after ``after`` s: a run that would never end fails its test instead of
+    hanging the suite (the reason "backstop" is never the one a test expects)."""
+    import threading
+
+    from hil.service.loops import StopFlag
+
+    flag = StopFlag()
+    timer = threading.Timer(after, flag.set, args=("backstop",))
+    timer.daemon = True
+    timer.start()
+    return flag
+
+
+def test_lockstep_run_without_a_time_master_ends_after_time_master_timeout():
+    """Fact: a lockstep run with no time master on the bus (no Sync ever) latches STALE_FEEDBACK in SAFE_STOP at
+    ready_timeout and ends by itself at time_master_timeout wall seconds, its reason naming the key, although
+    its duration (30 s of service time) never began: a duration cannot hold a run without a clock open."""
+    cfg = config({"watchdog.ready_timeout": 0.1, "watchdog.lockstep_timeout": 0.1,
+                  "watchdog.time_master_timeout": 0.3})
+    bus = can.Bus(interface="virtual", channel=channel("no-master"))
+    try:
+        svc = Service(cfg, bus, ConstantReference(10.0), clock="lockstep", telemetry=MemoryTelemetry())
+        t0 = time.perf_counter()
+        summary = svc.run(_backstop(), duration=30.0)
+        wall = time.perf_counter() - t0
+    finally:
+        bus.shutdown()
+    assert summary.cycles == 0 and summary.state == "SAFE_STOP" and summary.fault == "STALE_FEEDBACK"
+    assert summary.reason.startswith("time master lost: no Sync for ") and "since the start" in summary.reason
+    assert "service.watchdog.time_master_timeout 0.3 s" in summary.reason
+    assert 0.3 <= wall < 0.3 + 2.0  # ends at the timeout; room for a VM stall, never the 30 s
+
+
+def test_lockstep_run_whose_time_master_falls_silent_while_running_ends_in_the_safe_state():
+    """Fact: the blocking lockstep loop whose time master falls silent while RUNNING trips BUS at
+    lockstep_timeout, commands zero torque, motor OFF and the clutch's safe state, and ends by itself at
+    time_master_timeout (its reason names the last Sync's cycle), inside a 30 s duration that could not
+    elapse; every cycle run has its telemetry row."""
+    from threading import Thread
+
+    from firmware_sim.runtime import StopFlag as HwStop, run_lockstep
+
+    scn = scenario({**RUN_30, "faults": [{"kind": "silence", "node": "TimeMaster", "start": 0.3}]})
+    cfg = config({"watchdog.lockstep_timeout": 0.1, "watchdog.ready_timeout": 0.2,
+                  "watchdog.time_master_timeout": 0.4})
+    rig = Rig(cfg, scn)
+    flag = HwStop()
+    th = Thread(target=run_lockstep, args=(rig.hw,), kwargs={"stop": flag, "command_timeout": 0.05, "cycles": 1000},
+                daemon=True)
+    try:
+        th.start()
+        summary = rig.svc.run(_backstop(), duration=30.0)
+        flag.set()
+        th.join(2.0)
+        rig._spy()
+        assert summary.fault == "BUS" and summary.state == "SAFE_STOP" and summary.run_state == "SAFE_STOP"
+        assert any(a == "RUNNING" and b == "FAULT" and "no Sync" in r for a, b, r in summary.transitions)
+        assert summary.reason.startswith("time master lost: no Sync for ") and "since cycle " in summary.reason
+        last = rig.cmds[-1]
+        assert last.tau_m_cmd == 0.0 and last.motor_mode == M.MotorMode.OFF
+        assert last.clutch_mode == M.ClutchMode.RELEASE
+        assert summary.telemetry_rows == summary.cycles == len(rig.col("t")) > 250
+    finally:
+        flag.set()
         rig.close()
 
 

@@ -163,6 +163,7 @@ def test_service_defaults():
     wd = sc.watchdog
     assert (wd.stale_timeout, wd.e2e_errors, wd.e2e_window_s, wd.overspeed, wd.willis_cycles) == (0.08, 5, 0.1, 1.05, 5)
     assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.08, 0.1, 0.1, 0.5)
+    assert (wd.ready_timeout, wd.time_master_timeout) == (2.0, 10.0)
     assert sc.realtime.timer_slack_ns == 1 and sc.realtime.priority == 0
 
 
@@ -178,6 +179,9 @@ def test_service_defaults():
     ({"flush_every": 0}, "service.flush_every", "must be > 0"),
     ({"realtime": {"spin_us": 600}}, "service.realtime.spin_us", "half the control period"),
     ({"watchdog": {"nope": 1}}, "service.watchdog.nope", "unknown key"),
+    ({"watchdog": {"time_master_timeout": 1.0}}, "service.watchdog.time_master_timeout",
+     "at least ready_timeout and lockstep_timeout (2 s)"),
+    ({"watchdog": {"time_master_timeout": 4000}}, "service.watchdog.time_master_timeout", "<= 3600"),
 ])
 def test_service_settings_errors_name_key_value_rule(service, key, words):
     """Fact: every bad service: value is one problem line naming the key, the value and the rule."""

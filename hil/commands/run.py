@@ -10,7 +10,8 @@ Signals: SIGTERM / SIGINT stop (torque ramped to zero, drivers disabled, telemet
 SIGUSR1 resets a latched fault (accepted only once its cause is gone); SIGUSR2 is a run request
 (service.enable: command). Under systemd (Type=notify) READY=1 is sent once the config is valid and the
 bus is up, WATCHDOG=1 from the control loop itself. Exit status: 0 clean stop, 2 user error (bad
-config, bus, arguments: one line each), 3 stopped with a fault still latched.
+config, bus, arguments: one line each), 3 stopped with a fault still latched (also a lockstep run that
+ended because its time master was silent for service.watchdog.time_master_timeout).
 """
 
 from __future__ import annotations

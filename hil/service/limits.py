@@ -88,6 +88,7 @@ class Limits:
     stale: tuple[Stale, ...] = ()  # per feedback message and SupervisorRef (with a codec)
     e2e_window_cycles: int = 100  # the E2E window (watchdog.e2e_window_s) in cycles
     drive_timeout: float = math.inf  # s: the smaller of the drives' command timeouts (the last line)
+    time_master_timeout: float = math.inf  # s (wall): lockstep without a Sync this long ends the run
 
     @staticmethod
     def from_config(cfg: Config, period: float, codec=None) -> "Limits":
@@ -102,7 +103,8 @@ class Limits:
             w_trip=wd.overspeed * cfg.motor.speed_max, w_clear=cfg.motor.speed_max,
             stale=stale_limits(cfg, codec, period) if codec is not None else (),
             e2e_window_cycles=cycles(wd.e2e_window_s, period),
-            drive_timeout=min(getattr(cfg.drivers, n).watchdog_timeout for n in DRIVE_TIMEOUTS))
+            drive_timeout=min(getattr(cfg.drivers, n).watchdog_timeout for n in DRIVE_TIMEOUTS),
+            time_master_timeout=wd.time_master_timeout)
 
     def stale_of(self, name: str) -> Stale:
         return next(s for s in self.stale if s.name == name)

@@ -6,7 +6,10 @@ virtual hardware's loops (``firmware_sim.runtime``) is ``hil.clock.StopFlag`` (r
   (``WallClock``: overruns counted, missed deadlines skipped, no burst catch-up), one cycle per tick.
 * lockstep: the time master is on the bus. Block for its Sync (``Service.wait_sync``, waking every
   ``WAKE`` s to look at the stop flag), one cycle per Sync; a quiet time master is the service's
-  ``idle`` (lost time after lockstep_timeout, the sd_notify watchdog still fed).
+  ``idle`` (lost time after lockstep_timeout, the sd_notify watchdog still fed). Without a time master
+  there is no service time: after ``time_master_timeout`` wall seconds without a Sync (before the first or
+  since the last) the run ends (``Service.time_master_lost``), the loss latched and the safe state
+  commanded before, so a ``duration`` bounds the run however the time master behaves.
 
 Both end when ``stop`` is set, ``cycles`` cycles have run or ``duration`` service seconds have passed
 (counted from the service's own first cycle, not from the time master's t = 0: a lockstep service started
@@ -77,6 +80,7 @@ class Service(Protocol):
     def cycle(self, tick: Tick | None = None) -> bool: ...
     def wait_sync(self, timeout: float) -> bool: ...
     def idle(self) -> None: ...
+    def time_master_lost(self) -> str: ...
     def request_stop(self, reason: str) -> None: ...
     def close(self, reason: str = "") -> RunSummary: ...
 
@@ -144,6 +148,10 @@ def _run_lockstep(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: i
     while True:
         if not shutdown:
             why = _done(svc, stop, cycles, end_cycle)
+            if not why:
+                why = svc.time_master_lost()
+                if why:
+                    log.error("%s; the run ends", why)
             if why:
                 _end(svc, why)
                 shutdown = 1

@@ -159,6 +159,17 @@ def lockstep_silence(sync_cycle: int | None, silent: float, lim: Limits, answere
                            f"after cycle {sync_cycle}", immediate=True)
 
 
+def time_master_gone(sync_cycle: int | None, silent: float, lim: Limits) -> str:
+    """Lockstep, no Sync for ``silent`` wall seconds: past time_master_timeout the run ends (the loss was
+    latched at ready_timeout / lockstep_timeout, the safe state commanded); the reason, or ""."""
+    if silent < lim.time_master_timeout:
+        return ""
+    since = "since the start" if sync_cycle is None else f"since cycle {sync_cycle}"
+    return (f"time master lost: no Sync for {silent:.1f} s {since} (service.watchdog.time_master_timeout "
+            f"{lim.time_master_timeout:g} s)" + (": is firmware-sim --clock lockstep serving this channel?"
+                                                   if sync_cycle is None else ""))
+
+
 # --- resets -------------------------------------------------------------------------------------------
 
 def present_causes(h: Health, lim: Limits, *, no_sync: bool, failing: bool) -> str:

@@ -561,6 +561,13 @@ class Service:
         """Lockstep: block up to ``timeout`` s for the time master's next Sync."""
         return self.link.wait_sync(timeout, self.perf)
 
+    def time_master_lost(self) -> str:
+        """Lockstep: why the run must end for want of a time master ("" while it is there or the clock is the
+        wall): no Sync for time_master_timeout wall seconds, before the first or since the last."""
+        if self.mode != "lockstep":
+            return ""
+        return safety.time_master_gone(self.link.sync_cycle, self.perf() - self._last_sync_wall, self.lim)
+
     def idle(self) -> None:
         """Lockstep, no Sync this wake-up: lost time after lockstep_timeout; the sd_notify watchdog fed."""
         self._no_sync(self.perf())

@@ -26,6 +26,9 @@
         ready_timeout: 2.0       # s to hear from every driver before INIT gives up
         lockstep_timeout: 0.5    # s (wall) without a Sync frame in lockstep -> BUS fault (the time master
                                  # is gone): torque off at once, clutch safe, SAFE_STOP
+        time_master_timeout: 10.0  # s (wall) lockstep: no Sync this long (none yet, or none since the last)
+                                 # -> the run ends (the loss latched above; exit 3): at least ready_timeout
+                                 # and lockstep_timeout, at most 3600
         lost_time: 0.08          # s: a wall-clock wake-up later than this (the controller was silent that
                                  # long) -> INTERNAL fault: torque off at once, clutch safe, SAFE_STOP; a late
                                  # wake-up under it skips ahead and is counted (overruns). With one period
@@ -81,6 +84,7 @@ class WatchdogConfig:
     willis_cycles: int = 5
     ready_timeout: float = 2.0
     lockstep_timeout: float = 0.5
+    time_master_timeout: float = 10.0  # s (wall): lockstep without a Sync this long ends the run
     lost_time: float = 0.08  # s
     enable_timeout: float = 0.1
     reset_timeout: float = 0.1
@@ -145,11 +149,18 @@ def load_service(sec: Section) -> ServiceConfig:
         willis_cycles=wd.number("willis_cycles", w.willis_cycles, integer=True, positive=True),
         ready_timeout=wd.number("ready_timeout", w.ready_timeout, positive=True),
         lockstep_timeout=wd.number("lockstep_timeout", w.lockstep_timeout, positive=True, hi=3600.0),
+        time_master_timeout=wd.number("time_master_timeout", w.time_master_timeout, positive=True, hi=3600.0),
         lost_time=wd.number("lost_time", w.lost_time, positive=True, hi=60.0),
         enable_timeout=wd.number("enable_timeout", w.enable_timeout, positive=True, hi=60.0),
         reset_timeout=wd.number("reset_timeout", w.reset_timeout, positive=True, hi=60.0),
         stale_key=stale_key, e2e_window_key=e2e_key,
     )
+    wait = max(watchdog.ready_timeout, watchdog.lockstep_timeout)
+    if watchdog.time_master_timeout < wait:
+        # the loss is latched (the safe state commanded) before the run ends on it
+        wd.problems.add(wd.key("time_master_timeout"), watchdog.time_master_timeout,
+                        f"must be at least ready_timeout and lockstep_timeout ({wait:g} s): the time master's "
+                        f"loss is latched, the safe state commanded, before the run ends")
     wd.finish()
     ss = sec.section("safe_stop", required=False)
     torque_ramp = ss.number("torque_ramp", d.torque_ramp, nonneg=True, hi=10.0)
