@@ -484,7 +484,8 @@ def report(r: dict, silent: dict, frozen: dict) -> None:
     for line in r["realtime_refused"]:
         print(f"  {line}")
     if not silent and not frozen:
-        return  # --no-stops
+        print("  stop times: not measured (--no-stops)")
+        return
     if silent.get("stop") is not None:
         print(f"  all feedback silent: {silent['fault']}, torque 0 {ms(silent['stop'])} after the last MotorFb "
               f"(limit {ms(silent['limit'])}: stale_timeout + 1 cycle)")

@@ -201,3 +201,20 @@ def test_sd_notify_ready_watchdog_and_stopping(tmp_path, tmp_yaml):
     assert kinds[0] == "READY"
     assert kinds.count("WATCHDOG") >= 4  # 1 s of loop, a ping every 50 ms: 20, or fewer after a VM stall
     assert kinds[-1] == "STOPPING"
+
+
+def test_the_soak_report_without_the_stop_trials_says_they_were_not_measured(capsys):
+    """Fact: benchmarks/bench_soak.py --no-stops reports the soak's own figures and that the stop times were not
+    measured (it raised KeyError 'limit' on the stop trials' absent results)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_soak", os.path.join(ROOT, "benchmarks", "bench_soak.py"))
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    r = {"run": "normal", "seconds": 30.0, "exit": 0, "cycles": 30000, "running_cycles": 29000, "false_trips": 0,
+         "losses": 0, "drive_timeout": 0.1, "sim_paused": 0, "trips": [], "late": (2e-4, 1.8e-3, 0.05), "late_wakeups": 3, "overruns": 7, "missing_frame_cycles": 2,
+         "bridged_cycles": 2, "sim_late_wakeups": 1, "sim_overruns": 4, "realtime_refused": []}
+    bench.report(r, {}, {})
+    out = capsys.readouterr().out
+    assert "false trips: 0" in out and "late wake-ups 3, overruns 7" in out
+    assert "stop times: not measured (--no-stops)" in out and "all feedback silent" not in out
