@@ -235,6 +235,29 @@ def test_metrics_never_report_a_diverged_run_as_settled():
     assert settling_time(t, np.zeros(100), w_ref) == 0.0
 
 
+def test_an_unknown_speed_has_an_unknown_torque_limit_never_a_number():
+    """Fact: at a non-finite motor speed the motor's torque limit is unknown: the reports' per-sample limit is nan
+    there (finite speeds keep min(torque_max, power_max / |w_m|)), saturation_fraction is None (such a sample was
+    counted as off the limit: 0.5 where half the run sat at it), and the service's output refuses to send torque
+    (ValueError: INTERNAL) instead of passing the demand unlimited (a nan limit fails every comparison)."""
+    from hil.analysis.metrics import extended_metrics, motor_torque_limit
+    from hil.model import Params
+    from hil.service.safety import limited_torque
+
+    lim = motor_torque_limit(np.array([math.nan, math.inf, 0.0, 1000.0]), 3.0, 1500.0)
+    assert math.isnan(lim[0]) and math.isnan(lim[1]) and list(lim[2:]) == [3.0, 1.5]
+    n = 100
+    tel = {"t": np.arange(n) * 1e-3, "w_m": np.full(n, 100.0), "tau_m": np.where(np.arange(n) < 50, 3.0, 1.0),
+           **{k: np.zeros(n) for k in ("w_f", "w_o", "w_ref", "P_fw", "P_load", "P_motor", "c_cmd")}}
+    assert extended_metrics(tel, 3.0, 1500.0)["saturation_fraction"] == pytest.approx(50 / 99)
+    tel["w_m"][10] = math.nan
+    assert extended_metrics(tel, 3.0, 1500.0)["saturation_fraction"] is None
+    p = Params.from_config(parse_config(edited()))
+    assert limited_torque(p, 1.0, 0.5, 0.0) == 1.0
+    with pytest.raises(ValueError, match="torque limit is unknown at w_m = nan"):
+        limited_torque(p, 1.0, 0.5, math.nan)
+
+
 # --- remote buses (issue 10 item 5) -----------------------------------------------------------------------
 
 def test_a_remote_host_follows_one_rule_on_the_command_line_and_in_the_config(tmp_yaml):

@@ -21,7 +21,8 @@ Extra metrics (``extended_metrics``, the bench's; SI units), beside CONTRACT_MET
 
 * saturation_fraction: fraction of time the delivered |tau_m| is at the motor's limit
   min(torque_max, power_max / |w_m|) (within 0.5 %): how long the motor works at its limit, whatever
-  the strategy demanded (a strategy that bounds its own demand has violation_indicator 0 by design).
+  the strategy demanded (a strategy that bounds its own demand has violation_indicator 0 by design);
+  None when a sample's w_m or tau_m is not a finite number (its limit is unknown: never counted as off it).
 * rms_flywheel_power: RMS of P_fw (W); energy_flywheel_released / energy_flywheel_stored: integrals of
   max(P_fw, 0) and max(-P_fw, 0) (J).
 * peak_load_power: max |P_load| (W).
@@ -164,9 +165,13 @@ def compute_metrics(tel: Mapping[str, np.ndarray], torque_max: float) -> dict[st
 def motor_torque_limit(w_m, torque_max: float, power_max: float | None = None) -> np.ndarray:
     """The motor's torque limit min(torque_max, power_max / |w_m|) per sample (N m), by the model's own
     ``hil.model.equations.torque_limit``, from the config's numbers (a log has no Params); no power limit
-    when power_max is None."""
+    when power_max is None. nan where w_m is not finite (an infinite one too): an unknown speed has an
+    unknown limit, never a number; its users decide what an unknown sample means (saturation_fraction:
+    None)."""
     limits = SimpleNamespace(tau_max=float(torque_max), P_max=float(power_max) if power_max else math.inf)
-    return np.asarray(eq.torque_limit(limits, eq.NUMPY, np.asarray(w_m, dtype=float)), dtype=float)
+    w = np.asarray(w_m, dtype=float)
+    lim = np.asarray(eq.torque_limit(limits, eq.NUMPY, w), dtype=float)
+    return np.where(np.isfinite(w), lim, math.nan)
 
 
 def extended_metrics(tel: Mapping[str, np.ndarray], torque_max: float,
@@ -176,8 +181,12 @@ def extended_metrics(tel: Mapping[str, np.ndarray], torque_max: float,
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     tau_m = np.abs(np.asarray(tel["tau_m"], dtype=float))
     limit = motor_torque_limit(tel["w_m"], torque_max, power_max)
-    at = tau_m >= 0.995 * limit
-    out["saturation_fraction"] = float(np.sum(at[:-1] * np.diff(t)) / duration) if duration > 0 else float(np.mean(at))
+    if np.all(np.isfinite(limit) & np.isfinite(tau_m)):
+        at = tau_m >= 0.995 * limit
+        out["saturation_fraction"] = (float(np.sum(at[:-1] * np.diff(t)) / duration) if duration > 0
+                                      else float(np.mean(at)))
+    else:  # a sample whose limit or torque is unknown is neither at the limit nor off it
+        out["saturation_fraction"] = None
     P_fw = np.asarray(tel["P_fw"], dtype=float)
     out["rms_flywheel_power"] = float(np.sqrt(np.mean(P_fw ** 2)))
     out["energy_flywheel_released"] = _trapz(np.maximum(P_fw, 0.0), t)

@@ -243,8 +243,11 @@ def driver_requests(st: State, h: Health, tau_out: float, safe_hold: bool, reset
 
 def limited_torque(p: Params, tau_demand: float, i_clutch: float, w_m: float) -> float:
     """The demand within the motor's limit at the measured speed (hil.model.equations.torque_limit);
-    ValueError for a non-finite command (the policy latches INTERNAL)."""
+    ValueError for a non-finite command or speed (the policy latches INTERNAL): at a nan speed the limit is
+    nan, and every comparison with it false would pass the demand unlimited."""
     lim = eq.torque_limit(p, eq.FLOAT, w_m)
+    if not lim == lim:
+        raise ValueError(f"the motor's torque limit is unknown at w_m = {w_m!r}: no torque without a speed")
     tau = lim if tau_demand > lim else (-lim if tau_demand < -lim else tau_demand)
     if not (tau == tau and i_clutch == i_clutch):
         raise ValueError(f"non-finite command tau_m = {tau_demand!r}, i_clutch = {i_clutch!r}")
