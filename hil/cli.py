@@ -12,6 +12,7 @@ import importlib.util
 import pkgutil
 
 from hil.cli_common import Parser, run_reporting
+from hil.errors import HilError
 
 
 def command_modules() -> list[str]:
@@ -35,14 +36,39 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for name in command_modules():
-        module = importlib.import_module(name)
-        if available(module):
-            module.register(sub)
+        try:
+            module = importlib.import_module(name)
+            if available(module):
+                module.register(sub)
+        except Exception as exc:  # one broken command (say an optional dependency missing) never takes the rest
+            _unavailable(sub, name.rsplit(".", 1)[-1].replace("_", "-"), exc)
     return parser
 
 
+def _unavailable(sub, command: str, exc: Exception) -> None:
+    """``command`` in place of a module whose import or register() failed: asking for it is one line naming
+    the command and what is missing, exit 2 (hil.cli_common.run_reporting); the other commands work."""
+    if isinstance(exc, ModuleNotFoundError) and exc.name:
+        why = f"needs the module {exc.name!r}, which is not installed here (pip install it, or the extra that has it)"
+    else:
+        why = f"its module failed to load ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+    # a register() that failed half-way may have added its parser: the placeholder replaces it
+    sub._name_parser_map.pop(command, None)
+    sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != command]
+    p = sub.add_parser(command, help=f"(unavailable: {why})", add_help=False)
+    p.set_defaults(unavailable=True)  # main() lets its arguments through unparsed
+
+    def refuse(args) -> int:
+        raise HilError(f"unavailable: {why}")
+
+    p.set_defaults(func=refuse)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "unavailable", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")  # what parse_args says
     return run_reporting(f"hil {args.command}", lambda: args.func(args))
 
 

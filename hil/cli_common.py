@@ -53,12 +53,19 @@ def error_lines(exc: HilError) -> list[str]:
 
 def run_reporting(prefix: str, body: Callable[[], int | None]) -> int:
     """body()'s exit status; a HilError becomes one stderr line per problem, each starting with
-    ``prefix: ``, and EXIT_USER_ERROR; Ctrl-C EXIT_INTERRUPTED (no traceback either way)."""
+    ``prefix: ``, and EXIT_USER_ERROR; so does a third-party module missing on this PC (one line naming it);
+    Ctrl-C EXIT_INTERRUPTED (no traceback either way)."""
     try:
         return int(body() or EXIT_OK)
     except HilError as exc:
         for line in error_lines(exc):
             sys.stderr.write(f"{prefix}: {line}\n")
+        return EXIT_USER_ERROR
+    except ModuleNotFoundError as exc:
+        if not exc.name or exc.name.split(".")[0] in ("hil", "firmware_sim"):
+            raise  # a module of this project missing is a bug, not the PC's set-up
+        sys.stderr.write(f"{prefix}: needs the module {exc.name!r}, which is not installed here (pip install it, "
+                         f"or the extra that has it)\n")
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED

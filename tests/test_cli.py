@@ -59,6 +59,32 @@ def test_a_command_whose_subsystem_is_absent_is_skipped(extra_commands, capsys):
     assert len(err) == 1 and "invalid choice: 'needs_missing'" in err[0]
 
 
+def test_a_command_whose_import_fails_is_one_line_and_the_others_still_work(extra_commands, tmp_path, capsys):
+    """Fact: a command module that cannot be imported (an optional dependency missing at its top) or whose
+    register() fails half-way (the import inside it, after its parser was added) takes no other command down:
+    `hil` builds, the others run, and asking for a broken one is one stderr line naming the command and the
+    missing module, exit 2, no traceback (was: a traceback for every `hil` command); so is a command that
+    finds a third-party module missing only when it runs."""
+    extra_commands("works_fine")
+    (tmp_path / "top_broken.py").write_text("import no_such_dependency_top\n\n\ndef register(sub):\n    pass\n")
+    (tmp_path / "half_broken.py").write_text(
+        "def register(sub):\n    p = sub.add_parser('half-broken')\n    p.add_argument('--n', required=True)\n"
+        "    import no_such_dependency_half  # noqa: F401\n")
+    (tmp_path / "late_broken.py").write_text(
+        "def register(sub):\n    sub.add_parser('late-broken').set_defaults(func=run)\n\n\n"
+        "def run(args):\n    import no_such_dependency_late  # noqa: F401\n")
+    assert main(["works_fine", "--n", "5"]) == 5
+    capsys.readouterr()
+    for command, missing, words in (("top-broken", "no_such_dependency_top", "unavailable: needs the module"),
+                                    ("half-broken", "no_such_dependency_half", "unavailable: needs the module"),
+                                    ("late-broken", "no_such_dependency_late", "needs the module")):
+        assert main([command] + (["--whatever", "1"] if command != "late-broken" else [])) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"hil {command}: {words} '{missing}'"), err
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert {"run", "report", "works_fine", "top-broken", "half-broken"} <= set(sub.choices)
+
+
 @pytest.mark.parametrize("argv, prefix", [
     ([sys.executable, "-m", "hil.cli", "simulate", "--config", "/nonexistent.yaml", "--scenario", "x", "--out", "o"],
      "hil simulate: "),

@@ -212,8 +212,9 @@ def test_the_soak_report_without_the_stop_trials_says_they_were_not_measured(cap
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     r = {"run": "normal", "seconds": 30.0, "exit": 0, "cycles": 30000, "running_cycles": 29000, "false_trips": 0,
-         "losses": 0, "drive_timeout": 0.1, "sim_paused": 0, "trips": [], "late": (2e-4, 1.8e-3, 0.05), "late_wakeups": 3, "overruns": 7, "missing_frame_cycles": 2,
-         "bridged_cycles": 2, "sim_late_wakeups": 1, "sim_overruns": 4, "realtime_refused": []}
+         "losses": 0, "drive_timeout": 0.1, "sim_paused": 0, "trips": [], "late": (2e-4, 1.8e-3, 0.05),
+         "late_wakeups": 3, "overruns": 7, "missing_frame_cycles": 2, "bridged_cycles": 2, "sim_late_wakeups": 1,
+         "sim_overruns": 4, "realtime_refused": []}
     bench.report(r, {}, {})
     out = capsys.readouterr().out
     assert "false trips: 0" in out and "late wake-ups 3, overruns 7" in out
