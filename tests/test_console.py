@@ -135,6 +135,52 @@ def test_render_gives_the_screen_and_sparklines():
         r.close()
 
 
+def _lockstep_frames(view: BusView, speedup: float, cycles: int = 400) -> int:
+    """The frames of ``cycles`` lockstep cycles (MotorFb, EncoderFb, ClutchFb every 10th, Sync), stamped as a
+    controller at ``speedup`` x real time puts them on the bus (1 ms cycles in 1 / speedup ms of wall time);
+    the stuffed bits of one cycle's frames, as the view counts them."""
+    from hil.protocol.busload import frame_bits
+
+    ep = get_codec().endpoint("MotorDriver", "ClutchDriver", "Encoder", "TimeMaster")
+    S = M.DriverState
+    bits = 0
+    for k in range(cycles):
+        payloads = [M.MotorFb(S.ENABLED, 10.0, 0.1, M.MotorFault.NONE), M.EncoderFb(M.EncoderStatus.OK, 10.0, 10.0)]
+        payloads += [M.ClutchFb(S.ENABLED, 0.5, M.ClutchFault.NONE)] if k % 10 == 0 else []
+        for payload in [*payloads, M.Sync(k)]:
+            msg = ep.encode(payload)
+            msg.timestamp = 100.0 + k * 1e-3 / speedup
+            view.take(msg)
+            bits += frame_bits(len(msg.data), msg.is_extended_id)
+    return bits / cycles
+
+
+@pytest.mark.parametrize("speedup", [4.0, 1.0])
+def test_the_bus_load_of_a_lockstep_run_is_per_second_of_the_controllers_time(speedup):
+    """Fact: frames of a lockstep controller at 4x real time load the bus per wall second 4x what they load it per
+    second of the controller's own time (the Syncs' cycles over their timestamps): the view gives time_rate 4 and
+    load_controller = the cycle's bits x rate_hz / bitrate (not the > 100 % of a faster run per wall second), and
+    the screen shows that figure, says it is per second of the controller's time and states the speed-up; at real
+    time both figures are one and the screen shows the plain load."""
+    cfg = config()
+    view = BusView(get_codec(), cfg, window=1.0)
+    per_cycle = _lockstep_frames(view, speedup)
+    bus = view.snapshot()["bus"]
+    want = per_cycle * cfg.service.rate_hz / cfg.can.bitrate
+    assert bus["time_rate"] == pytest.approx(speedup, rel=1e-9)
+    assert bus["load_controller"] == pytest.approx(want, rel=0.01)  # 400 cycles' frames over 399 intervals
+    assert bus["load"] == pytest.approx(speedup * want, rel=0.01)
+    text = "\n".join(render(view.snapshot(), None, "virtual:test", width=100))
+    if speedup == 1.0:
+        assert f"bus         load {100 * bus['load']:.1f} % (DBC worst case" in text and "real time" not in text
+    else:
+        assert f"load {100 * bus['load_controller']:.1f} % per second of the controller's time" in text
+        assert f"the controller at 4.00x real time: {100 * bus['load']:.1f} % and" in text
+        assert "(rate: frames per controller second)" in text
+        mfb = next(ln for ln in text.splitlines() if ln.startswith("MotorFb "))
+        assert abs(float(mfb.split()[3]) - 1000.0) <= 10.0  # the DBC's 1 kHz (400 frames over 399 ms), not 4000
+
+
 def _ctl(args: list[str], r: FakeRig, cycles_per_s: float = 1000.0, limit: float = 10.0) -> int:
     """`hil ctl ARGS` in a thread on the rig's channel while the rig steps at about ``cycles_per_s``."""
     out: list[int] = []

@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 
 BLOCKS = "▁▂▃▄▅▆▇█"
 PLOTTED = (("w_o", "w_ref", "rad/s"), ("tau_m", "tau_cmd", "N m"))
+REAL_TIME_BAND = 0.05  # a controller within 5 % of real time is shown per wall second
 
 
 def _f(v: Any, digits: int = 2, width: int = 7) -> str:
@@ -87,17 +88,27 @@ def render(snap: dict, history: History | None = None, source: str = "", width: 
             lines.append(f"{key:7s} {spark(a, lo, hi):{history.n}s}  {lo:8.2f} .. {hi:.2f} {unit}")
             lines.append(f"{ref:7s} {spark(b, lo, hi):{history.n}s}")
     lines.append("")
-    lines.append(f"{'message':14s} {'age':>9s} {'rate':>7s} {'DBC':>6s}  {'ok':>8s} {'bad':>5s}   (rate: frames/s "
-                 "over the window)")
+    rate = bus.get("time_rate")
+    scaled = rate is not None and abs(rate - 1.0) > REAL_TIME_BAND  # lockstep, faster (or slower) than real time
+    per = "frames per controller second" if scaled else "frames/s over the window"
+    lines.append(f"{'message':14s} {'age':>9s} {'rate':>7s} {'DBC':>6s}  {'ok':>8s} {'bad':>5s}   (rate: {per})")
     for name, m in snap["messages"].items():
         age = "never" if m["age"] is None else f"{m['age'] * 1e3:.1f} ms"
         exp = "-" if m["expected"] is None else f"{m['expected']:.0f}"
-        lines.append(f"{name:14s} {age:>9s} {m['rate']:7.0f} {exp:>6s}  {m['ok']:8d} {m['bad']:5d}")
+        lines.append(f"{name:14s} {age:>9s} {m['rate'] / (rate if scaled else 1.0):7.0f} {exp:>6s}  {m['ok']:8d} "
+                     f"{m['bad']:5d}")
     kinds = list(snap["e2e"].items())
     lines.append("E2E         " + "  ".join(f"{k} {n}" for k, n in kinds[:4]))
     lines.append("            " + "  ".join(f"{k} {n}" for k, n in kinds[4:]))
-    lines.append(f"bus         load {100 * bus['load']:.1f} % (DBC worst case {100 * bus['worst_case']:.1f} %), "
-                 f"{bus['frames_per_s']:.0f} frames/s at {bus['bitrate'] / 1000:g} kbit/s")
+    if scaled:
+        # lockstep runs as fast as the processes go: per wall second the frames may exceed what the bus carries
+        lines.append(f"bus         load {100 * bus['load_controller']:.1f} % per second of the controller's time "
+                     f"(DBC worst case {100 * bus['worst_case']:.1f} %) at {bus['bitrate'] / 1000:g} kbit/s")
+        lines.append(f"            the controller at {rate:.2f}x real time: {100 * bus['load']:.1f} % and "
+                     f"{bus['frames_per_s']:.0f} frames/s per wall second")
+    else:
+        lines.append(f"bus         load {100 * bus['load']:.1f} % (DBC worst case {100 * bus['worst_case']:.1f} %), "
+                     f"{bus['frames_per_s']:.0f} frames/s at {bus['bitrate'] / 1000:g} kbit/s")
     lines.append(f"            unknown ids {bus['unknown_id']}, error frames {bus['error_frames']}")
     return [ln[:width] for ln in lines]
 

@@ -24,8 +24,13 @@ The snapshot (keys are a contract of `hil monitor --once --json`, README):
 * ``messages``: per message, the age of its last good frame, its rate over the last ``window`` s against
   the DBC's (``expected``: control-cycle frames at service.rate_hz), good and bad frames;
 * ``e2e``: refused frames by kind over all messages (and ``lost``: frames a counter step showed missing);
-* ``bus``: the load over the window (worst-case stuffed bits of the frames seen / bitrate, as `hil dbc`
-  counts), frames/s, the DBC's worst case at the configured rates, unknown ids, error frames;
+* ``bus``: the load over the window per wall second (worst-case stuffed bits of the frames seen / bitrate,
+  as `hil dbc` counts), frames/s (per wall second), the DBC's worst case at the configured rates, unknown
+  ids, error frames; with Syncs in the window (lockstep, or service.sync) also ``time_rate``, the
+  controller's seconds per wall second (the Syncs' cycles over their timestamps: a lockstep run goes
+  faster than real time) and ``load_controller``, the load per second of the controller's own time (what
+  the same frames would load a bus running in real time with: the figure to hold against the DBC's
+  worst case); both None without Syncs (the controller's time is then the wall's);
 * ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped; ``at_sync``:
   that cycle and the speeds w_m, w_f, w_o as of its Sync (the cycle's feedback precedes its Sync), the very
   values of the controller's telemetry row of that cycle (``values`` has the latest frames, which may be a
@@ -84,6 +89,8 @@ class BusView:
         self._times: dict[str, deque] = {name: deque() for name in codec.messages}
         self._bits: deque = deque()
         self._bits_sum = 0
+        self._syncs: deque = deque()  # (timestamp, unwrapped cycle) of the Syncs in the window
+        self.period = period
         self.frames = 0
         self.first = NAN
         self.last = NAN
@@ -123,6 +130,7 @@ class BusView:
         self._times[name].append(ts)
         if name == "Sync":
             self.cycle = payload.cycle if self.cycle is None else M.unwrap_cycle(self.cycle, payload.cycle)
+            self._syncs.append((ts, self.cycle))
             # the cycle's feedback came before its Sync (docs/wire-contract.md): the speeds of this very cycle
             m, e = self.latest.get("MotorFb"), self.latest.get("EncoderFb")
             self.at_sync = {"cycle": self.cycle, "w_m": _num(m.w_m) if m else None,
@@ -150,6 +158,18 @@ class BusView:
         b = self._bits
         while b and b[0][0] < lo:
             self._bits_sum -= b.popleft()[1]
+        while self._syncs and self._syncs[0][0] < lo:
+            self._syncs.popleft()
+
+    def time_rate(self) -> float | None:
+        """The controller's seconds per wall second over the window, from its Syncs (cycles x period over
+        their bus timestamps); None with fewer than two Syncs or no wall time between them."""
+        if len(self._syncs) < 2:
+            return None
+        (t0, c0), (t1, c1) = self._syncs[0], self._syncs[-1]
+        if t1 <= t0 or c1 <= c0:
+            return None
+        return (c1 - c0) * self.period / (t1 - t0)
 
     def age(self, name: str, now: float) -> float | None:
         ts = self.stamp.get(name)
@@ -259,9 +279,12 @@ class BusView:
                               "expected": self.expected[name], "ok": st.ok, "bad": st.failures}
         e2e = dict(self.rx.totals())
         e2e["lost"] = sum(self.rx.stats(n).lost for n in self.codec.messages)
-        bus = {"load": self._bits_sum / span / self.bitrate, "frames_per_s": len(self._bits) / span,
+        load = self._bits_sum / span / self.bitrate
+        rate = self.time_rate()
+        bus = {"load": load, "frames_per_s": len(self._bits) / span,
                "worst_case": self.worst_case, "bitrate": self.bitrate, "unknown_id": self.rx.unknown_id,
-               "error_frames": self.rx.error_frames}
+               "error_frames": self.rx.error_frames, "time_rate": rate,
+               "load_controller": load / rate if rate is not None else None}
         return {"time": now, "listening": (now - self.first) if self.first == self.first else 0.0,
                 "frames": self.frames, "cycle": self.cycle, "at_sync": self.at_sync, "controller": controller,
                 "drives": drives,
