@@ -28,7 +28,7 @@
                                  # is gone): torque off at once, clutch safe, SAFE_STOP
         time_master_timeout: 10.0  # s (wall) lockstep: no Sync this long (none yet, or none since the last)
                                  # -> the run ends (the loss latched above; exit 3): at least ready_timeout
-                                 # and lockstep_timeout, at most 3600
+                                 # and lockstep_timeout (unset: 10 or the longer of those), at most 3600
         lost_time: 0.08          # s: a wall-clock wake-up later than this (the controller was silent that
                                  # long) -> INTERNAL fault: torque off at once, clutch safe, SAFE_STOP; a late
                                  # wake-up under it skips ahead and is counted (overruns). With one period
@@ -55,7 +55,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from hil.schema import Section
 
@@ -156,7 +156,10 @@ def load_service(sec: Section) -> ServiceConfig:
         stale_key=stale_key, e2e_window_key=e2e_key,
     )
     wait = max(watchdog.ready_timeout, watchdog.lockstep_timeout)
-    if watchdog.time_master_timeout < wait:
+    if not wd.has("time_master_timeout") and watchdog.time_master_timeout < wait:
+        # unset: no shorter than the two it follows (a config valid before the key stays valid)
+        watchdog = replace(watchdog, time_master_timeout=wait)
+    elif watchdog.time_master_timeout < wait:
         # the loss is latched (the safe state commanded) before the run ends on it
         wd.problems.add(wd.key("time_master_timeout"), watchdog.time_master_timeout,
                         f"must be at least ready_timeout and lockstep_timeout ({wait:g} s): the time master's "
