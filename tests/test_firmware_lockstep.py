@@ -266,7 +266,7 @@ def test_a_catch_up_integrates_at_most_max_catch_up_and_the_simulated_time_pause
         stalled = []
 
         def stall_once():
-            if hw.cycle == 50 and not stalled:
+            if hw.cycle >= 50 and not stalled:  # >=: a VM stall's catch-up before cycle 50 may step over it
                 stalled.append(True)
                 time.sleep(0.3)
             return poll()
