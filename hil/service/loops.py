@@ -145,10 +145,11 @@ def _run_lockstep(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: i
     svc.notifier.ready(f"{svc.state.name}: lockstep, waiting for Sync")
     limit = svc.ramp_cycles + 3
     shutdown = 0
+    quiet = False  # the last wait saw no Sync (only then can the time master be gone: not on the hot path)
     while True:
         if not shutdown:
             why = _done(svc, stop, cycles, end_cycle)
-            if not why:
+            if not why and quiet:
                 why = svc.time_master_lost()
                 if why:
                     log.error("%s; the run ends", why)
@@ -157,7 +158,8 @@ def _run_lockstep(svc: Service, stop: StopFlag, cycles: int | None, end_cycle: i
                 shutdown = 1
                 if svc.cycles_run == 0:
                     break
-        if svc.wait_sync(WAKE):
+        quiet = not svc.wait_sync(WAKE)
+        if not quiet:
             svc.cycle()
             if shutdown:
                 shutdown += 1
