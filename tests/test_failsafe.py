@@ -136,5 +136,7 @@ def test_a_sigstopped_hil_run_is_stopped_by_the_drive_and_after_sigcont_held_unt
     k_fault = next(i for i, s in enumerate(state) if s >= float(State.FAULT))
     assert fault[k_fault] == float(Fault.INTERNAL) and lag_ms >= 950.0  # the stop, wherever in the cycle it fell
     k_again = next(i for i in range(k_fault, len(state)) if state[i] == float(State.RUNNING))
-    assert all(v == 0.0 for v in tau[k_fault:k_again]) and k_again - k_fault >= 400  # held, then reset
+    t = [float(r["t"]) for r in rows]
+    # held 0.5 s (by the cycles' own time: a loaded VM's late wake-ups skip cycles, so fewer rows), then reset
+    assert all(v == 0.0 for v in tau[k_fault:k_again]) and t[k_again] - t[k_fault] >= 0.4
     assert any(v != 0.0 for v in tau[k_again:])
