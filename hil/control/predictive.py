@@ -5,7 +5,7 @@ fallback.
 Per cycle:
 
 1. the shared estimator (hil.control.common) takes the measurement: load estimate T_hat, friction;
-2. the energy-shaping law is evaluated (a few us): the fallback command;
+2. the energy-shaping law is the fallback command (evaluated only when it is needed: it changes no state);
 3. the QP parameters are filled in place: measured (w_m, w_f) and, with the coil lag, the coupling the
    measured coil current realises at the measured slip (ClutchMap.coupling_of); T_hat; the
    quasi-stationary torque; the applied (tau_m, c) of the last cycle; the coupling bounds; and the
@@ -134,10 +134,9 @@ class Predictive(Strategy):
         est = fbk.est
         est.measure(fb.w_m, fb.w_f, fb.w_o, w, dw)
         w_m, w_f = est.w_m, est.w_f  # the last good measurement
-        tau_fb, c_fb = fbk.law(w_m)
         sol = self.solver
         if not self._warm:
-            self._warm_from(tau_fb, c_fb)
+            self._warm_from(*fbk.law(w_m))
             self._warm = True
         P = sol.P
         P[0] = est.T_hat
@@ -186,12 +185,14 @@ class Predictive(Strategy):
             solve_time = NAN
         self.counters["solves"] += 1
         U = sol.U_new
-        tau, c = U[:2].tolist()
+        u = U.tolist()  # Python floats: one conversion, cheaper than numpy scalar arithmetic
+        tau, c = u[0], u[1]
+        total = sum(u)
         lim = eq.torque_limit(self.p, eq.FLOAT, w_m)
         kkt = sol.kkt[0]
         if not kkt <= self.kkt_tol:  # NaN fails too
             status = FAILED
-        elif not (math.isfinite(U.sum()) and abs(tau) <= lim * (1 + BOUND_TOL) + BOUND_TOL
+        elif not (total - total == 0.0 and abs(tau) <= lim * (1 + BOUND_TOL) + BOUND_TOL  # finite: no inf, no NaN
                   and self.c_lo - BOUND_TOL <= c <= self.c_hi + BOUND_TOL):
             status = REJECTED
         elif clock is not None and solve_time > self.budget:
@@ -199,13 +200,14 @@ class Predictive(Strategy):
         else:
             status = OK
         if status == OK:
-            tau = float(lim if tau > lim else (-lim if tau < -lim else tau))
-            c = float(self.c_hi if c > self.c_hi else (self.c_lo if c < self.c_lo else c))
+            tau = lim if tau > lim else (-lim if tau < -lim else tau)
+            c = self.c_hi if c > self.c_hi else (self.c_lo if c < self.c_lo else c)
             sol.U[:] = U
             self.counters["ok"] += 1
         else:
             self.counters[status] += 1
             self.counters["fallbacks"] += 1
+            tau_fb, c_fb = fbk.law(w_m)  # the fallback command (the law changes no state: taken when needed)
             if status == LATE:
                 sol.U[:] = U  # valid, only late: still the best warm start
             else:

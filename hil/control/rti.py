@@ -41,6 +41,14 @@ cross terms when c enters directly), solves the box-constrained QP in the input 
 complementarity, relative, plus primal infeasibility, written with sums so that a NaN propagates). The
 residual is the solve's status: the generated code does not report daqp's exit flag reliably.
 
+Where the time goes (exp6 through CAN in lockstep, N = 20, 2 substeps, coil lag; shared 2-core VM): the
+linearisation is about 52 000 scalar operations, 44 000 of them the 20 stages' RK4 with its Jacobians
+(2 180 each), 21 us; daqp about 17 us (setup: Cholesky and inverse factor of the dense 40 x 40 Hessian;
+9-20 active bounds, one daqp iteration each from a cold start). The stage function is therefore called
+once per stage (one copy of its code in the generated C), not inlined 20 times: the compiled step is
+317 kB instead of 669 kB, and the Python loop around it keeps more of its own working set in the cache
+(the same operations, bit for bit the same results).
+
 Only the structure (N, substeps, coil-lag state) is fixed in the Function; the model's parameters and
 all weights are its input ``theta``, so one compiled step serves every config of that structure (the
 bench's robustness sweeps need no recompilation). It is generated as C and compiled with the system
@@ -203,16 +211,18 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     tau_need = ops.fmin(pm.tau_max, (1 + o.load_margin) * tau_need / pm.eta)
     w_lim = ops.fmin(o.speed_limit, pm.P_max / ops.fmax(tau_need, 1e-9))
 
+    # the stage ends, their Jacobians: inputs of the condensing (computed by the stage function F, called
+    # once per stage in a loop, see the end of this function)
+    X_s, A_s, B_s = ca.SX.sym("X", nx, N), ca.SX.sym("A", nx, nx * N), ca.SX.sym("B", nx, 2 * N)
     xs, As, Bs, lbs, ubs = [x0], [], [], [], []
     for k in range(N):
         uk = Ulin[2 * k:2 * k + 2]
         lim = eq.torque_limit(pm, ops, xs[k][0])
         lbs += [-lim - uk[0], c_lo - uk[1]]
         ubs += [lim - uk[0], c_hi - uk[1]]
-        xn, A, B = F(xs[k], uk, T_hat, theta)
-        xs.append(xn)
-        As.append(A)
-        Bs.append(B)
+        xs.append(X_s[:, k])
+        As.append(A_s[:, nx * k:nx * (k + 1)])
+        Bs.append(B_s[:, 2 * k:2 * k + 2])
 
     Hd: dict[tuple[int, int], object] = {}
     gv: list = [0] * n
@@ -319,7 +329,21 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     g = ca.vertcat(*gv)
     lb = ca.vertcat(*lbs)
     ub = ca.vertcat(*ubs)
-    lin = ca.Function(f"{name}_lin", [U, x0, P, theta], [H, g, lb, ub, Ulin], {"cse": True})
+    cond = ca.Function(f"{name}_cond", [U, x0, P, theta, X_s, A_s, B_s], [H, g, lb, ub, Ulin], {"cse": True})
+    shift = ca.Function(f"{name}_shift", [U, theta], [Ulin], {"cse": True})
+    # the horizon's forward pass: F once per stage (one copy of its code, called N times, instead of N
+    # inlined copies: the generated step stays small enough to keep the caches of the loop around it)
+    Um, xm = ca.MX.sym("U", n), ca.MX.sym("x0", nx)
+    Pm, Tm = ca.MX.sym("P", NPAR_FIXED + N), ca.MX.sym("theta", theta.numel())
+    Ul_m = shift(Um, Tm)
+    xk, Xm, Am, Bm = xm, [], [], []
+    for k in range(N):
+        xk, A, B = F(xk, Ul_m[2 * k:2 * k + 2], Pm[0], Tm)
+        Xm.append(xk)
+        Am.append(A)
+        Bm.append(B)
+    lin = ca.Function(f"{name}_lin", [Um, xm, Pm, Tm],
+                      cond(Um, xm, Pm, Tm, ca.horzcat(*Xm), ca.horzcat(*Am), ca.horzcat(*Bm)))
     return lin, Layout(N=N, substeps=nsub, nx=nx, nu=n, npar=NPAR_FIXED + N, ntheta=theta.numel())
 
 
