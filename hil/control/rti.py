@@ -213,16 +213,18 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
 
     # the stage ends, their Jacobians: inputs of the condensing (computed by the stage function F, called
     # once per stage in a loop, see the end of this function)
-    X_s, A_s, B_s = ca.SX.sym("X", nx, N), ca.SX.sym("A", nx, nx * N), ca.SX.sym("B", nx, 2 * N)
-    xs, As, Bs, lbs, ubs = [x0], [], [], [], []
+    # (with the Jacobians' structural zeros, so that the condensing skips them as the inlined stages did)
+    X_s = ca.SX.sym("X", nx, N)
+    As = [ca.SX.sym(f"A{k}", F.sparsity_out(1)) for k in range(N)]
+    Bs = [ca.SX.sym(f"B{k}", F.sparsity_out(2)) for k in range(N)]
+    A_s, B_s = ca.horzcat(*As), ca.horzcat(*Bs)
+    xs, lbs, ubs = [x0], [], []
     for k in range(N):
         uk = Ulin[2 * k:2 * k + 2]
         lim = eq.torque_limit(pm, ops, xs[k][0])
         lbs += [-lim - uk[0], c_lo - uk[1]]
         ubs += [lim - uk[0], c_hi - uk[1]]
         xs.append(X_s[:, k])
-        As.append(A_s[:, nx * k:nx * (k + 1)])
-        Bs.append(B_s[:, 2 * k:2 * k + 2])
 
     Hd: dict[tuple[int, int], object] = {}
     gv: list = [0] * n
