@@ -44,6 +44,11 @@ class Experiment:
     plots: tuple[str, ...]
     focus: str
     name: str = ""  # the heading when it is not one of the paper's numbered experiments
+    file_current: str = ""  # the open-loop run for a current-driven clutch (mr, friction): clutch_current, not c
+
+    def file_for(self, clutch_type: str) -> str:
+        """The scenario file of this experiment for a clutch type (the viscous law takes the coupling itself)."""
+        return self.file_current if self.file_current and clutch_type != "viscous" else self.file
 
     @property
     def heading(self) -> str:
@@ -80,7 +85,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("fig3-5", 0, "The open-loop run of Figures 3-5", "Figures 3, 4 and 5", "fig3-5.yaml",
                ("speeds", "clutch_load", "power_balance"),
                "acceleration by a constant motor torque, the coupling engaged then weakened, a load step: the "
-               "speeds, the clutch torque against the load, the power balance", name="Figures 3-5"),
+               "speeds, the clutch torque against the load, the power balance", name="Figures 3-5",
+               file_current="fig3-5-current.yaml"),
     Experiment("fig9-10", 0, "A sharp load change: energy shaping and predictive", "Figures 9 and 10", "fig9-10.yaml",
                ("speeds", "clutch_load"),
                "a load step at a held speed: energy shaping with the exchange on and off, the predictive strategy",
@@ -126,6 +132,7 @@ class ExperimentsResult:
     sweeps: list = field(default_factory=list)  # every view run: the mismatch sweep first, then the matched
     studies: list = field(default_factory=list)  # the sensitivity studies' rows (hil.bench.studies.rows)
     skipped: dict = field(default_factory=dict)  # experiment key -> why it did not run
+    provenance: dict = field(default_factory=dict)  # strategy -> hil.bench.tuning.provenance's record
 
     @property
     def findings(self) -> list[tuple[str, Finding]]:

@@ -36,6 +36,7 @@ from hil.bench.progress import Progress
 from hil.bench.runner import BenchRun, expected_cost, run
 from hil.bench.robustness import ALL_AXES, PAPER_AXES, default_axes, grid
 from hil.bench.robustness import sweep as run_sweep
+from hil.bench.tuning import provenance
 from hil.bench.warmup import warm_up
 from hil.config import Config, load_config
 from hil.errors import HilError
@@ -122,7 +123,7 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
     sdir = scenario_dir or default_scenario_dir()
     scale = duration_scale if duration_scale is not None else (QUICK_SCALE if quick else 1.0)
     exps = [experiment(k) for k in keys] if keys else list(EXPERIMENTS)
-    scenarios = {e.key: load_scenario(os.path.join(sdir, e.file)) for e in exps}
+    scenarios = {e.key: load_scenario(os.path.join(sdir, e.file_for(cfg.clutch.type))) for e in exps}
     skipped: dict[str, str] = {}
     for e in list(exps):
         scn = scenarios[e.key]
@@ -236,7 +237,8 @@ def run_experiments(config: str | None = None, out: str | None = None, *, quick:
                             experiments=exp_results, sweep=sweeps[0] if sweeps else None,
                             sweep_findings=sweep_findings, wall_runs=wall_runs,
                             wall_sweep=wall_sweep if sweep else 0.0, jobs=workers,
-                            sweeps=sweeps, studies=study_rows, skipped=skipped, plot_error=plot_error)
+                            sweeps=sweeps, studies=study_rows, skipped=skipped, plot_error=plot_error,
+                            provenance=provenance(cfg))
     if out:
         write_outputs(res, cfg, out, plots=plots, telemetry=telemetry)
     res.wall = time.perf_counter() - t_start

@@ -21,6 +21,7 @@ from hil.analysis.report import (UNITS, findings_summary, fmt, image, metrics_ta
 from hil.bench.catalog import RMS_WINDOW, ExperimentsResult, experiment
 from hil.bench.claims import describe_point
 from hil.bench.robustness import WORST_METRICS
+from hil.bench.runner import OPEN_LOOP_UNDEFINED
 from hil.config import Config
 from hil.errors import HilError
 from hil.scenario import Variant
@@ -110,8 +111,11 @@ def claim_table(res: ExperimentsResult) -> list[dict]:
 
 
 def tuning_record(cfg: Config) -> dict:
-    """The gains the strategies ran with (the config's control section, tuned by `hil tune`)."""
+    """The gains the strategies ran with (the config's control section) and their provenance: per strategy
+    whether `hil tune` produced them for this pair (``provenance``; ``all_tuned``: every strategy's were, the
+    comparison's precondition)."""
     from hil.bench.studies import baseline_bandwidth, baseline_gains
+    from hil.bench.tuning import provenance
 
     cc = cfg.control
     kp, ki = baseline_gains(cfg)
@@ -119,7 +123,24 @@ def tuning_record(cfg: Config) -> dict:
     return {"baseline": {"kp": kp, "ki": ki, "bandwidth": baseline_bandwidth(cfg)},
             "energy_shaping": {"bandwidth": ec.bandwidth, "k_w": ec.k_w, "c0": ec.c0, "k1": ec.k1, "k2": ec.k2},
             "predictive": {k: getattr(w, k) for k in ("tracking", "torque_rate", "clutch_heat", "coupling_rate",
-                                                      "terminal_energy")}}
+                                                      "terminal_energy")},
+            **untuned_flags(provenance(cfg))}
+
+
+def untuned_flags(prov: dict) -> dict:
+    """metrics.json's provenance keys: ``provenance`` (per strategy) and ``all_tuned``."""
+    return {"provenance": prov, "all_tuned": bool(prov) and all(p["tuned"] for p in prov.values())}
+
+
+def untuned_warning(prov: dict, config: str = "") -> str:
+    """One line when a strategy's gains were not produced by `hil tune` for this pair ('' when all were)."""
+    bad = [s for s, p in prov.items() if not p["tuned"]]
+    if not bad:
+        return ""
+    why = "; ".join(f"{s}: {prov[s]['reason']}" for s in bad)
+    return (f"WARNING: not a fair comparison: the gains of {', '.join(bad)} were not produced by `hil tune` for "
+            f"this pair ({why}); run `hil tune --config {shown(config) if config else '<config>'} --write` "
+            "(docs/tuning.md)")
 
 
 def _json_default(o: Any):
@@ -195,6 +216,9 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
              "(the paper's Strategy A of Experiments 5-6). \"Exchange off\" holds the clutch coupling fixed "
              "(`control.exchange: off`).")
     L.append("")
+    warn = untuned_warning(res.provenance or tuning_record(cfg)["provenance"], res.config)
+    if warn:
+        L += [f"**{warn}**", ""]
     L += _tuning_section(cfg)
     L.append("## What the runs show, claim by claim")
     L.append("")
@@ -236,7 +260,10 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
                 L.append("Ablations and counterfactuals (in the claims' rules and explanations, not in the plots): "
                          + "; ".join(f"**{v.label}** = {_variant_text(v, cfg)}" for v in abl) + ".")
         else:
-            L.append("Open loop: the scenario's motor torque and clutch coupling drive the model directly.")
+            L.append("Open loop: the scenario's motor torque and clutch coupling drive the model directly. It has "
+                     "no speed reference (w_ref is 0), so the tracking metrics (" + ", ".join(
+                         f"`{m}`" for m in OPEN_LOOP_UNDEFINED if not m.endswith("_true"))
+                     + ") are not defined for it (null, shown as -).")
         L.append("")
         main = _main_labels(er)
         if er.analyses == e.key or e.key == "exp1":
@@ -300,11 +327,21 @@ ABLATION_METRICS = ("rms_error", "max_abs_error", "peak_tau_m", "peak_motor_powe
 def _tuning_section(cfg: Config) -> list[str]:
     t = tuning_record(cfg)
     b, e, p = t["baseline"], t["energy_shaping"], t["predictive"]
+    bad = [s for s, v in t["provenance"].items() if not v["tuned"]]
+    how = ("one procedure (`hil tune`, docs/tuning.md): the same optimiser with the same budget of closed-loop "
+           "evaluations on the same training scenarios (`configs/scenarios/train-*.yaml`, disjoint from the "
+           "experiments), minimising the same cost, and written into the config's `control:` section")
+    if not bad:
+        head = (f"Every strategy's free gains were chosen for this pair by {how}; each carries the procedure's "
+                "provenance mark (`control.tuned`, checked against the pair and the gains). ")
+    else:
+        ok = [s for s in t["provenance"] if s not in bad]
+        head = (f"The fair comparison needs every strategy's free gains chosen for this pair by {how}. **Not so "
+                f"here**: the gains of {', '.join(bad)} carry no valid provenance mark for this pair"
+                + (f" (tuned: {', '.join(ok)})" if ok else "") + ", so a gap between the strategies may be "
+                "tuning, not strategy (`tuning.provenance` in metrics.json). ")
     return ["## Tuning", "",
-            "Every strategy's free gains were chosen by one procedure (`hil tune`, docs/tuning.md): the same "
-            "optimiser with the same budget of closed-loop evaluations on the same training scenarios "
-            "(`configs/scenarios/train-*.yaml`, disjoint from the experiments), minimising the same cost, and "
-            "written into the config's `control:` section. The gains of this run: "
+            head + "The gains of this run: "
             f"baseline kp {fmt(b['kp'])} N m s/rad, ki {fmt(b['ki'])} N m/rad (bandwidth {fmt(b['bandwidth'])} rad/s); "
             f"energy shaping k_w {fmt(e['k_w'])}, c0 {fmt(e['c0'])}, k1 {fmt(e['k1'])}, k2 {fmt(e['k2'])}; "
             f"predictive weights torque_rate {fmt(p['torque_rate'])}, clutch_heat {fmt(p['clutch_heat'])}, "
@@ -467,4 +504,7 @@ def summary_text(res: ExperimentsResult) -> str:
     lines.append(f"Claims of the paper: {c['reproduced']} of {tested} reproduced (rules that can fail), "
                  f"{c['not_reproduced']} not reproduced, {c['not_decidable']} not decidable; {c['by_construction']} "
                  "hold by construction and are not counted (see the report)")
+    warn = untuned_warning(res.provenance, res.config)
+    if warn:
+        lines.append(warn)
     return "\n".join(lines)

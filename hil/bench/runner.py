@@ -38,6 +38,9 @@ from hil.errors import HilError
 from hil.scenario import Scenario, Variant
 
 BACKENDS = ("offline", "can")
+# the metrics an open-loop run (no speed reference, w_ref = 0) does not have: null in its metrics
+OPEN_LOOP_UNDEFINED = ("rms_error", "max_abs_error", "settling_time", "final_abs_error", "rms_error_rate",
+                       "rms_error_true", "max_abs_error_true")
 
 
 @dataclass
@@ -174,6 +177,8 @@ def run(cfg: Config, scn: Scenario, variant: Variant | None = None, *, backend: 
         tel, info = run_can(vcfg, scn, variant.strategy, **opts)
     wall = time.perf_counter() - start
     metrics = run_metrics(tel, cfg.motor.torque_max, cfg.motor.power_max)  # the one definition (hil report too)
+    if open_loop:  # no reference: an error against w_ref = 0 is the speed itself, no tracking figure
+        metrics.update({k: None for k in OPEN_LOOP_UNDEFINED if k in metrics})
     return BenchRun(scenario=scn.name, label="open loop" if open_loop else variant.label,
                     strategy="open_loop" if open_loop else variant.strategy, backend=backend, telemetry=tel,
                     metrics=metrics, wall=wall, info=info)

@@ -21,8 +21,12 @@ minimising the same cost; nothing is hand-picked:
   integral's share ki / (bandwidth^2 J_total)); energy shaping (bandwidth -> k_w, c0 between its passivity
   coupling c_pass and coupling_max, so the law keeps its stability guarantee, k1, k2); predictive
   (the weights torque_rate, clutch_heat, coupling_rate against tracking 1);
-* the optimiser: bounded Nelder-Mead (scipy) from the config's current gains, ``budget`` cost evaluations
-  (default ``BUDGET``), deterministic (the runs are).
+* the optimiser: bounded Nelder-Mead (scipy) from the free gains' built-in defaults (``defaults``: the result
+  depends on the pair and the procedure only), ``budget`` cost evaluations (default ``BUDGET``), deterministic
+  (the runs are); the strategies in ``STRATEGY_ORDER``, each on the gains tuned before it;
+* provenance: ``write_gains`` records per strategy a mark (budget, ``fingerprint`` of the pair, the procedure
+  and the gains) in control.tuned; ``provenance(cfg)`` says per strategy whether the config's gains are the
+  procedure's for this pair (the bench flags a comparison where they are not).
 
 ``tune(cfg, ...)`` returns the result per strategy; ``write_gains(path, results)`` writes the gains into the
 config file's ``control:`` section between the markers ``TUNED_BEGIN`` / ``TUNED_END`` (the rest of the
@@ -48,6 +52,7 @@ SCALES = {"tracking": 0.01, "chatter": 0.1, "coupling_chatter": 0.1, "losses": 0
 TUNED_BEGIN = "  # --- tuned gains: written by `hil tune"
 TUNED_END = "  # --- end of the tuned gains"
 TWO_PI = 2.0 * math.pi
+STRATEGY_ORDER = ("baseline", "energy_shaping", "predictive")  # the tuning's order (see tune)
 
 
 # --- the free gains of each strategy ------------------------------------------------------------------
@@ -138,6 +143,11 @@ def spaces(cfg: Config) -> dict[str, tuple[Gain, ...]]:
     return {
         "baseline": (
             Gain("bandwidth", 3.0, 300.0, _bl_bw, lambda c, v: _bl_set(c, bw=v), "rad/s"),
+            # the upper bound is a stability margin, not a search range: on the rigid drive the loop gain is
+            # L = (2 w s + share w^2) / s^2, its phase margin atan(2 x / share) at the crossover x^2 = 2 +
+            # sqrt(4 + share^2): 47 deg at share 5 (the classical >= 45 deg), 11 deg at 100, before the period's
+            # delay. The cost has no margin term (encoder chatter favours a small kp and a large ki: with the
+            # bound at 100 the optimum went to it), so the margin is imposed here (docs/tuning.md)
             Gain("integral_share", 0.05, 5.0, _bl_share, lambda c, v: _bl_set(c, share=v), "ki / (bandwidth^2 J)"),
         ),
         "energy_shaping": (
@@ -152,14 +162,31 @@ def spaces(cfg: Config) -> dict[str, tuple[Gain, ...]]:
                  lambda c, v: _section(c, "energy_shaping", k2=v), "N m s/rad per rad/s^2"),
         ),
         "predictive": (
-            Gain("torque_rate", 1e-4, 1.0, lambda c: c.control.predictive.weights.torque_rate,
+            # a weight against tracking 1, no physical bound (it was 1: the optimum sat on it)
+            Gain("torque_rate", 1e-4, 1e3, lambda c: c.control.predictive.weights.torque_rate,
                  lambda c, v: _weights(c, torque_rate=v), "per (N m)^2"),
             Gain("clutch_heat", 1e-2, 1e3, lambda c: c.control.predictive.weights.clutch_heat,
                  lambda c, v: _weights(c, clutch_heat=v), "per J"),
-            Gain("coupling_rate", 1e-3, 10.0, lambda c: c.control.predictive.weights.coupling_rate,
+            # a weight against tracking 1, no physical bound (it was 10: the optimum sat on it)
+            Gain("coupling_rate", 1e-3, 1e3, lambda c: c.control.predictive.weights.coupling_rate,
                  lambda c, v: _weights(c, coupling_rate=v), "per (N m s/rad)^2"),
         ),
     }
+
+
+def defaults(cfg: Config, name: str) -> Config:
+    """``cfg`` with the free gains of ``name`` at the built-in defaults (hil.settings.control): the tuning's
+    start, so its result depends on the pair and the procedure only, not on gains tuned before."""
+    from hil.settings.control import BaselineConfig, EnergyShapingConfig, PredictiveWeights
+
+    cc = cfg.control
+    if name == "baseline":
+        return replace(cfg, control=replace(cc, baseline=BaselineConfig()))
+    if name == "energy_shaping":
+        d = EnergyShapingConfig()
+        return _section(cfg, "energy_shaping", bandwidth=d.bandwidth, k_w=d.k_w, c0=d.c0, k1=d.k1, k2=d.k2)
+    d = PredictiveWeights()
+    return _weights(cfg, torque_rate=d.torque_rate, clutch_heat=d.clutch_heat, coupling_rate=d.coupling_rate)
 
 
 def _to_unit(g: Gain, v: float) -> float:
@@ -278,6 +305,7 @@ class TuneResult:
     wall: float
     at_bound: list[str] = field(default_factory=list)  # gains the optimum put on a bound of its range
     cfg: Config | None = None
+    training: tuple[str, ...] = TRAINING  # the training scenarios it ran
 
     def to_json(self) -> dict[str, Any]:
         return {"strategy": self.strategy, "gains": self.gains, "units": self.units, "start": self.start,
@@ -295,18 +323,22 @@ def tune(cfg: Config, strategies: Sequence[str] = ("baseline", "energy_shaping",
     if budget < 4:
         raise HilError(f"--budget {budget}: must be >= 4 cost evaluations")
     sp = spaces(cfg)
-    out = []
     for name in strategies:
         if name not in sp:
             raise HilError(f"strategy {name!r}: must be one of {', '.join(sp)}")
-        space = sp[name]
+    out = []
+    # in this order, each on the gains tuned before it: the predictive strategy's coupling reference and its
+    # fallback are energy shaping's (c0), so it is tuned with the c0 it will run with
+    for name in [n for n in STRATEGY_ORDER if n in strategies]:
+        space = spaces(cfg)[name]
+        start = defaults(cfg, name)
         t0 = time.perf_counter()
         cache: dict[tuple, dict[str, float]] = {}
 
         def mean_cost(u: np.ndarray) -> dict[str, float]:
             key = tuple(round(float(x), 9) for x in np.clip(u, 0.0, 1.0))
             if key not in cache:
-                c = apply(cfg, space, [_from_unit(g, x) for g, x in zip(space, key)])
+                c = apply(start, space, [_from_unit(g, x) for g, x in zip(space, key)])
                 tasks = [(c, name, s) for s in training]
                 rows = list(executor.map(evaluate_task, tasks)) if executor is not None else \
                     [evaluate_task(t) for t in tasks]
@@ -315,7 +347,7 @@ def tune(cfg: Config, strategies: Sequence[str] = ("baseline", "energy_shaping",
                     progress(f"{name}: evaluation {len(cache)}/{budget}: J = {cache[key]['J']:.4g}")
             return cache[key]
 
-        u0 = np.array([_to_unit(g, g.get(cfg)) for g in space])
+        u0 = np.array([_to_unit(g, g.get(start)) for g in space])
         d = len(space)
         simplex = np.vstack([u0] + [np.clip(u0 + 0.2 * np.eye(d)[k] * (1 if u0[k] < 0.8 else -1), 0, 1)
                                     for k in range(d)])
@@ -324,17 +356,76 @@ def tune(cfg: Config, strategies: Sequence[str] = ("baseline", "energy_shaping",
         best = min(cache, key=lambda k: cache[k]["J"])  # the best point evaluated (== res.x's within budget)
         del res
         vals = [_from_unit(g, x) for g, x in zip(space, best)]
-        tuned = apply(cfg, space, vals)
+        tuned = apply(start, space, vals)
         out.append(TuneResult(
             strategy=name, gains={g.name: float(v) for g, v in zip(space, vals)},
-            units={g.name: g.unit for g in space}, start={g.name: float(g.get(cfg)) for g in space},
+            units={g.name: g.unit for g in space}, start={g.name: float(g.get(start)) for g in space},
             cost=cache[best], start_cost=mean_cost(u0), evaluations=len(cache), wall=time.perf_counter() - t0,
-            at_bound=[g.name for g, x in zip(space, best) if x <= 1e-3 or x >= 1 - 1e-3], cfg=tuned))
+            at_bound=[g.name for g, x in zip(space, best) if x <= 1e-3 or x >= 1 - 1e-3], cfg=tuned,
+            training=tuple(training)))
+        cfg = tuned
+    return out
+
+
+# --- provenance: were a config's gains produced by this procedure for this pair? ------------------------
+PROCEDURE = 2  # raise it when the cost, the optimiser or the sensor model changes (the marks then go stale)
+# the control sections a strategy's runs read besides its own (the predictive strategy: energy shaping's c0
+# and its fallback); the common keys (exchange, fixed_coupling, slip_floor, observer) are read by all
+_READS = {"baseline": (), "energy_shaping": (), "predictive": ("energy_shaping",)}
+_HOW = ("compile", "time_budget")  # predictive keys outside the fingerprint: compiled C or in process, same QP
+
+
+def fingerprint(cfg: Config, strategy: str, budget: int = BUDGET, training: Sequence[str] = TRAINING) -> str:
+    """16 hex digits of SHA-256 over what a tuning of ``strategy`` depends on and produced: the procedure
+    (its version, cost scales, search bounds, budget, the training scenarios' files), the pair (gear, inertia,
+    friction, motor, clutch, simulation) and the control keys its runs read, its gains included."""
+    import dataclasses
+    import hashlib
+    import json
+
+    from hil.shipped import resolve
+
+    cc = dataclasses.asdict(cfg.control)
+    for k in ("tuned", "strategy", *(s for s in STRATEGY_ORDER if s != strategy and s not in _READS[strategy])):
+        cc.pop(k, None)
+    for k in _HOW:  # how the solver is evaluated, not what it computes
+        cc.get("predictive", {}).pop(k, None)
+    files = []
+    for name in training:
+        with open(resolve("scenario", name), "rb") as fh:
+            files.append((name, hashlib.sha256(fh.read()).hexdigest()))
+    doc = {"procedure": PROCEDURE, "scales": SCALES, "budget": int(budget), "training": files,
+           "bounds": [(g.name, g.lo, g.hi) for g in spaces(cfg)[strategy]],
+           "pair": {k: dataclasses.asdict(getattr(cfg, k)) for k in
+                    ("gear", "inertia", "friction", "motor", "clutch", "simulation")},
+           "control": cc}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def provenance(cfg: Config) -> dict[str, dict[str, Any]]:
+    """Per strategy: whether its gains in ``cfg`` are the ones this procedure (the shipped budget and training
+    set) produced for this pair: ``tuned`` (bool), ``budget`` (of the mark, None without one), ``reason``
+    (why not; None when tuned)."""
+    marks = {s: (b, f) for s, b, f in cfg.control.tuned}
+    out: dict[str, dict[str, Any]] = {}
+    for s in STRATEGY_ORDER:
+        if s not in marks:
+            out[s] = {"tuned": False, "budget": None,
+                      "reason": "no hil tune mark (control.tuned): default or hand-set gains"}
+            continue
+        b, f = marks[s]
+        if b != BUDGET:
+            why = f"tuned with budget {b}, the procedure's is {BUDGET}"
+        elif f != fingerprint(cfg, s, b):
+            why = ("the gains, the pair or the procedure changed since hil tune wrote them (fingerprint differs): "
+                   "run hil tune again")
+        else:
+            why = None
+        out[s] = {"tuned": why is None, "budget": b, "reason": why}
     return out
 
 
 # --- writing the gains into the config ----------------------------------------------------------------
-STRATEGY_ORDER = ("baseline", "energy_shaping", "predictive")
 
 
 def _old_parts(old: Sequence[str]) -> tuple[dict[str, str], dict[str, list[str]]]:
@@ -352,10 +443,23 @@ def _old_parts(old: Sequence[str]) -> tuple[dict[str, str], dict[str, list[str]]
     return notes, secs
 
 
-def control_block(results: Sequence[TuneResult], budget: int, old: Sequence[str] = ()) -> list[str]:
+def _num(v: float) -> str:
+    """6 significant digits, a float to every YAML reader: PyYAML (YAML 1.1) reads 1e-05 as a string, 1.0e-05
+    as a number."""
+    t = f"{v:.6g}"
+    if "e" in t and "." not in t.split("e")[0]:
+        m, x = t.split("e")
+        t = f"{m}.0e{x}"
+    return t
+
+
+def control_block(results: Sequence[TuneResult], budget: int, old: Sequence[str] = (),
+                  marks: dict[str, tuple[int, str]] | None = None) -> list[str]:
     """The YAML lines of the tuned gains (inside the control: section, indented two spaces); the strategies
-    not in ``results`` keep their lines of the ``old`` block."""
+    not in ``results`` keep their lines of the ``old`` block; ``marks``: the provenance marks (strategy ->
+    (budget, fingerprint)) of control.tuned."""
     notes, secs = _old_parts(old)
+    secs.pop("tuned", None)
     for r in results:
         notes[r.strategy] = (f"  #     {r.strategy}: J {r.start_cost['J']:.4g} -> {r.cost['J']:.4g} (tracking "
                              f"{r.cost['tracking']:.3g}, chatter {r.cost['chatter']:.3g}, coupling chatter "
@@ -364,21 +468,26 @@ def control_block(results: Sequence[TuneResult], budget: int, old: Sequence[str]
         c = r.cfg
         if r.strategy == "baseline":
             b = c.control.baseline
-            secs["baseline"] = ["  baseline:", f"    bandwidth: {b.bandwidth:.6g}", f"    kp: {b.kp:.6g}",
-                                f"    ki: {b.ki:.6g}"]
+            secs["baseline"] = ["  baseline:", f"    bandwidth: {_num(b.bandwidth)}", f"    kp: {_num(b.kp)}",
+                                f"    ki: {_num(b.ki)}"]
         elif r.strategy == "energy_shaping":
             e = c.control.energy_shaping
-            secs["energy_shaping"] = ["  energy_shaping:", f"    bandwidth: {e.bandwidth:.6g}", f"    k_w: {e.k_w:.6g}",
-                                      f"    c0: {e.c0:.6g}", f"    k1: {e.k1:.6g}", f"    k2: {e.k2:.6g}"]
+            secs["energy_shaping"] = ["  energy_shaping:", f"    bandwidth: {_num(e.bandwidth)}", f"    k_w: {_num(e.k_w)}",
+                                      f"    c0: {_num(e.c0)}", f"    k1: {_num(e.k1)}", f"    k2: {_num(e.k2)}"]
         else:
             w = c.control.predictive.weights
-            secs["predictive"] = ["  predictive:", "    weights:", f"      torque_rate: {w.torque_rate:.6g}",
-                                  f"      clutch_heat: {w.clutch_heat:.6g}", f"      coupling_rate: {w.coupling_rate:.6g}"]
+            secs["predictive"] = ["  predictive:", "    weights:", f"      torque_rate: {_num(w.torque_rate)}",
+                                  f"      clutch_heat: {_num(w.clutch_heat)}",
+                                  f"      coupling_rate: {_num(w.coupling_rate)}"]
     L = [f"{TUNED_BEGIN} --config <this file> --write` (docs/tuning.md): budget {budget}",
          "  #     evaluations per strategy on " + ", ".join(TRAINING) + "; do not edit by hand, run it again"]
     L += [notes[n] for n in STRATEGY_ORDER if n in notes]
     for n in STRATEGY_ORDER:
         L += secs.get(n, [])
+    if marks:
+        L += ["  # provenance (docs/tuning.md): per strategy the budget and the fingerprint of the pair, the procedure "
+              "and the gains", "  tuned:"]
+        L += [f"    {n}: {{budget: {marks[n][0]}, fingerprint: {marks[n][1]}}}" for n in STRATEGY_ORDER if n in marks]
     L.append(TUNED_END)
     return L
 
@@ -386,7 +495,20 @@ def control_block(results: Sequence[TuneResult], budget: int, old: Sequence[str]
 def write_gains(path: str, results: Sequence[TuneResult], budget: int) -> None:
     """Write the tuned gains into the config file's control: section: the lines between the markers are
     replaced; a file without them gets them (and a control: section at its end when it has none). A
-    control: section that already sets these keys outside the markers is an error (one line)."""
+    control: section that already sets these keys outside the markers is an error (one line). Then each
+    tuned strategy's provenance mark (``fingerprint``, of the gains as the file now holds them) is written into
+    the block's control.tuned; a mark of a strategy not tuned now is kept (``provenance`` judges it)."""
+    from hil.config import load_config
+
+    _write_block(path, results, budget, None)
+    cfg = load_config(path)
+    marks = {s: (b, f) for s, b, f in cfg.control.tuned}
+    marks.update({r.strategy: (int(budget), fingerprint(cfg, r.strategy, budget, r.training)) for r in results})
+    _write_block(path, results, budget, marks)
+
+
+def _write_block(path: str, results: Sequence[TuneResult], budget: int,
+                 marks: dict[str, tuple[int, str]] | None) -> None:
     with open(path, encoding="utf-8") as fh:
         lines = fh.read().splitlines()
     begin = next((k for k, ln in enumerate(lines) if ln.startswith(TUNED_BEGIN)), None)
@@ -394,9 +516,12 @@ def write_gains(path: str, results: Sequence[TuneResult], budget: int) -> None:
         end = next((k for k in range(begin, len(lines)) if lines[k].startswith(TUNED_END)), None)
         if end is None:
             raise HilError(f"{path}: the tuned-gains block has no end marker ({TUNED_END.strip()!r})")
-        lines[begin:end + 1] = control_block(results, budget, lines[begin:end + 1])
+        old = lines[begin:end + 1]
+        if marks is None:  # the first pass: keep the marks already there until the second writes them all
+            marks = _old_marks(old)
+        lines[begin:end + 1] = control_block(results, budget, old, marks)
     else:
-        block = control_block(results, budget)
+        block = control_block(results, budget, marks=marks)
         top = next((k for k, ln in enumerate(lines) if ln.rstrip() == "control:"), None)
         if top is None:
             lines += ["", "control:"] + block
@@ -406,9 +531,21 @@ def write_gains(path: str, results: Sequence[TuneResult], budget: int) -> None:
             for ln in lines[top + 1:nxt]:
                 key = ln.strip().split(":")[0]
                 if ln.startswith("  ") and not ln.startswith("   ") and key in ("baseline", "energy_shaping",
-                                                                                "predictive"):
+                                                                                "predictive", "tuned"):
                     raise HilError(f"{path}: control.{key} is set outside the tuned-gains block: move it inside "
                                    "or remove it, then run hil tune again")
             lines[top + 1:top + 1] = block
     with open(path, "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
+
+
+def _old_marks(old: Sequence[str]) -> dict[str, tuple[int, str]]:
+    """The provenance marks of an existing block's control.tuned lines (as hil tune writes them)."""
+    import re
+
+    out = {}
+    for ln in old:
+        m = re.match(r"^    (\w+): \{budget: (\d+), fingerprint: ([0-9a-f]+)\}", ln)
+        if m:
+            out[m.group(1)] = (int(m.group(2)), m.group(3))
+    return out

@@ -25,6 +25,10 @@ Every key has a default, so a config without a `control:` section runs energy sh
         k2: 0.0002               # N m s/rad per rad/s^2 of |de/dt|
         derivative_tau: 0.005    # s: first-order filter of de/dt
         accel_feedforward: true  # add J_total * dw_ref (the rigid-drive torque of the reference's rate)
+      tuned: {}                  # written by `hil tune` only (docs/tuning.md): per strategy
+                                 #   {budget: 48, fingerprint: <16 hex digits>} of the pair, the procedure
+                                 #   and the gains it produced; the bench reports a strategy without a
+                                 #   matching mark as not tuned for this pair
       predictive:                # condensed Gauss-Newton real-time iteration, one QP (daqp) per cycle
         horizon: 20              # stages
         stage_periods: 5         # control periods per stage (5 ms at 1 kHz: a 100 ms horizon)
@@ -138,6 +142,8 @@ class ControlConfig:
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     energy_shaping: EnergyShapingConfig = field(default_factory=EnergyShapingConfig)
     predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
+    # hil tune's provenance marks: (strategy, budget, fingerprint); hil.bench.tuning.provenance checks them
+    tuned: tuple[tuple[str, int, str], ...] = ()
 
 
 def _optional(sec: Section, name: str, **rules) -> float | None:
@@ -225,6 +231,22 @@ def _predictive(sec: Section) -> PredictiveConfig:
     return cfg
 
 
+def _tuned(sec: Section) -> tuple[tuple[str, int, str], ...]:
+    marks = []
+    for name in STRATEGIES:
+        if not sec.has(name):
+            continue
+        m = sec.section(name)
+        budget = m.number("budget", integer=True, lo=1, hi=1_000_000)
+        fp = m.string("fingerprint")
+        if fp and not (len(fp) == 16 and all(ch in "0123456789abcdef" for ch in fp)):
+            m.problems.add(m.key("fingerprint"), fp, "must be 16 hex digits (written by hil tune)")
+        m.finish()
+        marks.append((name, int(budget), fp))
+    sec.finish()
+    return tuple(marks)
+
+
 def load_control(sec: Section) -> ControlConfig:
     d = ControlConfig()
     cfg = ControlConfig(
@@ -236,6 +258,7 @@ def load_control(sec: Section) -> ControlConfig:
         baseline=_baseline(sec.section("baseline", required=False)),
         energy_shaping=_energy_shaping(sec.section("energy_shaping", required=False)),
         predictive=_predictive(sec.section("predictive", required=False)),
+        tuned=_tuned(sec.section("tuned", required=False)),
     )
     sec.finish()
     return cfg

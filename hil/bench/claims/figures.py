@@ -19,7 +19,11 @@ def claims_fig3_5(c: Ctx) -> list[Finding]:
     tel = c.tel(lab)
     t = np.asarray(tel["t"], float)
     w_m, w_f, w_o = (np.asarray(tel[k], float) for k in ("w_m", "w_f", "w_o"))
-    t_c = _stage_end(t, np.asarray(tel["c_cmd"], float))
+    # the clutch input the run drives: the coupling (viscous law), or the coil current (mr, friction: no c_cmd)
+    u = np.asarray(tel["c_cmd"], float)
+    if not np.all(np.isfinite(u)) and "i_cmd" in tel:
+        u = np.asarray(tel["i_cmd"], float)
+    t_c = _stage_end(t, u)
     acc = (t > 0.05) & (t <= t_c)
     lead = float(np.mean(w_m[acc] > w_f[acc])) if acc.any() else math.nan
     E_f = 0.5 * c.cfg.inertia.flywheel * w_f ** 2
@@ -30,7 +34,7 @@ def claims_fig3_5(c: Ctx) -> list[Finding]:
                    bool(lead >= 0.95 and E_f[min(k_c, len(t) - 1)] > E_f[0]), source=src3,
                    rule="w_m > w_f at >= 95 % of the stage's samples and the flywheel's energy rises over it",
                    numbers={"fraction_w_m_ahead": lead, "stage_end": t_c})]
-    engaged = (t >= t_c) & (np.asarray(tel["c_cmd"], float) >= 0.9 * float(np.max(tel["c_cmd"])))
+    engaged = (t >= t_c) & (u >= 0.9 * float(np.max(u)))
     if engaged.any():
         gap0 = float(abs(w_m[engaged][0] - w_f[engaged][0]))
         gap1 = float(abs(w_m[engaged][-1] - w_f[engaged][-1]))

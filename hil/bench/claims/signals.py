@@ -105,8 +105,8 @@ def _pulse_windows(t: np.ndarray, T_L: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _stage_end(t: np.ndarray, c_cmd: np.ndarray) -> float:
-    """The end of the acceleration stage of the open-loop run: the first time the coupling rises 5 % above
-    its initial value (the clutch engaging)."""
+    """The end of the acceleration stage of the open-loop run: the first time the clutch input (coupling or
+    coil current) rises 5 % above its initial value (the clutch engaging)."""
     c0 = float(c_cmd[0])
     up = np.nonzero(c_cmd > 1.05 * c0 + 1e-12)[0]
     return float(t[up[0]]) if len(up) else float(t[-1])
