@@ -40,3 +40,31 @@ clutch:
     - [0.8, 21.0]
     - [1.0, 24.0]
   safe_state: release
+
+control:
+  # --- tuned gains: written by `hil tune --config <this file> --write` (docs/tuning.md): budget 48
+  #     evaluations per strategy on train-profile, train-multisine, train-overload; do not edit by hand, run it again
+  #     baseline: J 9.603 -> 8.742 (tracking 4.64, chatter 1.14, coupling chatter 0, losses 2.96) in 26 evaluations; at a bound: integral_share
+  #     energy_shaping: J 9.01 -> 7.877 (tracking 3.22, chatter 0.722, coupling chatter 0.00747, losses 3.92) in 48 evaluations; at a bound: k1, k2
+  #     predictive: J 6.437 -> 5.081 (tracking 1.12, chatter 0.321, coupling chatter 0.231, losses 3.41) in 48 evaluations
+  baseline:
+    bandwidth: 18.8488
+    kp: 0.778456
+    ki: 36.6824
+  energy_shaping:
+    bandwidth: 21.0948
+    k_w: 0.435608
+    c0: 1.02257
+    k1: 0.001
+    k2: 1.0e-05
+  predictive:
+    weights:
+      torque_rate: 4.44986
+      clutch_heat: 19.9387
+      coupling_rate: 5.22748
+  # provenance (docs/tuning.md): per strategy the budget and the fingerprint of the pair, the procedure and the gains
+  tuned:
+    baseline: {budget: 48, fingerprint: 15aacf304f1a98c2}
+    energy_shaping: {budget: 48, fingerprint: f8eac3c7b82e0143}
+    predictive: {budget: 48, fingerprint: db00aca976816cf5}
+  # --- end of the tuned gains

@@ -41,3 +41,31 @@ clutch:
   viscosity: 0.004       # N m s/rad, post-yield viscous term c_v
   slip_smooth: 2.0       # rad/s, s_eps of the Bingham tanh: the pre-yield creep band (about 20 rpm)
   safe_state: release
+
+control:
+  # --- tuned gains: written by `hil tune --config <this file> --write` (docs/tuning.md): budget 48
+  #     evaluations per strategy on train-profile, train-multisine, train-overload; do not edit by hand, run it again
+  #     baseline: J 9.26 -> 8.35 (tracking 4.32, chatter 1.1, coupling chatter 0, losses 2.93) in 28 evaluations; at a bound: integral_share
+  #     energy_shaping: J 8.531 -> 7.373 (tracking 2.85, chatter 0.648, coupling chatter 0.00725, losses 3.87) in 48 evaluations; at a bound: k1, k2
+  #     predictive: J 6.145 -> 4.629 (tracking 0.758, chatter 0.205, coupling chatter 0.308, losses 3.36) in 47 evaluations
+  baseline:
+    bandwidth: 17.6986
+    kp: 0.748653
+    ki: 33.1253
+  energy_shaping:
+    bandwidth: 18.343
+    k_w: 0.387955
+    c0: 1.04113
+    k1: 0.001
+    k2: 1.0e-05
+  predictive:
+    weights:
+      torque_rate: 13.3047
+      clutch_heat: 10.4727
+      coupling_rate: 3.74428
+  # provenance (docs/tuning.md): per strategy the budget and the fingerprint of the pair, the procedure and the gains
+  tuned:
+    baseline: {budget: 48, fingerprint: 073a3e13c072d907}
+    energy_shaping: {budget: 48, fingerprint: 3a032bd419c2253a}
+    predictive: {budget: 48, fingerprint: 52a80d2fd3480be2}
+  # --- end of the tuned gains

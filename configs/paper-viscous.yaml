@@ -53,21 +53,26 @@ control:
   # --- tuned gains: written by `hil tune --config <this file> --write` (docs/tuning.md): budget 48
   #     evaluations per strategy on train-profile, train-multisine, train-overload; do not edit by hand, run it again
   #     baseline: J 9.117 -> 8.158 (tracking 4.15, chatter 1.11, coupling chatter 0, losses 2.9) in 28 evaluations; at a bound: integral_share
-  #     energy_shaping: J 8.318 -> 7.092 (tracking 3.07, chatter 0.596, coupling chatter 0.00779, losses 3.42) in 48 evaluations; at a bound: k1
-  #     predictive: J 5.478 -> 4.403 (tracking 0.413, chatter 0.563, coupling chatter 0.16, losses 3.27) in 48 evaluations; at a bound: torque_rate
+  #     energy_shaping: J 8.368 -> 7.097 (tracking 3.25, chatter 0.536, coupling chatter 0.00773, losses 3.3) in 48 evaluations
+  #     predictive: J 5.194 -> 4.056 (tracking 0.488, chatter 0.179, coupling chatter 0.0957, losses 3.29) in 48 evaluations
   baseline:
     bandwidth: 18.7516
     kp: 0.755688
     ki: 35.4259
   energy_shaping:
-    bandwidth: 17.7193
-    k_w: 0.357044
-    c0: 1.35144
-    k1: 0.001
-    k2: 1.15627e-05
+    bandwidth: 15.685
+    k_w: 0.316053
+    c0: 1.45423
+    k1: 0.00106808
+    k2: 1.0968e-05
   predictive:
     weights:
-      torque_rate: 1
-      clutch_heat: 10.9828
-      coupling_rate: 7.65553
+      torque_rate: 20.0981
+      clutch_heat: 13.6615
+      coupling_rate: 43.734
+  # provenance (docs/tuning.md): per strategy the budget and the fingerprint of the pair, the procedure and the gains
+  tuned:
+    baseline: {budget: 48, fingerprint: c46ce05dc06786e5}
+    energy_shaping: {budget: 48, fingerprint: b8e242b093727175}
+    predictive: {budget: 48, fingerprint: 5454626ef8157257}
   # --- end of the tuned gains

@@ -159,6 +159,7 @@ def test_every_experiment_runs_shortened_and_the_report_is_written(cfg_file, tmp
     assert counts["by_construction"] == len(by)
     assert counts["reproduced"] + counts["not_reproduced"] + counts["not_decidable"] == len(claims) - len(by)
     assert res.findings and all(f.verdict in (True, False, None) for _, f in res.findings)
+    assert data["tuning"]["all_tuned"] is True and "WARNING" not in report  # the shipped gains: hil tune's
     if res.plot_error == "":
         pngs = os.listdir(out / "plots")
         assert {"exp1-speeds.png", "exp3-flywheel_power.png", "exp4-power_decomposition.png",
@@ -470,7 +471,8 @@ def test_lead_interval_tells_a_lead_from_a_lag():
 def test_tuning_is_reproducible_and_writes_the_config(cfg, tmp_path):
     """Fact: the tuning is deterministic (the same config and budget give the same gains), never returns a
     worse cost than where it started, and writes its gains into the config's control: section between its
-    markers, which the config reader then returns; writing again replaces the block."""
+    markers, which the config reader then returns; writing again replaces the block. Its provenance mark is
+    the fingerprint of the gains as written, and a budget other than the procedure's is reported."""
     import shutil
 
     from hil.bench import tuning as T
@@ -485,8 +487,12 @@ def test_tuning_is_reproducible_and_writes_the_config(cfg, tmp_path):
     T.write_gains(str(path), a, 5)
     text = path.read_text()
     assert text.count(T.TUNED_BEGIN) == 1 and text.count(T.TUNED_END) == 1
-    bc = load(str(path)).control.baseline
-    assert bc.kp == pytest.approx(a[0].cfg.control.baseline.kp, rel=1e-5)
+    c = load(str(path))
+    assert c.control.baseline.kp == pytest.approx(a[0].cfg.control.baseline.kp, rel=1e-5)
+    # its provenance mark: the fingerprint of the gains as written, with the budget and training it ran
+    (name, budget, fp), = [m for m in c.control.tuned if m[0] == "baseline"]
+    assert budget == 5 and fp == T.fingerprint(c, "baseline", 5, ("load-step",))
+    assert "budget 5, the procedure's is 48" in T.provenance(c)["baseline"]["reason"]
 
 
 def test_measured_speeds_are_the_encoders_quantum():
@@ -511,3 +517,39 @@ def test_measured_speeds_are_the_encoders_quantum():
     q = 2 * np.pi / (4096 * 1e-3)
     vals = np.array(seen[1:])
     assert np.allclose(vals / q, np.round(vals / q)) and np.mean(vals) == pytest.approx(10.0, abs=0.01)
+
+
+def test_a_config_without_tuned_provenance_is_flagged(tmp_yaml, tmp_path):
+    """Fact: a comparison is fair only when every strategy's gains are what `hil tune` produced for this pair:
+    a config without the marks, or with a gain edited by hand after the tuning, or with the pair's physics
+    changed, is flagged per strategy (metrics.json tuning.provenance / all_tuned, a WARNING line in
+    report.md and the summary); the shipped pairs carry valid marks. The open-loop run (w_ref = 0) has no
+    tracking metrics (null), and the Figures 3-5 experiment of a current-driven clutch runs its
+    clutch_current scenario."""
+    from hil.bench.catalog import experiment
+    from hil.bench.experiments import run_experiments
+    from hil.bench.paper_report import summary_text
+    from hil.bench.tuning import provenance
+    from hil.config import load_config
+
+    for pair in ("paper-viscous", "mr-servo", "friction-plate"):
+        bad = {s: p["reason"] for s, p in provenance(load_config(config_path(pair))).items() if not p["tuned"]}
+        assert not bad, f"{pair}: run `hil tune --config configs/{pair}.yaml --write` (docs/tuning.md): {bad}"
+    data = edited()
+    hand = provenance(parse_config(edited(control={"baseline.ki": 20.0}), "x"))
+    assert not hand["baseline"]["tuned"] and "fingerprint differs" in hand["baseline"]["reason"]
+    assert hand["energy_shaping"]["tuned"] and hand["predictive"]["tuned"]
+    heavier = provenance(parse_config(edited(inertia={"flywheel": 0.02}), "x"))
+    assert not any(p["tuned"] for p in heavier.values())
+    del data["control"]["tuned"]
+    res = run_experiments(tmp_yaml(data), str(tmp_path / "out"), keys=["fig3-5"], sweep=False, jobs=1,
+                          progress=False, plots=False, studies=False)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["tuning"]["all_tuned"] is False
+    assert all(not p["tuned"] and "no hil tune mark" in p["reason"] for p in m["tuning"]["provenance"].values())
+    assert "WARNING: not a fair comparison" in (tmp_path / "out" / "report.md").read_text()
+    assert "WARNING: not a fair comparison" in summary_text(res)
+    ol = m["experiments"]["fig3-5"]["runs"]["open loop"]["metrics"]
+    assert ol["rms_error"] is None and ol["max_abs_error"] is None and ol["energy_motor"] > 0
+    assert experiment("fig3-5").file_for("mr") == "fig3-5-current.yaml"
+    assert experiment("fig3-5").file_for("viscous") == "fig3-5.yaml"
