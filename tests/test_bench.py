@@ -524,8 +524,8 @@ def test_a_config_without_tuned_provenance_is_flagged(tmp_yaml, tmp_path):
     a config without the marks, or with a gain edited by hand after the tuning, or with the pair's physics
     changed, is flagged per strategy (metrics.json tuning.provenance / all_tuned, a WARNING line in
     report.md and the summary); the shipped pairs carry valid marks. The open-loop run (w_ref = 0) has no
-    tracking metrics (null), and the Figures 3-5 experiment of a current-driven clutch runs its
-    clutch_current scenario."""
+    tracking metrics (null), Fig. 3's redistribution is measured from the clutch's engagement on, and the
+    Figures 3-5 experiment of a current-driven clutch runs its clutch_current scenario."""
     from hil.bench.catalog import experiment
     from hil.bench.experiments import run_experiments
     from hil.bench.paper_report import summary_text
@@ -551,5 +551,13 @@ def test_a_config_without_tuned_provenance_is_flagged(tmp_yaml, tmp_path):
     assert "WARNING: not a fair comparison" in summary_text(res)
     ol = m["experiments"]["fig3-5"]["runs"]["open loop"]["metrics"]
     assert ol["rms_error"] is None and ol["max_abs_error"] is None and ol["energy_motor"] > 0
+    # Fig. 3's "engaging the clutch redistributes the velocities": from the engagement's start (the coupling's
+    # first rise, 1.0 s in fig3-5.yaml), where w_m is far ahead of w_f, to the end of the engaged stage
+    tel = res.experiments[0].runs["open loop"].telemetry
+    f = next(f for f in m["experiments"]["fig3-5"]["findings"] if "redistributes" in f["claim"])
+    k = int(np.searchsorted(tel["t"], 1.0))
+    assert abs(tel["t"][k] - 1.0) <= 2e-3
+    assert f["numbers"]["gap_start"] == pytest.approx(abs(tel["w_m"][k] - tel["w_f"][k]), rel=0.02)
+    assert f["numbers"]["gap_start"] > 100 and f["verdict"] == "reproduced"
     assert experiment("fig3-5").file_for("mr") == "fig3-5-current.yaml"
     assert experiment("fig3-5").file_for("viscous") == "fig3-5.yaml"

@@ -108,21 +108,29 @@ def plot_speeds(runs, path, title, **_):
     col = _colors(list(runs))
     first = next(iter(runs.values()))
     t, w_ref = _dec(first["t"], first["w_ref"])
-    ax[0].plot(t, w_ref, "k--", lw=1.2, label="w_ref")
+    # an open-loop run has no reference (w_ref 0 throughout): no tracking error to draw
+    has_ref = any(np.any(np.asarray(tel["w_ref"]) != 0) for tel in runs.values())
+    if has_ref:
+        ax[0].plot(t, w_ref, "k--", lw=1.2, label="w_ref")
     for lab, tel in runs.items():
         t, w_o, w_m, w_f = _dec(tel["t"], tel["w_o"], tel["w_m"], tel["w_f"])
         ax[0].plot(t, w_o, color=col[lab], lw=1.0, label=f"w_o {lab}")
         ax[1].plot(t, w_m, color=col[lab], lw=1.0, label=f"w_m {lab}")
         ax[1].plot(t, w_f, color=col[lab], lw=1.0, ls=":", label=f"w_f {lab}")
-        e = np.asarray(tel["w_ref"]) - np.asarray(tel["w_o"])
-        te, e = _dec(tel["t"], e)
-        ax[2].plot(te, e, color=col[lab], lw=0.9, label=lab)
+        if has_ref:
+            e = np.asarray(tel["w_ref"]) - np.asarray(tel["w_o"])
+            te, e = _dec(tel["t"], e)
+            ax[2].plot(te, e, color=col[lab], lw=0.9, label=lab)
+    if not has_ref:
+        ax[2].text(0.5, 0.5, "open loop: no speed reference, no tracking error", ha="center", va="center",
+                   transform=ax[2].transAxes)
     ax[0].set_ylabel("output speed, rad/s")
     ax[1].set_ylabel("motor (solid), flywheel (dotted), rad/s")
     ax[2].set_ylabel("e = w_ref - w_o, rad/s")
     ax[2].set_xlabel("t, s")
     ax[0].legend(fontsize=7, loc="best")
-    ax[2].legend(fontsize=7, loc="best")
+    if has_ref:
+        ax[2].legend(fontsize=7, loc="best")
     _finish(fig, ax, path, title)
 
 

@@ -36,12 +36,17 @@ def claims_fig3_5(c: Ctx) -> list[Finding]:
                    numbers={"fraction_w_m_ahead": lead, "stage_end": t_c})]
     engaged = (t >= t_c) & (u >= 0.9 * float(np.max(u)))
     if engaged.any():
-        gap0 = float(abs(w_m[engaged][0] - w_f[engaged][0]))
-        gap1 = float(abs(w_m[engaged][-1] - w_f[engaged][-1]))
+        # from the engagement's start (the clutch input's first rise, t_c), not from where the input is up:
+        # by then the redistribution the sentence is about has mostly happened
+        k1 = int(np.nonzero(engaged)[0][-1])
+        gap0 = float(abs(w_m[min(k_c, len(t) - 1)] - w_f[min(k_c, len(t) - 1)]))
+        gap1 = float(abs(w_m[k1] - w_f[k1]))
         out.append(Finding("engaging the clutch redistributes the velocities (w_m and w_f converge)",
-                           f"|w_m - w_f| {fmt(gap0)} -> {fmt(gap1)} rad/s over the engaged stage", gap1 <= 0.5 * gap0,
-                           source=src3, rule="|w_m - w_f| at the end of the engaged stage <= 0.5 x at its start",
-                           numbers={"gap_start": gap0, "gap_end": gap1}))
+                           f"|w_m - w_f| {fmt(gap0)} rad/s as the clutch engages (t = {t_c:.2f} s) -> {fmt(gap1)} "
+                           f"rad/s at the end of the engaged stage (t = {float(t[k1]):.2f} s)", gap1 <= 0.5 * gap0,
+                           source=src3, rule="|w_m - w_f| at the end of the engaged stage (input >= 90 % of its "
+                           "maximum) <= 0.5 x at the engagement's start (the input's first rise)",
+                           numbers={"gap_start": gap0, "gap_end": gap1, "engaged_end": float(t[k1])}))
     jump = float(np.max(np.abs(np.diff(w_o)))) if len(w_o) > 1 else 0.0
     out.append(Finding("the coupling's variation and the load step cause no abrupt jumps of w_o (smooth profile)",
                        f"largest change of w_o in one sample {fmt(jump)} rad/s", True, source=src3, can_fail=False,
