@@ -33,11 +33,10 @@ from typing import Any
 import can
 
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
-from firmware_sim.faults import FaultSchedule
+from firmware_sim.faults import FaultSchedule, FrameFaults
 from firmware_sim.plant import Truth, VirtualPlant
 from hil.config import Config
 from hil.scenario import FaultInjection, Scenario
-from hil.protocol import e2e
 from hil.protocol.bus import poller
 from hil.protocol.codec import Codec, get_codec
 from hil.protocol.direct import DirectPort
@@ -105,15 +104,15 @@ class VirtualHardware:
         self.rx = self.codec.receiver_for(cfg.can, "MotorDriver", "ClutchDriver", "Encoder")
         self._cmd_ids = {self.codec.spec(n).frame_id for n in COMMAND_MESSAGES}
         self._name_of = {s.frame_id: s.name for s in self.codec.messages.values()}
-        self._data_ids = {s.name: s.data_ids for s in self.codec.messages.values()}
         self._every = {n: max(1, round((self.codec.spec(n).period(self.period) or self.period) / self.period))
                        for n in ("MotorFb", "EncoderFb", "ClutchFb", "Sync")}
-        self._msg_faults = {n: f for n in self.codec.messages if (f := self.schedule.for_message(n))}
+        # the faults on messages, acting on the frames both ways (firmware_sim.faults)
+        self._frame_faults = FrameFaults(self.schedule, self.codec.messages,
+                                         {s.name: s.data_ids for s in self.codec.messages.values()})
+        self._msg_faults = self._frame_faults.by_message
         if self.direct and (self._msg_faults or record):
             what = "recording frames" if record else "faults on messages (" + ", ".join(self._msg_faults) + ")"
             raise ValueError(f"virtual hardware on a direct port: {what} need frames on a bus")
-        self._pending_tx: list[tuple[int, can.Message]] = []
-        self._pending_rx: list[tuple[int, can.Message]] = []
         self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
         self._off: dict[str, FaultInjection] = {}  # nodes powered off by a silence/restart fault
         self.cycle = 0
@@ -121,11 +120,15 @@ class VirtualHardware:
         self.commands = 0
         self.commands_since_sync = 0
         self.received = 0
-        self.dropped = 0
         self.send_errors = 0
         self.sent: dict[str, int] = dict.fromkeys(("MotorFb", "EncoderFb", "ClutchFb", "Sync"), 0)
         self.controller_heartbeat: CtrlHeartbeat | None = None
         self.controller_sync: int | None = None
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped by fault injection (both ways)."""
+        return self._frame_faults.dropped
 
     # --- time ----------------------------------------------------------------------------------------
     @property
@@ -174,7 +177,7 @@ class VirtualHardware:
         the feedback frames due in the new cycle and, in lockstep, the Sync that starts it."""
         if not self.started:
             self.start()
-        if self._pending_rx:
+        if self._frame_faults.pending_rx:
             self._deliver_due()
         motor, clutch, plant = self.motor, self.clutch, self.plant
         tau_sp = motor.torque_setpoint()
@@ -240,7 +243,7 @@ class VirtualHardware:
         if self.tap is not None:
             self.tap(msg, True)
         if self._msg_faults and msg.arbitration_id in self._cmd_ids:
-            msg = self._inject_rx(msg)
+            msg = self._frame_faults.received(self._name_of[msg.arbitration_id], msg, self.plant.t, self.cycle)
             if msg is None:
                 return
         self._deliver(msg)
@@ -278,40 +281,8 @@ class VirtualHardware:
         elif cls is Sync:
             self.controller_sync = payload.cycle
 
-    def _inject_rx(self, msg: can.Message) -> can.Message | None:
-        name = self._name_of[msg.arbitration_id]
-        t = self.plant.t
-        sch = self.schedule
-        for f in self._msg_faults.get(name, ()):
-            if not f.active(t):
-                continue
-            kind = f.kind
-            if kind == "drop":
-                if sch.hit(f):
-                    self.dropped += 1
-                    return None
-            elif kind == "corrupt_crc":
-                if sch.hit(f):
-                    msg = _with_data(msg, _corrupt(msg.data))
-            elif kind == "freeze_counter" and len(msg.data) >= 2:
-                if f.index not in sch.frozen:
-                    sch.frozen[f.index] = msg.data[1] & 0x0F  # the window's first frame passes as sent
-                else:
-                    data = bytearray(msg.data)
-                    e2e.protect(data, sch.frozen[f.index], self._data_ids[name])
-                    msg = _with_data(msg, data)
-            elif kind == "delay":
-                self._queue(self._pending_rx, self.cycle + sch.delay_cycles(f), msg)
-                return None
-        if self._pending_rx and self._queued(self._pending_rx, msg.arbitration_id):
-            self._queue(self._pending_rx, self.cycle, msg)  # FIFO behind the delayed ones
-            return None
-        return msg
-
     def _deliver_due(self) -> None:
-        due = [m for c, m in self._pending_rx if c <= self.cycle]
-        self._pending_rx = [(c, m) for c, m in self._pending_rx if c > self.cycle]
-        for msg in due:
+        for msg in self._frame_faults.due_received(self.cycle):
             self._deliver(msg)
 
     # --- faults that act on the nodes and the plant --------------------------------------------------
@@ -355,15 +326,11 @@ class VirtualHardware:
     def _emit_cycle(self) -> list[can.Message]:
         if self.direct:
             return self._emit_direct()
-        if not (self.schedule or self.record or self.tap is not None or self._pending_tx):
+        if not (self.schedule or self.record or self.tap is not None or self._frame_faults.pending_tx):
             return self._emit_plain()
         out: list[can.Message] = []
-        c = self.cycle
-        if self._pending_tx:
-            due = [m for k, m in self._pending_tx if k <= c]
-            self._pending_tx = [(k, m) for k, m in self._pending_tx if k > c]
-            for m in due:
-                self._put(m, out)
+        for m in self._frame_faults.due_sent(self.cycle):
+            self._put(m, out)
         for tx, name, payload in self._due():
             self._send(tx, name, payload, out)
         return out
@@ -430,43 +397,9 @@ class VirtualHardware:
         if faults is None:
             self._put(tx.encode(payload), out)
             return
-        t = self.t
-        sch = self.schedule
-        counter = None
-        for f in faults:
-            if f.kind == "freeze_counter" and f.active(t):
-                if f.index in sch.frozen:
-                    counter = sch.frozen[f.index]  # repeated; the sender's own counter does not move
-                else:
-                    sch.frozen[f.index] = tx.counter(name)  # the window's first frame, sent as usual
-        msg = tx.encode(payload, counter=counter)
-        for f in faults:
-            if not f.active(t) or f.kind == "freeze_counter":
-                continue
-            if f.kind == "drop":
-                if sch.hit(f):
-                    self.dropped += 1
-                    return
-            elif f.kind == "corrupt_crc":
-                if sch.hit(f):
-                    msg = _with_data(msg, _corrupt(msg.data))
-            elif f.kind == "delay":
-                self._queue(self._pending_tx, self.cycle + sch.delay_cycles(f), msg)
-                return
-        if self._pending_tx and self._queued(self._pending_tx, msg.arbitration_id):
-            self._queue(self._pending_tx, self.cycle, msg)  # FIFO: no overtaking of delayed frames
-            return
-        self._put(msg, out)
-
-    @staticmethod
-    def _queued(queue: list[tuple[int, can.Message]], frame_id: int) -> bool:
-        return any(m.arbitration_id == frame_id for _, m in queue)
-
-    @staticmethod
-    def _queue(queue: list[tuple[int, can.Message]], due: int, msg: can.Message) -> None:
-        """Queue a frame for cycle ``due``, behind every queued frame of the same id (order kept)."""
-        last = max((c for c, m in queue if m.arbitration_id == msg.arbitration_id), default=due)
-        queue.append((max(due, last), msg))
+        msg = self._frame_faults.sent(tx, name, payload, faults, self.t, self.cycle)
+        if msg is not None:
+            self._put(msg, out)
 
     def _put(self, msg: can.Message, out: list) -> None:
         out.append(msg)
@@ -499,18 +432,6 @@ class VirtualHardware:
         return HardwareStats(self.cycle, self.t, sent, self.received, self.commands,
                              self.rx.totals(), self.dropped, self.send_errors)
 
-
-
-def _corrupt(data: Any) -> bytearray:
-    d = bytearray(data)
-    if d:
-        d[0] ^= 0xFF  # any non-zero xor makes the CRC byte wrong
-    return d
-
-
-def _with_data(msg: can.Message, data: Any) -> can.Message:
-    return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                       dlc=len(data), data=bytes(data), check=False)
 
 
 __all__ = ["HardwareStats", "VirtualHardware"]
