@@ -43,12 +43,14 @@ residual is the solve's status: the generated code does not report daqp's exit f
 
 Where the time goes (exp6 through CAN in lockstep, N = 20, 2 substeps, coil lag; shared 2-core VM, CPU
 time): the linearisation is about 56 000 scalar operations, 44 000 of them the 20 stages' RK4 with its
-Jacobians (2 180 each), about 21 us; daqp about 17 us (its setup: Cholesky and inverse factor of the dense
+Jacobians (2 180 each), about 25 us; daqp about 17 us (its setup: Cholesky and inverse factor of the dense
 40 x 40 Hessian; 9-20 bounds active, added one daqp iteration each from its cold start). The stage function
 is called once per stage (one copy of its code in the generated C) rather than inlined 20 times, and the
-condensing takes its Jacobians with their structural zeros: the compiled step is 284 kB instead of 669 kB,
-so the Python loop around it keeps more of its own working set in the caches (the solve inside the loop
-70-83 -> 56-60 us, the whole cycle 25-45 us less, at load 5-6), with the same results bit for bit.
+condensing takes its Jacobians with their structural zeros: the compiled step is 284 kB instead of 669 kB.
+Inlined, the stages shared some terms (52 000 operations, 21 us with warm caches); in the loop, where the
+Python around it and other processes share the caches, the small step is faster: the solve 70-83 -> 56-60
+us and the cycle 25-45 us less at load 5-6, about 5 us less on a quiet machine; the same results bit for
+bit. docs/architecture.md has the whole cycle's cost.
 
 Only the structure (N, substeps, coil-lag state) is fixed in the Function; the model's parameters and
 all weights are its input ``theta``, so one compiled step serves every config of that structure (the
