@@ -10,9 +10,9 @@ experiments` (the six experiments and the robustness sweep) on N worker processe
 
 Goal (1): >= 10x real time at 1 kHz on the bench's own (direct) path. The loop timed is the lockstep loop
 alone (service.cycle(), hw.poll(), hw.advance() per period, telemetry in memory), after a warm-up run that
-builds the strategy;
-the split service / hardware per cycle is printed too. Figures come from a shared, noisy 2-core VM:
-compare ratios within one run rather than absolute numbers across machines.
+builds the strategy; the split service / hardware per cycle (means) is printed too, and the p99 of one
+cycle (service + hardware). Figures come from a shared, noisy 2-core VM: compare ratios within one run
+rather than absolute numbers across machines. docs/architecture.md has the cost of one cycle by stage.
 """
 
 from __future__ import annotations
@@ -35,8 +35,9 @@ from hil.scenario import load_scenario  # noqa: E402
 GOAL = 10.0
 
 
-def can_speed(cfg, scn, strategy: str, runs: int, frames: bool = False) -> tuple[list[float], float, float]:
-    """(speeds x real time per run, service us/cycle, hardware us/cycle) of the lockstep CAN loop."""
+def can_speed(cfg, scn, strategy: str, runs: int, frames: bool = False) -> tuple[list[float], float, float, float]:
+    """(speeds x real time per run, service us/cycle, hardware us/cycle, p99 of one cycle's service + hardware
+    us over the measured runs) of the lockstep CAN loop."""
     import logging
 
     from firmware_sim.hardware import VirtualHardware
@@ -48,7 +49,7 @@ def can_speed(cfg, scn, strategy: str, runs: int, frames: bool = False) -> tuple
 
     logging.getLogger("hil.service").setLevel(logging.WARNING)
     logging.getLogger("firmware_sim").setLevel(logging.WARNING)
-    speeds, svc_us, hw_us = [], [], []
+    speeds, svc_us, hw_us, cycles = [], [], [], []
     for k in range(runs + 1):  # run 0: warm-up (strategy built, solver loaded)
         ch = f"bench-bench-{os.getpid()}-{strategy}-{k}"
         if frames:
@@ -62,6 +63,7 @@ def can_speed(cfg, scn, strategy: str, runs: int, frames: bool = False) -> tuple
                       telemetry=MemoryTelemetry(block=n + 8))
         pc = time.perf_counter
         ts = th = 0.0
+        cyc = []
         t0 = pc()
         svc.start()
         hw.start()
@@ -71,8 +73,10 @@ def can_speed(cfg, scn, strategy: str, runs: int, frames: bool = False) -> tuple
             b = pc()
             hw.poll()
             hw.advance()
-            th += pc() - b
+            c = pc()
+            th += c - b
             ts += b - a
+            cyc.append(c - a)
         wall = pc() - t0
         svc.close()
         hb.shutdown()
@@ -81,7 +85,9 @@ def can_speed(cfg, scn, strategy: str, runs: int, frames: bool = False) -> tuple
             speeds.append(scn.duration / wall)
             svc_us.append(ts / (n + 1) * 1e6)
             hw_us.append(th / (n + 1) * 1e6)
-    return speeds, statistics.median(svc_us), statistics.median(hw_us)
+            cycles += cyc
+    cycles.sort()
+    return speeds, statistics.median(svc_us), statistics.median(hw_us), cycles[len(cycles) * 99 // 100] * 1e6
 
 
 def experiments_wall(config: str, quick: bool, jobs: int) -> tuple[float, float, float, int]:
@@ -114,16 +120,17 @@ def main() -> int:
     scn = load_scenario(args.scenario)
     print(f"(1) full CAN path, lockstep, {1.0 / cfg.service.period:g} Hz, {scn.name} ({scn.duration:g} s), "
           f"median of {args.runs} runs; goal >= {GOAL:g}x real time")
-    print(f"    {'strategy':<16}{'transport':<10}{'median x':>10}{'min x':>8}{'service us':>12}{'hardware us':>13}  goal")
+    print(f"    {'strategy':<16}{'transport':<10}{'median x':>10}{'min x':>8}{'service us':>12}{'hardware us':>13}"
+          f"{'p99 cycle us':>14}  goal")
     ok = True
     for strategy in ("baseline", "energy_shaping", "predictive"):
         for frames in (False, True):
-            speeds, s_us, h_us = can_speed(cfg, scn, strategy, args.runs, frames)
+            speeds, s_us, h_us, p99 = can_speed(cfg, scn, strategy, args.runs, frames)
             med = statistics.median(speeds)
             goal = "" if frames else ("met" if med >= GOAL else "NOT met")  # the bench's own path has the goal
             ok &= frames or med >= GOAL
             print(f"    {strategy:<16}{'frames' if frames else 'direct':<10}{med:>9.1f}x{min(speeds):>7.1f}x"
-                  f"{s_us:>12.0f}{h_us:>13.0f}  {goal}")
+                  f"{s_us:>12.0f}{h_us:>13.0f}{p99:>14.0f}  {goal}")
     if args.can_only:
         return 0
     sets = [("--quick", True)] + ([] if args.skip_full else [("full", False)])
