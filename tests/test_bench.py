@@ -333,6 +333,7 @@ def test_cli_bench_offline_writes_the_contract_files(cfg_file, tmp_path):
     assert (tmp_path / "telemetry.csv").exists()
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["run"]["backend"] == "offline" and "violation_indicator" in m
+    assert m["run"]["tuned"] is True and "WARNING" not in out.stdout  # the shipped gains: hil tune's
 
 
 def test_progress_bar_plain_text():

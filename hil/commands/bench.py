@@ -20,7 +20,10 @@ def _bench(args) -> int:
     from hil.config import load_config
     from hil.scenario import Variant, load_scenario
 
+    from hil.bench.tuning import provenance
+
     cfg = load_config(args.config or default_config_path())
+    prov = provenance(cfg)
     scn = load_scenario(args.scenario)
     variants = list(scn.compare) if args.all else []
     if not variants:
@@ -50,6 +53,8 @@ def _bench(args) -> int:
         meta = {"config": cfg.source, "scenario": scn.source, "name": scn.name, "strategy": r.strategy,
                 "label": r.label, "backend": r.backend, "wall": r.wall, **{k: v for k, v in r.info.items()
                                                                           if isinstance(v, (int, float, str))}}
+        if r.strategy in prov:  # are its gains hil tune's for this pair (docs/tuning.md)? null: open loop
+            meta["tuned"], meta["tuning_reason"] = prov[r.strategy]["tuned"], prov[r.strategy]["reason"]
         with open(os.path.join(sub, "metrics.json"), "w", encoding="utf-8") as fh:
             json.dump({**r.metrics, "run": meta}, fh, indent=2)
         sim_s = scn.duration * args.duration_scale
@@ -60,6 +65,9 @@ def _bench(args) -> int:
         print(f"{scn.name} on {cfg.name}: {r.label} ({r.backend}{', ' + r.info['mode'] if 'mode' in r.info else ''}), "
               f"{sim_s:g} s simulated in {r.wall:.2f} s wall ({speed:.1f}x real time in the loop){extra}")
         print(format_table(r.metrics))
+        if r.strategy in prov and not prov[r.strategy]["tuned"]:
+            print(f"WARNING: the gains of {r.strategy} were not produced by `hil tune` for this pair "
+                  f"({prov[r.strategy]['reason']}): not a fair comparison with another strategy (docs/tuning.md)")
         print(f"written: {os.path.join(sub, 'telemetry.csv')}, {os.path.join(sub, 'metrics.json')}")
     return 0
 
