@@ -42,7 +42,7 @@ def test_limits_are_the_config_in_cycles():
 
 def test_default_limits_nest_inside_the_drives_command_timeouts():
     """Fact: with the defaults every controller time limit sits inside the drives' command timeout (the last
-    line, 100 ms as moteus): feedback staleness 80 ms + the 2 ms ramp + one period, lost time 80 ms + one
+    line, 100 ms as moteus): feedback staleness 80 ms + the 2 ms ramp + one period, lost time 95 ms + one
     period; the slower ClutchFb is judged after max(stale_timeout, 3 x its 10 ms period); the E2E window
     is 0.1 s = 100 cycles."""
     cfg = config()

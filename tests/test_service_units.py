@@ -162,7 +162,7 @@ def test_service_defaults():
     assert (sc.rate_hz, sc.clock, sc.enable, sc.torque_ramp) == (1000.0, "wall", "auto", 0.002)
     wd = sc.watchdog
     assert (wd.stale_timeout, wd.e2e_errors, wd.e2e_window_s, wd.overspeed, wd.willis_cycles) == (0.08, 5, 0.1, 1.05, 5)
-    assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.08, 0.1, 0.1, 0.5)
+    assert (wd.lost_time, wd.enable_timeout, wd.reset_timeout, wd.lockstep_timeout) == (0.095, 0.1, 0.1, 0.5)
     assert (wd.ready_timeout, wd.time_master_timeout) == (2.0, 10.0)
     # unset, it is never shorter than the limits it follows: a config valid before the key stays valid
     longer = parse_config(edited(service={"watchdog": {"ready_timeout": 30.0}})).service.watchdog

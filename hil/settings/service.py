@@ -29,7 +29,7 @@
         time_master_timeout: 10.0  # s (wall) lockstep: no Sync this long (none yet, or none since the last)
                                  # -> the run ends (the loss latched above; exit 3): at least ready_timeout
                                  # and lockstep_timeout (unset: 10 or the longer of those), at most 3600
-        lost_time: 0.08          # s: a wall-clock wake-up later than this (the controller was silent that
+        lost_time: 0.095         # s: a wall-clock wake-up later than this (the controller was silent that
                                  # long) -> INTERNAL fault: torque off at once, clutch safe, SAFE_STOP; a late
                                  # wake-up under it skips ahead and is counted (overruns). With one period
                                  # inside every drive's watchdog_timeout: beyond it the drive has stopped
@@ -85,7 +85,7 @@ class WatchdogConfig:
     ready_timeout: float = 2.0
     lockstep_timeout: float = 0.5
     time_master_timeout: float = 10.0  # s (wall): lockstep without a Sync this long ends the run
-    lost_time: float = 0.08  # s
+    lost_time: float = 0.095  # s: the drive's 100 ms less one period and 4 ms for transit
     enable_timeout: float = 0.1
     reset_timeout: float = 0.1
     # the key that set stale_timeout / e2e_window_s when a deprecated one did (for the problem lines)
