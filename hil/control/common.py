@@ -150,8 +150,10 @@ class Estimator:
             self.dw_ref = dw_ref
         self.w_ref = w_ref
 
-    def applied(self, tau_demand: float, w_m: float) -> None:
-        lim = eq.torque_limit(self.p, FLOAT, w_m)
+    def applied(self, tau_demand: float, w_m: float, lim: float | None = None) -> None:
+        """``lim``: eq.torque_limit at ``w_m`` when the caller has it already."""
+        if lim is None:
+            lim = eq.torque_limit(self.p, FLOAT, w_m)
         tau = lim if tau_demand > lim else (-lim if tau_demand < -lim else tau_demand)
         self.tau_e = eq.effective_torque(self.p, FLOAT, tau, w_m)
 

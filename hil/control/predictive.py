@@ -213,7 +213,7 @@ class Predictive(Strategy):
             else:
                 self._warm_from(tau_fb, c_fb)
             tau, c = tau_fb, c_fb
-        est.applied(tau, w_m)
+        est.applied(tau, w_m, lim)
         self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
         if self.lag:
             self.i_asked.append(self.cmap.for_coupling(c, self.p.a * (w_f - w_m)))

@@ -47,10 +47,8 @@ class DirectPort:
         pop = inbox.popleft
 
         def poll() -> Any:
-            try:
-                return pop()
-            except IndexError:
-                return None
+            # a test, not a caught IndexError: every read ends on an empty queue (about 0.5 us a raise)
+            return pop() if inbox else None
 
         self.poll = poll
         self.sent = 0

@@ -60,6 +60,7 @@ log = logging.getLogger("hil.service")
 
 MAX_FRAMES = 2000  # frames one read takes at most (a flood cannot hold the cycle)
 NAN = float("nan")
+STRATEGY_STATUS = tuple(StrategyStatus(k) for k in range(7))  # by value: an index, not an enum lookup per cycle
 SUPERVISOR_MODES = {None: SupervisorMode.IGNORED, "watch": SupervisorMode.WATCHED, "hold": SupervisorMode.HOLD}
 
 
@@ -81,7 +82,7 @@ class Diagnostics:
     def note(self, status: float, w_ref: float, T_hat: float, c_cmd: float, late: float, solve: float, busy: float,
              overruns: int) -> None:
         """One cycle's values (status: the telemetry's status column; s for the times; nan: none)."""
-        self.status = StrategyStatus(int(status) + 1) if -1 <= status <= 5 else StrategyStatus.IDLE
+        self.status = STRATEGY_STATUS[int(status) + 1] if -1 <= status <= 5 else StrategyStatus.IDLE
         self.values = (w_ref, T_hat, c_cmd)
         self.overruns = overruns
         if not late <= self.late_max:  # also the first value after a reset (nan)
