@@ -144,9 +144,15 @@ def test_predictive_does_not_run_away_on_the_power_limit_after_an_overload():
     and let the motor race to where its power limit leaves less torque than the load (it then sits there,
     the drive losing momentum for good: the exp6 robustness-sweep runaway at load amplitude +50 %). It
     keeps the motor at or near the corner speed power_max / torque_max while overloaded, below the speed
-    that carries the load afterwards, and recovers the reference, as the baseline does."""
+    that carries the load afterwards, and recovers the reference, as the baseline does: at torque_max
+    against the 4.5 N m load the drive makes up the momentum the overload took by about 1.7 s, then settles
+    (a decaying transient of about 1 rad/s at 1.8-2.0 s, time constant about 0.17 s). Recovered means what
+    the metrics call settled: within the settling band (0.5 % of the reference) to the end of the run, and
+    for at least its last 0.5 s (three of those time constants), so the check sits on the settled state, not
+    on the transient (a bound of 1 rad/s from 1.9 s sat on its peak: 0.99 rad/s, and rounding in the
+    solver's last bits moved that peak to 1.007)."""
     cfg = load_config(config_path("paper-viscous"))
-    scn = parse_scenario({"name": "overload-then-load", "duration": 2.0, "initial": {"w_m": 40.0, "w_f": 40.0},
+    scn = parse_scenario({"name": "overload-then-load", "duration": 3.0, "initial": {"w_m": 40.0, "w_f": 40.0},
                           "reference": 40.0,
                           "load": {"table": [[0.0, 1.5], [0.1, 1.5], [0.2, 12.75], [0.6, 12.75], [0.8, 4.5]]}})
     m = cfg.motor
@@ -155,7 +161,8 @@ def test_predictive_does_not_run_away_on_the_power_limit_after_an_overload():
     after = tel["t"] >= 0.8
     assert np.all(np.abs(tel["w_m"][after]) * 4.5 < m.power_max)  # the torque limit covers the load
     assert tel["w_m"].max() <= 1.1 * m.power_max / m.torque_max
-    assert np.all(np.abs(tel["e"][tel["t"] >= 1.9]) <= 1.0)  # recovered (before the fix: -220 rad/s)
+    settled = pred.metrics["settling_time"]  # before the fix: never (-220 rad/s at 2 s)
+    assert settled is not None and settled <= scn.duration - 0.5, settled
     assert np.all(tel["status"] == STATUSES.index("ok"))
     base = simulate(cfg, scn, "baseline").metrics
     assert base["max_abs_error"] > pred.metrics["max_abs_error"]  # the exchange still helps
