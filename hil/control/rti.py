@@ -84,7 +84,10 @@ from hil.model.integrator import stiffness_rate
 
 NPAR_FIXED = 7  # T_hat, tau_bias, c_ref, tau_prev, c_prev, c_lo, c_hi; then w_ref at the N stage ends
 RK4_RATE = 2.5  # bound on rate * h of one RK4 substep (stability to 2.78 on the real axis)
-CFLAGS = ("-O2", "-fPIC", "-shared")  # build flags of the step (hil.codegen)
+# build flags of the step (hil.codegen): -freciprocal-math lets the compiler multiply by a reciprocal taken
+# once instead of dividing again by the same model parameter (about 4 700 divisions a step, most by the
+# inertias, w_eps and coil_tau): 3-4 us less; the same on every x86-64 (no -march), NaN and inf kept
+CFLAGS = ("-O2", "-freciprocal-math", "-fPIC", "-shared")
 # the options that enter the step as numbers (after the model's Params.scalar_names())
 OPTION_NAMES = ("stage", "shift", "tracking", "terminal", "torque", "coupling", "torque_rate", "coupling_rate",
                 "clutch_heat", "terminal_energy", "overspeed", "speed_limit", "load_margin", "regularization",
@@ -168,7 +171,10 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
         k3 = f(xk + h / 2 * k2, u)
         k4 = f(xk + h * k3, u)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    F = ca.Function("stage", [x, u, TL, theta], [xk, ca.jacobian(xk, x), ca.jacobian(xk, u)], {"cse": True})
+    # its Jacobians by reverse-mode AD, nx adjoint sweeps: 1 415 operations with the coil lag against 2 180
+    # by nx + 2 forward directions (the same derivatives; rounding differs in the last bits)
+    J = ca.jtimes(xk, ca.vertcat(x, u), ca.DM.eye(nx), True).T
+    F = ca.Function("stage", [x, u, TL, theta], [xk, J[:, :nx], J[:, nx:]], {"cse": True})
 
     U = ca.SX.sym("U", n)
     x0 = ca.SX.sym("x0", nx)
