@@ -42,11 +42,14 @@ complementarity, relative, plus primal infeasibility, written with sums so that 
 residual is the solve's status: the generated code does not report daqp's exit flag reliably.
 
 Where the time goes (exp6 through CAN in lockstep, N = 20, 2 substeps, coil lag; shared 2-core VM, CPU
-time): the linearisation is about 56 000 scalar operations, 44 000 of them the 20 stages' RK4 with its
-Jacobians (2 180 each), about 25 us; daqp about 17 us (its setup: Cholesky and inverse factor of the dense
-40 x 40 Hessian; 9-20 bounds active, added one daqp iteration each from its cold start). The stage function
-is called once per stage (one copy of its code in the generated C) rather than inlined 20 times, and the
-condensing takes its Jacobians with their structural zeros: the compiled step is 284 kB instead of 669 kB.
+time): the linearisation was about 56 000 scalar operations, 44 000 of them the 20 stages' RK4 with its
+Jacobians by forward AD (2 180 each), about 25 us; with the Jacobians by reverse-mode AD (nx adjoint
+sweeps, 1 415 each) and -freciprocal-math (CFLAGS) the whole solve is about 8 us less (44 -> 36 us median
+in the exp6 loop at load 3-4; the answer moves by rounding only); daqp about 17 us (its setup: Cholesky
+and inverse factor of the dense 40 x 40 Hessian; 9-20 bounds active, added one daqp iteration each from its
+cold start). The stage function is called once per stage (one copy of its code in the generated C)
+rather than inlined 20 times, and the condensing takes its Jacobians with their structural zeros: the
+compiled step is 284 kB instead of 669 kB.
 Inlined, the stages shared some terms (52 000 operations, 21 us with warm caches); in the loop, where the
 Python around it and other processes share the caches, the small step is faster: the solve 70-83 -> 56-60
 us and the cycle 25-45 us less at load 5-6, about 5 us less on a quiet machine; the same results bit for
