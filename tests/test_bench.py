@@ -62,18 +62,10 @@ def test_open_loop_scenario_runs_offline_and_not_on_can(cfg):
 
 
 # --- the CAN backend ---------------------------------------------------------------------------------------
-def _can_ready():
-    pytest.importorskip("firmware_sim.hardware")
-    service = pytest.importorskip("hil.service.service")
-    if not hasattr(service, "Service"):
-        pytest.skip("hil.service has no Service yet")
-
-
 @pytest.mark.parametrize("strategy", ["baseline", "energy_shaping", "predictive"])
 def test_can_bench_run_matches_simulate_within_encoder_quantisation(cfg, strategy):
     """The same scenario through the service and the virtual hardware over CAN (lockstep) and through
     `hil simulate`: the output speeds agree within one encoder speed quantum (2 pi / (cpr dt))."""
-    _can_ready()
     from hil.sim import simulate
 
     scn = load_scenario(scenario_path("load-step"))
@@ -94,7 +86,6 @@ def test_can_bench_predictive_carries_the_stale_coil_current_forward(cfg):
     strategy carries the measured current forward through the coil model to now, so through CAN it holds
     exp6's overload as offline does: max |w_ref - w_o_true| under 3 rad/s (taking the 10 ms old current
     as the present one made the coupling chatter between its bounds: 8.3 rad/s)."""
-    _can_ready()
     from hil.sim import simulate
 
     scn = load_scenario(scenario_path("exp6"))
@@ -110,7 +101,6 @@ def sim_rms(tel):
 
 
 def test_can_bench_run_is_deterministic_and_records_the_bus(cfg, tmp_path):
-    _can_ready()
     scn = load_scenario(scenario_path("load-step"))
     log = tmp_path / "bus.log"
     a = run(cfg, scn, Variant("e", "energy_shaping"), backend="can", duration_scale=0.5,
