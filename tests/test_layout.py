@@ -14,7 +14,7 @@ COMPOSITION_ROOTS = {"hil.bench.can_backend"}
 # the floors of hil that the virtual hardware stands on (docs/architecture.md): the model, the contract, the
 # config and scenario readers, the command-line conventions, the clock; never the controller above them
 FIRMWARE_SIM_MAY_IMPORT = ("hil.errors", "hil.schema", "hil.shipped", "hil.cli_common", "hil.clock", "hil.settings",
-                           "hil.config", "hil.model", "hil.protocol", "hil.scenario")
+                           "hil.config", "hil.model", "hil.protocol", "hil.scenario", "hil.signals")
 
 
 def _modules() -> dict[str, str]:
