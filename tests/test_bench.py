@@ -466,6 +466,7 @@ def test_tuning_is_reproducible_and_writes_the_config(cfg, tmp_path):
     the fingerprint of the gains as written, and a budget other than the procedure's is reported."""
     import shutil
 
+    from hil.bench import tuned as D
     from hil.bench import tuning as T
     from hil.config import load_config as load
 
@@ -474,16 +475,16 @@ def test_tuning_is_reproducible_and_writes_the_config(cfg, tmp_path):
     assert a[0].gains == b[0].gains and a[0].cost["J"] <= a[0].start_cost["J"]
     path = tmp_path / "c.yaml"
     shutil.copy(config_path("paper-viscous"), path)
-    T.write_gains(str(path), a, 5)
-    T.write_gains(str(path), a, 5)
+    D.write_gains(str(path), a, 5)
+    D.write_gains(str(path), a, 5)
     text = path.read_text()
     assert text.count(T.TUNED_BEGIN) == 1 and text.count(T.TUNED_END) == 1
     c = load(str(path))
     assert c.control.baseline.kp == pytest.approx(a[0].cfg.control.baseline.kp, rel=1e-5)
     # its provenance mark: the fingerprint of the gains as written, with the budget and training it ran
     (name, budget, fp), = [m for m in c.control.tuned if m[0] == "baseline"]
-    assert budget == 5 and fp == T.fingerprint(c, "baseline", 5, ("load-step",))
-    assert "budget 5, the procedure's is 48" in T.provenance(c)["baseline"]["reason"]
+    assert budget == 5 and fp == D.fingerprint(c, "baseline", 5, ("load-step",))
+    assert "budget 5, the procedure's is 48" in D.provenance(c)["baseline"]["reason"]
 
 
 def test_measured_speeds_are_the_encoders_quantum():
@@ -520,7 +521,7 @@ def test_a_config_without_tuned_provenance_is_flagged(tmp_yaml, tmp_path):
     from hil.bench.catalog import experiment
     from hil.bench.experiments import run_experiments
     from hil.bench.paper_report import summary_text
-    from hil.bench.tuning import provenance
+    from hil.bench.tuned import provenance
     from hil.config import load_config
 
     for pair in ("paper-viscous", "mr-servo", "friction-plate"):

@@ -132,7 +132,7 @@ class ExperimentsResult:
     sweeps: list = field(default_factory=list)  # every view run: the mismatch sweep first, then the matched
     studies: list = field(default_factory=list)  # the sensitivity studies' rows (hil.bench.studies.rows)
     skipped: dict = field(default_factory=dict)  # experiment key -> why it did not run
-    provenance: dict = field(default_factory=dict)  # strategy -> hil.bench.tuning.provenance's record
+    provenance: dict = field(default_factory=dict)  # strategy -> hil.bench.tuned.provenance's record
 
     @property
     def findings(self) -> list[tuple[str, Finding]]:

@@ -36,7 +36,7 @@ from hil.bench.progress import Progress
 from hil.bench.runner import BenchRun, expected_cost, run
 from hil.bench.robustness import ALL_AXES, PAPER_AXES, default_axes, grid
 from hil.bench.robustness import sweep as run_sweep
-from hil.bench.tuning import provenance
+from hil.bench.tuned import provenance
 from hil.bench.warmup import warm_up
 from hil.config import Config, load_config
 from hil.errors import HilError

@@ -115,7 +115,7 @@ def tuning_record(cfg: Config) -> dict:
     whether `hil tune` produced them for this pair (``provenance``; ``all_tuned``: every strategy's were, the
     comparison's precondition)."""
     from hil.bench.studies import baseline_bandwidth, baseline_gains
-    from hil.bench.tuning import provenance
+    from hil.bench.tuned import provenance
 
     cc = cfg.control
     kp, ki = baseline_gains(cfg)

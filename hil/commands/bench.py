@@ -20,7 +20,7 @@ def _bench(args) -> int:
     from hil.config import load_config
     from hil.scenario import Variant, load_scenario
 
-    from hil.bench.tuning import provenance
+    from hil.bench.tuned import provenance
 
     cfg = load_config(args.config or default_config_path())
     prov = provenance(cfg)

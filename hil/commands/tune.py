@@ -11,6 +11,7 @@ REQUIRES = ("hil.bench",)
 
 
 def _tune(args) -> int:
+    from hil.bench import tuned
     from hil.bench import tuning as T
     from hil.bench.parallel import process_pool
     from hil.config import load_config
@@ -40,7 +41,7 @@ def _tune(args) -> int:
         print("  terms: " + ", ".join(f"{k} {r.cost[k]:.3g}" for k in ("tracking", "chatter", "coupling_chatter",
                                                                         "losses")))
     if args.write:
-        T.write_gains(path, results, args.budget)
+        tuned.write_gains(path, results, args.budget)
         print(f"written: the control: section of {path}")
     return 0
 

@@ -142,7 +142,7 @@ class ControlConfig:
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     energy_shaping: EnergyShapingConfig = field(default_factory=EnergyShapingConfig)
     predictive: PredictiveConfig = field(default_factory=PredictiveConfig)
-    # hil tune's provenance marks: (strategy, budget, fingerprint); hil.bench.tuning.provenance checks them
+    # hil tune's provenance marks: (strategy, budget, fingerprint); hil.bench.tuned.provenance checks them
     tuned: tuple[tuple[str, int, str], ...] = ()
 
 
