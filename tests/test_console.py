@@ -181,10 +181,11 @@ def test_the_bus_load_of_a_lockstep_run_is_per_second_of_the_controllers_time(sp
         assert abs(float(mfb.split()[3]) - 1000.0) <= 10.0  # the DBC's 1 kHz (400 frames over 399 ms), not 4000
 
 
-def _ctl(args: list[str], r: FakeRig, cycles_per_s: float = 1000.0, limit: float = 10.0) -> int:
-    """`hil ctl ARGS` in a thread on the rig's channel while the rig steps at about ``cycles_per_s``."""
+def _run_on_rig(command: str, args: list[str], r: FakeRig, cycles_per_s: float = 1000.0,
+                limit: float = 10.0) -> int:
+    """`hil COMMAND ARGS` in a thread on the rig's channel while the rig steps at about ``cycles_per_s``."""
     out: list[int] = []
-    th = threading.Thread(target=lambda: out.append(hil_main(["ctl", "--interface", "virtual", "--channel",
+    th = threading.Thread(target=lambda: out.append(hil_main([command, "--interface", "virtual", "--channel",
                                                                r.bus.channel_id, *args])), daemon=True)
     th.start()
     t_end = time.monotonic() + limit
@@ -194,8 +195,12 @@ def _ctl(args: list[str], r: FakeRig, cycles_per_s: float = 1000.0, limit: float
         next_t += 1.0 / cycles_per_s
         time.sleep(max(0.0, next_t - time.monotonic()))
     th.join(1.0)
-    assert out, "hil ctl did not finish"
+    assert out, f"hil {command} did not finish"
     return out[0]
+
+
+def _ctl(args: list[str], r: FakeRig) -> int:
+    return _run_on_rig("ctl", args, r)
 
 
 def test_ctl_refuses_what_the_controller_would_not_do_safely(capsys):
@@ -274,21 +279,8 @@ def test_monitor_arguments_are_one_line_errors(capsys):
         assert len(err) == 1 and msg in err[0], err
 
 
-def _monitor(args: list[str], r: FakeRig, cycles_per_s: float = 1000.0, limit: float = 10.0) -> int:
-    """`hil monitor ARGS` in a thread on the rig's channel while the rig steps at about ``cycles_per_s``."""
-    out: list[int] = []
-    th = threading.Thread(target=lambda: out.append(hil_main(["monitor", "--interface", "virtual", "--channel",
-                                                               r.bus.channel_id, *args])), daemon=True)
-    th.start()
-    t_end = time.monotonic() + limit
-    next_t = time.monotonic()
-    while th.is_alive() and time.monotonic() < t_end:
-        r.step(1)
-        next_t += 1.0 / cycles_per_s
-        time.sleep(max(0.0, next_t - time.monotonic()))
-    th.join(1.0)
-    assert out, "hil monitor did not finish"
-    return out[0]
+def _monitor(args: list[str], r: FakeRig) -> int:
+    return _run_on_rig("monitor", args, r)
 
 
 def test_monitor_once_records_what_it_saw_and_never_sends(tmp_path, capsys):
