@@ -7,7 +7,8 @@
 * the firmware's: ``ScriptedClient`` (a controller made of plain python-can + cantools calls, no
   hil.protocol, no hil.service: the virtual hardware driven as any third-party tool would) and ``rigs()``
   behind each firmware test module's ``rig`` fixture; ``latest``, ``of`` over its received frames;
-* what the machine offers: ``socketcan_available``, ``tcp_listening`` (skip conditions).
+* what the machine offers: ``socketcan_available``, ``tcp_listening`` (skip conditions);
+* ``notify_listener``: a fake systemd notify socket (sd_notify READY, WATCHDOG, STOPPING).
 
 The facts that make the rigs fair judges are checked in tests/test_rigs.py.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import itertools
 import os
 import socket
+import threading
 import uuid
 from dataclasses import dataclass
 
@@ -394,3 +396,32 @@ def tcp_listening(host: str, port: int, timeout: float = 0.2) -> bool:
             return True
     except OSError:
         return False
+
+
+def notify_listener(addr: str):
+    """A fake systemd notify socket at ``addr``, read in a thread while the service runs (a unix datagram queue
+    holds only net.unix.max_dgram_qlen, 10 here, unread messages; the rest would be refused). Returns
+    ``stop()``: closes it and gives the messages received, in order."""
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(addr)
+    srv.settimeout(0.2)
+    got: list[str] = []
+    done = threading.Event()
+
+    def listen():
+        while not done.is_set():
+            try:
+                got.append(srv.recv(512).decode())
+            except socket.timeout:
+                pass
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+
+    def stop():
+        done.set()
+        th.join(2.0)
+        srv.close()
+        return got
+
+    return stop

@@ -8,16 +8,15 @@ import os
 import re
 import shlex
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 import pytest
 
 from conftest import ROOT, edited
+from rigs import notify_listener
 
 UNIT = os.path.join(ROOT, "systemd", "hil.service")
 ENV = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID")}
@@ -215,32 +214,6 @@ def test_hil_build_compiles_what_hil_run_needs_and_refuses_an_unwritable_cache(t
     assert bad.stdout == ""
 
 
-def _notify_listener(addr: str):
-    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    srv.bind(addr)
-    srv.settimeout(0.2)
-    got: list[str] = []
-    done = threading.Event()
-
-    def listen():  # read while the service runs, as systemd does (a datagram queue holds only 10)
-        while not done.is_set():
-            try:
-                got.append(srv.recv(512).decode())
-            except socket.timeout:
-                pass
-
-    th = threading.Thread(target=listen, daemon=True)
-    th.start()
-
-    def stop():
-        done.set()
-        th.join(2.0)
-        srv.close()
-        return got
-
-    return stop
-
-
 def test_service_comes_up_with_an_unwritable_home_and_a_cold_cache(tmp_path, tmp_yaml):
     """Fact: `hil run --strategy predictive` as a service user without a home (HOME a file, XDG_CACHE_HOME
     unset) and with a cold cache builds its solver into a private folder (one warning line, no traceback),
@@ -255,7 +228,7 @@ def test_service_comes_up_with_an_unwritable_home_and_a_cold_cache(tmp_path, tmp
     home.write_text("not a folder\n")
     env = {k: v for k, v in ENV.items() if k != "XDG_CACHE_HOME"}
     env.update(HOME=str(home), TMPDIR=str(tmp_path), NOTIFY_SOCKET=str(tmp_path / "notify"))
-    stop_listening = _notify_listener(env["NOTIFY_SOCKET"])
+    stop_listening = notify_listener(env["NOTIFY_SOCKET"])
     sim = start_firmware_sim(cfg, "--serve-remote", "0", "--clock", "realtime", "--forever", "-q", env=ENV, cwd=ROOT)
     url = sim.url
     try:

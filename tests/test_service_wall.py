@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,7 +12,7 @@ import time
 
 import can
 from conftest import ROOT, edited
-from rigs import channel, config
+from rigs import channel, config, notify_listener
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
 from hil.bench.firmware_process import start_firmware_sim
@@ -166,24 +165,8 @@ def test_sd_notify_ready_watchdog_and_stopping(tmp_path, tmp_yaml):
     """Fact: under a (fake) systemd socket `hil run` sends READY=1 once the bus is up and the config valid,
     WATCHDOG=1 from the loop at half of WatchdogSec, and STOPPING=1 at exit."""
     addr = str(tmp_path / "notify")
-    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    srv.bind(addr)
-    srv.settimeout(0.2)
     env = {**ENV, "NOTIFY_SOCKET": addr, "WATCHDOG_USEC": "100000"}
-    got: list[str] = []
-    done = threading.Event()
-
-    def listen():
-        # read as systemd does, while the service runs: a unix datagram queue holds only
-        # net.unix.max_dgram_qlen (10 here) unread messages, the rest would be refused
-        while not done.is_set():
-            try:
-                got.append(srv.recv(512).decode())
-            except socket.timeout:
-                pass
-
-    th = threading.Thread(target=listen, daemon=True)
-    th.start()
+    stop_listening = notify_listener(addr)
     try:
         # a loaded VM may stall the loop (400 ms in CI): lost time above that, inside the drives' timeout
         cfg_file = tmp_yaml(edited(service={"watchdog": {"lost_time": 0.5}},
@@ -194,9 +177,7 @@ def test_sd_notify_ready_watchdog_and_stopping(tmp_path, tmp_yaml):
         assert proc.returncode == 0, proc.stderr
         time.sleep(0.3)
     finally:
-        done.set()
-        th.join(2.0)
-        srv.close()
+        got = stop_listening()
     kinds = [g.split("\n")[0].split("=")[0] for g in got]
     assert kinds[0] == "READY"
     assert kinds.count("WATCHDOG") >= 4  # 1 s of loop, a ping every 50 ms: 20, or fewer after a VM stall
