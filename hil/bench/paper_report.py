@@ -21,6 +21,7 @@ from hil.analysis.report import (UNITS, findings_summary, fmt, image, metrics_ta
 from hil.bench.catalog import RMS_WINDOW, ExperimentsResult, experiment
 from hil.bench.claims import describe_point
 from hil.bench.robustness import WORST_METRICS
+from hil.bench.tuned import tuning_record, untuned_warning
 from hil.bench.runner import OPEN_LOOP_UNDEFINED
 from hil.config import Config
 from hil.errors import HilError
@@ -108,39 +109,6 @@ def write_metrics_json(res: ExperimentsResult, cfg: Config) -> None:
 def claim_table(res: ExperimentsResult) -> list[dict]:
     """Every finding with where it is scored: claim, rule, numbers, can_fail, verdict."""
     return [{"where": w, **f.to_json()} for w, f in res.findings]
-
-
-def tuning_record(cfg: Config) -> dict:
-    """The gains the strategies ran with (the config's control section) and their provenance: per strategy
-    whether `hil tune` produced them for this pair (``provenance``; ``all_tuned``: every strategy's were, the
-    comparison's precondition)."""
-    from hil.bench.studies import baseline_bandwidth, baseline_gains
-    from hil.bench.tuned import provenance
-
-    cc = cfg.control
-    kp, ki = baseline_gains(cfg)
-    ec, w = cc.energy_shaping, cc.predictive.weights
-    return {"baseline": {"kp": kp, "ki": ki, "bandwidth": baseline_bandwidth(cfg)},
-            "energy_shaping": {"bandwidth": ec.bandwidth, "k_w": ec.k_w, "c0": ec.c0, "k1": ec.k1, "k2": ec.k2},
-            "predictive": {k: getattr(w, k) for k in ("tracking", "torque_rate", "clutch_heat", "coupling_rate",
-                                                      "terminal_energy")},
-            **untuned_flags(provenance(cfg))}
-
-
-def untuned_flags(prov: dict) -> dict:
-    """metrics.json's provenance keys: ``provenance`` (per strategy) and ``all_tuned``."""
-    return {"provenance": prov, "all_tuned": bool(prov) and all(p["tuned"] for p in prov.values())}
-
-
-def untuned_warning(prov: dict, config: str = "") -> str:
-    """One line when a strategy's gains were not produced by `hil tune` for this pair ('' when all were)."""
-    bad = [s for s, p in prov.items() if not p["tuned"]]
-    if not bad:
-        return ""
-    why = "; ".join(f"{s}: {prov[s]['reason']}" for s in bad)
-    return (f"WARNING: not a fair comparison: the gains of {', '.join(bad)} were not produced by `hil tune` for "
-            f"this pair ({why}); run `hil tune --config {shown(config) if config else '<config>'} --write` "
-            "(docs/tuning.md)")
 
 
 def _json_default(o: Any):

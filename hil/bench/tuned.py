@@ -1,9 +1,10 @@
 """The tuned gains in a config file (``hil tune --write``; docs/tuning.md): the provenance marks that say
 whether a config's gains were produced by hil.bench.tuning's procedure for this pair (``fingerprint``,
-``provenance``: the bench flags a comparison where they are not), and the writer that puts the gains and
-their marks into the config's ``control:`` section between ``TUNED_BEGIN`` / ``TUNED_END`` (``write_gains``,
-the rest of the file untouched). A reason to change of its own: the file form and the marks, not the
-procedure.
+``provenance``: the bench flags a comparison where they are not; ``tuning_record``, ``untuned_flags``,
+``untuned_warning``: what metrics.json, report.md and the terminal summary say of them), and the writer that
+puts the gains and their marks into the config's ``control:`` section between ``TUNED_BEGIN`` /
+``TUNED_END`` (``write_gains``, the rest of the file untouched). A reason to change of its own: the file
+form and the marks, not the procedure.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any, Sequence
 from hil.bench.tuning import BUDGET, SCALES, STRATEGY_ORDER, TRAINING, TUNED_BEGIN, TUNED_END, TuneResult, spaces
 from hil.config import Config
 from hil.errors import HilError
+from hil.shipped import shown
 
 PROCEDURE = 2  # raise it when the cost, the optimiser or the sensor model changes (the marks then go stale)
 # the control sections a strategy's runs read besides its own (the predictive strategy: energy shaping's c0
@@ -69,6 +71,38 @@ def provenance(cfg: Config) -> dict[str, dict[str, Any]]:
             why = None
         out[s] = {"tuned": why is None, "budget": b, "reason": why}
     return out
+
+
+def tuning_record(cfg: Config) -> dict:
+    """The gains the strategies ran with (the config's control section) and their provenance: per strategy
+    whether `hil tune` produced them for this pair (``provenance``; ``all_tuned``: every strategy's were, the
+    comparison's precondition)."""
+    from hil.bench.studies import baseline_bandwidth, baseline_gains
+
+    cc = cfg.control
+    kp, ki = baseline_gains(cfg)
+    ec, w = cc.energy_shaping, cc.predictive.weights
+    return {"baseline": {"kp": kp, "ki": ki, "bandwidth": baseline_bandwidth(cfg)},
+            "energy_shaping": {"bandwidth": ec.bandwidth, "k_w": ec.k_w, "c0": ec.c0, "k1": ec.k1, "k2": ec.k2},
+            "predictive": {k: getattr(w, k) for k in ("tracking", "torque_rate", "clutch_heat", "coupling_rate",
+                                                      "terminal_energy")},
+            **untuned_flags(provenance(cfg))}
+
+
+def untuned_flags(prov: dict) -> dict:
+    """metrics.json's provenance keys: ``provenance`` (per strategy) and ``all_tuned``."""
+    return {"provenance": prov, "all_tuned": bool(prov) and all(p["tuned"] for p in prov.values())}
+
+
+def untuned_warning(prov: dict, config: str = "") -> str:
+    """One line when a strategy's gains were not produced by `hil tune` for this pair ('' when all were)."""
+    bad = [s for s, p in prov.items() if not p["tuned"]]
+    if not bad:
+        return ""
+    why = "; ".join(f"{s}: {prov[s]['reason']}" for s in bad)
+    return (f"WARNING: not a fair comparison: the gains of {', '.join(bad)} were not produced by `hil tune` for "
+            f"this pair ({why}); run `hil tune --config {shown(config) if config else '<config>'} --write` "
+            "(docs/tuning.md)")
 
 
 # --- writing the gains into the config ----------------------------------------------------------------
