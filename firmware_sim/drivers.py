@@ -47,6 +47,13 @@ from hil.protocol.messages import (
 
 EPS_T = 1e-9  # s, tolerance of time comparisons (times are k * period)
 NAN = math.nan
+# the members the per-period paths compare with, as globals: a member looked up on its enum class costs
+# about 75 ns (EnumType), a global 15
+_ENABLED, _FAULT = DriverState.ENABLED, DriverState.FAULT
+_TORQUE = MotorMode.TORQUE
+_CURRENT, _HOLD = ClutchMode.CURRENT, ClutchMode.HOLD
+_MOTOR_OK, _CLUTCH_OK = MotorFault.NONE, ClutchFault.NONE
+_ENCODER_OK = EncoderStatus.OK
 
 
 @dataclass(frozen=True)
@@ -69,9 +76,7 @@ Listener = Callable[[Transition], None]
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
-    if math.isnan(v):
-        return v
-    return lo if v < lo else min(v, hi)
+    return lo if v < lo else hi if v > hi else v  # nan compares false: passes as nan
 
 
 class DriverCore:
@@ -170,14 +175,16 @@ class DriverCore:
 
     def check(self, t: float) -> None:
         """Once per period after the measurements: latch the first fault condition."""
-        if not self.powered or self.state == DriverState.FAULT:
+        state = self.state
+        if not self.powered or state == _FAULT:
             return
         causes = self._hw_causes(t, False)
-        n_bad = self._bad_count(t)
+        n_bad = self._bad_count(t) if self._bad else 0
         if n_bad >= self.e2e_errors:
             causes.append((self.faults.E2E, f"{n_bad} bad frames within {self.e2e_window:g} s"))
-        if self.state == DriverState.ENABLED:
-            since = t - max(self.t_cmd, self.t_enabled)
+        if state == _ENABLED:
+            t_cmd, t_enabled = self.t_cmd, self.t_enabled
+            since = t - (t_cmd if t_cmd >= t_enabled else t_enabled)
             if since >= self.watchdog_timeout - EPS_T:
                 why = f"no valid DriveCmd for {since * 1e3:.1f} ms (timeout {self.watchdog_timeout * 1e3:g} ms)"
                 causes.append((self.faults.CMD_TIMEOUT, why))
@@ -266,7 +273,7 @@ class MotorDriver(DriverCore):
     def torque_setpoint(self) -> float:
         """The torque demand passed to the current loop for the next period."""
         cmd = self.cmd
-        if not self.powered or self.state != DriverState.ENABLED or cmd is None or cmd.motor_mode != MotorMode.TORQUE:
+        if not self.powered or self.state != _ENABLED or cmd is None or cmd.motor_mode != _TORQUE:
             return 0.0
         tau = cmd.tau_m_cmd
         if math.isnan(tau):
@@ -310,9 +317,12 @@ class MotorDriver(DriverCore):
         return out
 
     def feedback(self) -> MotorFb:
-        fault = self.fault if self.state == DriverState.FAULT else MotorFault.NONE
-        return MotorFb(self.state, _clip(self.w, -self.w_range, self.w_range),
-                       _clip(self.tau, -self.tau_range, self.tau_range), fault)
+        state = self.state
+        w, r = self.w, self.w_range
+        tau, rt = self.tau, self.tau_range
+        # _clip inline (twice a period)
+        return MotorFb(state, -r if w < -r else r if w > r else w, -rt if tau < -rt else rt if tau > rt else tau,
+                       self.fault if state == _FAULT else _MOTOR_OK)
 
 
 class ClutchDriver(DriverCore):
@@ -354,7 +364,7 @@ class ClutchDriver(DriverCore):
         if not self.powered:
             return
         prev = self.cmd
-        if cmd.clutch_mode == ClutchMode.HOLD and (prev is None or prev.clutch_mode != ClutchMode.HOLD):
+        if cmd.clutch_mode == _HOLD and (prev is None or prev.clutch_mode != _HOLD):
             self.i_hold = self.i_meas
         super().on_command(cmd, t)
 
@@ -367,15 +377,15 @@ class ClutchDriver(DriverCore):
         sp = 0.0
         if self.powered:
             s, cmd = self.state, self.cmd
-            if s == DriverState.ENABLED and cmd is not None:
+            if s == _ENABLED and cmd is not None:
                 mode = cmd.clutch_mode
-                if mode == ClutchMode.CURRENT:
+                if mode == _CURRENT:
                     i = cmd.i_clutch_cmd
                     i_max = self.clutch.current_max
                     sp = 0.0 if math.isnan(i) or i <= 0.0 else min(i, i_max)
-                elif mode == ClutchMode.HOLD:
+                elif mode == _HOLD:
                     sp = self.i_hold
-            elif s == DriverState.FAULT and self.drv.safe_reaction == "hold" and self.fault in self.COMM_FAULTS:
+            elif s == _FAULT and self.drv.safe_reaction == "hold" and self.fault in self.COMM_FAULTS:
                 sp = self.i_hold
         self.setpoint = sp
         return sp
@@ -422,7 +432,7 @@ class ClutchDriver(DriverCore):
         return out
 
     def feedback(self) -> ClutchFb:
-        fault = self.fault if self.state == DriverState.FAULT else ClutchFault.NONE
+        fault = self.fault if self.state == _FAULT else _CLUTCH_OK
         return ClutchFb(self.state, _clip(self.i_meas, 0.0, self.i_range), fault)
 
 
@@ -466,19 +476,23 @@ class EncoderNode:
                 lost: Iterable[str] = ()) -> None:
         if not self.powered:
             return
-        self.enc_f.stuck = "w_f" in stuck
-        self.enc_o.stuck = "w_o" in stuck
-        w_f = self.enc_f.sample(th_f)
-        w_o = self.enc_o.sample(th_o)
-        lost = tuple(lost)
-        self.w_f = NAN if "w_f" in lost else w_f
-        self.w_o = NAN if "w_o" in lost else w_o
+        enc_f, enc_o = self.enc_f, self.enc_o
+        enc_f.stuck = "w_f" in stuck
+        enc_o.stuck = "w_o" in stuck
+        w_f = enc_f.sample(th_f)
+        w_o = enc_o.sample(th_o)
         if lost:
+            lost = tuple(lost)  # an iterator is true when empty
+        if lost:
+            self.w_f = NAN if "w_f" in lost else w_f
+            self.w_o = NAN if "w_o" in lost else w_o
             self._status(t, EncoderStatus.FAULT, "signal lost: " + ", ".join(lost))
-        elif not (self.enc_f.valid and self.enc_o.valid):
+            return
+        self.w_f, self.w_o = w_f, w_o
+        if not (enc_f.valid and enc_o.valid):
             self._status(t, EncoderStatus.INIT, "no speed history yet")
-        else:
-            self._status(t, EncoderStatus.OK, "signals good")
+        elif self.status != _ENCODER_OK:
+            self._status(t, _ENCODER_OK, "signals good")
 
     def _status(self, t: float, new: EncoderStatus, reason: str) -> None:
         if new != self.status:

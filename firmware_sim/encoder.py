@@ -81,11 +81,15 @@ class Encoder:
 
     def sample(self, theta: float) -> float:
         """Read the shaft at the end of a period; returns the speed estimate (nan until valid)."""
-        raw = self.raw_count(theta)
-        if self.stuck and self._history:
+        raw = math.floor(theta * self.cpr / TWO_PI + 0.5)  # raw_count, inline (three shafts a period)
+        h = self._history
+        if self.stuck and h:
             self._offset += raw - self._last_raw
         self._last_raw = raw
-        self._history.append(raw - self._offset)
+        h.append(raw - self._offset)
+        if self.pll is None:  # _update_speed's M-method, inline
+            self.speed = speed = (h[-1] - h[0]) * self._scale if len(h) > self.window else math.nan
+            return speed
         self._update_speed()
         return self.speed
 

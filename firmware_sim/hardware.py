@@ -40,6 +40,7 @@ from hil.scenario import FaultInjection, Scenario
 from hil.protocol.bus import poller
 from hil.protocol.codec import Codec, get_codec
 from hil.protocol.direct import DirectPort
+from hil.protocol.errors import ProtocolError
 from hil.protocol.messages import CtrlHeartbeat, DriveCmd, StateRequest, Sync
 
 log = logging.getLogger("firmware_sim")
@@ -73,6 +74,7 @@ class VirtualHardware:
         # a DirectPort (hil.protocol.direct, one-process lockstep): payloads as the frames carry them, no frames
         self.direct = isinstance(bus, DirectPort)
         self._poll = (bus.poll if self.direct else poller(bus)) if bus is not None else None
+        self._drain = bus.drain if self.direct else None
         self.lockstep = lockstep
         self.drivers = cfg.drivers
         self.period = float(period) if period else cfg.service.period
@@ -113,6 +115,13 @@ class VirtualHardware:
         if self.direct and (self._msg_faults or record):
             what = "recording frames" if record else "faults on messages (" + ", ".join(self._msg_faults) + ")"
             raise ValueError(f"virtual hardware on a direct port: {what} need frames on a bus")
+        self._direct_send: dict[str, Callable[[Any], Any]] = {}  # message -> the direct port's send of it
+        if self.direct:
+            for n in ("MotorFb", "EncoderFb", "ClutchFb", "Sync"):
+                try:
+                    self._direct_send[n] = bus.sender(self.codec.spec(n).payload)
+                except ProtocolError:  # a port that does not send it: refused by send when first sent
+                    self._direct_send[n] = bus.send
         self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
         self._off: dict[str, FaultInjection] = {}  # nodes powered off by a silence/restart fault
         self.cycle = 0
@@ -163,8 +172,15 @@ class VirtualHardware:
         poll = self._poll
         if poll is None:
             return 0
+        if self.direct:  # the payloads as their frames would carry them, all at once
+            payloads = self._drain()
+            take, t = self._take, self.plant.t
+            for payload in payloads:
+                self.received += 1
+                take(payload, t)
+            return len(payloads)
         n = 0
-        take = self._take_direct if self.direct else self.receive
+        take = self.receive
         while True:
             msg = poll()
             if msg is None:
@@ -182,12 +198,13 @@ class VirtualHardware:
         motor, clutch, plant = self.motor, self.clutch, self.plant
         tau_sp = motor.torque_setpoint()
         i_sp = clutch.current_setpoint()
-        if self.schedule:
+        faults = self.schedule.faults  # (not the schedule's __bool__: a Python call, twice a period)
+        if faults:
             plant.coil_open = self.schedule.active("open_coil", self.t) is not None
         plant.step(tau_sp, i_sp)
         self.cycle = plant.cycle
         t = plant.t
-        if self.schedule:
+        if faults:
             self._power_events(t)
             self._measure_with_faults(t)
         else:
@@ -259,11 +276,6 @@ class VirtualHardware:
                 self.clutch.on_bad_frame(t)
             return
         self._take(payload, t)
-
-    def _take_direct(self, payload: Any) -> None:
-        """One payload from a direct port (already as its frame would carry it)."""
-        self.received += 1
-        self._take(payload, self.plant.t)
 
     def _take(self, payload: Any, t: float) -> None:
         """A good command, request, heartbeat or Sync of the controller, to the drivers."""
@@ -339,7 +351,7 @@ class VirtualHardware:
         """(sender, message, payload) of the frames due in this cycle: MotorFb, EncoderFb, ClutchFb every
         10 ms, the lockstep Sync; a silenced or powered-off node's left out."""
         c = self.cycle
-        silent = self._silenced(self.t) if self.schedule else ()
+        silent = self._silenced(self.t) if self.schedule.faults else ()
         due = []
         if self.motor.powered and "MotorDriver" not in silent:
             due.append((self._tx_MotorDriver, "MotorFb", self.motor.feedback()))
@@ -357,10 +369,10 @@ class VirtualHardware:
     def _emit_direct(self) -> list[Any]:
         """``_emit_cycle`` on a direct port: the due payloads handed over as their frames would carry them
         (no message faults there: refused when built); returns the payloads."""
-        send, sent = self.bus.send, self.sent
+        send, sent = self._direct_send, self.sent
         out = []
         for _, name, payload in self._due():
-            send(payload)
+            send[name](payload)
             sent[name] += 1
             out.append(payload)
         return out

@@ -77,6 +77,27 @@ def test_each_end_sends_only_its_nodes_messages_in_order():
     assert ctrl.poll() == M.Sync(7) and ctrl.poll() is None and drives.poll() is None
 
 
+def test_a_bound_sender_and_drain_hand_over_what_send_and_poll_do():
+    """Fact: ``sender(cls)`` refuses a message the end does not send, hands a payload over as ``send`` does
+    (the frame's quantised values, the sender's FrameError for a value no frame carries), and ``drain``
+    returns every waiting payload in order, then nothing."""
+    ctrl, drives = direct_pair()
+    with pytest.raises(ProtocolError):
+        drives.sender(M.DriveCmd)
+    send_fb, send_sync = drives.sender(M.MotorFb), drives.sender(M.Sync)
+    handed = send_fb(M.MotorFb(M.DriverState.READY, 1.234, 0.5, M.MotorFault.NONE))
+    assert handed == M.MotorFb(M.DriverState.READY, 1.24, 0.5, M.MotorFault.NONE)
+    send_sync(M.Sync(7))
+    drives.send(M.Sync(8))
+    with pytest.raises(FrameError) as bound:
+        send_fb(M.MotorFb(M.DriverState.READY, math.inf, 0.5, M.MotorFault.NONE))
+    with pytest.raises(FrameError) as plain:
+        drives.send(M.MotorFb(M.DriverState.READY, math.inf, 0.5, M.MotorFault.NONE))
+    assert str(bound.value) == str(plain.value)
+    assert ctrl.drain() == [handed, M.Sync(7), M.Sync(8)]
+    assert drives.sent == 3 and ctrl.drain() == () and ctrl.poll() is None
+
+
 def test_a_run_needs_frames_for_a_can_log_and_message_faults_only():
     """Fact: the bench's lockstep backend needs frames for a CAN log or a fault on a message (it acts on
     frames), not for faults on nodes, encoders or the coil."""

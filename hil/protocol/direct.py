@@ -50,7 +50,16 @@ class DirectPort:
             # a test, not a caught IndexError: every read ends on an empty queue (about 0.5 us a raise)
             return pop() if inbox else None
 
+        def drain() -> Any:
+            # every payload waiting, in order (a reader that takes them all: one call, not one per payload)
+            if not inbox:
+                return ()
+            out = list(inbox)
+            inbox.clear()
+            return out
+
         self.poll = poll
+        self.drain = drain
         self.sent = 0
         self.closed = False
 
@@ -64,6 +73,27 @@ class DirectPort:
         except UNENCODABLE:
             raise unencodable(found[1], payload) from None
         self.sent += 1
+
+    def sender(self, cls: type) -> Callable[[Any], Any]:
+        """``send`` bound to the message of payload class ``cls`` (ProtocolError now if this end does not send
+        it): hands its payloads over as ``send`` does and returns the payload handed over, without the lookup
+        per payload (a sender that knows its messages: the virtual hardware's cycle)."""
+        found = self._q.get(cls)
+        if found is None:
+            raise ProtocolError(f"{self.label} does not send {cls.__name__}")
+        quantise, spec = found
+        out = self._out
+
+        def send(payload: Any) -> Any:
+            try:
+                handed = quantise(payload)
+            except UNENCODABLE:
+                raise unencodable(spec, payload) from None
+            out(handed)
+            self.sent += 1
+            return handed
+
+        return send
 
     def shutdown(self) -> None:
         """As a python-can bus's: nothing to release (the queues go with the ends)."""
