@@ -366,7 +366,7 @@ class ClutchDriver(DriverCore):
         prev = self.cmd
         if cmd.clutch_mode == _HOLD and (prev is None or prev.clutch_mode != _HOLD):
             self.i_hold = self.i_meas
-        super().on_command(cmd, t)
+        DriverCore.on_command(self, cmd, t)  # (not super(): a new object, every command)
 
     def _trip(self, code: int, reason: str, t: float) -> None:
         self.i_hold = self.i_meas

@@ -338,7 +338,7 @@ class VirtualHardware:
     def _emit_cycle(self) -> list[can.Message]:
         if self.direct:
             return self._emit_direct()
-        if not (self.schedule or self.record or self.tap is not None or self._frame_faults.pending_tx):
+        if not (self.schedule.faults or self.record or self.tap is not None or self._frame_faults.pending_tx):
             return self._emit_plain()
         out: list[can.Message] = []
         for m in self._frame_faults.due_sent(self.cycle):
@@ -368,13 +368,27 @@ class VirtualHardware:
 
     def _emit_direct(self) -> list[Any]:
         """``_emit_cycle`` on a direct port: the due payloads handed over as their frames would carry them
-        (no message faults there: refused when built); returns the payloads."""
+        (no message faults there: refused when built); returns the payloads handed over."""
         send, sent = self._direct_send, self.sent
-        out = []
-        for _, name, payload in self._due():
-            send[name](payload)
-            sent[name] += 1
-            out.append(payload)
+        if self.schedule.faults:  # a node may be silenced or off: the general list
+            out = []
+            for _, name, payload in self._due():
+                out.append(send[name](payload))
+                sent[name] += 1
+            return out
+        # without faults every node is powered and heard (as _emit_plain): the hot path of the bench
+        c = self.cycle
+        out = [send["MotorFb"](self.motor.feedback()), send["EncoderFb"](self.encoder.feedback())]
+        sent["MotorFb"] += 1
+        sent["EncoderFb"] += 1
+        if c - self._clutch_sent >= self._every["ClutchFb"]:
+            self._clutch_sent = c
+            out.append(send["ClutchFb"](self.clutch.feedback()))
+            sent["ClutchFb"] += 1
+        if self.lockstep:
+            out.append(send["Sync"](Sync(c % SYNC_MODULO)))
+            sent["Sync"] += 1
+        self.commands_since_sync = 0
         return out
 
     def _emit_plain(self) -> list[can.Message]:

@@ -80,7 +80,7 @@ class VirtualPlant:
             t1 = np.round((cycles + 1) * self.period, 12) - 1e-9 * self.period
             self._l0, self._l1 = self._sample(t0), self._sample(t1)
             self._block = b
-        return float(self._l0[k]), float(self._l1[k])
+        return self._l0[k], self._l1[k]  # floats: _sample's lists hold Python floats
 
     def _sample(self, t: np.ndarray) -> list:
         try:
