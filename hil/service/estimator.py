@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,6 +69,7 @@ log = logging.getLogger("hil.service")
 NAN = math.nan
 KINDS = ("kalman", "measured", "held")
 RESET_SIGMA = 60.0  # an innovation this many standard deviations off: the filter starts again
+TORQUE, CURRENT, HOLD = MotorMode.TORQUE, ClutchMode.CURRENT, ClutchMode.HOLD  # the modes, looked up once
 MAX_GAP = 1000  # periods predicted at most between two cycles (a longer gap: the filter starts again)
 TWO_PI = 2.0 * math.pi
 CHANNELS = ("w_m", "w_f", "w_o")  # MotorFb w_m, EncoderFb w_f and w_o
@@ -293,6 +295,11 @@ class Kalman:
         self.theta = np.array([ec.model_noise, ec.load_noise, cfg.control.slip_floor, period]
                               + [v for c in chans for v in (c.var, c.lag, c.kp, c.ki, c.detector_var)])
         self.nu = np.zeros(3)
+        # the inputs written in place by one struct call (exact doubles: the same bits as inp[:] = ...)
+        self._put_inp = struct.Struct("8d").pack_into
+        self._inp_mv = memoryview(self.inp)
+        # per set: its speeds and load, its (torque, current): views fixed for the filter's life
+        self._heads = [(x[:3], act) for x, _, act in self._sets]
         self._calls = []
         for k in (0, 1):
             buf, trig = fun.buffer()
@@ -393,16 +400,16 @@ class Kalman:
             return self._out(mon, cycle, fresh_m, fresh_e, mfb, efb, cfb)
         # the setpoints the drivers act on over these periods (as the drivers read the DriveCmd)
         tau = self.tau_cmd
-        u0 = tau if self.motor_mode == MotorMode.TORQUE and tau == tau else 0.0
+        u0 = tau if self.motor_mode == TORQUE and tau == tau else 0.0
         cm = self.clutch_mode
-        if cm == ClutchMode.CURRENT:
+        if cm == CURRENT:
             i = self.i_cmd
             u1 = 0.0 if not i > 0.0 else (self.i_max if i > self.i_max else i)
         else:
-            u1 = float(self.act[1]) if cm == ClutchMode.HOLD else 0.0
-        inp = self.inp
+            u1 = float(self._sets[self._k][2][1]) if cm == HOLD else 0.0
+        put, mv = self._put_inp, self._inp_mv
         if gap > 1:  # cycles without a run (skipped Syncs, overruns): prediction only
-            inp[:] = (u0, u1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            put(mv, 0, u0, u1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             for _ in range(gap - 1):
                 self._one()
         z0 = z1 = z2 = m0 = m1 = m2 = 0.0
@@ -416,31 +423,32 @@ class Kalman:
                 z1, m1 = w, 1.0
             if v - v == 0.0:
                 z2, m2 = v, 1.0
-        inp[:] = (u0, u1, z0, z1, z2, m0, m1, m2)
-        self._one()
+        put(mv, 0, u0, u1, z0, z1, z2, m0, m1, m2)
+        k = self._k  # one period (_one), inline: prediction with u, correction with z where m
+        self._calls[k][1]()
+        self._k = k ^ 1
+        self.steps += 1
         n0, n1, n2 = self.nu.tolist()  # the innovations in standard deviations
-        if n0 > RESET_SIGMA or n0 < -RESET_SIGMA or n1 > RESET_SIGMA or n1 < -RESET_SIGMA or n2 > RESET_SIGMA \
-                or n2 < -RESET_SIGMA:
+        if abs(n0) > RESET_SIGMA or abs(n1) > RESET_SIGMA or abs(n2) > RESET_SIGMA:  # nan: no reset
             self.resets += 1
             if self.resets == 1 or self.resets % 100 == 0:
                 log.warning("estimator: innovation of %.0f standard deviations: started again from the frames "
                             "(%d so far)", max(abs(n0), abs(n1), abs(n2)), self.resets)
             self._start(mfb, efb, cfb)
-        if fresh_m or fresh_c:
-            act = self.act
-            if fresh_m:
-                tau = mfb.tau_m
-                if tau == tau:
-                    act[0] = tau  # the delivered torque as the driver reports it
-            if fresh_c:
-                i = cfb.i_clutch
-                if i == i:
-                    act[1] = i
+        act = self._heads[self._k][1]
+        if fresh_m:
+            tau = mfb.tau_m
+            if tau == tau:
+                act[0] = tau  # the delivered torque as the driver reports it
+        if fresh_c:
+            i = cfb.i_clutch
+            if i == i:
+                act[1] = i
         return self._out(mon, cycle, fresh_m, fresh_e, mfb, efb, cfb)
 
     def _out(self, mon: Any, cycle: int, fresh_m: bool, fresh_e: bool, mfb: Any, efb: Any, cfb: Any) -> Feedback:
-        x, _, act = self._sets[self._k]
-        w_m, w_f, T_L = x[:3].tolist()
+        x3, act = self._heads[self._k]
+        w_m, w_f, T_L = x3.tolist()
         tau, i = act.tolist()
         self.T_L = T_L
         self.bridged = (0 if fresh_m else 1) | (0 if fresh_e else 2)

@@ -46,6 +46,7 @@ E2E_KINDS = frozenset(("crc", "counter_repeat", "counter_jump", "wrong_length", 
 NEVER = 10 ** 9  # the age of a message never received (cycles)
 NAN = math.nan
 UP = (DriverState.READY, DriverState.ENABLED)  # a driver INIT may go READY with
+FAULT, ENC_OK = DriverState.FAULT, EncoderStatus.OK  # the hot path's members, looked up once
 
 
 class Health(NamedTuple):
@@ -76,6 +77,7 @@ class Health(NamedTuple):
         return self.fresh_motor > cycle and self.fresh_clutch > cycle
 
 
+_tuple_new = tuple.__new__
 LastGood = Held  # the estimator without a model: the latest good frames' values held (its former name)
 
 
@@ -99,6 +101,7 @@ class FeedbackMonitor:
     def __init__(self, cfg: Config, p: Params, wd: WatchdogConfig, codec, receiver, period: float,
                  supervisor: str | None = None, limits: Limits | None = None, estimator: Any = None):
         self.wd = wd
+        self.willis_cycles, self.willis_tolerance = wd.willis_cycles, wd.willis_tolerance  # a frozen config's
         self.rx = receiver
         self.a, self.b = p.a, p.b  # Willis: w_o = a w_m + b w_f
         if limits is None or not limits.stale:
@@ -189,14 +192,15 @@ class FeedbackMonitor:
             not_ready = self._not_ready(stale, driver)
         wm, we, wc = self.w_motor, self.w_encoder, self.w_clutch
         e2e = self.e2e_cause(cycle) if self.e2e_recent else ""  # no recent failure: no E2E cause
-        willis = self.willis_cause() if self.willis_count >= self.wd.willis_cycles else ""
-        return Health(cycle, e2e, stale, driver, willis, bool(residual), not_ready,
-                      ms, cs, e.encoder_status if e is not None else None,
-                      tuple(self.drivers_in_fault()) if driver else (),  # no cause: no driver in FAULT
-                      m.w_m if m is not None else NAN,
-                      cycle - wm.fresh_cycle if wm.heard else NEVER, cycle - we.fresh_cycle if we.heard else NEVER,
-                      cycle - wc.fresh_cycle if wc.heard else NEVER, wm.fresh_cycle, wc.fresh_cycle,
-                      self.e2e_failures, self.supervisor_cause(cycle) if self.supervisor_watched else "")
+        willis = self.willis_cause() if self.willis_count >= self.willis_cycles else ""
+        # Health's own __new__ in one call (as namedtuple's _make): every field given, in its order
+        return _tuple_new(Health, (cycle, e2e, stale, driver, willis, bool(residual), not_ready,
+                          ms, cs, e.encoder_status if e is not None else None,
+                          tuple(self.drivers_in_fault()) if driver else (),  # no cause: no driver in FAULT
+                          m.w_m if m is not None else NAN,
+                          cycle - wm.fresh_cycle if wm.heard else NEVER, cycle - we.fresh_cycle if we.heard else NEVER,
+                          cycle - wc.fresh_cycle if wc.heard else NEVER, wm.fresh_cycle, wc.fresh_cycle,
+                          self.e2e_failures, self.supervisor_cause(cycle) if self.supervisor_watched else ""))
 
     # --- bookkeeping ---------------------------------------------------------------------------------
 
@@ -295,9 +299,9 @@ class FeedbackMonitor:
     def driver_cause(self) -> str:
         """A driver in FAULT, the encoder node not OK, a measurement not available."""
         m, e, c = self.mfb, self.efb, self.cfb
-        if (m is not None and m.motor_state != DriverState.FAULT and m.w_m == m.w_m
-                and c is not None and c.clutch_state != DriverState.FAULT and c.i_clutch == c.i_clutch
-                and e is not None and e.encoder_status == EncoderStatus.OK and e.w_f == e.w_f and e.w_o == e.w_o):
+        if (m is not None and m.motor_state != FAULT and m.w_m == m.w_m
+                and c is not None and c.clutch_state != FAULT and c.i_clutch == c.i_clutch
+                and e is not None and e.encoder_status == ENC_OK and e.w_f == e.w_f and e.w_o == e.w_o):
             return ""  # the hot path: all present and healthy
         out = []
         if m is not None:
@@ -325,7 +329,7 @@ class FeedbackMonitor:
         r = e.w_o - (self.a * m.w_m + self.b * e.w_f)
         if r != r:
             return 0.0
-        lim = self.wd.willis_tolerance + 0.02 * abs(e.w_o)
+        lim = self.willis_tolerance + 0.02 * abs(e.w_o)
         return r if abs(r) > lim else 0.0
 
     def willis_cause(self) -> str:

@@ -46,6 +46,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import struct
 import time
 from typing import Any, Callable, Sequence
 
@@ -279,12 +280,19 @@ class MemoryTelemetry(TelemetrySink):
 
     def open(self, columns: Sequence[str]) -> None:
         self.columns = tuple(columns)
+        # a row's doubles into the block's buffer in one call (each value as float(): the bits numpy stores)
+        self._pack = struct.Struct(f"{len(self.columns)}d").pack_into
+        self._stride = 8 * len(self.columns)
 
     def row(self, values: Sequence[float]) -> None:
         if self._k == self.block:
             self._blocks.append(np.empty((self.block, len(self.columns))))
+            self._buf = memoryview(self._blocks[-1]).cast("B")
             self._k = 0
-        self._blocks[-1][self._k] = values
+        try:
+            self._pack(self._buf, self._k * self._stride, *values)
+        except struct.error:  # a value struct does not take (or a row of another length): numpy's rules, as before
+            self._blocks[-1][self._k] = values
         self._k += 1
         self.rows += 1
 
@@ -318,13 +326,13 @@ def command_columns(cmd: Command | None, open_loop: bool, tau_out: float) -> tup
 
 # Each column of COLUMNS by name: the expression that gives it from one cycle's values, the arguments of
 # CycleRecorder.record (meas: the latest frames' values, fb: the cycle's Feedback (the estimator's), est: the
-# estimator, h: the Health, cmd: command_columns(), phys: physics()).
+# estimator, h: the Health, cmd: command_columns(), phys: MeasuredTerms.of(), s: the measured slip).
 ROW = {
     "t": "t", "w_ref": "w_ref", "w_m": "meas.w_m", "w_f": "meas.w_f", "w_o": "meas.w_o", "tau_cmd": "cmd[0]",
     "tau_m": "meas.tau_m", "c_cmd": "cmd[1]", "i_cmd": "i_out", "i_clutch": "meas.i_clutch", "T_c": "phys[0]",
     "T_L": "T_L", "E": "phys[1]", "P_motor": "phys[2]", "P_load": "phys[3]", "P_clutch": "phys[4]",
     "P_fw": "phys[5]",
-    "e": "w_ref - meas.w_o", "slip": "phys[6]", "T_hat": "cmd[2]", "tau_out": "tau_out", "status": "cmd[3]",
+    "e": "w_ref - meas.w_o", "slip": "s", "T_hat": "cmd[2]", "tau_out": "tau_out", "status": "cmd[3]",
     "solve_time": "cmd[4]", "state": "float(state)", "fault": "float(fault)",
     "motor_state": "NAN if h.motor_state is None else float(h.motor_state)",
     "clutch_state": "NAN if h.clutch_state is None else float(h.clutch_state)",
@@ -344,7 +352,7 @@ def _row_builder(columns: Sequence[str]) -> Callable[..., tuple]:
     missing, unknown = set(columns) - set(ROW), set(ROW) - set(columns)
     if missing or unknown:
         raise HilError(f"telemetry layout: no rule for {sorted(missing)}, unused rules {sorted(unknown)}")
-    src = (f"def row({', '.join(RECORD_ARGS)}, phys):\n"
+    src = (f"def row({', '.join(RECORD_ARGS)}, phys, s):\n"
            f"    return ({', '.join(f'({ROW[c]})' for c in columns)},)\n")
     ns: dict = {"NAN": NAN}
     exec(compile(src, "<telemetry row>", "exec"), ns)  # noqa: S102 - code generated from ROW above
@@ -382,9 +390,11 @@ class CycleRecorder:
             meas, est_T_L, bridged = fb, NAN, 0.0
         else:
             meas, est_T_L, bridged = est.meas, est.T_L, float(est.bridged)
-        phys = self.physics(meas.w_m, meas.w_f, meas.tau_m, meas.i_clutch, T_L)
+        w_m, w_f = meas.w_m, meas.w_f
+        s = self._a * (w_f - w_m)  # slip w_f - w_o by Willis (as physics())
+        phys = self.terms.of(w_m, w_f, meas.tau_m, meas.i_clutch, s, T_L)
         values = self._row(t, cycle, w_ref, T_L, cmd, fb, h, tau_out, i_out, state, fault, late, t_read, t_update,
-                           t_write, overruns, meas, est_T_L, bridged, phys)
+                           t_write, overruns, meas, est_T_L, bridged, phys, s)
         if self.extra is not None:
             values = values + tuple(self.extra())
         self.sink.row(values)

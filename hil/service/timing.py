@@ -28,15 +28,16 @@ class CycleTimes:
     def __init__(self, capacity: int = 1 << 16):
         self.capacity = capacity
         self.data = np.zeros((len(PHASES), capacity))
+        self._rows = tuple(memoryview(r) for r in self.data)  # each phase's row, written per cycle (no numpy call)
         self.count = 0  # total cycles recorded (the arrays keep the last `capacity`)
 
     def record(self, read: float, update: float, write: float, late: float) -> None:
         k = self.count % self.capacity
-        d = self.data
-        d[0, k] = read
-        d[1, k] = update
-        d[2, k] = write
-        d[3, k] = late
+        r0, r1, r2, r3 = self._rows
+        r0[k] = read
+        r1[k] = update
+        r2[k] = write
+        r3[k] = late
         self.count += 1
 
     def _window(self, last: int | None) -> np.ndarray:
