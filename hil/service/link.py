@@ -159,13 +159,19 @@ class Link:
     def read(self) -> None:
         """Take every waiting frame (at most MAX_FRAMES), never blocking."""
         poll = self._poll
-        if self.direct:
-            deliver = self.deliver
+        if self.direct:  # deliver() inline: the Sync is the link's own, the others to their route
+            route = self.route
             for _ in range(MAX_FRAMES):
                 payload = poll()
                 if payload is None:
                     break
-                deliver(payload, 0.0)
+                cls = payload.__class__
+                if cls is Sync:
+                    self._sync(payload, 0.0)
+                else:
+                    handler = route.get(cls)
+                    if handler is not None:
+                        handler(payload)
             return
         take = self.take
         rec = self.can_log
@@ -202,17 +208,21 @@ class Link:
         the others go to their route."""
         cls = payload.__class__
         if cls is Sync:
-            if self.lockstep:
-                prev = self.sync_cycle
-                if self.sync_new:
-                    self.syncs_skipped += 1
-                self.sync_cycle = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
-                self.sync_new = True
-                self.sync_ts = ts
+            self._sync(payload, ts)
             return
         handler = self.route.get(cls)
         if handler is not None:
             handler(payload)
+
+    def _sync(self, payload: Sync, ts: float) -> None:
+        """A good Sync: in lockstep the cycle (unwrapped), new until the cycle takes it."""
+        if self.lockstep:
+            prev = self.sync_cycle
+            if self.sync_new:
+                self.syncs_skipped += 1
+            self.sync_cycle = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
+            self.sync_new = True
+            self.sync_ts = ts
 
     def wait_sync(self, timeout: float, perf: Callable[[], float]) -> bool:
         """Lockstep: block up to ``timeout`` s for the next Sync (frames before it are taken as they come);

@@ -43,6 +43,10 @@ from hil.service.state import Fault, State
 
 SEND_FAILURES_TO_TRIP = 3
 LATCHED = (State.FAULT, State.SAFE_STOP)
+# the members the per-cycle rules compare with, looked up once
+RUNNING, READY = State.RUNNING, State.READY
+ENABLED, DISABLED = DriverState.ENABLED, DriverState.DISABLED
+BOTH_ENABLE = (DriverRequest.ENABLE, DriverRequest.ENABLE)
 
 
 @dataclass(frozen=True)
@@ -96,7 +100,7 @@ def drive_check(st: State, h: Health, cycle: int, en: Enabling, lim: Limits) -> 
         return Trip(Fault.E2E, h.e2e)
     if h.stale:
         return Trip(Fault.STALE_FEEDBACK, h.stale)
-    if h.supervisor and st == State.RUNNING:  # READY: a quiet supervisor stops nothing (nothing runs)
+    if h.supervisor and st == RUNNING:  # READY: a quiet supervisor stops nothing (nothing runs)
         return Trip(Fault.STALE_FEEDBACK, f"supervisor silent while running: {h.supervisor}")
     drv = h.driver or driver_state_cause(st, h, cycle, en, lim)
     if drv:
@@ -113,23 +117,23 @@ def drive_check(st: State, h: Health, cycle: int, en: Enabling, lim: Limits) -> 
 def driver_state_cause(st: State, h: Health, cycle: int, en: Enabling, lim: Limits) -> str:
     """What the drivers must report in READY / RUNNING (their state, not only their fault bits)."""
     ms, cs = h.motor_state, h.clutch_state
-    if st == State.READY:
-        if ms == DriverState.DISABLED:
+    if st == READY:
+        if ms == DISABLED:
             return "MotorDriver dropped to DISABLED"
-        if cs == DriverState.DISABLED:
+        if cs == DISABLED:
             return "ClutchDriver dropped to DISABLED"
         return ""
     # RUNNING
     if en.active:
-        if ms == DriverState.ENABLED:
+        if ms == ENABLED:
             return ""
         if cycle >= en.motor_deadline:
             return f"MotorDriver not ENABLED within enable_timeout {lim.enable_timeout:g} s ({ms.name})"
         return ""
-    if ms != DriverState.ENABLED:
+    if ms != ENABLED:
         return f"MotorDriver left ENABLED ({ms.name}) while running"
-    if cs != DriverState.ENABLED:
-        if cs == DriverState.DISABLED or cycle >= en.clutch_deadline:
+    if cs != ENABLED:
+        if cs == DISABLED or cycle >= en.clutch_deadline:
             return f"ClutchDriver not ENABLED while running ({cs.name})"
     return ""
 
@@ -227,8 +231,8 @@ def driver_requests(st: State, h: Health, tau_out: float, safe_hold: bool, reset
     """StateRequest's (motor, clutch) requests: ENABLE both while RUNNING; else READY, but ENABLE the motor
     while its torque still ramps down and the clutch while it holds its safe state; FAULT_RESET to a
     driver in FAULT while a reset is verified, and to the drivers of ``start_reset`` (``start_resets``)."""
-    if st == State.RUNNING:
-        req = (DriverRequest.ENABLE, DriverRequest.ENABLE)
+    if st == RUNNING:
+        req = BOTH_ENABLE
     else:
         motor_on = tau_out != 0.0 and h.motor_state == DriverState.ENABLED
         clutch_on = safe_hold and h.clutch_state == DriverState.ENABLED and st != State.INIT

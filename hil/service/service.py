@@ -62,6 +62,11 @@ from hil.service.timing import CycleTimes
 log = logging.getLogger("hil.service")
 
 NAN = math.nan
+# the members the cycle compares with, looked up once
+RUNNING, FAULT, READY, INIT = State.RUNNING, State.FAULT, State.READY, State.INIT
+ENABLED = DriverState.ENABLED
+SUP_NONE = SupervisorRequest.NONE
+TORQUE, CURRENT = MotorMode.TORQUE, ClutchMode.CURRENT
 
 
 class Service:
@@ -77,6 +82,7 @@ class Service:
         self.mode = clock or sc.clock
         if self.mode not in ("wall", "lockstep"):
             raise HilError(f"clock {self.mode!r}: must be wall or lockstep")
+        self._wall = self.mode == "wall"
         self.enable_mode = enable or sc.enable
         if self.enable_mode not in ("auto", "command"):
             raise HilError(f"enable {self.enable_mode!r}: must be auto or command")
@@ -259,7 +265,7 @@ class Service:
         seconds without a Sync: lost time, the safe state is commanded)."""
         perf = self.perf
         t0 = perf()
-        if tick is None and self.mode == "wall":
+        if tick is None and self._wall:
             raise HilError("wall clock: cycle() needs a tick (WallClock.wait())")
         if not self.started:
             self.start()
@@ -295,8 +301,9 @@ class Service:
         self._write(cycle)
         t3 = perf()
         self.cycles_run += 1
-        self.times.record(t1 - t0, t2 - t1, t3 - t2, late)
-        self._housekeeping(cycle, t, cmd, late, t1 - t0, t2 - t1, t3 - t2, t3)
+        tr, tu, tw = t1 - t0, t2 - t1, t3 - t2
+        self.times.record(tr, tu, tw, late)
+        self._housekeeping(cycle, t, cmd, late, tr, tu, tw, t3)
         return True
 
     # --- read ---------------------------------------------------------------------------------------
@@ -328,9 +335,13 @@ class Service:
             return
         link = self.link
         # lost time: how far behind its deadline the cycle is now, after its read (a stop mid-cycle counts)
-        trip = safety.time_and_bus(tick.lag() if tick is not None else None, tick.overruns if tick is not None else 0,
-                                   link.failing, link.failing_cycles, self.lim)
-        if trip is None and st == State.INIT:
+        if tick is not None:
+            trip = safety.time_and_bus(tick.lag(), tick.overruns, link.failing, link.failing_cycles, self.lim)
+        elif link.failing:  # lockstep: no lost time to judge here (no Sync: _no_sync), the bus only when failing
+            trip = safety.time_and_bus(None, 0, True, link.failing_cycles, self.lim)
+        else:
+            trip = None
+        if trip is None and st == INIT:
             if self._init_cycle is None:
                 self._init_cycle = cycle
             if self._start_reset_until != -1:
@@ -416,7 +427,7 @@ class Service:
 
     def _requests_in(self, cycle: int) -> None:
         sm = self.sm
-        if self._sup_request != SupervisorRequest.NONE and self.mon.supervisor_silent(cycle):
+        if self._sup_request != SUP_NONE and self.mon.supervisor_silent(cycle):
             self._sup_request = SupervisorRequest.NONE  # after its silence, the supervisor's next request is an edge
         if self._reset_req:
             source, self._reset_req = self._reset_req, False
@@ -437,11 +448,12 @@ class Service:
             self.run_wanted = True
             if sm.state != State.READY:
                 log.info("%s: noted (state %s)", source, sm.state.name)
-        if self._stop_reason and sm.state == State.RUNNING:
-            sm.stop(self._stop_reason)
-            self._stop_driving(False)
-        self._stop_reason = ""
-        if sm.state == State.READY and self.run_wanted and self.reference.ready() and not self.h.supervisor:
+        if self._stop_reason:
+            if sm.state == RUNNING:
+                sm.stop(self._stop_reason)
+                self._stop_driving(False)
+            self._stop_reason = ""
+        if sm.state == READY and self.run_wanted and self.reference.ready() and not self.h.supervisor:
             if sm.run("enable auto" if self.enable_mode == "auto" else "run requested"):
                 n = self.lim.enable_cycles
                 self.en = safety.Enabling(True, cycle + n, cycle + n)
@@ -480,12 +492,12 @@ class Service:
 
     def _update(self, cycle: int, t: float) -> Command | None:
         sm = self.sm
-        if self.en.active and sm.state == State.RUNNING and self.h.motor_state == DriverState.ENABLED:
+        if self.en.active and sm.state == RUNNING and self.h.motor_state == ENABLED:
             self.en.active = False
             self.driving = True
             self.ctrl.reset()
             log.info("drivers enabled at t = %.4f s: %s in control", t, self.ctrl.describe())
-        if self.driving and sm.state == State.RUNNING:
+        if self.driving and sm.state == RUNNING:
             return self._drive(cycle, t)
         # not driving: ramp the torque to zero, clutch safe
         self.tau_out = safety.ramped(self.tau_out, self._ramp_step)
@@ -507,18 +519,19 @@ class Service:
             return self._update(cycle, t)
         self.tau_out = tau
         self.i_out = i_sp
-        self.motor_mode = MotorMode.TORQUE
-        self.clutch_mode = ClutchMode.CURRENT
+        self.motor_mode = TORQUE
+        self.clutch_mode = CURRENT
         return cmd
 
     # --- write --------------------------------------------------------------------------------------
 
     def _write(self, cycle: int) -> None:
-        req = safety.driver_requests(self.sm.state, self.h, self.tau_out, self.safe_hold,
-                                     self._reset_deadline is not None, self._start_reset)
-        self.link.write(cycle, req, self.sm.state, self.sm.fault, self.motor_mode, self.clutch_mode, self.tau_out,
-                        self.i_out)
-        self.mon.commanded(self.motor_mode, self.clutch_mode, self.tau_out, self.i_out)
+        sm = self.sm
+        st, tau, i, mm, cm = sm.state, self.tau_out, self.i_out, self.motor_mode, self.clutch_mode
+        req = safety.driver_requests(st, self.h, tau, self.safe_hold, self._reset_deadline is not None,
+                                     self._start_reset)
+        self.link.write(cycle, req, st, sm.fault, mm, cm, tau, i)
+        self.mon.commanded(mm, cm, tau, i)
 
     # --- housekeeping -------------------------------------------------------------------------------
 
@@ -530,11 +543,14 @@ class Service:
 
     def _housekeeping(self, cycle: int, t: float, cmd: Command | None, late: float, tr: float, tu: float,
                       tw: float, now: float) -> None:
-        cols = command_columns(cmd, self.open_loop, self.tau_out)
-        w_ref, T_L = self.ctrl.reference_of(cycle, t, cols[2])
-        self.recorder.record(t, cycle, w_ref, T_L, cols, self.fb, self.h, self.tau_out, self.i_out, self.sm.state,
-                             self.sm.fault, late, tr, tu, tw, self.overruns, self.mon.estimator)
-        self.link.note(cols[3], w_ref, cols[2], cols[1], late, cols[4], tr + tu + tw, self.overruns)  # CtrlDiag, CtrlTiming
+        tau = self.tau_out
+        cols = command_columns(cmd, self.open_loop, tau)
+        _, c_cmd, T_hat, status, solve = cols
+        w_ref, T_L = self.ctrl.reference_of(cycle, t, T_hat)
+        sm, overruns = self.sm, self.overruns
+        self.recorder.record(t, cycle, w_ref, T_L, cols, self.fb, self.h, tau, self.i_out, sm.state, sm.fault, late,
+                             tr, tu, tw, overruns, self.mon.estimator)
+        self.link.note(status, w_ref, T_hat, c_cmd, late, solve, tr + tu + tw, overruns)  # CtrlDiag, CtrlTiming
         if self._wd_on:
             self._feed_watchdog(now)
         if self.cycles_run >= self._log_next:
