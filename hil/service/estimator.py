@@ -387,7 +387,6 @@ class Kalman:
         wm, we, wc = mon.w_motor, mon.w_encoder, mon.w_clutch
         fresh_m = wm.fresh_cycle == cycle and wm.heard and mfb is not None
         fresh_e = we.fresh_cycle == cycle and we.heard and efb is not None
-        fresh_c = wc.fresh_cycle == cycle and wc.heard and cfb is not None
         gap = cycle - self.cycle
         self.cycle = cycle
         self.meas = self.held.feedback(mon, cycle)
@@ -397,56 +396,55 @@ class Kalman:
                 self.fb = self.meas
                 self.bridged = 0
                 return self.fb
-            return self._out(mon, cycle, fresh_m, fresh_e, mfb, efb, cfb)
-        # the setpoints the drivers act on over these periods (as the drivers read the DriveCmd)
-        tau = self.tau_cmd
-        u0 = tau if self.motor_mode == TORQUE and tau == tau else 0.0
-        cm = self.clutch_mode
-        if cm == CURRENT:
-            i = self.i_cmd
-            u1 = 0.0 if not i > 0.0 else (self.i_max if i > self.i_max else i)
-        else:
-            u1 = float(self._sets[self._k][2][1]) if cm == HOLD else 0.0
-        put, mv = self._put_inp, self._inp_mv
-        if gap > 1:  # cycles without a run (skipped Syncs, overruns): prediction only
-            put(mv, 0, u0, u1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            for _ in range(gap - 1):
-                self._one()
-        z0 = z1 = z2 = m0 = m1 = m2 = 0.0
-        if fresh_m:
-            w = mfb.w_m
-            if w - w == 0.0:
-                z0, m0 = w, 1.0
-        if fresh_e:
-            w, v = efb.w_f, efb.w_o
-            if w - w == 0.0:
-                z1, m1 = w, 1.0
-            if v - v == 0.0:
-                z2, m2 = v, 1.0
-        put(mv, 0, u0, u1, z0, z1, z2, m0, m1, m2)
-        k = self._k  # one period (_one), inline: prediction with u, correction with z where m
-        self._calls[k][1]()
-        self._k = k ^ 1
-        self.steps += 1
-        n0, n1, n2 = self.nu.tolist()  # the innovations in standard deviations
-        if abs(n0) > RESET_SIGMA or abs(n1) > RESET_SIGMA or abs(n2) > RESET_SIGMA:  # nan: no reset
-            self.resets += 1
-            if self.resets == 1 or self.resets % 100 == 0:
-                log.warning("estimator: innovation of %.0f standard deviations: started again from the frames "
-                            "(%d so far)", max(abs(n0), abs(n1), abs(n2)), self.resets)
-            self._start(mfb, efb, cfb)
-        act = self._heads[self._k][1]
-        if fresh_m:
-            tau = mfb.tau_m
-            if tau == tau:
-                act[0] = tau  # the delivered torque as the driver reports it
-        if fresh_c:
-            i = cfb.i_clutch
-            if i == i:
-                act[1] = i
-        return self._out(mon, cycle, fresh_m, fresh_e, mfb, efb, cfb)
-
-    def _out(self, mon: Any, cycle: int, fresh_m: bool, fresh_e: bool, mfb: Any, efb: Any, cfb: Any) -> Feedback:
+        else:  # gap periods since the last cycle: predictions, the last corrected by the fresh frames' values
+            fresh_c = wc.fresh_cycle == cycle and wc.heard and cfb is not None
+            # the setpoints the drivers act on over these periods (as the drivers read the DriveCmd)
+            tau = self.tau_cmd
+            u0 = tau if self.motor_mode == TORQUE and tau == tau else 0.0
+            cm = self.clutch_mode
+            if cm == CURRENT:
+                i = self.i_cmd
+                u1 = 0.0 if not i > 0.0 else (self.i_max if i > self.i_max else i)
+            else:
+                u1 = float(self._sets[self._k][2][1]) if cm == HOLD else 0.0
+            put, mv = self._put_inp, self._inp_mv
+            if gap > 1:  # cycles without a run (skipped Syncs, overruns): prediction only
+                put(mv, 0, u0, u1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                for _ in range(gap - 1):
+                    self._one()
+            z0 = z1 = z2 = m0 = m1 = m2 = 0.0
+            if fresh_m:
+                w = mfb.w_m
+                if w - w == 0.0:
+                    z0, m0 = w, 1.0
+            if fresh_e:
+                w, v = efb.w_f, efb.w_o
+                if w - w == 0.0:
+                    z1, m1 = w, 1.0
+                if v - v == 0.0:
+                    z2, m2 = v, 1.0
+            put(mv, 0, u0, u1, z0, z1, z2, m0, m1, m2)
+            k = self._k  # one period (as _one): prediction with u, correction with z where m
+            self._calls[k][1]()
+            self._k = k ^ 1
+            self.steps += 1
+            n0, n1, n2 = self.nu.tolist()  # the innovations in standard deviations
+            if abs(n0) > RESET_SIGMA or abs(n1) > RESET_SIGMA or abs(n2) > RESET_SIGMA:  # nan: no reset
+                self.resets += 1
+                if self.resets == 1 or self.resets % 100 == 0:
+                    log.warning("estimator: innovation of %.0f standard deviations: started again from the frames "
+                                "(%d so far)", max(abs(n0), abs(n1), abs(n2)), self.resets)
+                self._start(mfb, efb, cfb)
+            act = self._heads[self._k][1]
+            if fresh_m:
+                tau = mfb.tau_m
+                if tau == tau:
+                    act[0] = tau  # the delivered torque as the driver reports it
+            if fresh_c:
+                i = cfb.i_clutch
+                if i == i:
+                    act[1] = i
+        # the cycle's Feedback: the estimates of now (kalman), or the frames' values bridged by them (measured)
         x3, act = self._heads[self._k]
         w_m, w_f, T_L = x3.tolist()
         tau, i = act.tolist()
@@ -458,7 +456,7 @@ class Kalman:
             fb = Feedback(mfb.w_m if fresh_m else w_m, efb.w_f if fresh_e else w_f,
                           efb.w_o if fresh_e else self.a * w_m + self.b * w_f,
                           cfb.i_clutch if cfb is not None else NAN, 0.0, 0.0, 0.0,
-                          (cycle - mon.w_clutch.fresh_cycle) * self.period, tau)
+                          (cycle - wc.fresh_cycle) * self.period, tau)
         self.fb = fb
         return fb
 

@@ -289,7 +289,11 @@ class Link:
         if cycle - self._timing_cycle >= self.timing_every:
             self._timing_cycle = cycle
             send(self.diagnostics.timing())
-        if send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch)):
+        if self.direct:  # send() inline: a direct port takes it or raises (never a failed send)
+            self.bus.send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch))
+            self.failing_cycles = 0
+            self.failing = False
+        elif send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch)):
             self.failing_cycles = 0
             self.failing = False
         else:

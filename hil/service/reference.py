@@ -108,13 +108,13 @@ class ScenarioReference(ReferenceSource):
         return cycle - self._k0 if cycle >= 0 else 0
 
     def at(self, cycle: int, t: float) -> Reference:
-        j = self._index(cycle)
+        j = cycle - self._k0 if self._k0 <= cycle < self._k1 else self._index(cycle)  # _index, its hit inline
         w = self._w
         H = self.preview
         return Reference(w[j], (w[j + 1] - w[j]) / self.period, self._w_arr[j + 1:j + 1 + H] if H else None)
 
     def load(self, cycle: int) -> float:
-        return self._load[self._index(cycle)]
+        return self._load[cycle - self._k0 if self._k0 <= cycle < self._k1 else self._index(cycle)]
 
     def open_loop(self, cycle: int) -> tuple[float, float, float]:
         """(motor torque N m, coupling N m s/rad or nan, coil current A or nan) of an open-loop scenario."""
