@@ -184,23 +184,28 @@ class FeedbackMonitor:
         driver = self.driver_cause()
         if residual is None:
             residual = self.willis_residual()
-        ms = m.motor_state if m is not None else None
-        cs = c.clutch_state if c is not None else None
-        if self.heard_all and not driver and ms in UP and cs in UP:
-            not_ready = stale  # the hot path: every message heard, both drivers READY or ENABLED
-        else:
-            not_ready = self._not_ready(stale, driver)
-        wm, we, wc = self.w_motor, self.w_encoder, self.w_clutch
         e2e = self.e2e_cause(cycle) if self.e2e_recent else ""  # no recent failure: no E2E cause
         willis = self.willis_cause() if self.willis_count >= self.willis_cycles else ""
+        sup = self.supervisor_cause(cycle) if self.supervisor_watched else ""
+        in_fault = tuple(self.drivers_in_fault()) if driver else ()  # no cause: no driver in FAULT
+        wm, we, wc = self.w_motor, self.w_encoder, self.w_clutch
         # Health's own __new__ in one call (as namedtuple's _make): every field given, in its order
-        return _tuple_new(Health, (cycle, e2e, stale, driver, willis, bool(residual), not_ready,
-                          ms, cs, e.encoder_status if e is not None else None,
-                          tuple(self.drivers_in_fault()) if driver else (),  # no cause: no driver in FAULT
+        if self.heard_all and m is not None and e is not None and c is not None:
+            # the hot path: every message heard (each age from its last good frame)
+            ms, cs = m.motor_state, c.clutch_state
+            not_ready = stale if not driver and ms in UP and cs in UP else self._not_ready(stale, driver)
+            fm, fc = wm.fresh_cycle, wc.fresh_cycle
+            return _tuple_new(Health, (cycle, e2e, stale, driver, willis, bool(residual), not_ready, ms, cs,
+                                       e.encoder_status, in_fault, m.w_m, cycle - fm, cycle - we.fresh_cycle,
+                                       cycle - fc, fm, fc, self.e2e_failures, sup))
+        ms = m.motor_state if m is not None else None
+        cs = c.clutch_state if c is not None else None
+        return _tuple_new(Health, (cycle, e2e, stale, driver, willis, bool(residual), self._not_ready(stale, driver),
+                          ms, cs, e.encoder_status if e is not None else None, in_fault,
                           m.w_m if m is not None else NAN,
                           cycle - wm.fresh_cycle if wm.heard else NEVER, cycle - we.fresh_cycle if we.heard else NEVER,
                           cycle - wc.fresh_cycle if wc.heard else NEVER, wm.fresh_cycle, wc.fresh_cycle,
-                          self.e2e_failures, self.supervisor_cause(cycle) if self.supervisor_watched else ""))
+                          self.e2e_failures, sup))
 
     # --- bookkeeping ---------------------------------------------------------------------------------
 

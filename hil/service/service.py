@@ -531,7 +531,7 @@ class Service:
         req = safety.driver_requests(st, self.h, tau, self.safe_hold, self._reset_deadline is not None,
                                      self._start_reset)
         self.link.write(cycle, req, st, sm.fault, mm, cm, tau, i)
-        self.mon.commanded(mm, cm, tau, i)
+        self.mon.estimator.commanded(mm, cm, tau, i)  # the monitor's commanded(), without its pass-through call
 
     # --- housekeeping -------------------------------------------------------------------------------
 
