@@ -276,10 +276,10 @@ class MotorDriver(DriverCore):
         if not self.powered or self.state != _ENABLED or cmd is None or cmd.motor_mode != _TORQUE:
             return 0.0
         tau = cmd.tau_m_cmd
-        if math.isnan(tau):
+        if tau != tau:  # nan
             return 0.0
         tau_max = self.motor.torque_max
-        tau = -tau_max if tau < -tau_max else min(tau, tau_max)
+        tau = -tau_max if tau < -tau_max else tau_max if tau > tau_max else tau
         w = self.w
         if tau * w > 0.0:  # driving the rotor faster: fold back to 0 at speed_max
             room = (self.motor.speed_max - abs(w)) / self.band
@@ -382,7 +382,7 @@ class ClutchDriver(DriverCore):
                 if mode == _CURRENT:
                     i = cmd.i_clutch_cmd
                     i_max = self.clutch.current_max
-                    sp = 0.0 if math.isnan(i) or i <= 0.0 else min(i, i_max)
+                    sp = 0.0 if i != i or i <= 0.0 else i_max if i > i_max else i  # nan: 0
                 elif mode == _HOLD:
                     sp = self.i_hold
             elif s == _FAULT and self.drv.safe_reaction == "hold" and self.fault in self.COMM_FAULTS:
@@ -506,5 +506,6 @@ class EncoderNode:
             self.listener(tr)
 
     def feedback(self) -> EncoderFb:
-        r = self.w_range
-        return EncoderFb(self.status, _clip(self.w_f, -r, r), _clip(self.w_o, -r, r))
+        r, w_f, w_o = self.w_range, self.w_f, self.w_o
+        # _clip inline (every period)
+        return EncoderFb(self.status, -r if w_f < -r else r if w_f > r else w_f, -r if w_o < -r else r if w_o > r else w_o)

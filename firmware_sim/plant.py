@@ -62,7 +62,7 @@ class VirtualPlant:
         self.cycle = 0
         self._t = 0.0
         self.coil_open = False
-        self._block = -1
+        self._first = -(10**9)  # the first period of the block of load samples held (none yet)
         self._l0: list = []
         self._l1: list = []
         self._a, self._b = self.p.a, self.p.b
@@ -73,13 +73,15 @@ class VirtualPlant:
 
     def _loads(self, cycle: int) -> tuple[float, float]:
         """(load at the period start, load just before its end) of period ``cycle``."""
-        b, k = divmod(cycle, self.BLOCK)
-        if b != self._block:
+        k = cycle - self._first
+        if not 0 <= k < self.BLOCK:
+            b = cycle // self.BLOCK
             cycles = np.arange(b * self.BLOCK, (b + 1) * self.BLOCK)
             t0 = np.round(cycles * self.period, 12)
             t1 = np.round((cycles + 1) * self.period, 12) - 1e-9 * self.period
             self._l0, self._l1 = self._sample(t0), self._sample(t1)
-            self._block = b
+            self._first = b * self.BLOCK
+            k = cycle - self._first
         return self._l0[k], self._l1[k]  # floats: _sample's lists hold Python floats
 
     def _sample(self, t: np.ndarray) -> list:

@@ -518,13 +518,14 @@ class Integrator:
             buf.set_arg(3, memoryview(self._hbuf))
             buf.set_res(0, memoryview(self._xout))
             self._period = (buf, trig)
+            self._trigger = trig
         self._xin[:] = x
         u = self._uin
         u[0] = tau_cmd
         u[1] = i_sp
         u[2] = T_L0
         u[3] = T_L0 if T_L1 is None else T_L1
-        self._period[1]()
+        self._trigger()
         return self._xout.copy()
 
     def aux(self, x: np.ndarray, T_L: float) -> np.ndarray:

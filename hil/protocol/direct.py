@@ -51,11 +51,13 @@ class DirectPort:
             return pop() if inbox else None
 
         def drain() -> Any:
-            # every payload waiting, in order (a reader that takes them all: one call, not one per payload)
+            # every payload waiting, in order (a reader that takes them all: one call, not one per payload);
+            # popleft, not list + clear: a payload sent meanwhile from another thread is never lost
             if not inbox:
                 return ()
-            out = list(inbox)
-            inbox.clear()
+            out = [pop()]
+            while inbox:
+                out.append(pop())
             return out
 
         self.poll = poll
