@@ -314,13 +314,15 @@ def quantiser(spec: MessageSpec) -> Any:
         ns[f"s{k}"], ns[f"o{k}"] = s.scale, s.offset
         # nan: the SNA raw (never inside the range: compile_signal), decoded as nan; no SNA: not encodable
         nan_case = "        raise ValueError\n" if s.sna is None else f"        x{k} = nan\n"
+        # no offset with a positive scale: (v - 0) / s is v / s, and r s + 0 is r s (r s is never -0.0 there)
+        bare = s.offset == 0 and s.scale > 0
         lines.append(f"    v{k} = {v}\n"
                      f"    if v{k} != v{k}:\n{nan_case}"
                      f"    else:\n"
-                     f"        r{k} = round((v{k} - o{k}) / s{k})\n"
+                     f"        r{k} = round({f'v{k}' if bare else f'(v{k} - o{k})'} / s{k})\n"
                      f"        if r{k} < {s.raw_min} or r{k} > {s.raw_max}:\n"
                      f"            raise ValueError\n"
-                     f"        x{k} = r{k} * s{k} + o{k}")
+                     f"        x{k} = r{k} * s{k}{'' if bare else f' + o{k}'}")
         out.append(f"x{k}")
     lines.append(f"    return cls({', '.join(out)})")
     exec(compile("\n".join(lines) + "\n", f"<quantise {spec.name}>", "exec"), ns)  # noqa: S102 - from the DBC

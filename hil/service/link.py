@@ -74,7 +74,7 @@ class Diagnostics:
         self._ranges = tuple((s.minimum, s.maximum) for s in (d.signal("w_ref"), d.signal("T_hat"), d.signal("c_cmd")))
         self._top = t.signal("late_max").maximum
         self.mode = SUPERVISOR_MODES[supervisor_mode]
-        self.status = StrategyStatus.IDLE
+        self._status = -1.0  # the latest status column (its StrategyStatus: ``status``, asked per CtrlDiag)
         self.values = (NAN, NAN, NAN)  # w_ref, T_hat, c_cmd
         self.overruns = 0
         self.late_max = self.solve_max = self.busy_max = NAN
@@ -82,7 +82,7 @@ class Diagnostics:
     def note(self, status: float, w_ref: float, T_hat: float, c_cmd: float, late: float, solve: float, busy: float,
              overruns: int) -> None:
         """One cycle's values (status: the telemetry's status column; s for the times; nan: none)."""
-        self.status = STRATEGY_STATUS[int(status) + 1] if -1 <= status <= 5 else StrategyStatus.IDLE
+        self._status = status
         self.values = (w_ref, T_hat, c_cmd)
         self.overruns = overruns
         if not late <= self.late_max:  # also the first value after a reset (nan)
@@ -91,6 +91,12 @@ class Diagnostics:
             self.solve_max = solve
         if not busy <= self.busy_max:
             self.busy_max = busy
+
+    @property
+    def status(self) -> StrategyStatus:
+        """The latest cycle's strategy status as CtrlDiag carries it."""
+        status = self._status
+        return STRATEGY_STATUS[int(status) + 1] if -1 <= status <= 5 else StrategyStatus.IDLE
 
     def diag(self) -> CtrlDiag:
         v = [x if lo <= x <= hi else NAN for x, (lo, hi) in zip(self.values, self._ranges)]  # nan fails both
@@ -126,6 +132,9 @@ class Link:
         if self.direct and can_log is not None:
             raise ValueError("a CAN log needs frames: a direct port carries none")
         self._poll = bus.poll if self.direct else poller(bus)
+        # a direct port: every waiting payload in one call, the DriveCmd by its own sender (no lookup per payload)
+        self._drain = bus.drain if self.direct else None
+        self._send_drive = bus.sender(DriveCmd) if self.direct else None
         # where good payloads go (class -> handler) and where refused frames are reported
         self.route: dict[type, Callable[[Any], None]] = {}
         self.on_bad: Callable[[Any], None] = lambda failure: None
@@ -140,7 +149,7 @@ class Link:
         self.note = self.diagnostics.note
         self.diag_every = max(1, int(round((codec.spec("CtrlDiag").cycle_time or 0.02) / period)))
         self.timing_every = max(1, int(round((codec.spec("CtrlTiming").cycle_time or 0.1) / period)))
-        self._diag_cycle = self._timing_cycle = -10 ** 9
+        self._diag_due = self._timing_due = -10 ** 9  # the cycle each is next due at
         # send failures
         self.send_errors = 0
         self.failing_cycles = 0  # cycles in a row with a failing DriveCmd send (or receive)
@@ -157,14 +166,12 @@ class Link:
     # --- read ---------------------------------------------------------------------------------------
 
     def read(self) -> None:
-        """Take every waiting frame (at most MAX_FRAMES), never blocking."""
-        poll = self._poll
+        """Take every waiting frame (at most MAX_FRAMES; from a direct port every payload its other end, in this
+        process, sent since the last read), never blocking."""
         if self.direct:  # deliver() inline: the Sync is the link's own, the others to their route
+            # what the other end in this process sent since the last read (its own cycle's payloads: bounded)
             route = self.route
-            for _ in range(MAX_FRAMES):
-                payload = poll()
-                if payload is None:
-                    break
+            for payload in self._drain():
                 cls = payload.__class__
                 if cls is Sync:
                     self._sync(payload, 0.0)
@@ -173,6 +180,7 @@ class Link:
                     if handler is not None:
                         handler(payload)
             return
+        poll = self._poll
         take = self.take
         rec = self.can_log
         try:
@@ -283,14 +291,14 @@ class Link:
             if send(CtrlHeartbeat(state, fault)):
                 self._hb_cycle = cycle
                 self._hb_dirty = False
-        if cycle - self._diag_cycle >= self.diag_every:
-            self._diag_cycle = cycle
+        if cycle >= self._diag_due:
+            self._diag_due = cycle + self.diag_every
             send(self.diagnostics.diag())
-        if cycle - self._timing_cycle >= self.timing_every:
-            self._timing_cycle = cycle
+        if cycle >= self._timing_due:
+            self._timing_due = cycle + self.timing_every
             send(self.diagnostics.timing())
         if self.direct:  # send() inline: a direct port takes it or raises (never a failed send)
-            self.bus.send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch))
+            self._send_drive(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch))
             self.failing_cycles = 0
             self.failing = False
         elif send(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch)):

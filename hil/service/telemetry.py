@@ -193,7 +193,7 @@ class CsvTelemetry(TelemetrySink):
             self.flush()
             if self.rotation.due(self._fh.tell(), time.monotonic() - self._opened):
                 self._rotate()
-        self._pending.append(self._fmt % tuple(values))
+        self._pending.append(self._fmt % (values if values.__class__ is tuple else tuple(values)))  # the row: a tuple
         self.rows += 1
         if len(self._pending) >= self.flush_rows:
             self.flush()
