@@ -257,14 +257,35 @@ def test_one_torque_limit_for_floats_arrays_and_symbols():
 
 
 def test_the_float_table_lookup_is_the_generic_sum_bit_for_bit():
-    """Fact: table_value's float path (it stops at the first segment the current does not reach) gives the
-    generic piecewise-linear sum exactly, inside, on and beyond the breakpoints, for nan and infinities."""
+    """Fact: table_value's float path (it stops at the first segment the current does not reach), also with
+    the slopes formed once (table_segments), gives the generic piecewise-linear sum exactly, inside, on and
+    beyond the breakpoints, for nan and infinities, for the viscous, MR and friction tables."""
     from types import SimpleNamespace
 
     generic = SimpleNamespace(**vars(eq.FLOAT))  # the same functions, not the FLOAT object: the generic path
-    p = Params.from_config(load_config(config_path("paper-viscous")))
-    xs, ys = p.table_x, p.table_y
     rng = np.random.default_rng(4)
-    for x in [*rng.uniform(-1.0, 4.0, 500), *xs, -0.0, 0.0, 3.5, math.inf, -math.inf, math.nan]:
-        a, b = eq.table_value(eq.FLOAT, xs, ys, float(x)), eq.table_value(generic, xs, ys, float(x))
-        assert (a != a and b != b) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b)), x
+    for name in ("paper-viscous", "mr-servo", "friction-plate"):
+        p = Params.from_config(load_config(config_path(name)))
+        xs, ys = p.table_x, p.table_y
+        segments = eq.table_segments(xs, ys)
+        for x in [*rng.uniform(-1.0, 1.3 * xs[-1], 500), *xs, -0.0, 0.0, 3.5, math.inf, -math.inf, math.nan]:
+            b = eq.table_value(generic, xs, ys, float(x))
+            for a in (eq.table_value(eq.FLOAT, xs, ys, float(x)), eq.table_value(eq.FLOAT, xs, ys, float(x), segments)):
+                assert (a != a and b != b) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b)), (name, x)
+
+
+def test_the_float_forces_are_the_generic_expressions_bit_for_bit():
+    """Fact: effective_torque's and generalized_forces' float paths (the backend's indirections inlined)
+    give the generic expressions exactly, signed zeros, infinities and nan included."""
+    from types import SimpleNamespace
+
+    generic = SimpleNamespace(**vars(eq.FLOAT))
+    p = Params.from_config(load_config(config_path("paper-viscous")))
+    rng = np.random.default_rng(5)
+    special = [0.0, -0.0, 1e-6, -1e-6, math.inf, -math.inf, math.nan]
+    same = lambda a, b: (a != a and b != b) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b))  # noqa: E731
+    for _ in range(3000):
+        v = [float(rng.choice(special)) if rng.random() < 0.2 else float(rng.uniform(-400.0, 400.0)) for _ in range(5)]
+        assert same(eq.effective_torque(p, eq.FLOAT, v[0], v[1]), eq.effective_torque(p, generic, v[0], v[1])), v
+        fast, slow = eq.generalized_forces(p, eq.FLOAT, *v), eq.generalized_forces(p, generic, *v)
+        assert all(same(a, b) for a, b in zip(fast, slow)), v

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from hil.config import Config
 from hil.control.common import reference_parts, resolve_plant
-from hil.control.types import LAW, Command, Feedback, Reference, Strategy
+from hil.control.types import LAW, NAN, Command, Feedback, Reference, Strategy
 from hil.model import Params, equations as eq
 
 
@@ -47,11 +47,11 @@ class Baseline(Strategy):
         return {"bad_feedback": self.bad}
 
     def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
-        w_ref = reference_parts(ref)[0]
+        w_ref = ref.w if type(ref) is Reference else reference_parts(ref)[0]  # the hot path: no call
         e = w_ref - fb.w_o
         if not (e - e == 0.0 and fb.w_m - fb.w_m == 0.0):  # a non-finite measurement: hold the last command
             self.bad += 1
-            return Command(tau_m=self.u_last, coupling=self.c, e=self.e_last, status=LAW)
+            return Command(self.u_last, self.c, NAN, self.e_last, NAN, LAW)
         lim = eq.torque_limit(self.p, eq.FLOAT, fb.w_m)
         u = self.kp * e + self.integral
         if not ((u >= lim and e > 0.0) or (u <= -lim and e < 0.0)):
@@ -59,4 +59,4 @@ class Baseline(Strategy):
             self.integral = lim if acc > lim else (-lim if acc < -lim else acc)
         u = lim if u > lim else (-lim if u < -lim else u)  # the clamp: never more than the drive can give
         self.u_last, self.e_last = u, e
-        return Command(tau_m=u, coupling=self.c, e=e, status=LAW)
+        return Command(u, self.c, NAN, e, NAN, LAW)  # positional: a third of the keyword call's cost

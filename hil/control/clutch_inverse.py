@@ -26,6 +26,9 @@ from bisect import bisect_left
 
 from hil.model import Params, equations as eq
 
+FLOAT = eq.FLOAT
+_table_value = eq.table_value
+
 
 class ClutchMap:
     def __init__(self, p: Params, slip_floor: float = 1.0):
@@ -34,6 +37,7 @@ class ClutchMap:
         self.xs = tuple(float(v) for v in p.table_x)
         self.ys = tuple(float(v) for v in p.table_y)
         self.i_max = float(p.i_max)
+        self.segments = eq.table_segments(self.xs, self.ys)  # coupling_of's lookup, every cycle
         self.y_hi = float(eq.table_value(eq.FLOAT, self.xs, self.ys, self.i_max))
         self.c_v = float(p.c_v)
         self.s_eps = float(p.s_eps)
@@ -93,7 +97,7 @@ class ClutchMap:
     def coupling_of(self, i: float, s: float) -> float:
         """The coupling the clutch realises at current i and slip s (the inverse of for_coupling): viscous
         c(i); mr T_c(i, s) / s (limit T_y(i) / s_eps + c_v at s = 0); friction T_cap(i) / max(|s|, slip_floor)."""
-        y = eq.table_value(eq.FLOAT, self.xs, self.ys, i)
+        y = _table_value(FLOAT, self.xs, self.ys, i, self.segments)
         kind = self.kind
         if kind == "viscous":
             return y

@@ -31,6 +31,8 @@ from hil.errors import ConfigError
 from hil.model import Params, equations as eq
 
 FLOAT = eq.FLOAT
+_tanh = math.tanh
+_torque_limit, _effective_torque = eq.torque_limit, eq.effective_torque
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,7 @@ def motor_torque_for(p: Params, tau_e: float, w_m: float) -> float:
     """Inverse of equations.effective_torque: the tau_m whose torque after mesh losses is tau_e.
     tau_e(tau) = tau (1 - k) for tau >= 0 and tau (1 + k) for tau < 0, k = (1 - eta) sg(w_m), |k| < 1:
     monotone, so the inverse is exact."""
-    k = (1.0 - p.eta) * math.tanh(w_m / p.w_eps)
+    k = (1.0 - p.eta) * _tanh(w_m / p.w_eps)
     return tau_e / (1.0 - k) if tau_e >= 0.0 else tau_e / (1.0 + k)
 
 
@@ -140,8 +142,12 @@ class Estimator:
         self.L_hat = L_pred + self.l1 * nu
         self.T_hat -= self.l2 * nu
         self.F = F
-        span = dt * (1 + self.gap)  # time since the last good sample
-        self.gap = 0
+        gap = self.gap
+        if gap:
+            span = dt * (1 + gap)  # time since the last good sample
+            self.gap = 0
+        else:
+            span = dt  # dt * 1: the same number
         self.de += a * ((e - self.e) / span - self.de)
         self.e = e
         if dw_ref is None:
@@ -153,9 +159,9 @@ class Estimator:
     def applied(self, tau_demand: float, w_m: float, lim: float | None = None) -> None:
         """``lim``: eq.torque_limit at ``w_m`` when the caller has it already."""
         if lim is None:
-            lim = eq.torque_limit(self.p, FLOAT, w_m)
+            lim = _torque_limit(self.p, FLOAT, w_m)
         tau = lim if tau_demand > lim else (-lim if tau_demand < -lim else tau_demand)
-        self.tau_e = eq.effective_torque(self.p, FLOAT, tau, w_m)
+        self.tau_e = _effective_torque(self.p, FLOAT, tau, w_m)
 
     def feedforward(self, w_m: float, accel: bool) -> float:
         """Quasi-stationary motor torque: load estimate + friction + J_total dw_ref (limited to torque_max)."""

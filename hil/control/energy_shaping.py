@@ -42,7 +42,7 @@ import numpy as np
 
 from hil.config import Config
 from hil.control.common import Estimator, clamp, reference_parts, resolve_plant
-from hil.control.types import LAW, Command, Feedback, Reference, Strategy
+from hil.control.types import LAW, NAN, Command, Feedback, Reference, Strategy
 from hil.model import Params, equations as eq
 
 
@@ -104,11 +104,14 @@ class EnergyShaping(Strategy):
         return tau, c
 
     def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
-        w, dw, _ = reference_parts(ref)
+        if type(ref) is Reference:  # the hot path (1 kHz): no call for the parts, the Command positional
+            w, dw = ref.w, ref.dw
+        else:
+            w, dw, _ = reference_parts(ref)
         est = self.est
         est.measure(fb.w_m, fb.w_f, fb.w_o, w, dw)
         w_m = est.w_m
         tau, c = self.law(w_m)
         est.applied(tau, w_m)
-        return Command(tau_m=tau, coupling=c, e=est.e, T_hat=est.T_hat, status=LAW)
+        return Command(tau, c, NAN, est.e, est.T_hat, LAW)
 

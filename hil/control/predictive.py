@@ -52,6 +52,9 @@ from hil.model import Params, equations as eq
 
 NAN = math.nan
 BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations up to 1e-6)
+_add = np.add
+_torque_limit = eq.torque_limit
+FLOAT = eq.FLOAT
 MAX_AGE_CYCLES = 64  # the longest coil-current age carried forward (ClutchFb's 10 ms period: 10 at 1 kHz)
 
 
@@ -87,6 +90,9 @@ class Predictive(Strategy):
         self.coil_decay = math.exp(-self.dt / p.tau_coil) if p.tau_coil > 0 else 0.0
         self.coil_band = p.slew * self.dt if p.slew > 0 else math.inf
         self._P_ref = self.solver.P[7:]  # the reference at the stage ends (a view, written in place)
+        self._stage_ends = slice(self.m - 1, self.N * self.m, self.m)  # their samples in the preview
+        self._n_preview = self.N * self.m
+        self.a, self.i_max = p.a, p.i_max
         self.reset()
 
     @property
@@ -95,7 +101,7 @@ class Predictive(Strategy):
 
     def reset(self) -> None:
         self.fallback.reset()
-        self.counters = {"solves": 0, "ok": 0, "failed": 0, "rejected": 0, "late": 0, "fallbacks": 0}
+        self.counters = {OK: 0, FAILED: 0, REJECTED: 0, LATE: 0}  # solves by status
         self.tau_prev = 0.0
         self.lim_prev = self.plant.tau_max
         self.c_prev = self.c_ref
@@ -104,7 +110,10 @@ class Predictive(Strategy):
         self.i_asked: deque[float] = deque(maxlen=MAX_AGE_CYCLES)  # current setpoints since, newest last
 
     def stats(self) -> dict[str, int]:
-        return {**self.counters, "bad_feedback": self.fallback.est.bad}
+        n = self.counters
+        fallbacks = n[FAILED] + n[REJECTED] + n[LATE]
+        return {"solves": n[OK] + fallbacks, "ok": n[OK], "failed": n[FAILED], "rejected": n[REJECTED], "late": n[LATE],
+                "fallbacks": fallbacks, "bad_feedback": self.fallback.est.bad}
 
     def _warm_from(self, tau: float, c: float) -> None:
         U = self.solver.U
@@ -118,18 +127,24 @@ class Predictive(Strategy):
         hist = self.i_asked
         if n <= 0 or not hist or i != i:
             return i
-        n = min(n, len(hist))
-        a, band, i_max = self.coil_decay, self.coil_band, self.p.i_max
-        for k in range(len(hist) - n, len(hist)):
+        m = len(hist)
+        if n > m:
+            n = m
+        a, band, i_max = self.coil_decay, self.coil_band, self.i_max
+        nband = -band
+        for k in range(m - n, m):
             sp = hist[k]
-            nxt = sp + (i - sp) * a
-            d = nxt - i
-            i = i + (band if d > band else (-band if d < -band else d))
+            d = sp + (i - sp) * a - i
+            i = i + (band if d > band else (nband if d < nband else d))
             i = 0.0 if i < 0.0 else (i_max if i > i_max else i)
         return i
 
     def update(self, fb: Feedback, ref: Reference | float, t: float) -> Command:
-        w, dw, preview = reference_parts(ref)
+        # the hot path (1 kHz): attributes read once into locals, the counters and the Command positional
+        if type(ref) is Reference:
+            w, dw, preview = ref.w, ref.dw, ref.preview
+        else:
+            w, dw, preview = reference_parts(ref)
         fbk = self.fallback
         est = fbk.est
         est.measure(fb.w_m, fb.w_f, fb.w_o, w, dw)
@@ -138,38 +153,43 @@ class Predictive(Strategy):
         if not self._warm:
             self._warm_from(*fbk.law(w_m))
             self._warm = True
+        T_hat = est.T_hat  # applied() below changes only the torque acting: T_hat holds for the Command
+        tau_prev = self.tau_prev
+        c_lo, c_hi = self.c_lo, self.c_hi
         P = sol.P
-        P[0] = est.T_hat
+        P[0] = T_hat
         P[1] = est.feedforward(w_m, False)
         P[2] = self.c_ref
-        P[3] = self.tau_prev
+        P[3] = tau_prev
         P[4] = self.c_prev
-        P[5] = self.c_lo
-        P[6] = self.c_hi
+        P[5] = c_lo
+        P[6] = c_hi
         # integral action on the reference (offset-free despite model mismatch, e.g. a stuck friction
         # clutch): integrate e only near the reference and while the torque is not at its limit
         e = est.e
-        if abs(e) < self.i_band and abs(self.tau_prev) < self.lim_prev:
+        if abs(e) < self.i_band and abs(tau_prev) < self.lim_prev:
+            i_lim = self.i_lim
             r = self.r_int + self.k_int * e * self.dt
-            self.r_int = self.i_lim if r > self.i_lim else (-self.i_lim if r < -self.i_lim else r)
-        r_int = self.r_int
-        N, m = self.N, self.m
-        if preview is not None and self.use_preview and len(preview) >= N * m:
+            self.r_int = r_int = i_lim if r > i_lim else (-i_lim if r < -i_lim else r)
+        else:
+            r_int = self.r_int
+        if preview is not None and self.use_preview and len(preview) >= self._n_preview:
             if r_int:
-                np.add(preview[m - 1:N * m:m], r_int, out=self._P_ref)
+                _add(preview[self._stage_ends], r_int, self._P_ref)
             else:
-                self._P_ref[:] = preview[m - 1:N * m:m]
+                self._P_ref[:] = preview[self._stage_ends]
         elif dw is not None:
-            for k in range(N):
+            for k in range(self.N):
                 P[7 + k] = w + r_int + dw * self.stage * (k + 1)
         else:
             P[7:] = w + r_int
         x0 = sol.x0
         x0[0] = w_m
         x0[1] = w_f
-        if self.lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
+        lag = self.lag
+        if lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
             # realises a huge T_cap / |s|, far stiffer than the prediction's stage integration allows)
-            slip = self.p.a * (w_f - w_m)
+            slip = self.a * (w_f - w_m)
             c_act = self.cmap.coupling_of(self._coil_now(fb.i_clutch, fb.age_i), slip)
             if not c_act >= self.c_act_lo:  # also NaN (no valid current measurement): the applied one
                 c_act = self.c_act_lo if c_act < self.c_act_lo else self.c_prev
@@ -183,30 +203,26 @@ class Predictive(Strategy):
         else:
             sol.solve()
             solve_time = NAN
-        self.counters["solves"] += 1
         U = sol.U_new
         u = U.tolist()  # Python floats: one conversion, cheaper than numpy scalar arithmetic
         tau, c = u[0], u[1]
         total = sum(u)
-        lim = eq.torque_limit(self.p, eq.FLOAT, w_m)
-        kkt = sol.kkt[0]
-        if not kkt <= self.kkt_tol:  # NaN fails too
+        lim = _torque_limit(self.p, FLOAT, w_m)
+        if not sol.kkt[0] <= self.kkt_tol:  # NaN fails too
             status = FAILED
         elif not (total - total == 0.0 and abs(tau) <= lim * (1 + BOUND_TOL) + BOUND_TOL  # finite: no inf, no NaN
-                  and self.c_lo - BOUND_TOL <= c <= self.c_hi + BOUND_TOL):
+                  and c_lo - BOUND_TOL <= c <= c_hi + BOUND_TOL):
             status = REJECTED
         elif clock is not None and solve_time > self.budget:
             status = LATE
         else:
             status = OK
+        self.counters[status] += 1  # stats() derives solves and fallbacks from these
         if status == OK:
             tau = lim if tau > lim else (-lim if tau < -lim else tau)
-            c = self.c_hi if c > self.c_hi else (self.c_lo if c < self.c_lo else c)
+            c = c_hi if c > c_hi else (c_lo if c < c_lo else c)
             sol.U[:] = U
-            self.counters["ok"] += 1
         else:
-            self.counters[status] += 1
-            self.counters["fallbacks"] += 1
             tau_fb, c_fb = fbk.law(w_m)  # the fallback command (the law changes no state: taken when needed)
             if status == LATE:
                 sol.U[:] = U  # valid, only late: still the best warm start
@@ -215,6 +231,6 @@ class Predictive(Strategy):
             tau, c = tau_fb, c_fb
         est.applied(tau, w_m, lim)
         self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
-        if self.lag:
-            self.i_asked.append(self.cmap.for_coupling(c, self.p.a * (w_f - w_m)))
-        return Command(tau_m=tau, coupling=c, e=est.e, T_hat=est.T_hat, status=status, solve_time=solve_time)
+        if lag:
+            self.i_asked.append(self.cmap.for_coupling(c, slip))
+        return Command(tau, c, NAN, e, T_hat, status, solve_time)

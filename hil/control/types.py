@@ -68,6 +68,9 @@ class Command:
     T_c: alternatively a clutch torque demand (N m, +T_c on the output); NaN = use coupling.
     Diagnostics: e the tracking error w_ref - w_o (rad/s), T_hat the load estimate (N m), status one of
     STATUSES, solve_time the measured solve time (s, NaN when no clock is injected).
+
+    The strategies' hot paths construct it positionally (a third of a keyword call's cost): a new field
+    goes at the end, with a default.
     """
 
     tau_m: float

@@ -56,15 +56,33 @@ def sg(p, ops, w):
     return ops.tanh(w / p.w_eps)
 
 
+_tanh = math.tanh  # the FLOAT fast paths below: FLOAT.tanh bound once
+
+
 # --- tables and clutch laws ----------------------------------------------------------------------
-def table_value(ops, xs, ys, x):
+def table_segments(xs, ys) -> tuple[tuple[float, float, float], ...]:
+    """A table's segments (x_k, dx_k, slope_k) for table_value's FLOAT path, for a caller that looks the same
+    table up every cycle: slope_k = (ys[k+1] - ys[k]) / dx_k is the quotient table_value forms, formed once."""
+    return tuple((float(xs[k]), float(xs[k + 1] - xs[k]), float((ys[k + 1] - ys[k]) / (xs[k + 1] - xs[k])))
+                 for k in range(len(xs) - 1))
+
+
+def table_value(ops, xs, ys, x, segments=None):
     """Piecewise-linear table y(x), held constant outside [xs[0], xs[-1]] (xs strictly increasing). With
     FLOAT (the 1 kHz hot path) the same sum stops at the first segment x does not reach: the rest add
-    zero (nan stays nan)."""
+    zero (nan stays nan); ``segments`` (FLOAT only: table_segments(xs, ys)) gives it the slopes formed
+    once, the same numbers in the same order."""
     if ops is FLOAT:
         if x != x:
             return x
         y = ys[0]
+        if segments is not None:
+            for x0, dx, slope in segments:
+                d = x - x0
+                if d <= 0.0:
+                    break
+                y = y + slope * (d if d < dx else dx)
+            return y
         for k in range(len(xs) - 1):
             d = x - xs[k]
             if d <= 0.0:
@@ -111,13 +129,26 @@ def limit_torque(p, ops, tau, w_m):
 
 
 def effective_torque(p, ops, tau_m, w_m):
-    """Torque after mesh losses, dissipative in both power quadrants: tau_m - (1-eta)|tau_m| sg(w_m)."""
+    """Torque after mesh losses, dissipative in both power quadrants: tau_m - (1-eta)|tau_m| sg(w_m). With
+    FLOAT (the 1 kHz hot path) the same expression without the backend's indirections."""
+    if ops is FLOAT:
+        return tau_m - (1.0 - p.eta) * abs(tau_m) * _tanh(w_m / p.w_eps)
     return tau_m - (1.0 - p.eta) * ops.fabs(tau_m) * sg(p, ops, w_m)
 
 
 # --- dynamics ------------------------------------------------------------------------------------
 def generalized_forces(p, ops, w_m, w_f, tau_m, T_c, T_L):
-    """Per-body torques (Q_m, Q_f, Q_o) of model.md before the Willis constraint is eliminated."""
+    """Per-body torques (Q_m, Q_f, Q_o) of model.md before the Willis constraint is eliminated. With FLOAT
+    (the 1 kHz hot path) the same expressions in the same order, the calls inlined (sg(w_m) once: the mesh
+    and the Coulomb term take the same value)."""
+    if ops is FLOAT:
+        w_eps = p.w_eps
+        w_o = p.a * w_m + p.b * w_f
+        sg_m = _tanh(w_m / w_eps)
+        Q_m = (tau_m - (1.0 - p.eta) * abs(tau_m) * sg_m) - p.b_m * w_m - p.T_dm * sg_m
+        Q_f = -p.b_f * w_f - p.T_df * _tanh(w_f / w_eps) - T_c
+        Q_o = -T_L - p.b_o * w_o - p.T_do * _tanh(w_o / w_eps) + T_c
+        return Q_m, Q_f, Q_o
     w_o = output_speed(p, w_m, w_f)
     Q_m = effective_torque(p, ops, tau_m, w_m) - p.b_m * w_m - p.T_dm * sg(p, ops, w_m)
     Q_f = -p.b_f * w_f - p.T_df * sg(p, ops, w_f) - T_c
