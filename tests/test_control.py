@@ -553,6 +553,41 @@ def test_compiled_and_in_process_steps_agree():
     assert a.kkt[0] <= 1e-6 and b.kkt[0] <= 1e-6
 
 
+def test_predictive_carries_the_coil_current_forward_with_the_setpoints_its_couplings_asked_for():
+    """Fact: the setpoints the carry-forward uses are, per cycle since, ClutchMap.for_coupling(coupling, slip)
+    of the command that cycle sent (the newest MAX_AGE_CYCLES of them), whether the current came fresh (age
+    0: they are computed only when a stale one needs them) or stale for a while, in every clutch type."""
+    from hil.control.predictive import MAX_AGE_CYCLES
+
+    for name in ("paper-viscous", "mr-servo", "friction-plate"):
+        cfg = parse_config(edited(name, control={"predictive.compile": "off"}), name)
+        dt = 1e-3
+        s = Predictive(cfg, dt, p=Params.from_config(cfg))
+        assert s.lag, name
+        expected, seen = [], []
+        carry = s._coil_now
+
+        def spy(i, age):  # the setpoints the carry-forward had when it ran
+            out = carry(i, age)
+            seen.append(list(s.i_asked))
+            return out
+
+        s._coil_now = spy
+        rng = np.random.default_rng(7)
+        # fresh currents for longer than MAX_AGE_CYCLES, then stale ones (ClutchFb's 10 ms), fresh again
+        ages = [0] * (MAX_AGE_CYCLES + 30) + [k % 10 for k in range(45)] + [0] * 5 + [3, 4]
+        for k, n in enumerate(ages):
+            w_m = 100.0 + 20.0 * math.sin(0.01 * k) + float(rng.normal(0.0, 0.5))
+            w_f = w_m - 3.0 + float(rng.normal(0.0, 0.5))
+            w_o = s.p.a * w_m + s.p.b * w_f
+            seen.clear()
+            cmd = s.update(Feedback(w_m, w_f, w_o, 1.0, 0.0, 0.0, 0.0, n * dt), Reference(w_o + 1.0), k * dt)
+            if n:  # a carry-forward ran this cycle, on the setpoints of the cycles before this one
+                assert seen == [expected[-MAX_AGE_CYCLES:]], (name, k)
+            expected.append(s.cmap.for_coupling(cmd.coupling, s.p.a * (w_f - w_m)))
+        assert len(expected) > MAX_AGE_CYCLES + 40
+
+
 def test_predictive_carries_a_stale_coil_current_forward_through_the_coil_model():
     """Fact: a coil current measured n periods ago under a held setpoint is, now, setpoint + (i0 -
     setpoint) exp(-n dt / coil_tau) (first-order lag) unless the slew limit binds, then it moved by

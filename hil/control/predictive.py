@@ -29,7 +29,8 @@ ClutchFb comes every 10 ms while the coil follows its setpoint within 5-30 ms, s
 ``age_i`` s ago is carried forward to now through the coil model (first-order lag clutch.coil_tau, slew
 limit clutch.coil_slew, [0, current_max], as hil.model's actuator) driven by the current setpoints this
 strategy's couplings asked for since (ClutchMap.for_coupling at the slip of their cycle, as the service
-sends them; at most MAX_AGE_CYCLES of them). Taking the stale current as the present one made the
+sends them; at most MAX_AGE_CYCLES of them; each computed when a carry-forward first needs it: with the
+service's estimator the current comes with age 0 and none is). Taking the stale current as the present one made the
 predictive strategy chatter between its coupling bounds at twice the ClutchFb period through the CAN path
 (exp6 overload, paper-viscous: max |e| 9.3 rad/s against 1.0 offline). The service decides what is too old.
 """
@@ -92,6 +93,9 @@ class Predictive(Strategy):
         self._P_ref = self.solver.P[7:]  # the reference at the stage ends (a view, written in place)
         self._stage_ends = slice(self.m - 1, self.N * self.m, self.m)  # their samples in the preview
         self._n_preview = self.N * self.m
+        # the solver's buffers (bound once to its function, never replaced) read and copied as memoryviews:
+        # Python floats without numpy's scalar boxing
+        self._U_new, self._U, self._kkt = (memoryview(v) for v in (self.solver.U_new, self.solver.U, self.solver.kkt))
         self.a, self.i_max = p.a, p.i_max
         self.reset()
 
@@ -108,6 +112,8 @@ class Predictive(Strategy):
         self.r_int = 0.0
         self._warm = False
         self.i_asked: deque[float] = deque(maxlen=MAX_AGE_CYCLES)  # current setpoints since, newest last
+        self._asked: deque[tuple[float, float]] = deque(maxlen=MAX_AGE_CYCLES)  # (coupling, slip) of the cycles
+        # since whose setpoints i_asked does not hold yet (the newest; _coil_now computes them)
 
     def stats(self) -> dict[str, int]:
         n = self.counters
@@ -124,8 +130,14 @@ class Predictive(Strategy):
         """The coil current measured ``age`` s ago carried forward, period by period, through the coil
         model driven by the setpoints asked for since (NaN stays NaN: no measurement)."""
         n = int(age / self.dt + 0.5)  # the setpoints of the cycles since the sample acted on the coil
-        hist = self.i_asked
-        if n <= 0 or not hist or i != i:
+        if n <= 0 or i != i:
+            return i
+        hist, pending = self.i_asked, self._asked
+        if pending:  # the setpoints not computed yet, oldest first (i_asked keeps the newest MAX_AGE_CYCLES)
+            for_coupling = self.cmap.for_coupling
+            hist.extend([for_coupling(c, s) for c, s in pending])
+            pending.clear()
+        if not hist:
             return i
         m = len(hist)
         if n > m:
@@ -194,7 +206,8 @@ class Predictive(Strategy):
             if not c_act >= self.c_act_lo:  # also NaN (no valid current measurement): the applied one
                 c_act = self.c_act_lo if c_act < self.c_act_lo else self.c_prev
             x0[2] = self.c_act_hi if c_act > self.c_act_hi else c_act
-        sol.kkt[0] = NAN
+        kkt = self._kkt
+        kkt[0] = NAN
         clock = self.clock
         if clock is not None:
             t0 = clock()
@@ -203,12 +216,11 @@ class Predictive(Strategy):
         else:
             sol.solve()
             solve_time = NAN
-        U = sol.U_new
-        u = U.tolist()  # Python floats: one conversion, cheaper than numpy scalar arithmetic
-        tau, c = u[0], u[1]
-        total = sum(u)
+        U = self._U_new
+        tau, c = U[0], U[1]
+        total = sum(U)
         lim = _torque_limit(self.p, FLOAT, w_m)
-        if not sol.kkt[0] <= self.kkt_tol:  # NaN fails too
+        if not kkt[0] <= self.kkt_tol:  # NaN fails too
             status = FAILED
         elif not (total - total == 0.0 and abs(tau) <= lim * (1 + BOUND_TOL) + BOUND_TOL  # finite: no inf, no NaN
                   and c_lo - BOUND_TOL <= c <= c_hi + BOUND_TOL):
@@ -221,16 +233,16 @@ class Predictive(Strategy):
         if status == OK:
             tau = lim if tau > lim else (-lim if tau < -lim else tau)
             c = c_hi if c > c_hi else (c_lo if c < c_lo else c)
-            sol.U[:] = U
+            self._U[:] = U
         else:
             tau_fb, c_fb = fbk.law(w_m)  # the fallback command (the law changes no state: taken when needed)
             if status == LATE:
-                sol.U[:] = U  # valid, only late: still the best warm start
+                self._U[:] = U  # valid, only late: still the best warm start
             else:
                 self._warm_from(tau_fb, c_fb)
             tau, c = tau_fb, c_fb
         est.applied(tau, w_m, lim)
         self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
         if lag:
-            self.i_asked.append(self.cmap.for_coupling(c, slip))
+            self._asked.append((c, slip))  # this cycle's current setpoint: computed when needed (_coil_now)
         return Command(tau, c, NAN, e, T_hat, status, solve_time)
