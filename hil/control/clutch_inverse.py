@@ -37,6 +37,7 @@ class ClutchMap:
         self.xs = tuple(float(v) for v in p.table_x)
         self.ys = tuple(float(v) for v in p.table_y)
         self.i_max = float(p.i_max)
+        self.k_last = len(self.ys) - 1
         self.segments = eq.table_segments(self.xs, self.ys)  # coupling_of's lookup, every cycle
         self.y_hi = float(eq.table_value(eq.FLOAT, self.xs, self.ys, self.i_max))
         self.c_v = float(p.c_v)
@@ -46,17 +47,18 @@ class ClutchMap:
     # --- table inverse ------------------------------------------------------------------------------
     def current_for_value(self, y: float) -> float:
         """Smallest i in [0, i_max] with table(i) >= y (y clipped to the reachable range)."""
-        xs, ys = self.xs, self.ys
+        ys = self.ys
         if not y > ys[0]:  # also NaN: the smallest current
             return 0.0
         if y > self.y_hi:
             y = self.y_hi
-        n = len(ys)
         k = bisect_left(ys, y)
-        k = 1 if k < 1 else (n - 1 if k > n - 1 else k)
+        k = 1 if k < 1 else (self.k_last if k > self.k_last else k)
         y0, y1 = ys[k - 1], ys[k]
         frac = (y - y0) / (y1 - y0) if y1 > y0 else 0.0
-        i = xs[k - 1] + frac * (xs[k] - xs[k - 1])
+        xs = self.xs
+        x0 = xs[k - 1]
+        i = x0 + frac * (xs[k] - x0)
         return 0.0 if i < 0.0 else (self.i_max if i > self.i_max else i)
 
     # --- demands ------------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ from hil.model import Params, equations as eq
 
 FLOAT = eq.FLOAT
 _tanh = math.tanh
-_torque_limit, _effective_torque = eq.torque_limit, eq.effective_torque
+_torque_limit, _effective_torque, _generalized_forces = eq.torque_limit, eq.effective_torque, eq.generalized_forces
 
 
 @dataclass(frozen=True)
@@ -73,13 +73,6 @@ def motor_torque_for(p: Params, tau_e: float, w_m: float) -> float:
     monotone, so the inverse is exact."""
     k = (1.0 - p.eta) * _tanh(w_m / p.w_eps)
     return tau_e / (1.0 - k) if tau_e >= 0.0 else tau_e / (1.0 + k)
-
-
-def friction_torque(p: Params, w_m: float, w_f: float) -> float:
-    """F(w) = -(Q_m + Q_f + Q_o) with no motor, clutch or load torque: the modelled friction of the drive
-    referred to its total momentum (equations.generalized_forces)."""
-    q_m, q_f, q_o = eq.generalized_forces(p, FLOAT, w_m, w_f, 0.0, 0.0, 0.0)
-    return -(q_m + q_f + q_o)
 
 
 class Estimator:
@@ -128,7 +121,10 @@ class Estimator:
                 self.gap += 1
             return
         self.w_m, self.w_f, self.w_o = w_m, w_f, w_o
-        F = friction_torque(self.p, w_m, w_f)
+        # F(w) = -(Q_m + Q_f + Q_o) with no motor, clutch or load torque: the modelled friction of the drive
+        # referred to its total momentum
+        q_m, q_f, q_o = _generalized_forces(self.p, FLOAT, w_m, w_f, 0.0, 0.0, 0.0)
+        F = -(q_m + q_f + q_o)
         e = w_ref - w_o
         if not self.ready:
             self.ready = True

@@ -53,6 +53,7 @@ from hil.model import Params, equations as eq
 
 NAN = math.nan
 BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations up to 1e-6)
+_TOL_SCALE = 1 + BOUND_TOL
 _add = np.add
 _torque_limit = eq.torque_limit
 FLOAT = eq.FLOAT
@@ -84,6 +85,7 @@ class Predictive(Strategy):
             self.c_lo, self.c_hi = plant.c_min, plant.c_max
         else:
             self.c_lo = self.c_hi = plant.c_fixed
+        self.c_lo_tol, self.c_hi_tol = self.c_lo - BOUND_TOL, self.c_hi + BOUND_TOL  # the bound check's
         self.c_ref = self.fallback.c0 if plant.exchange else plant.c_fixed
         self.c_act_lo, self.c_act_hi = plant.c_min, plant.c_max
         p = self.p
@@ -202,7 +204,10 @@ class Predictive(Strategy):
         if lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
             # realises a huge T_cap / |s|, far stiffer than the prediction's stage integration allows)
             slip = self.a * (w_f - w_m)
-            c_act = self.cmap.coupling_of(self._coil_now(fb.i_clutch, fb.age_i), slip)
+            i, age = fb.i_clutch, fb.age_i
+            if age:  # a stale current (_coil_now takes age 0 as it is)
+                i = self._coil_now(i, age)
+            c_act = self.cmap.coupling_of(i, slip)
             if not c_act >= self.c_act_lo:  # also NaN (no valid current measurement): the applied one
                 c_act = self.c_act_lo if c_act < self.c_act_lo else self.c_prev
             x0[2] = self.c_act_hi if c_act > self.c_act_hi else c_act
@@ -222,8 +227,8 @@ class Predictive(Strategy):
         lim = _torque_limit(self.p, FLOAT, w_m)
         if not kkt[0] <= self.kkt_tol:  # NaN fails too
             status = FAILED
-        elif not (total - total == 0.0 and abs(tau) <= lim * (1 + BOUND_TOL) + BOUND_TOL  # finite: no inf, no NaN
-                  and c_lo - BOUND_TOL <= c <= c_hi + BOUND_TOL):
+        elif not (total - total == 0.0 and abs(tau) <= lim * _TOL_SCALE + BOUND_TOL  # finite: no inf, no NaN
+                  and self.c_lo_tol <= c <= self.c_hi_tol):
             status = REJECTED
         elif clock is not None and solve_time > self.budget:
             status = LATE
