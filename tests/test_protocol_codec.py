@@ -317,3 +317,44 @@ def test_a_slow_message_is_never_resynchronised_by_its_own_period(codec):
     assert rx.check(_at(tx.encode(req, counter=9), 0.1)) is None and rx.last_failure.kind == "counter_jump"
     assert rx.check(_at(tx.encode(req, counter=2), 0.55)) is not None
     assert rx.stats("StateRequest").resyncs == 1
+
+
+def test_generated_word_coders_are_the_table_functions_bit_for_bit(codec):
+    """Fact: each message's generated encoder and decoder (hil.protocol.spec.word_encoder / word_decoder, the
+    sender's and receiver's per-frame path) give exactly what to_word and from_word give, value for value and
+    bit for bit, over every signal's range and at every raw just outside it, with the same errors."""
+    from hil.protocol.spec import (RawOutOfRange, bit_fields, decode_table, encode_table, from_word, slot_fields,
+                                   to_word, word_decoder, word_encoder)
+
+    rng = random.Random(7)
+    for spec in codec.messages.values():
+        flds = bit_fields(spec) or slot_fields(spec)
+        names = tuple(s.name for s in spec.signals)
+        etab, dtab = encode_table(spec, flds), decode_table(spec, flds)
+        enc, dec = word_encoder(names, etab), word_decoder(spec.payload, dtab)
+        for payload in payloads_over_range(spec, rng):
+            word = to_word(etab, [getattr(payload, n) for n in names])
+            assert enc(payload) == word, (spec.name, payload)
+            ref, got = from_word(dtab, word), dec(word)
+            for n, a in zip(names, ref):
+                b = getattr(got, n)
+                assert type(a) is type(b) and (a == b or (a != a and b != b)), (spec.name, n, a, b)
+                if isinstance(a, float):
+                    assert math.copysign(1.0, a) == math.copysign(1.0, b)
+        for k, s in enumerate(spec.signals):  # a value beyond the range: the same refusal
+            if s.enum is None:
+                bad = spec.payload(**{n: (s.raw_max + 1) * s.scale + s.offset if n == s.name else
+                                      getattr(spec.payload(), n) for n in names})
+                with pytest.raises(ValueError):
+                    to_word(etab, [getattr(bad, n) for n in names])
+                with pytest.raises(ValueError):
+                    enc(bad)
+        for word in (rng.getrandbits(8 * spec.length) for _ in range(200)):  # raws outside the ranges too
+            try:
+                ref = from_word(dtab, word)
+            except RawOutOfRange as exc:
+                with pytest.raises(RawOutOfRange) as got:
+                    dec(word)
+                assert (got.value.signal, got.value.detail) == (exc.signal, exc.detail)
+                continue
+            assert list(ref) == [getattr(dec(word), n) for n in names] or any(v != v for v in ref)

@@ -9,7 +9,8 @@ counter_repeat, counter_jump, wrong_length, unknown_id, out_of_range), per messa
 a bad frame is never passed on. Frames of the DBC that are not addressed to the receiving node are
 ignored (counted as ``ignored``, not as failures). The raw values come out of the frame by shift and
 mask where the message has a compiled layout, else from cantools; either way
-``hil.protocol.spec.from_word`` turns them into the payload's values.
+``hil.protocol.spec.from_word`` turns them into the payload's values (per message generated as
+``word_decoder``).
 
 The counter rules (AUTOSAR E2E profile 2's receiver state machine, docs/wire-contract.md), checked only
 on a frame whose length and CRC are good:
@@ -39,7 +40,7 @@ import can
 from hil.protocol import e2e
 from hil.protocol.errors import FrameError, ProtocolError
 from hil.protocol.messages import Payload
-from hil.protocol.spec import MessageSpec, RawOutOfRange, decode_table, from_word, raw_to_slots, slot_fields
+from hil.protocol.spec import MessageSpec, RawOutOfRange, decode_table, raw_to_slots, slot_fields, word_decoder
 from hil.settings.can import CanConfig
 
 NAN = math.nan
@@ -84,7 +85,7 @@ class Failure:
 
 class _Rx(RxStats):
     __slots__ = ("spec", "name", "length", "decode", "table", "names", "fields", "data_ids", "cls", "latest",
-                 "resync_after")
+                 "resync_after", "payload_of")
 
     def __init__(self, spec: MessageSpec, resync_after: float = math.inf):
         super().__init__()
@@ -100,6 +101,7 @@ class _Rx(RxStats):
         self.fields = None if layout is None else tuple(
             (f.start, f.mask, f.sign_bit) for f in map(layout.field, self.names))
         self.table = decode_table(spec, self.fields or slot_fields(spec))
+        self.payload_of = word_decoder(spec.payload, self.table)  # cls(*from_word(table, word)), generated
         self.data_ids = spec.data_ids
         self.cls = spec.payload
         self.latest: Any = None
@@ -188,15 +190,14 @@ class Receiver:
                 return self._fail(rx, "wrong_length", "", f"cantools: {exc}")
             word = raw_to_slots([raw[name] for name in rx.names])
         try:
-            values = from_word(rx.table, word)
+            payload = rx.payload_of(word)
         except RawOutOfRange as exc:
             return self._fail(rx, "out_of_range", exc.signal, exc.detail)
-        return self._accept(rx, msg, values)
+        return self._accept(rx, msg, payload)
 
     @staticmethod
-    def _accept(rx: _Rx, msg: can.Message, values: list) -> Payload:
+    def _accept(rx: _Rx, msg: can.Message, payload: Payload) -> Payload:
         """A frame that passed every check: its payload becomes the message's latest."""
-        payload = rx.cls(*values)
         rx.ok += 1
         rx.consecutive_bad = 0
         rx.latest = payload

@@ -12,29 +12,21 @@ layout, else by cantools), then writes the CRC.
 from __future__ import annotations
 
 import math
-from operator import attrgetter
-from typing import Any, Callable, Iterable
+from typing import Any, Iterable
 
 import can
 
 from hil.protocol import e2e
 from hil.protocol.errors import FrameError, ProtocolError
 from hil.protocol.messages import Payload
-from hil.protocol.spec import MessageSpec, bit_fields, encode_table, slot_fields, slots_to_raw, to_word
+from hil.protocol.spec import MessageSpec, bit_fields, encode_table, slot_fields, slots_to_raw, word_encoder
 
 _UNENCODABLE = (ValueError, TypeError, KeyError, OverflowError)
 
 
-def _getter(names: tuple[str, ...]) -> Callable[[Any], tuple]:
-    if len(names) == 1:
-        one = names[0]
-        return lambda p: (getattr(p, one),)
-    return attrgetter(*names)
-
-
 class _Tx:
-    __slots__ = ("spec", "frame_id", "length", "get", "table", "fields", "counter_shift", "names", "encode",
-                 "data_ids", "counter", "counter_name")
+    __slots__ = ("spec", "frame_id", "length", "table", "fields", "counter_shift", "names", "encode",
+                 "data_ids", "counter", "counter_name", "word")
     # fields: (shift, mask, sign) of each signal in the frame (the fast path), None: cantools packs, the raw
     # values handed over in slots (hil.protocol.spec)
 
@@ -43,9 +35,9 @@ class _Tx:
         self.frame_id = spec.frame_id
         self.length = spec.length
         self.names = tuple(s.name for s in spec.signals)
-        self.get = _getter(self.names)
         self.fields = bit_fields(spec)
         self.table = encode_table(spec, self.fields or slot_fields(spec))
+        self.word = word_encoder(self.names, self.table)  # to_word(table, the payload's values), generated
         self.counter_shift = spec.layout.field(spec.counter_signal).start if self.fields is not None else 0
         self.counter_name = spec.counter_signal
         self.encode = spec.message.encode
@@ -78,7 +70,7 @@ class Sender:
             raise ProtocolError(f"{self.label} does not send {type(payload).__name__} "
                                 f"(it sends {', '.join(self.names) or 'nothing'})")
         try:
-            word = to_word(tx.table, tx.get(payload))
+            word = tx.word(payload)
         except _UNENCODABLE:
             raise self._explain(tx, payload) from None
         if counter is None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from hil.protocol import e2e, packing
 from hil.protocol.dbc import attribute
@@ -294,6 +294,62 @@ def from_word(table: Sequence[DecodeRow], word: int) -> list[Any]:
             raise RawOutOfRange(name, f"raw {r} outside [{lo}, {hi}]")
         values.append(v)
     return values
+
+
+def word_encoder(names: Sequence[str], table: Sequence[EncodeRow]) -> Callable[[Any], int]:
+    """``to_word(table, values)`` of one message as one generated function of its payload (the values read
+    by ``names``, in signal order): the same operations in the same order, the same errors, no table walk
+    per frame (generated once, as collections.namedtuple builds its class)."""
+    ns: dict[str, Any] = {}
+    lines = ["def encode(p):", "    word = 0"]
+    for k, (name, (scale, offset, lo, hi, sna, enum_in, shift, mask)) in enumerate(zip(names, table)):
+        put = f"    word |= (r & {mask}) << {shift}" if shift else f"    word |= r & {mask}"
+        if enum_in is not None:
+            ns[f"e{k}"] = enum_in
+            lines += [f"    r = e{k}[p.{name}]", put]
+            continue
+        ns[f"s{k}"], ns[f"o{k}"], ns[f"n{k}"] = scale, offset, sna
+        # no offset with a positive scale: (v - 0) / s is v / s
+        q = f"v / s{k}" if offset == 0 and scale > 0 else f"(v - o{k}) / s{k}"
+        lines += [f"    v = p.{name}",
+                  "    if v != v:  # nan: not available",
+                  "        raise ValueError" if sna is None else f"        r = n{k}",
+                  "    else:",
+                  f"        r = round({q})",
+                  f"        if r < {lo} or r > {hi}:",
+                  "            raise ValueError",
+                  put]
+    lines.append("    return word")
+    exec(compile("\n".join(lines) + "\n", "<word encoder>", "exec"), ns)  # noqa: S102 - from the DBC
+    return ns["encode"]
+
+
+def word_decoder(cls: type, table: Sequence[DecodeRow]) -> Callable[[int], Any]:
+    """``cls(*from_word(table, word))`` of one message as one generated function: the same operations in the
+    same order, the same RawOutOfRange, no table walk per frame (generated once)."""
+    ns: dict[str, Any] = {"cls": cls, "nan": math.nan, "RawOutOfRange": RawOutOfRange}
+    lines = ["def decode(word):"]
+    out = []
+    for k, (name, scale, offset, lo, hi, sna, enum_out, shift, mask, sign) in enumerate(table):
+        field = f"(word >> {shift}) & {mask}" if shift else f"word & {mask}"
+        lines.append(f"    r = ((({field}) ^ {sign}) - {sign})" if sign else f"    r = {field}")
+        if enum_out is not None:
+            ns[f"e{k}"] = enum_out
+            lines += [f"    x{k} = e{k}.get(r)",
+                      f"    if x{k} is None:",
+                      f"        raise RawOutOfRange({name!r}, f\"raw {{r}} is not a value of its VAL_ table\")"]
+        else:
+            ns[f"s{k}"], ns[f"o{k}"] = scale, offset
+            # no offset with a positive scale: r s + 0 is r s (r s is never -0.0 there)
+            val = f"r * s{k}" if offset == 0 and scale > 0 else f"r * s{k} + o{k}"
+            lines += [f"    if {lo} <= r <= {hi}:", f"        x{k} = {val}"]
+            if sna is not None:
+                lines += [f"    elif r == {sna}:", f"        x{k} = nan"]
+            lines += ["    else:", f"        raise RawOutOfRange({name!r}, f\"raw {{r}} outside [{lo}, {hi}]\")"]
+        out.append(f"x{k}")
+    lines.append(f"    return cls({', '.join(out)})")
+    exec(compile("\n".join(lines) + "\n", "<word decoder>", "exec"), ns)  # noqa: S102 - from the DBC
+    return ns["decode"]
 
 
 def quantiser(spec: MessageSpec) -> Any:
