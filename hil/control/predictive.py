@@ -107,7 +107,8 @@ class Predictive(Strategy):
 
     def reset(self) -> None:
         self.fallback.reset()
-        self.counters = {OK: 0, FAILED: 0, REJECTED: 0, LATE: 0}  # solves by status
+        self.n_ok = 0  # solves applied
+        self.counters = {FAILED: 0, REJECTED: 0, LATE: 0}  # solves not applied, by status
         self.tau_prev = 0.0
         self.lim_prev = self.plant.tau_max
         self.c_prev = self.c_ref
@@ -120,8 +121,8 @@ class Predictive(Strategy):
     def stats(self) -> dict[str, int]:
         n = self.counters
         fallbacks = n[FAILED] + n[REJECTED] + n[LATE]
-        return {"solves": n[OK] + fallbacks, "ok": n[OK], "failed": n[FAILED], "rejected": n[REJECTED], "late": n[LATE],
-                "fallbacks": fallbacks, "bad_feedback": self.fallback.est.bad}
+        return {"solves": self.n_ok + fallbacks, "ok": self.n_ok, "failed": n[FAILED], "rejected": n[REJECTED],
+                "late": n[LATE], "fallbacks": fallbacks, "bad_feedback": self.fallback.est.bad}
 
     def _warm_from(self, tau: float, c: float) -> None:
         U = self.solver.U
@@ -234,12 +235,13 @@ class Predictive(Strategy):
             status = LATE
         else:
             status = OK
-        self.counters[status] += 1  # stats() derives solves and fallbacks from these
         if status == OK:
+            self.n_ok += 1
             tau = lim if tau > lim else (-lim if tau < -lim else tau)
             c = c_hi if c > c_hi else (c_lo if c < c_lo else c)
             self._U[:] = U
         else:
+            self.counters[status] += 1
             tau_fb, c_fb = fbk.law(w_m)  # the fallback command (the law changes no state: taken when needed)
             if status == LATE:
                 self._U[:] = U  # valid, only late: still the best warm start
