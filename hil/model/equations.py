@@ -97,17 +97,18 @@ def table_value(ops, xs, ys, x, segments=None):
     return y
 
 
-def clutch_capacity(p, ops, i):
-    """The clutch's table value at current i: c(i) (viscous), T_y(i) (mr) or T_cap(i) (friction)."""
-    return table_value(ops, p.table_x, p.table_y, i)
+def clutch_capacity(p, ops, i, segments=None):
+    """The clutch's table value at current i: c(i) (viscous), T_y(i) (mr) or T_cap(i) (friction).
+    ``segments``: table_segments(p.table_x, p.table_y) for a caller that asks every cycle (FLOAT only)."""
+    return table_value(ops, p.table_x, p.table_y, i, segments)
 
 
-def clutch_torque_smooth(p, ops, i, s):
+def clutch_torque_smooth(p, ops, i, s, segments=None):
     """T_c(i, s) for the laws that are functions of the slip (viscous, mr); N m, T_c s >= 0."""
     if p.clutch == "viscous":
-        return clutch_capacity(p, ops, i) * s
+        return clutch_capacity(p, ops, i, segments) * s
     if p.clutch == "mr":
-        return clutch_capacity(p, ops, i) * ops.tanh(s / p.s_eps) + p.c_v * s
+        return clutch_capacity(p, ops, i, segments) * ops.tanh(s / p.s_eps) + p.c_v * s
     raise ValueError("the friction clutch torque depends on its stick/slip mode: use friction_torque")
 
 

@@ -84,6 +84,7 @@ class MeasuredTerms:
         self.alpha = period / (derivative_tau + period)
         self.dwf = 0.0
         self.wf_prev = NAN
+        self.segments = eq.table_segments(p.table_x, p.table_y)  # the table's slopes formed once (1 kHz)
 
     def of(self, w_m: float, w_f: float, tau_m: float, i: float, s: float, T_L: float) -> tuple[float, ...]:
         """(T_c, E, P_motor, P_load, P_clutch, P_fw), nan where a measurement is missing."""
@@ -106,8 +107,8 @@ class MeasuredTerms:
             return NAN
         p = self.p
         if not self.friction:
-            return eq.clutch_torque_smooth(p, eq.FLOAT, i, s)
-        cap = eq.clutch_capacity(p, eq.FLOAT, i)
+            return eq.clutch_torque_smooth(p, eq.FLOAT, i, s, self.segments)
+        cap = eq.clutch_capacity(p, eq.FLOAT, i, self.segments)
         if abs(s) >= self.slip_floor:
             return math.copysign(cap, s)
         if T_L != T_L:
