@@ -94,3 +94,19 @@ def test_mf4_without_asammdf_is_one_line(tmp_path):
         f"hil bench: {tmp_path / 'bus.mf4'}: .mf4 logs need asammdf, not installed here: install the mdf extra: "
         "pip install '.[mdf]' in the project folder"]
     assert not (tmp_path / "bus.mf4").exists() and not (tmp_path / "telemetry.csv").exists()
+
+
+def test_blf_log_takes_a_channel_name_whose_digits_do_not_fit_its_16_bit_field(tmp_path):
+    """Fact: BLF stores a frame's channel as an unsigned 16-bit number taken from the name's trailing digits; a
+    frame from a channel named like "svc-ab123456" (digits 123456) is still recorded (on the log's own channel)
+    and read back, and "can3" keeps its number: python-can's writer raised struct.error for the first, which the
+    service took for a failed receive (a lockstep rig stayed in INIT)."""
+    path = tmp_path / "bus.blf"
+    rec = CanRecorder(path)
+    rec.write(can.Message(timestamp=1.0, arbitration_id=0x100, data=b"\x01", channel="svc-ab123456", is_rx=True))
+    rec.write(can.Message(timestamp=1.1, arbitration_id=0x101, data=b"\x02", channel="can3", is_rx=True))
+    rec.close()
+    got = list(can.LogReader(str(path)))
+    assert [m.arbitration_id for m in got] == [0x100, 0x101]
+    assert got[1].channel == 3 and got[0].channel != 123456
+

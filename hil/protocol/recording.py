@@ -153,6 +153,7 @@ class CanRecorder:
                  rotation: Rotation | None = None):
         self.path = check_log_path(path)
         self.channel = channel
+        self._blf = self.path.suffix.lower() == ".blf"
         self.rotation = rotation or Rotation()
         self.paths: list[Path] = [self.path]  # every part written, in order
         self._writer = self._open(self.path)
@@ -205,10 +206,18 @@ class CanRecorder:
                 ts = self._last
             self._last = ts
             is_rx = msg.is_rx and not tx
-            if ts != msg.timestamp or is_rx != msg.is_rx or (channel is not None and channel != msg.channel):
+            ch = msg.channel if channel is None else channel
+            if self._blf and ch is not None:
+                # BLF stores the channel as an unsigned 16-bit number (python-can writes the name's trailing
+                # digits + 1): a name such as "svc-ab123456" would raise struct.error on every frame, so it is
+                # recorded on the log's own channel instead
+                n = can.util.channel2int(ch)
+                if n is not None and not 0 <= n < 65535:
+                    ch = None
+            if ts != msg.timestamp or is_rx != msg.is_rx or ch != msg.channel:
                 msg = can.Message(timestamp=ts, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
                                   is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
-                                  channel=msg.channel if channel is None else channel, dlc=msg.dlc, data=msg.data,
+                                  channel=ch, dlc=msg.dlc, data=msg.data,
                                   is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
                                   error_state_indicator=msg.error_state_indicator, check=False)
             if self.count >= self._check_at:  # before the frame: a part opens only with a frame to hold
