@@ -16,5 +16,6 @@ DATA_PACKAGES = {"hil.configs": "configs", "hil.dbc": "dbc"}
 setup(
     packages=find_packages(include=["hil", "hil.*", "firmware_sim", "firmware_sim.*"]) + list(DATA_PACKAGES),
     package_dir=DATA_PACKAGES,
-    package_data={"hil.configs": ["*.yaml", "scenarios/*.yaml"], "hil.dbc": ["*.dbc"]},
+    # hil/control/rti_ws.c: C source of the predictive step, compiled at run time (hil.control.rti)
+    package_data={"hil.configs": ["*.yaml", "scenarios/*.yaml"], "hil.dbc": ["*.dbc"], "hil.control": ["*.c"]},
 )

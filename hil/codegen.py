@@ -11,8 +11,9 @@ per process (removed at exit) with one warning line, so the process runs but com
 with no writable temp folder either, ``CompileError`` (the callers evaluate in process, or refuse in one
 line where compiling was required). ``hil build`` fills the cache ahead; ``builds()`` says what was built.
 
-Threads: a generated function that calls a function with memory of its own (the predictive step's daqp
-QP) keeps that memory in static arrays, checked out per call. It is generated with CasADi's
+Threads: a generated function that calls a function with memory of its own (such as a CasADi QP plugin;
+the predictive step calls daqp from its own C instead, hil/control/rti_ws.c, with no state between calls)
+keeps that memory in static arrays, checked out per call. It is generated with CasADi's
 ``thread_safe`` option (a mutex around checkout/release) and compiled with ``MAX_THREADS`` memories, so
 up to that many threads of one process may be inside it at once; the rest of the work memory is the
 caller's (one ``Function.buffer()`` per instance). A call beyond that bound fails (the function returns
@@ -135,16 +136,19 @@ def c_compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
 
 
-def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[str] = ()):
+def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[str] = (), *, glue: bytes = b"",
+                   name: str | None = None):
     """fun generated as C (thread safe, see the module docstring), compiled (or taken from the cache) and
     loaded as a CasADi external. extra: further compiler arguments after the source (include paths,
-    libraries)."""
+    libraries). fun may be a tuple of Functions generated into one file; glue: C source of ours appended to
+    it (part of the cache key), which may define the function loaded, name (default: fun's, the first's)."""
     import casadi as ca
 
     cc = c_compiler()
     if cc is None:
         raise CompileError("no C compiler (gcc/cc) found")
-    name = fun.name()
+    funs = tuple(fun) if isinstance(fun, (tuple, list)) else (fun,)
+    name = name or funs[0].name()
     cflags = (*cflags, *THREAD_FLAGS)
     try:
         work = tempfile.TemporaryDirectory(prefix="flywheel-hil-build-")
@@ -152,8 +156,9 @@ def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[
         raise CompileError(f"nowhere to generate {name}: no writable temp folder ({exc.strerror or exc})") from None
     with BUILD_LOCK, work as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "thread_safe": True})
-        cg.add(fun)
-        source = Path(cg.generate(tmp + os.sep)).read_bytes()
+        for f in funs:
+            cg.add(f)
+        source = Path(cg.generate(tmp + os.sep)).read_bytes() + glue
         flags = " ".join((*cflags, *extra)).encode()
         key = hashlib.sha256(source + ca.__version__.encode() + flags).hexdigest()[:16]
         file = f"{name}_{key}.so"

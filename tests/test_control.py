@@ -588,6 +588,99 @@ def test_predictive_carries_the_coil_current_forward_with_the_setpoints_its_coup
         assert len(expected) > MAX_AGE_CYCLES + 40
 
 
+def _compiled_solver(horizon=20):
+    from hil.control.common import resolve_plant
+    from hil.control.rti import RtiSolver
+    from hil.settings.control import PredictiveConfig
+
+    cfg = load_config(config_path("paper-viscous"))
+    plant = resolve_plant(cfg, 1e-3, p=Params.from_config(cfg))
+    s = RtiSolver(plant, PredictiveConfig(horizon=horizon, compile="auto"))
+    if not s.compiled:
+        pytest.skip(f"no compiled step here: {s.note}")
+    s.U[0::2], s.U[1::2] = 0.5, 1.0
+    s.P[:7] = [0.3, 0.4, 1.1, 0.5, 1.0, 0.02, 2.0]
+    return s
+
+
+def _cold(s, U, x0, P):
+    """s solved from every bound inactive (daqp's cold start) at (U, x0, P): (U_new, kkt, working set)."""
+    s.U[:], s.x0[:], s.P[:] = U, x0, P
+    s.ws[:] = 0.0
+    s.U_new[:] = U
+    s.solve()
+    return s.U_new.copy(), s.kkt[0], s.ws.copy()
+
+
+def test_the_qp_warm_started_from_the_last_working_set_is_the_cold_starts_to_rounding():
+    """Fact: daqp started from the previous solve's working set reaches the optimum of the cold start (every
+    bound inactive): a chain of real-time iterations whose speed moves every step (bounds active, the working
+    set changing on the way) gives, step by step, the cold start's U_new within 1e-10, a KKT residual <= 1e-12
+    and the same final working set (-1/+1 lower/upper active)."""
+    a, b = _compiled_solver(), _compiled_solver()
+    started, changed = 0, 0
+    for k in range(30):
+        a.x0[:] = [20.0 + 0.3 * k, 17.0, 1.0][:a.layout.nx]
+        a.P[7:] = 25.0 + 0.02 * k
+        ws0 = a.ws.copy()
+        U_c, kkt_c, ws_c = _cold(b, a.U, a.x0, a.P)
+        a.kkt[0] = np.nan
+        a.solve()
+        assert np.abs(a.U_new - U_c).max() <= 1e-10 and a.kkt[0] <= 1e-12 and kkt_c <= 1e-12
+        assert np.array_equal(a.ws, ws_c) and set(np.unique(a.ws)) <= {-1.0, 0.0, 1.0}
+        started += bool(ws0.any())
+        changed += not np.array_equal(ws0, a.ws)
+        a.U[:] = a.U_new
+    assert started == 29 and changed >= 2  # warm from the 2nd step on; the set moved (the 1st: from empty)
+
+
+def test_a_working_set_that_does_not_fit_the_qp_is_only_a_start():
+    """Fact: a working set that is wrong for this QP (every bound active at its upper or at its lower side, the
+    right set with the sides swapped, a random one, a NaN) leaves the answer the cold start's within 1e-10, with
+    its working set; an input that breaks the QP (x0 NaN) fails the solve (kkt NaN, no optimum) and clears the
+    working set, and the next solve from good inputs succeeds."""
+    s = _compiled_solver()
+    s.x0[:] = [24.0, 17.0, 1.0][:s.layout.nx]
+    s.P[7:] = 25.0
+    U, x0, P = s.U.copy(), s.x0.copy(), s.P.copy()
+    U_c, kkt_c, ws_c = _cold(s, U, x0, P)
+    assert np.count_nonzero(ws_c) >= 5 and kkt_c <= 1e-12
+    rng = np.random.default_rng(1)
+    n = s.layout.nu
+    for bad in (np.ones(n), -np.ones(n), -ws_c, rng.integers(-1, 2, n).astype(float), np.full(n, np.nan)):
+        s.U[:], s.x0[:], s.P[:], s.ws[:], s.U_new[:] = U, x0, P, bad, U  # U: as if the last solve's
+        s.kkt[0] = np.nan
+        s.solve()
+        assert np.abs(s.U_new - U_c).max() <= 1e-10 and s.kkt[0] <= 1e-12 and np.array_equal(s.ws, ws_c)
+    s.x0[0] = np.nan
+    s.kkt[0] = 0.0
+    s.solve()
+    assert not s.kkt[0] <= 1.0 and not s.ws.any()  # NaN: the strategy counts a failed solve
+    s.x0[:] = x0
+    s.solve()
+    assert np.abs(s.U_new - U_c).max() <= 1e-10 and s.kkt[0] <= 1e-12
+
+
+def test_a_working_set_is_a_start_only_after_the_solve_that_left_it():
+    """Fact: the QP's working set is a start only when the warm start U is the U_new of the solve that left it
+    (the strategy took that trajectory); after a warm start from elsewhere (a fallback command, a strategy
+    reset) the QP starts cold: the answer is a new solver's bit for bit, even with a working set left that is
+    all wrong, so a run does not depend on what an earlier run left behind."""
+    s, fresh = _compiled_solver(), _compiled_solver()
+    s.x0[:] = fresh.x0[:] = [24.0, 17.0, 1.0][:s.layout.nx]
+    s.P[7:] = fresh.P[7:] = 25.0
+    s.solve()
+    fresh.solve()
+    assert s.ws.any() and np.array_equal(s.U_new, fresh.U_new)
+    s.ws[:] = 1.0  # every bound at its upper side: wrong, and a different daqp path if it were taken
+    s.U[0::2], s.U[1::2] = 0.7, 1.1  # a warm start from a fallback command: not the last solve's
+    fresh.U[:] = s.U
+    fresh.ws[:] = 0.0
+    s.solve()
+    fresh.solve()
+    assert np.array_equal(s.U_new, fresh.U_new) and s.kkt[0] == fresh.kkt[0] and np.array_equal(s.ws, fresh.ws)
+
+
 def test_predictive_carries_a_stale_coil_current_forward_through_the_coil_model():
     """Fact: a coil current measured n periods ago under a held setpoint is, now, setpoint + (i0 -
     setpoint) exp(-n dt / coil_tau) (first-order lag) unless the slew limit binds, then it moved by

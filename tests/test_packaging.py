@@ -70,7 +70,8 @@ def _run(cmd, cwd, env, timeout=120):
 def test_the_wheel_works_from_any_directory(tmp_path):
     """Fact: a non-editable install of the built wheel carries the configs, the scenarios and the DBC as
     package data: from an empty directory `hil experiments --quick` finds its embedded default,
-    `hil simulate --scenario exp1` a shipped scenario, `hil dbc` and `firmware-sim` the shipped DBC.
+    `hil simulate --scenario exp1` a shipped scenario, `hil dbc` and `firmware-sim` the shipped DBC; the
+    predictive step's C source (hil/control/rti_ws.c) is in it.
 
     The wheel is built by pip (isolated build env, from pip's cache) from a copy of the sources; it is
     installed --no-deps into a fresh venv that sees this test venv's dependencies through a .pth line
@@ -94,6 +95,7 @@ def test_the_wheel_works_from_any_directory(tmp_path):
             if f.endswith((".yaml", ".dbc")):
                 assert f"{inside}/{f}" in names
     assert not any(".data/" in n for n in names)  # no data-files outside the package any more
+    assert "hil/control/rti_ws.c" in names  # the predictive step's C source, compiled at run time
 
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], tmp_path, env)

@@ -32,9 +32,10 @@ def _solve_chain(solver, w0: float, n: int, barrier=None) -> np.ndarray:
 
 @pytest.mark.parametrize("mode", ["auto", "off"])
 def test_predictive_solvers_in_two_threads_give_the_serial_results(mode):
-    """Fact: the QP memory of the generated step is checked out per call (CasADi thread_safe codegen, a pool
-    per process), the work vectors are per solver: two solvers of one structure stepping at the same time in
-    two threads produce the serial trajectories bit for bit (before: one static daqp memory, shared)."""
+    """Fact: the compiled step keeps no state between calls (daqp's workspace per call, the QP's working set
+    in each solver's own buffer), the work vectors are per solver: two solvers of one structure stepping at
+    the same time in two threads produce the serial trajectories bit for bit (before: one static daqp memory,
+    shared)."""
     from hil.control.common import resolve_plant
     from hil.control.rti import RtiSolver
     from hil.settings.control import PredictiveConfig

@@ -39,17 +39,31 @@ W_n = Q_n + A_n^T W_n+1 A_n and the gradient from lambda_n = q_n + A_n^T lambda_
 cross terms when c enters directly), solves the box-constrained QP in the input increments with
 ``daqp`` and returns the new input trajectory and a KKT residual of that QP (stationarity +
 complementarity, relative, plus primal infeasibility, written with sums so that a NaN propagates). The
-residual is the solve's status: the generated code does not report daqp's exit flag reliably.
+residual is the solve's status (CasADi's generated daqp plugin does not report daqp's exit flag reliably).
+
+The QP warm-started (compiled step): CasADi's daqp plugin starts every solve with every bound inactive,
+and its generated code takes no starting working set, so the compiled step is the linearisation and the
+residual generated as C plus rti_ws.c (package data), which calls daqp itself from the working set of the
+previous solve (``RtiSolver.ws``: -1/+1 lower/upper bound active, 0 inactive; input and output) when the
+warm start U is that solve's U_new (else cold: the first solve, after a fallback command or a reset, so a
+run does not depend on what an earlier run left), and falls back to the cold start within the call when
+that start does not end optimal. Any working set is only a
+start: the optimum is the cold start's up to rounding (exp6, the 2 990 solves replayed: max |dU| 1.2e-14
+against the cold start, KKT residual <= 3.3e-13; from an all-zero working set the result is the cold
+step's bit for bit). The in-process step (no compiler, compile: off) is CasADi's, cold; it and the
+compiled step differ by 5.6e-12 at most in U over exp6 (the -freciprocal-math of the compiled code), as
+before the warm start.
 
 Where the time goes (exp6 through CAN in lockstep, N = 20, 2 substeps, coil lag; shared 2-core VM, CPU
 time): the linearisation was about 56 000 scalar operations, 44 000 of them the 20 stages' RK4 with its
 Jacobians by forward AD (2 180 each), about 25 us; with the Jacobians by reverse-mode AD (nx adjoint
 sweeps, 1 415 each) and -freciprocal-math (CFLAGS) the whole solve is about 8 us less (44 -> 36 us median
 in the exp6 loop at load 3-4; the answer moves by rounding only); daqp about 17 us (its setup: Cholesky
-and inverse factor of the dense 40 x 40 Hessian; 9-20 bounds active, added one daqp iteration each from its
-cold start). The stage function is called once per stage (one copy of its code in the generated C)
-rather than inlined 20 times, and the condensing takes its Jacobians with their structural zeros: the
-compiled step is 284 kB instead of 669 kB.
+and inverse factor of the dense 40 x 40 Hessian, about 11 us; 9-20 bounds active, added one daqp iteration
+each from a cold start; from the last solve's working set about one, see below: the solve's median 1-2 us
+and its p99 8-19 us less in the exp6 loop, the cycle 4-5 us less, load 2-3). The stage function is called
+once per stage (one copy of its code in the generated C) rather than inlined 20 times, and the condensing
+takes its Jacobians with their structural zeros: the compiled step is 284 kB instead of 669 kB.
 Inlined, the stages shared some terms (52 000 operations, 21 us with warm caches); in the loop, where the
 Python around it and other processes share the caches, the small step is faster: the solve 70-83 -> 56-60
 us and the cycle 25-45 us less at load 5-6, about 5 us less on a quiet machine; the same results bit for
@@ -63,11 +77,11 @@ compiler when present, linked with the daqp library of the CasADi wheel, and cac
 otherwise CasADi evaluates the same Function in process. Called through ``Function.buffer()`` (about
 1 us of call overhead): buffers bound once, parameters written in place.
 
-Threads: each ``RtiSolver`` has its own buffer (arguments, results, work vectors); the QP's memory, which
-the generated code keeps in static arrays, is checked out per call under a mutex from a pool of
-``hil.codegen.MAX_THREADS`` (CasADi's thread_safe code generation), and CasADi's in-process evaluation
-checks out a memory per buffer. So solvers of one structure run in several threads at once (a sweep on a
-thread pool) with the serial results bit for bit. One ``RtiSolver`` belongs to one thread at a time.
+Threads: each ``RtiSolver`` has its own buffer (arguments, results, work vectors) and working set; the
+compiled step keeps no state between calls (daqp's workspace is allocated and freed within each call, as
+CasADi's plugin does), and CasADi's in-process evaluation checks out a memory per buffer. So solvers of one
+structure run in several threads at once (a sweep on a thread pool) with the serial results bit for bit.
+One ``RtiSolver`` belongs to one thread at a time.
 """
 
 from __future__ import annotations
@@ -361,12 +375,35 @@ def build_linearisation(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     return lin, Layout(N=N, substeps=nsub, nx=nx, nu=n, npar=NPAR_FIXED + N, ntheta=theta.numel())
 
 
+def kkt_residual(H, g, lb, ub, dU, lam):
+    """The QP's KKT residual at (dU, lam): stationarity + complementarity relative to 1 + |g|_1, plus primal
+    infeasibility; sums (not max) so that a NaN anywhere propagates into it."""
+    import casadi as ca
+
+    stat = ca.sum1(ca.fabs(ca.mtimes(H, dU) + g + lam))
+    comp = ca.sum1(ca.fmax(lam, 0) * ca.fabs(ub - dU) + ca.fmax(-lam, 0) * ca.fabs(dU - lb))
+    prim = ca.sum1(ca.fmax(lb - dU, 0) + ca.fmax(dU - ub, 0))
+    return (stat + comp) / (1 + ca.sum1(ca.fabs(g))) + prim
+
+
+def build_post(lay: Layout, name: str = "hil_rti"):
+    """CasADi Function post(H, g, lb, ub, U_lin, dU, lam) -> (U_lin + dU, kkt): the end of the step after the
+    QP, for the compiled step that calls daqp itself (rti_ws.c)."""
+    import casadi as ca
+
+    n = lay.nu
+    H = ca.MX.sym("H", n, n)
+    g, lb, ub, Ul, dU, lam = (ca.MX.sym(k, n) for k in ("g", "lb", "ub", "U_lin", "dU", "lam"))
+    return ca.Function(f"{name}_post", [H, g, lb, ub, Ul, dU, lam], [Ul + dU, kkt_residual(H, g, lb, ub, dU, lam)])
+
+
 def build_step(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     """CasADi Function step(U[2N], x0[nx], P[7+N], theta) -> (U_new[2N], kkt) and its Layout.
 
     Only the structure (horizon, substeps per stage, coil-lag state) is fixed here; the model's parameters
     and every weight are the input theta (``theta_vector``), so one compiled step serves every config of
-    that structure (the robustness sweeps of the bench need no recompilation)."""
+    that structure (the robustness sweeps of the bench need no recompilation). This is the in-process step
+    (CasADi's daqp plugin, every bound inactive at the start); compiled, the step is ``compile_step``'s."""
     import casadi as ca
 
     lin, lay = build_linearisation(N, nsub, lag, name)
@@ -378,11 +415,7 @@ def build_step(N: int, nsub: int, lag: bool, name: str = "hil_rti"):
     Hm, gm, lbm, ubm, Ulm = lin(Um, xm, Pm, Tm)
     sol = qp(h=Hm, g=gm, lbx=lbm, ubx=ubm)
     dU, lamx = sol["x"], sol["lam_x"]
-    # sums (not max) so that a NaN anywhere propagates into the residual
-    stat = ca.sum1(ca.fabs(ca.mtimes(Hm, dU) + gm + lamx))
-    comp = ca.sum1(ca.fmax(lamx, 0) * ca.fabs(ubm - dU) + ca.fmax(-lamx, 0) * ca.fabs(dU - lbm))
-    prim = ca.sum1(ca.fmax(lbm - dU, 0) + ca.fmax(dU - ubm, 0))
-    kkt = (stat + comp) / (1 + ca.sum1(ca.fabs(gm))) + prim
+    kkt = kkt_residual(Hm, gm, lbm, ubm, dU, lamx)
     step = ca.Function(name, [Um, xm, Pm, Tm], [Ulm + dU, kkt])
     return step, lay
 
@@ -395,9 +428,20 @@ def _casadi_paths():
     return root / "include", root / "libdaqpstat.a", root
 
 
-def compile_step(fun, mode: str = "auto"):
+def _warm_glue(name: str, lay: Layout) -> bytes:
+    """rti_ws.c (package data) with the structure's names and sizes defined ahead of it."""
+    defs = "".join(f"#define {k} {v}\n" for k, v in (("HIL_RTI", name), ("HIL_NU", lay.nu), ("HIL_NX", lay.nx),
+                                                       ("HIL_NPAR", lay.npar), ("HIL_NTHETA", lay.ntheta)))
+    return b"\n" + defs.encode() + Path(__file__).with_name("rti_ws.c").read_bytes()
+
+
+def compile_step(fun, mode: str = "auto", structure: tuple[int, int, bool] | None = None):
     """(function, compiled: bool, note). mode: auto (compile when gcc and the daqp library are there;
-    env HIL_NO_COMPILE=1 disables), on (required: HilError otherwise), off (in-process evaluation)."""
+    env HIL_NO_COMPILE=1 disables), on (required: HilError otherwise), off (in-process evaluation: fun).
+
+    Compiled, the step is the linearisation and the KKT residual generated as C with rti_ws.c, which calls
+    daqp itself, warm-started from a working set (inputs U, x0, P, theta, ws, U_prev; outputs U_new, kkt,
+    ws_new), when structure = (N, substeps, coil lag) of fun is given; without it, fun itself as C."""
 
     if mode == "off":
         return fun, False, "compile: off"
@@ -405,8 +449,14 @@ def compile_step(fun, mode: str = "auto"):
         return fun, False, "HIL_NO_COMPILE set"
     inc, lib, root = _casadi_paths()
     link = [str(lib)] if lib.exists() else [f"-L{root}", "-ldaqp", f"-Wl,-rpath,{root}"]
+    name = fun.name()
     try:
-        ext = build_external(fun, CFLAGS, [f"-I{inc}", *link])
+        if structure is None:  # fun itself as C (CasADi's daqp plugin: cold starts)
+            ext = build_external(fun, CFLAGS, [f"-I{inc}", *link])
+        else:
+            lin, lay = build_linearisation(*structure, name)
+            ext = build_external((lin, build_post(lay, name)), CFLAGS, [f"-I{inc}", *link],
+                                 glue=_warm_glue(name, lay), name=f"{name}_ws")
     except CompileError as exc:
         if mode == "on":
             raise HilError(f"control.predictive.compile = on: {exc}") from None
@@ -427,7 +477,7 @@ def solver_function(N: int, nsub: int, lag: bool, compile: str = "auto"):
     with BUILD_LOCK:
         if key not in _CACHE:
             step, layout = build_step(N, nsub, lag, name=f"hil_rti_n{N}s{nsub}{'l' if lag else ''}")
-            fun, compiled, note = compile_step(step, compile)
+            fun, compiled, note = compile_step(step, compile, (N, nsub, lag))
             _CACHE[key] = (fun, layout, compiled, note)
         return _CACHE[key]
 
@@ -450,6 +500,11 @@ class RtiSolver:
         self.theta = theta_vector(plant, pc, slip_floor)
         self.U_new = np.zeros(layout.nu)
         self.kkt = np.zeros(1)
+        # the QP's working set (-1 lower, +1 upper bound active, 0 inactive): the compiled step starts daqp
+        # from the last solve's when U is that solve's U_new (else cold) and writes the new one over it
+        # (input and output are this one buffer, read before it is written); all 0 = a cold start. The
+        # in-process step starts cold and leaves it 0.
+        self.ws = np.zeros(layout.nu)
         buf, trigger = fun.buffer()
         buf.set_arg(0, memoryview(self.U))
         buf.set_arg(1, memoryview(self.x0))
@@ -457,5 +512,9 @@ class RtiSolver:
         buf.set_arg(3, memoryview(self.theta))
         buf.set_res(0, memoryview(self.U_new))
         buf.set_res(1, memoryview(self.kkt))
+        if fun.n_in() == 6:  # the compiled step: the working set, and the U_new it came with (rti_ws.c)
+            buf.set_arg(4, memoryview(self.ws))
+            buf.set_res(2, memoryview(self.ws))
+            buf.set_arg(5, memoryview(self.U_new))
         self._buf = buf  # keep alive
         self.solve = trigger
