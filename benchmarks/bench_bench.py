@@ -29,6 +29,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
+import hil.cli_common  # noqa: E402,F401  (first: the process set-up of `hil experiments`, one BLAS thread)
 from hil.config import load_config  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
 

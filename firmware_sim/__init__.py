@@ -25,6 +25,12 @@ Modules: faults (the schedule of the scenario's faults), encoder, drivers
 cli (``firmware-sim``).
 """
 
+import os
+
+# one BLAS thread (before this package imports numpy; a value the user set wins): as hil.cli_common does for
+# every command line, here also for ``firmware-sim``, whose process imports this package first
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
 from firmware_sim.faults import FaultSchedule
 from firmware_sim.hardware import HardwareStats, VirtualHardware

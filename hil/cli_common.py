@@ -13,10 +13,19 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import sys
 from typing import Any, Callable
 
-from hil.errors import HilError
+# One BLAS thread in every process these command lines start (set before numpy is imported; a value the
+# user set wins). The loops are single-threaded Python whose linear algebra is a few 2 x 2 and 3 x 3 set-up
+# solves; numpy's OpenBLAS otherwise keeps a worker thread per core that busy-waits after each call, on the
+# cores the other process of a pair (or the bench's other worker) needs: 4 % of all samples of a lockstep
+# bench process, and the predictive strategy's lockstep loop 9.9-10.0x -> 10.2-10.3x real time with it off
+# (benchmarks/bench_bench.py --can-only, idle 2-core VM).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from hil.errors import HilError  # noqa: E402
 
 EXIT_OK = 0
 EXIT_PROBLEMS = 1  # `hil check-config`: some file broke a rule (each problem printed)

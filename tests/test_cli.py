@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -97,3 +98,30 @@ def test_both_programs_report_a_user_error_in_one_line(argv, prefix):
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert lines[0].startswith(prefix) and "/nonexistent.yaml" in lines[0]
+
+
+_BLAS_THREADS = """
+import sys, os, glob, ctypes
+import {module}
+import numpy
+libs = glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*"))
+f = getattr(ctypes.CDLL(libs[0]), "scipy_openblas_get_num_threads64_", None) if libs else None
+print(os.environ.get("OPENBLAS_NUM_THREADS"), f() if f is not None else "unknown")
+"""
+
+
+@pytest.mark.parametrize("module", ["hil.cli", "firmware_sim.cli"])
+def test_command_lines_run_numpy_with_one_blas_thread_unless_the_user_says_otherwise(module):
+    """Fact: a process started by `hil` or `firmware-sim` (their modules imported before numpy, as the console
+    scripts do) runs numpy's OpenBLAS with one thread, whose pool would otherwise busy-wait on the cores the other
+    process needs; an OPENBLAS_NUM_THREADS the user set is kept."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    code = _BLAS_THREADS.format(module=module)
+    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    var, threads = got.stdout.split()
+    assert var == "1" and threads in ("1", "unknown"), got.stdout + got.stderr
+    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**env, "OPENBLAS_NUM_THREADS": "2"})
+    var, threads = got.stdout.split()
+    assert var == "2" and threads in ("2", "unknown"), got.stdout + got.stderr
+
