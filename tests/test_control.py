@@ -661,6 +661,34 @@ def test_a_working_set_that_does_not_fit_the_qp_is_only_a_start():
     assert np.abs(s.U_new - U_c).max() <= 1e-10 and s.kkt[0] <= 1e-12
 
 
+def test_a_working_set_one_bound_off_is_refused_by_the_optimality_check():
+    """Fact: the compiled step first checks whether the last working set is still this QP's optimum (free inputs
+    strictly inside their bounds, every held bound's multiplier of its side's sign) and only then skips daqp; a
+    set one bound off the optimal one (a bound dropped, or a free input held at either side) fails that check,
+    and the answer stays the cold start's within 1e-10 with the cold start's working set. A check that accepted
+    a wrong set would return another point here."""
+    s = _compiled_solver()
+    s.x0[:] = [24.0, 17.0, 1.0][:s.layout.nx]
+    s.P[7:] = 25.0
+    U, x0, P = s.U.copy(), s.x0.copy(), s.P.copy()
+    U_c, kkt_c, ws_c = _cold(s, U, x0, P)
+    assert 5 <= np.count_nonzero(ws_c) < len(ws_c) and kkt_c <= 1e-12
+    tried = 0
+    for j in range(len(ws_c)):
+        for side in ((1.0, -1.0) if ws_c[j] == 0.0 else (0.0,)):
+            bad = ws_c.copy()
+            bad[j] = side
+            s.U[:], s.x0[:], s.P[:], s.ws[:], s.U_new[:] = U, x0, P, bad, U  # U: as if the last solve's
+            s.kkt[0] = np.nan
+            s.solve()
+            assert np.abs(s.U_new - U_c).max() <= 1e-10 and s.kkt[0] <= 1e-12 and np.array_equal(s.ws, ws_c)
+            tried += 1
+    s.U[:], s.x0[:], s.P[:], s.ws[:], s.U_new[:] = U, x0, P, ws_c, U  # the optimal set itself: accepted
+    s.solve()
+    assert np.abs(s.U_new - U_c).max() <= 1e-10 and s.kkt[0] <= 1e-12 and np.array_equal(s.ws, ws_c)
+    assert tried > len(ws_c)
+
+
 def test_a_working_set_is_a_start_only_after_the_solve_that_left_it():
     """Fact: the QP's working set is a start only when the warm start U is the U_new of the solve that left it
     (the strategy took that trajectory); after a warm start from elsewhere (a fallback command, a strategy

@@ -47,9 +47,13 @@ residual generated as C plus rti_ws.c (package data), which calls daqp itself fr
 previous solve (``RtiSolver.ws``: -1/+1 lower/upper bound active, 0 inactive; input and output) when the
 warm start U is that solve's U_new (else cold: the first solve, after a fallback command or a reset, so a
 run does not depend on what an earlier run left), and falls back to the cold start within the call when
-that start does not end optimal. Any working set is only a
+that start does not end optimal. Before daqp it checks whether that working set is still the optimum (the
+bounds held, the free inputs by one Cholesky of their block strictly inside their bounds, the held bounds'
+multipliers of their sides' signs: the KKT conditions of the strictly convex QP) and then takes its solution
+without daqp: the solve 33 -> 23 us on exp6's recorded QPs (the mean of per-solve minima over 9 replays,
+loaded VM), the answers daqp's within 2.5e-12. Any working set is only a
 start: the optimum is the cold start's up to rounding (exp6, the 2 990 solves replayed: max |dU| 1.2e-14
-against the cold start, KKT residual <= 3.3e-13; from an all-zero working set the result is the cold
+against the cold start, KKT residual <= 3.3e-13; after a warm start from elsewhere the result is the cold
 step's bit for bit). The in-process step (no compiler, compile: off) is CasADi's, cold; it and the
 compiled step differ by 5.6e-12 at most in U over exp6 (the -freciprocal-math of the compiled code), as
 before the warm start.

@@ -14,6 +14,11 @@
    buffer as ws and ws_new, and as U_prev and U_new: they are read before anything is written. daqp's workspace is allocated and freed within the call (as CasADi's daqp
    plugin does): no state between calls, nothing shared between threads.
 
+   First, when U is U_prev, the working set ws is checked as this QP's optimum (hil_verify: one Cholesky of
+   the free block and the multipliers' signs); when it is, dU is that set's solution and daqp is not called
+   (about 10 us of daqp's 13 us saved on exp6, where the set of the last solve still holds in most cycles;
+   the answer the same as daqp's to rounding, max |dU| 2.5e-12 over exp6's 2 990 solves). Otherwise:
+
    Start: every bound marked in ws is put in daqp's initial working set (the ACTIVE and LOWER bits of its
    `sense`, which setup_daqp activates); a bound with lb == ub is an equality, as in CasADi's plugin. A
    working set that does not fit this QP is only a start: daqp's dual active-set iterations drop the
@@ -38,8 +43,9 @@ int HIL_FN(_post_work)(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw
 
 #define HIL_N_IN 6
 #define HIL_N_OUT 3
-/* H (nu x nu), g, lb, ub, U_lin, dU, lam, and daqp's copies of the bounds (it keeps pointers to them) */
-#define HIL_OWN_W (HIL_NU * HIL_NU + 8 * HIL_NU)
+/* H (nu x nu), g, lb, ub, U_lin, dU, lam, and daqp's copies of the bounds (it keeps pointers to them),
+   then the Cholesky factor of the free block (nu x nu at most) and its right-hand side */
+#define HIL_OWN_W (2 * HIL_NU * HIL_NU + 9 * HIL_NU)
 
 static const casadi_int hil_s_nu[3] = {HIL_NU, 1, 1};
 static const casadi_int hil_s_nx[3] = {HIL_NX, 1, 1};
@@ -94,10 +100,84 @@ static int hil_daqp(double* H, const double* g, const double* lb, const double* 
   return flag;
 }
 
+/* Is the working set ws this QP's optimum? (The check of a primal active-set method: the bounds in ws held
+   at their values, the free inputs from H_FF dU_F = -(g_F + H_FA dU_A) by Cholesky, then every free input
+   strictly inside its bounds and every held bound's multiplier lam = -(H dU + g) strictly of its side's sign,
+   + at an upper, - at a lower bound; an equality's either.) The QP is strictly convex, so these KKT
+   conditions make dU the unique optimum, daqp's up to rounding: 1, with dU and lam (0 on the free inputs);
+   0 when any fails, the factorisation included (also on a NaN: every comparison with it is false): daqp
+   decides then. Costs one Cholesky of the free block (nf^3 / 6 multiply-adds) where daqp's setup factors
+   and inverts the whole H before its first iteration. */
+static int hil_verify(const double* H, const double* g, const double* lb, const double* ub, const double* ws,
+                      double* L, double* rhs, double* dU, double* lam) {
+  int F[HIL_NU];
+  int nf = 0, i, j, k, a;
+  double s, d;
+  for (i = 0; i < HIL_NU; ++i) {
+    if (lb[i] == ub[i]) dU[i] = lb[i];
+    else if (ws[i] > 0) dU[i] = ub[i];
+    else if (ws[i] < 0) dU[i] = lb[i];
+    else {
+      F[nf++] = i;
+      dU[i] = 0.0;
+    }
+  }
+  for (a = 0; a < nf; ++a) {  /* -(g_F + H_FA dU_A): dU_F is 0 here */
+    i = F[a];
+    s = -g[i];
+    for (j = 0; j < HIL_NU; ++j) s -= H[i + j * HIL_NU] * dU[j];
+    rhs[a] = s;
+  }
+  for (j = 0; j < nf; ++j) {  /* H_FF = L L^T, L lower triangular (column major, leading dimension nf) */
+    s = H[F[j] + F[j] * HIL_NU];
+    for (k = 0; k < j; ++k) s -= L[j + k * nf] * L[j + k * nf];
+    if (!(s > 0.0)) return 0;
+    d = sqrt(s);
+    L[j + j * nf] = d;
+    for (i = j + 1; i < nf; ++i) {
+      s = H[F[i] + F[j] * HIL_NU];
+      for (k = 0; k < j; ++k) s -= L[i + k * nf] * L[j + k * nf];
+      L[i + j * nf] = s / d;
+    }
+  }
+  for (i = 0; i < nf; ++i) {  /* L y = rhs */
+    s = rhs[i];
+    for (k = 0; k < i; ++k) s -= L[i + k * nf] * rhs[k];
+    rhs[i] = s / L[i + i * nf];
+  }
+  for (i = nf - 1; i >= 0; --i) {  /* L^T x = y */
+    s = rhs[i];
+    for (k = i + 1; k < nf; ++k) s -= L[k + i * nf] * rhs[k];
+    rhs[i] = s / L[i + i * nf];
+  }
+  for (a = 0; a < nf; ++a) {
+    i = F[a];
+    if (!(lb[i] < rhs[a] && rhs[a] < ub[i])) return 0;
+    dU[i] = rhs[a];
+  }
+  for (i = 0; i < HIL_NU; ++i) lam[i] = 0.0;
+  for (i = 0, a = 0; i < HIL_NU; ++i) {
+    if (a < nf && F[a] == i) {
+      ++a;
+      continue;
+    }
+    s = -g[i];
+    for (j = 0; j < HIL_NU; ++j) s -= H[i + j * HIL_NU] * dU[j];
+    lam[i] = s;
+    if (lb[i] == ub[i]) {
+      if (s != s) return 0;
+    } else if (ws[i] > 0 ? !(s > 0.0) : !(s < 0.0)) {
+      return 0;
+    }
+  }
+  return 1;
+}
+
 CASADI_SYMBOL_EXPORT int HIL_FN(_ws)(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
                                      int mem) {
   double *H = w, *g = H + HIL_NU * HIL_NU, *lb = g + HIL_NU, *ub = lb + HIL_NU, *Ul = ub + HIL_NU;
   double *dU = Ul + HIL_NU, *lam = dU + HIL_NU, *blo = lam + HIL_NU, *bup = blo + HIL_NU;
+  double *L = bup + HIL_NU, *rhs = L + HIL_NU * HIL_NU;
   double ws[HIL_NU];
   const double* ws_in = arg[4];
   const double* U_prev = arg[5];
@@ -114,7 +194,8 @@ CASADI_SYMBOL_EXPORT int HIL_FN(_ws)(const casadi_real** arg, casadi_real** res,
   a[0] = arg[0]; a[1] = arg[1]; a[2] = arg[2]; a[3] = arg[3];
   r[0] = H; r[1] = g; r[2] = lb; r[3] = ub; r[4] = Ul;
   if (HIL_FN(_lin)(a, r, iw, wr, 0)) return 1;
-  flag = hil_daqp(H, g, lb, ub, blo, bup, warm ? ws : 0, dU, lam, ws);
+  if (same && hil_verify(H, g, lb, ub, ws, L, rhs, dU, lam)) flag = 1;  /* the last set still optimal */
+  else flag = hil_daqp(H, g, lb, ub, blo, bup, warm ? ws : 0, dU, lam, ws);
   if (flag <= 0 && warm) flag = hil_daqp(H, g, lb, ub, blo, bup, 0, dU, lam, ws);  /* the cold start */
   if (flag <= 0) {  /* no optimum: an error as CasADi's plugin returns it (U_new not written), kkt NaN */
     if (res[1]) res[1][0] = NAN;
