@@ -120,3 +120,4 @@ drivers:
       heartbeat_period: 0.004  # s: lost_time 0.095 + 0.004 within the drive's 0.1 (docs/safety.md)
       abort_connection: fault
       sync_cob_id: 0x0FF   # not CiA 301's 0x80: drive.dbc's Sync runs there in lockstep (the bench)
+      rated_torque: 7.2    # N m: the drive's 0x6076 (the virtual drive's: motor.torque_max), checked at start; hil monitor's unit of 0x6077

@@ -18,6 +18,13 @@ latest good frame of each message at that point:
   DriveCmd's bus time from the first row;
 * the physics columns (T_c, E, P_motor, P_load, P_clutch, P_fw, slip) by the service's own MeasuredTerms.
 
+A motor drive of another protocol (the config's ``drivers.motor.protocol``: cia402, odrive): its frames are
+decoded by the very profile the service uses, as a listener (``hil.protocol.profile.make_listener``: CiA 402's
+TPDO1 by the object dictionary's layout, ODrive's frames by its DBC), and its feedback stands where MotorFb
+does; the telemetry then has the service's ``motor_error`` column too (the drive's error code), and ``info``
+the frames of its ids it ignored (``profile_ignored``). The profile's other frames (SYNC, RPDO, heartbeats,
+NMT, SDO; ODrive's commands) are neither bad nor feedback.
+
 Rows before the first CtrlDiag and before the first complete feedback are left out (nothing to compare).
 Frames failing their check are skipped and counted (``info["bad_frames"]``).
 """
@@ -43,7 +50,8 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     from hil.model import Params
     from hil.protocol.codec import get_codec
     from hil.protocol.errors import ProtocolError
-    from hil.protocol.recording import decode_log
+    from hil.protocol.profile import make_listener
+    from hil.protocol.recording import read_log
     from hil.service.telemetry import MeasuredTerms
 
     codec = get_codec(cfg.can.dbc or None)
@@ -51,6 +59,10 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     p = Params.from_config(cfg)
     terms = MeasuredTerms(p, cfg.clutch.type, cfg.control.slip_floor, period, cfg.service.derivative_tau)
     rx = codec.receiver_for(cfg.can)
+    profile = make_listener(cfg)  # None: drive.dbc's MotorFb
+    pids = profile.rx_ids if profile is not None else frozenset()
+    pknown = (frozenset(f.frame_id for f in type(profile).frames(cfg)) - set(codec.by_id)) if profile is not None \
+        else frozenset()
     latest: dict[str, Any] = {}
     rows: list[tuple] = []
     bad = frames = 0
@@ -58,13 +70,19 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     counted = -1
     t0 = NAN
     try:
-        for fr in decode_log(path, codec, rx):
+        for msg in read_log(path):
             frames += 1
-            if fr.payload is None:
+            cid = msg.arbitration_id
+            if (cid in pids or cid in pknown) and not msg.is_extended_id and not msg.is_error_frame:
+                pl = profile.take(msg) if cid in pids else None
+                if pl is not None:
+                    latest["MotorFb"] = pl
+                continue
+            pl = rx.check(msg)
+            if pl is None:
                 bad += 1
                 continue
-            name = fr.name
-            pl = fr.payload
+            name = pl.__class__.__name__
             if name == "Sync":
                 cycle = pl.cycle if cycle is None else M.unwrap_cycle(cycle, pl.cycle)
                 continue
@@ -80,8 +98,8 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
             if rows and cycle is not None and rows[-1][-1] == k:
                 continue  # a second DriveCmd in one Sync's cycle (the final frames at exit): the cycle has its row
             if t0 != t0:
-                t0 = fr.timestamp
-            t = k * period if cycle is not None else fr.timestamp - t0
+                t0 = msg.timestamp
+            t = k * period if cycle is not None else msg.timestamp - t0
             i_cmd = pl.i_clutch_cmd if pl.clutch_mode != M.ClutchMode.RELEASE else 0.0
             T_L = d.T_hat
             s = p.a * (e.w_f - m.w_m)  # slip by Willis, as the service's telemetry
@@ -90,17 +108,22 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
                          *phys[1:], d.w_ref - e.w_o, s, d.T_hat, pl.tau_m_cmd,
                          float(hb.controller_state) if hb is not None else NAN,
                          float(hb.controller_fault) if hb is not None else NAN, float(m.motor_state),
-                         float(c.clutch_state), float(k)))
+                         float(c.clutch_state), float(k))
+                        + ((float(profile.error_code),) if profile is not None else ()))
     except ProtocolError as exc:
         raise HilError(str(exc)) from None
     if not rows:
+        which = f"its {profile.protocol} motor drive" if profile is not None else "drive.dbc"
         raise HilError(f"{path}: no cycle with the drives' feedback, a DriveCmd and the controller's CtrlDiag "
-                       f"({frames} frames): not a log of a controller speaking drive.dbc with its diagnostics")
+                       f"({frames} frames): not a log of a controller speaking {which} with its diagnostics")
     a = np.array(rows, dtype=float)
-    tel = {name: a[:, k] for k, name in enumerate(COLUMNS)}
+    tel = {name: a[:, k] for k, name in enumerate(COLUMNS + (("motor_error",) if profile is not None else ()))}
     good = np.isfinite(tel["w_ref"]) & np.isfinite(tel["w_o"]) & np.isfinite(tel["w_m"])
     k0 = int(np.argmax(good)) if good.any() else len(good)
     tel = {n: v[k0:] for n, v in tel.items()}
     if len(tel["t"]) < 2:
         raise HilError(f"{path}: fewer than 2 cycles with a speed reference and speeds")
-    return tel, {"frames": frames, "bad_frames": bad, "rows": len(tel["t"]), "lockstep_cycles": cycle is not None}
+    info = {"frames": frames, "bad_frames": bad, "rows": len(tel["t"]), "lockstep_cycles": cycle is not None}
+    if profile is not None:
+        info["profile_ignored"] = dict(profile.ignored)
+    return tel, info

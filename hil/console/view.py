@@ -37,6 +37,12 @@ The snapshot (keys are a contract of `hil monitor --once --json`, README):
   faster than real time) and ``load_controller``, the load per second of the controller's own time (what
   the same frames would load a bus running in real time with: the figure to hold against the DBC's
   worst case); both None without Syncs (the controller's time is then the wall's);
+* ``motor_drive``: with a motor drive of another protocol than drive.dbc's (``drivers.motor.protocol`` of the
+  config: cia402, odrive) its ``protocol``, ``node_id``, ``error_code`` (0x603F, the axis error word),
+  ``restarted`` (why its set-up is gone, "" none), ``rated_torque`` and its ``rated_source`` (CiA 402), and the
+  frames of its ids it ``ignored`` by reason; None for the native drive. Its feedback is decoded through the
+  very profile the service uses (``hil.protocol.profile.make_listener``) and shown as MotorFb: ``values``,
+  ``drives``, ``at_sync`` and ``messages["MotorFb"]`` (``ok``: feedback frames decoded, ``bad``: ignored);
 * ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped; ``at_sync``:
   that cycle and the speeds w_m, w_f, w_o as of its Sync (the cycle's feedback precedes its Sync), the very
   values of the controller's telemetry row of that cycle (``values`` has the latest frames, which may be a
@@ -106,6 +112,18 @@ class BusView:
         self._overruns_raw: int | None = None
         self.worst = {"late_max": NAN, "solve_max": NAN, "busy_max": NAN}
         self._terms = None
+        # the motor drive's own protocol (CiA 402, ODrive): its frames decoded by the service's profile, as MotorFb
+        self.profile = None
+        self._pids: frozenset[int] = frozenset()
+        self._pknown: frozenset[int] = frozenset()
+        self._profile_ok = 0
+        if cfg is not None:
+            from hil.protocol.profile import make_listener
+
+            self.profile = make_listener(cfg)
+            if self.profile is not None:
+                self._pids = self.profile.rx_ids
+                self._pknown = frozenset(f.frame_id for f in type(self.profile).frames(cfg)) - set(codec.by_id)
         if cfg is not None:
             from hil.model import Params
             from hil.service.telemetry import MeasuredTerms
@@ -127,9 +145,16 @@ class BusView:
             bits = frame_bits(min(len(msg.data), 8), msg.is_extended_id)
             self._bits.append((ts, bits))
             self._bits_sum += bits
-        payload = self.rx.check(msg)
-        if payload is None:
-            return None
+        cid = msg.arbitration_id
+        if (cid in self._pids or cid in self._pknown) and not msg.is_extended_id and not msg.is_error_frame:
+            payload = self.profile.take(msg) if cid in self._pids else None
+            if payload is None:
+                return None
+            self._profile_ok += 1
+        else:
+            payload = self.rx.check(msg)
+            if payload is None:
+                return None
         name = payload.__class__.__name__
         self.latest[name] = payload
         self.stamp[name] = ts
@@ -301,6 +326,15 @@ class BusView:
             st = self.rx.stats(name)
             messages[name] = {"age": _num(self.age(name, now)), "rate": len(self._times[name]) / span,
                               "expected": self.expected[name], "ok": st.ok, "bad": st.failures}
+        prof = self.profile
+        motor_drive = None
+        if prof is not None:
+            messages["MotorFb"]["ok"] = self._profile_ok
+            messages["MotorFb"]["bad"] = sum(prof.ignored.values())
+            motor_drive = {"protocol": prof.protocol, "node_id": prof.node_id, "error_code": prof.error_code,
+                           "restarted": prof.lost, "ignored": dict(prof.ignored)}
+            if hasattr(prof, "rated_source"):
+                motor_drive.update(rated_torque=_num(prof.rated), rated_source=prof.rated_source or None)
         e2e = dict(self.rx.totals())
         e2e["lost"] = sum(self.rx.stats(n).lost for n in self.codec.messages)
         load = self._bits_sum / span / self.bitrate
@@ -311,7 +345,7 @@ class BusView:
                "load_controller": load / rate if rate is not None else None}
         return {"time": now, "listening": (now - self.first) if self.first == self.first else 0.0,
                 "frames": self.frames, "cycle": self.cycle, "at_sync": self.at_sync, "controller": controller,
-                "drives": drives,
+                "drives": drives, "motor_drive": motor_drive,
                 "values": self.values(), "adaptation": self.adaptation(),
                 "messages": messages, "e2e": {k: e2e[k] for k in (*FAILURE_KINDS, "lost")},
                 "bus": bus}

@@ -25,6 +25,17 @@ Operation enabled (ENABLED); READY from Operation enabled is Disable operation; 
 stop then Disable voltage; FAULT_RESET is a 0 -> 1 edge of bit 7. A statusword in Fault or Fault reaction
 active is the service's FAULT (DRIVER_FAULT), its MotorFault from the drive's EMCY error code (0x603F's
 value; ``error_code``, logged once per EMCY and in the telemetry's ``motor_error``).
+
+A drive that restarts while the service runs (its boot-up, NMT state 0x00, or its heartbeat showing
+pre-operational) has lost its PDO mapping, its mode and its state: the profile reports it in FAULT at once
+(``lost``: why; the service latches DRIVER_FAULT), sends it no RPDO from then on (no torque into an
+unconfigured drive) and takes none of its TPDOs, until the service's reset runs the start's set-up again
+(``setup_again``: SDO, NMT, the first TPDO); the enable handshake follows as after a start.
+
+A listener (``listen``: `hil monitor`, `hil report` of a CAN log) decodes TPDO1 by the layout the start maps
+(the EDS's data types of 0x6041, 0x606C, 0x6077), 0x606C by ``velocity_unit``, 0x6077 by the rated torque
+``cia402.rated_torque`` or, heard at the start, the drive's SDO answer for 0x6076 (unknown: tau_m nan), and
+the EMCYs by canopen's EMCY consumer; it never sends.
 """
 
 from __future__ import annotations
@@ -43,6 +54,9 @@ from hil.protocol.messages import DriverRequest, DriverState, MotorFault, MotorF
 from hil.protocol.profile import FrameUse, MotorProfile, ProfileIO, frame
 
 log = logging.getLogger("hil.service")
+QUIET = logging.getLogger("hil.listener")  # a listener's profile: no log lines (hil monitor's screen is its output)
+QUIET.addHandler(logging.NullHandler())
+QUIET.propagate = False
 # canopen logs an SDO client's abort as an error of its own; the start reports it in its one line (HilError), so
 # without a handler configured for it (python's last resort would print it too) it stays quiet
 logging.getLogger("canopen").addHandler(logging.NullHandler())
@@ -151,6 +165,15 @@ def cob_ids(cfg: Any) -> dict[str, int]:
             0x700 + c.master_node_id}
 
 
+def _layout(od: Any, objects: tuple[int, ...]) -> str:
+    """The struct format of a PDO mapping ``objects`` (sub 0 each) by the OD's data types (CiA 301 little endian)."""
+    fmt = "<"
+    for index in objects:
+        v = od[index]
+        fmt += ({8: "b", 16: "h", 32: "i"} if v.data_type in (2, 3, 4) else {8: "B", 16: "H", 32: "I"})[len(v)]
+    return fmt
+
+
 class _Send:
     """canopen's bus: its frames go out through the link (direct port, CAN log and send errors as the link's)."""
 
@@ -195,6 +218,16 @@ class Cia402Profile(MotorProfile):
         self.nmt_state = ""
         self.tq_max = 32767
         self.first_feedback: MotorFb | None = None  # the TPDO the start's SYNC brought (across processes)
+        self.last_fb: MotorFb | None = None  # the latest TPDO's feedback
+        self.log = log
+        self.listening = False
+        self.rated_source = ""  # where the rated torque came from (0x6076 read at start, the config, an SDO heard)
+
+    def _set_rated(self, rated: float, source: str) -> None:
+        self.rated = rated
+        self.per_mille = 1000.0 / rated
+        self.tq_unit = rated / 1000.0  # N m per per mille
+        self.rated_source = source
 
     # --- check-config -------------------------------------------------------------------------------
     @classmethod
@@ -286,9 +319,11 @@ class Cia402Profile(MotorProfile):
             rated = sdo[0x6076].raw
             if not rated > 0:
                 raise HilError(f"CiA 402 drive node {n}: 0x6076 rated torque {rated} mN m: must be > 0")
-            self.rated = rated / 1000.0
-            self.per_mille = 1000.0 / self.rated
-            self.tq_unit = self.rated / 1000.0  # N m per per mille
+            stated = c.rated_torque
+            if stated > 0 and abs(rated - stated * 1000.0) > 1.0:
+                raise HilError(f"CiA 402 drive node {n}: 0x6076 rated torque {rated} mN m differs from "
+                               f"drivers.motor.cia402.rated_torque {stated:g} N m")
+            self._set_rated(rated / 1000.0, "0x6076")
             step = "0x6072 max torque"
             self.tq_max = min(32767, int(sdo[0x6072].raw)) if 0x6072 in od else 32767
             step = "0x1005 COB-ID SYNC"
@@ -350,8 +385,7 @@ class Cia402Profile(MotorProfile):
         got = tuple(v.index for v in maps.map[1].map)
         if got != objects:  # read back
             raise HilError(f"CiA 402 drive node {self.node_id}: {name} maps {got}, not {objects}")
-        fmt = "<" + "".join({8: "b", 16: "h", 32: "i"}[len(v.od)] if v.od.data_type in (2, 3, 4) else
-                            {8: "B", 16: "H", 32: "I"}[len(v.od)] for v in maps.map[1].map)
+        fmt = _layout(self.node.object_dictionary, got)
         if name == "TPDO1":
             self._tpdo = struct.Struct(fmt)
         else:
@@ -365,12 +399,12 @@ class Cia402Profile(MotorProfile):
         self._last_emcy = e.code
         if e.code & 0xFF00 == 0:
             if not repeat:
-                log.info("CiA 402 drive node %d: EMCY error reset (0x%04x)", self.node_id, e.code)
+                self.log.info("CiA 402 drive node %d: EMCY error reset (0x%04x)", self.node_id, e.code)
             return
         self.error_code = e.code
         self.fault = fault_of_code(e.code)
         if not repeat:  # one line per code (a repeated EMCY is counted, not logged again)
-            log.warning("CiA 402 drive node %d: EMCY 0x603F = 0x%04X (%s), error register 0x%02X (a fault: %s)",
+            self.log.warning("CiA 402 drive node %d: EMCY 0x603F = 0x%04X (%s), error register 0x%02X (a fault: %s)",
                         self.node_id, e.code, e.get_desc() or "no description", e.register, self.fault.name)
         else:
             self.ignored["EMCY repeated"] += 1
@@ -382,6 +416,9 @@ class Cia402Profile(MotorProfile):
             if msg.dlc != self._tpdo.size or msg.is_remote_frame:
                 self.ignored["TPDO1 length"] += 1
                 return None
+            if self.lost:  # the drive restarted: its TPDO's layout is no longer the one mapped
+                self.ignored["TPDO1 before the set-up again"] += 1
+                return None
             sw, vel, tq = self._tpdo.unpack(msg.data)
             st = self.state = STATE_OF[sw & 0x7F]
             ds = DRIVER_STATE[st]
@@ -391,7 +428,11 @@ class Cia402Profile(MotorProfile):
                 if self.error_code and self.fault is not _NO_FAULT:  # the fault was reset
                     self.error_code, self.fault = 0, _NO_FAULT
                 fault = _NO_FAULT
-            return MotorFb(ds, vel * self.unit, tq * self.tq_unit, fault)
+            fb = self.last_fb = MotorFb(ds, vel * self.unit, tq * self.tq_unit, fault)
+            return fb
+        if self.listening and cid in self._listen_ids:
+            self._heard(msg)
+            return None
         if self.network is None:
             self.ignored["before start"] += 1
             return None
@@ -405,14 +446,80 @@ class Cia402Profile(MotorProfile):
             if msg.dlc != 1:
                 self.ignored["heartbeat length"] += 1
                 return None
-            if msg.data[0] == 0 and self.nmt_state:
-                log.warning("CiA 402 drive node %d: boot-up while running (the drive restarted: its mapping is "
-                            "gone until the service starts again)", self.node_id)
-                self.nmt_state = ""
+            st = msg.data[0] & 0x7F
+            if st in (0x00, 0x7F) and self._started and not self.lost:
+                self.network.notify(cid, msg.data, msg.timestamp)
+                return self._restarted("boot-up" if st == 0 else "heartbeat pre-operational")
         self.network.notify(cid, msg.data, msg.timestamp)
         return None
 
+    def _restarted(self, why: str) -> MotorFb | None:
+        """The drive restarted while running (module docstring): FAULT now, no RPDO until ``setup_again``."""
+        self.lost = why
+        self.nmt_state = ""
+        self.state = NRTSO
+        self.log.warning("CiA 402 drive node %d: %s while running: the drive restarted, its PDO mapping, mode and "
+                         "state are gone; no RPDO (no torque) until a reset sets it up again", self.node_id, why)
+        fb = self.last_fb  # its latest speed (no TPDO follows), the state FAULT: the service latches DRIVER_FAULT
+        return None if fb is None else MotorFb(_D_FAULT, fb.w_m, 0.0, _INTERNAL)
+
+    def setup_again(self, io: ProfileIO) -> None:
+        """The start's set-up again (SDO, NMT, the first TPDO) on a drive that restarted (``lost``); a HilError
+        (one line) leaves it lost."""
+        why, self.lost = self.lost, ""
+        self._started = False
+        self.first_feedback = self.last_fb = None
+        self.state, self.fault, self.error_code, self._last_emcy = NRTSO, MotorFault.NONE, 0, -1
+        try:
+            self.open(io)
+        except HilError:
+            self.lost = why
+            raise
+        self.log.info("CiA 402 drive node %d: set up again after its %s", self.node_id, why)
+
+    # --- a listener -----------------------------------------------------------------------------------
+    def listen(self) -> None:
+        """A listen-only decoder of the drive's frames (module docstring); the NMT and SDO frames it hears tell
+        it the rated torque and a set-up after a restart."""
+        import canopen
+
+        self.listening = True
+        self.log = QUIET
+        try:
+            od = canopen.import_od(eds_path(self.cfg), self.node_id)
+        except Exception as exc:
+            raise HilError(f"drivers.motor.cia402.eds = {eds_path(self.cfg)}: {type(exc).__name__}: {exc}") from None
+        self._tpdo = struct.Struct(_layout(od, (0x6041, 0x606C, 0x6077)))
+        if self.c.rated_torque > 0:
+            self._set_rated(self.c.rated_torque, "drivers.motor.cia402.rated_torque")
+        net = self.network = canopen.Network()  # no bus: never sends
+        node = self.node = canopen.RemoteNode(self.node_id, od)
+        net.add_node(node)
+        node.emcy.add_callback(self._on_emcy)
+        self._listen_ids = frozenset((self.sdo_tx_id, self.ids["NMT"]))
+        self.rx_ids = self.rx_ids | self._listen_ids
+        self._started = True  # a listener joins a running drive
+
+    def _heard(self, msg: can.Message) -> None:
+        """A listener's NMT or SDO frame: NMT Start of this node ends a restart; the drive's expedited upload
+        answer for 0x6076 gives the rated torque (CiA 301: command 0x43-0x4F, index, sub, up to 4 bytes)."""
+        d = msg.data
+        if msg.arbitration_id == self.ids["NMT"]:
+            if len(d) == 2 and d[0] == 0x01 and d[1] in (0, self.node_id):
+                self.lost, self.state = "", NRTSO
+            return
+        if len(d) == 8 and d[0] & 0xE3 == 0x43 and d[1] | d[2] << 8 == 0x6076 and d[3] == 0:
+            size = 4 - ((d[0] >> 2) & 3)
+            rated = int.from_bytes(bytes(d[4:4 + size]), "little")
+            if rated > 0:
+                self._set_rated(rated / 1000.0, "0x6076 (the start's SDO answer, heard)")
+
     def write(self, cycle: int, request: DriverRequest, mode: MotorMode, tau_m: float) -> Sequence[can.Message]:
+        if self.lost:  # a restarted drive: no RPDO into its unknown mapping; the heartbeat and SYNC go on
+            if cycle >= self._hb_due or cycle < self._hb_due - self.hb_every:
+                self._hb_due = cycle + self.hb_every
+                return (self._hb, self._sync)
+            return (self._sync,)
         if request == _FAULT_RESET:
             cw = CW_FAULT_RESET  # bit 7 held while asked: its 0 -> 1 edge is the reset (after a cycle without it)
         else:
@@ -431,6 +538,8 @@ class Cia402Profile(MotorProfile):
     def final(self) -> Sequence[can.Message]:
         """Quick stop (from Operation enabled), then Disable voltage, each applied at its SYNC; the heartbeat
         stops with the service (the drive's consumer then acts, on a drive left enabled by anyone)."""
+        if self.lost:
+            return []
         pack = self._rpdo.pack
         out = []
         if self.state == OE:

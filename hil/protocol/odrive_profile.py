@@ -187,6 +187,11 @@ class ODriveProfile(MotorProfile):
         self.axis_error = self.error_code = error
         self.axis_state = state
 
+    def listen(self) -> None:
+        """A listener (hil monitor, hil report of a CAN log): IDLE without an error is READY, as the service
+        sees it once its start sent the controller modes (it sends them at every start)."""
+        self.modes_sent = True
+
     def drive_state(self) -> tuple[DriverState, MotorFault]:
         """The latest heartbeat as the service's (DriverState, MotorFault)."""
         if self.axis_error and not self.idle_watchdog:

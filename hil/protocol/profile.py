@@ -101,6 +101,25 @@ class MotorProfile:
         self.ignored: Counter[str] = Counter()  # frames ignored, by reason
         self.error_code = 0
         self.first_feedback: MotorFb | None = None  # a feedback the start already had (the first cycle's)
+        self.lost = ""  # why the drive's set-up is gone (it restarted while running): "" while it holds
+
+    @classmethod
+    def listener(cls, cfg: Any, period: float) -> "MotorProfile":
+        """A profile that only decodes the drive's frames (`hil monitor`, `hil report` of a CAN log): ``take``
+        only, never ``open`` / ``write``."""
+        p = cls(cfg, period)
+        p.listen()
+        return p
+
+    def listen(self) -> None:
+        """Make this profile a listener (``listener``): what the service's start would have learnt of the drive,
+        from the config and the frames it hears."""
+
+    def setup_again(self, io: ProfileIO) -> None:
+        """A drive that restarted (``lost``): the start's set-up again, on the operator's reset (blocking, as
+        ``open``; a HilError leaves it lost)."""
+        self.lost = ""
+        self.open(io)
 
     # --- the start ---------------------------------------------------------------------------------
     def open(self, io: ProfileIO) -> None:
@@ -186,6 +205,12 @@ def make_profile(cfg: Any, period: float) -> MotorProfile | None:
     """The motor drive's profile for ``cfg`` (None for the native drive.dbc drive)."""
     cls = profile_class(cfg.drivers.motor.protocol)
     return None if cls is None else cls(cfg, period)
+
+
+def make_listener(cfg: Any) -> MotorProfile | None:
+    """The motor drive's profile for ``cfg`` as a listener (None for the native drive: drive.dbc's MotorFb)."""
+    cls = profile_class(cfg.drivers.motor.protocol)
+    return None if cls is None else cls.listener(cfg, 1.0 / cfg.service.rate_hz)
 
 
 def with_error_column(profile: MotorProfile, extra: Callable[[], Sequence[float]] | None) -> Callable[[], Sequence[float]]:

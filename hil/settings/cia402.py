@@ -20,6 +20,10 @@
       sdo_timeout: 0.5           # s the controller waits for one SDO answer at start
       start_timeout: 5.0         # s the start's set-up (NMT, SDO mapping, mode check) may take in all
       eds: ""                    # the drive's EDS file; "" = the shipped virtual drive's dbc/cia402_drive.eds
+      rated_torque: 0.0          # N m, the drive's rated torque 0x6076 as commissioned (0: not stated). Set, the
+                                 #   service's start refuses a drive whose 0x6076 differs (by over 1 mN m), and a
+                                 #   listener (hil monitor, hil report of a CAN log) scales 0x6077 by it without
+                                 #   having heard the start's SDO; 0: a listener knows it only from that SDO answer
 
 Units: the target torque 0x6071 and the torque actual value 0x6077 are per mille of the rated torque
 0x6076 (mN m), which the controller reads from the drive at start; the statusword/controlword follow
@@ -47,6 +51,7 @@ class Cia402Config:
     sdo_timeout: float = 0.5  # s
     start_timeout: float = 5.0  # s
     eds: str = ""
+    rated_torque: float = 0.0  # N m (0: not stated)
 
 
 def load_cia402(sec: Section) -> Cia402Config:
@@ -61,6 +66,7 @@ def load_cia402(sec: Section) -> Cia402Config:
         sdo_timeout=sec.number("sdo_timeout", d.sdo_timeout, lo=0.001, hi=60.0),
         start_timeout=sec.number("start_timeout", d.start_timeout, lo=0.01, hi=600.0),
         eds=sec.string("eds", d.eds),
+        rated_torque=sec.number("rated_torque", d.rated_torque, lo=0.0, hi=1e5),
     )
     sec.finish()
     return out

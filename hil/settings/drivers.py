@@ -33,6 +33,7 @@
           sdo_timeout: 0.5
           start_timeout: 5.0
           eds: ""
+          rated_torque: 0.0
         odrive:                    # protocol odrive only (hil/settings/odrive.py documents each key)
           heartbeat_rate: 0.01
           torques_rate: 0.01

@@ -1,0 +1,133 @@
+"""`hil monitor` (BusView) and `hil report` of a CAN log (telemetry_from_log) with a motor drive of another
+protocol than drive.dbc's (issue 23): the CiA 402 drive's TPDO1 and the ODrive axis' frames decoded through the
+profile the service uses (hil.protocol.profile.make_listener), under the lockstep bench in one process (the
+frames as a CAN bus carries them), against the service's own decoding and the virtual drive's own state."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import can
+import numpy as np
+import pytest
+from rigs import Rig, config, scenario
+
+from hil.console.replay import telemetry_from_log
+from hil.console.view import BusView
+from hil.protocol.codec import get_codec
+from hil.protocol.recording import CanRecorder
+
+RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 3.0, "initial": {"w_m": 30.0, "w_f": 30.0}}
+
+
+def _listener(rig: Rig) -> can.BusABC:
+    return can.Bus(interface="virtual", channel=rig.hw_bus.channel_id)
+
+
+def _feed(view: BusView, bus: can.BusABC) -> None:
+    while (m := bus.recv(0)) is not None:
+        view.take(m)
+
+
+def _step_watching(rig: Rig, view: BusView, bus: can.BusABC, n: int) -> list[tuple]:
+    """n lockstep cycles; after each service cycle (before the hardware answers) the view's MotorFb and the
+    service's own latest MotorFb, both having seen the same frames."""
+    out = []
+    for _ in range(n):
+        rig.svc.cycle()
+        _feed(view, bus)
+        out.append((view.latest.get("MotorFb"), rig.svc.mon.mfb))
+        rig.hw.poll()
+        rig.hw.advance()
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper-viscous-cia402", "paper-viscous-odrive"])
+def test_the_monitor_shows_the_profiles_motor_feedback_as_the_service_decodes_it(name):
+    """Fact: a listener that heard the run from the start shows, cycle by cycle, the very MotorFb (state, w_m,
+    tau_m, fault) the service decoded from the same frames (CiA 402: TPDO1 by the EDS's layout, 0x606C x
+    velocity_unit, 0x6077 x the rated torque of the start's SDO answer; ODrive: its DBC, turns/s x 2 pi); the
+    drive ENABLED while driving; the profile's own frames (SYNC, RPDO, heartbeats, SDO, ODrive commands) are
+    neither unknown nor bad, and no E2E failure."""
+    rig = Rig(config(name=name), scenario(RUN_30))
+    bus = rig.spy  # on the bus since before the start: it heard the start's SDO (CiA 402's 0x6076)
+    try:
+        view = BusView(get_codec(), rig.cfg)
+        pairs = _step_watching(rig, view, bus, 400)
+        both = [(a, b) for a, b in pairs if b is not None]
+        assert len(both) >= 390
+        for seen, svc in both[-300:]:
+            assert seen == svc  # the same dataclass values: state, w_m, tau_m, fault
+        snap = view.snapshot()
+        assert rig.svc.driving and snap["drives"]["motor_state"] == "ENABLED"
+        assert snap["values"]["w_m"] == pytest.approx(rig.svc.mon.mfb.w_m) and abs(snap["values"]["w_m"]) > 1.0
+        assert snap["values"]["tau_m"] is not None and abs(snap["values"]["tau_m"]) > 0.0
+        assert snap["messages"]["MotorFb"]["ok"] >= 390 and snap["messages"]["MotorFb"]["bad"] == 0
+        assert snap["bus"]["unknown_id"] == 0 and sum(snap["e2e"].values()) == 0
+        md = snap["motor_drive"]
+        assert md["protocol"] == name.rsplit("-", 1)[1] and md["error_code"] == 0 and md["restarted"] == ""
+        if name.endswith("cia402"):
+            assert md["rated_torque"] == pytest.approx(rig.cfg.motor.torque_max)
+            assert md["rated_source"].startswith("0x6076")
+    finally:
+        rig.close()
+
+
+def test_a_cia402_listener_joining_a_running_drive_scales_torque_only_by_a_stated_rated_torque():
+    """Fact: a listener that missed the start's SDO knows 0x6077's unit only from drivers.motor.cia402.
+    rated_torque: the shipped config states it (7.2 N m, the drive's 0x6076) and the view's tau_m is then the
+    service's; without it tau_m is absent (null), never a guess, while w_m and the state are still shown."""
+    rig = Rig(config(name="paper-viscous-cia402"), scenario(RUN_30))
+    try:
+        rig.step(200)
+        stated = rig.cfg
+        unstated = dataclasses.replace(stated, drivers=dataclasses.replace(
+            stated.drivers, motor=dataclasses.replace(stated.drivers.motor, cia402=dataclasses.replace(
+                stated.drivers.motor.cia402, rated_torque=0.0))))
+        assert stated.drivers.motor.cia402.rated_torque == pytest.approx(stated.motor.torque_max)
+        buses = [_listener(rig), _listener(rig)]
+        views = [BusView(get_codec(), stated), BusView(get_codec(), unstated)]
+        for _ in range(50):
+            rig.svc.cycle()
+            for v, b in zip(views, buses):
+                _feed(v, b)
+            rig.hw.poll()
+            rig.hw.advance()
+        svc_fb = rig.svc.mon.mfb
+        a, b = (v.snapshot() for v in views)
+        assert a["values"]["tau_m"] == pytest.approx(svc_fb.tau_m) and a["values"]["w_m"] == pytest.approx(svc_fb.w_m)
+        assert a["motor_drive"]["rated_source"] == "drivers.motor.cia402.rated_torque"
+        assert b["values"]["tau_m"] is None and b["motor_drive"]["rated_source"] is None
+        assert b["values"]["w_m"] == pytest.approx(svc_fb.w_m) and b["drives"]["motor_state"] == "ENABLED"
+        for bus in buses:
+            bus.shutdown()
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("name", ["paper-viscous-cia402", "paper-viscous-odrive"])
+def test_report_of_a_profile_runs_can_log_rebuilds_the_services_telemetry(tmp_path, name):
+    """Fact: the service's CAN log of a run with a CiA 402 / ODrive motor drive, replayed (`hil report`'s
+    telemetry_from_log with that config), gives per cycle the w_m, tau_m (the profile's feedback), w_f, w_o,
+    i_clutch and the sent torque of the service's own telemetry of that cycle, and motor_error 0; no frame
+    counted bad (the profile's frames are its own, not unknown)."""
+    path = str(tmp_path / "bus.blf")
+    rec = CanRecorder(path)
+    rig = Rig(config(name=name), scenario(RUN_30), can_log=rec)
+    try:
+        rig.step(600)
+    finally:
+        rig.close()
+    ref = rig.tel.columns_dict()
+    tel, info = telemetry_from_log(path, rig.cfg)
+    assert info["bad_frames"] == 0 and info["lockstep_cycles"] and "profile_ignored" in info
+    idx = {int(c): k for k, c in enumerate(ref["cycle"])}
+    # (the last row left out: the exit's final frames, torque 0, close the log after the last telemetry row)
+    rows = [(k, idx[int(c)]) for k, c in enumerate(tel["cycle"]) if int(c) in idx][:-1]
+    assert len(rows) >= 550
+    a, b = np.array([k for k, _ in rows]), np.array([j for _, j in rows])
+    for col in ("w_m", "tau_m", "w_f", "w_o", "i_clutch"):
+        assert np.allclose(tel[col][a], np.asarray(ref[col])[b], atol=1e-9), col
+    assert np.abs(tel["w_m"][a]).max() > 1.0 and np.abs(tel["tau_m"][a]).max() > 0.0
+    assert np.allclose(tel["tau_out"][a], np.round(np.asarray(ref["tau_out"])[b], 3), atol=1e-9)
+    assert set(tel["motor_error"]) == {0.0}
