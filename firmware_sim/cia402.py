@@ -143,6 +143,7 @@ class Cia402Drive(DriveNode):
         self._hb_ms = 0  # 0x1017
         self._abort = 1  # 0x6007
         self._operational = False
+        self._live = False  # the node has driven the core since its boot (the core's own boot is then seen)
         self._consumer()
         if announce:
             self._out.append(can.Message(arbitration_id=0x700 + self.node_id, data=b"\x00", is_extended_id=False))
@@ -162,6 +163,14 @@ class Cia402Drive(DriveNode):
             self._boot(t)
         self._was_powered = on
         return on
+
+    def _core_booted(self, t: float) -> None:
+        """The core rebooted under the node (a power cycle the hardware does not hand the node, its frames held
+        off meanwhile: the core back DISABLED with no request since): the node boots with it (the EDS's values,
+        no PDO mapped, pre-operational, its boot-up sent)."""
+        core = self.core
+        if self._live and core.last_request == DriverRequest.NONE and core.state == DriverState.DISABLED:
+            self._boot(t)
 
     # --- OD hooks (SDO) -----------------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> Any:
@@ -256,6 +265,8 @@ class Cia402Drive(DriveNode):
     def receive(self, msg: can.Message, t: float) -> Sequence[can.Message]:
         if not (self.core.powered and self._was_powered) and not self._power(t):
             return ()
+        if self._live:
+            self._core_booted(t)
         cid = msg.arbitration_id
         op = self._operational
         if op and cid == self._sync_cob:
@@ -353,6 +364,7 @@ class Cia402Drive(DriveNode):
         self.transitions.append((t, STATE_NAMES[old], STATE_NAMES[new], why))
         log.info("t=%.4f s CiA 402 drive node %d: %s -> %s (%s)", t, self.node_id, STATE_NAMES[old], STATE_NAMES[new], why)
         core = self.core
+        self._live = True
         if new == OE:
             core.on_request(DriverRequest.READY, t)
             core.on_request(DriverRequest.ENABLE, t)
@@ -449,6 +461,8 @@ class Cia402Drive(DriveNode):
         core = self.core
         if not (core.powered and self._was_powered) and not self._power(t):
             return ()
+        if self._live:
+            self._core_booted(t)
         if core.state == DriverState.FAULT and self.state != F:  # a protection or an injected fault
             self._fault(EMCY_OF_FAULT.get(core.fault, 0x6100), t, f"drive fault {core.fault.name}")
         if self._hb_id >= 0 and self._hb_last > -math.inf and not self._hb_lost \

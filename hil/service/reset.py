@@ -10,6 +10,12 @@ The decisions are the fault policy's (``hil.service.safety``: ``present_causes``
 * at the start (INIT) drivers latched in CMD_TIMEOUT (this controller was absent, the drives stayed up) get
   one FAULT_RESET, verified within ``reset_timeout``; then the normal INIT rules.
 
+* a motor drive that restarted while the service ran (a CiA 402 drive's boot-up: ``MotorProfile.lost``) has lost
+  its set-up: the reset first runs the start's set-up again (``setup``: SDO, NMT, the first feedback; blocking,
+  as at the start, within the profile's start_timeout; the state is latched, torque 0, so no lost time is
+  judged meanwhile), then verifies within ``reset_timeout`` that every driver reports fresh and out of FAULT;
+  a set-up that fails refuses the reset (one line) and the drive stays lost.
+
 An accepted reset clears the monitor's windows and the link's failure count, then hands over to the
 service (``accepted``: its own flags, the state machine's reset, the controller's).
 """
@@ -19,19 +25,42 @@ from __future__ import annotations
 import logging
 from typing import Callable
 
+from hil.errors import HilError
 from hil.service import safety
 
 log = logging.getLogger("hil.service")
+
+
+def drive_setup(profile, io: Callable[[], object], mon) -> Callable[[], str | None] | None:
+    """The reset's first step for a motor drive that restarted (``profile.lost``; None without a profile): the
+    start's set-up again through ``io()`` (a ProfileIO), its first feedback to the monitor. The step returns
+    None (nothing to set up), "" (done) or why it failed."""
+    if profile is None:
+        return None
+
+    def setup() -> str | None:
+        if not profile.lost:
+            return None
+        try:
+            profile.setup_again(io())
+        except HilError as exc:
+            return f"the motor drive's set-up after its restart ({exc})"
+        if profile.first_feedback is not None:
+            mon.take_motor(profile.first_feedback)
+        return ""
+
+    return setup
 
 
 class ResetProcedure:
     """The reset's state: a pending request, the verification deadline, the start's reset targets."""
 
     def __init__(self, sm, mon, link, lim: safety.Limits, cause: Callable[[], str],
-                 accepted: Callable[[int], None]):
+                 accepted: Callable[[int], None], setup: Callable[[], str | None] | None = None):
         self.sm, self.mon, self.link, self.lim = sm, mon, link, lim
         self.cause = cause  # the causes the controller itself sees present ("" none)
         self.accepted = accepted  # the service's part of an accepted reset, with the cycle
+        self.setup = setup  # a restarted motor drive set up again: None nothing to do, "" done, else why it failed
         self.requested: str | bool = False  # the source of a pending request
         self.deadline: int | None = None  # verifying the drivers' FAULT_RESET until this cycle
         self.start_targets: tuple[str, ...] = ()  # drivers sent FAULT_RESET at the start (safety.start_resets)
@@ -81,6 +110,14 @@ class ResetProcedure:
         sm = self.sm
         if sm.state not in safety.LATCHED:
             log.info("%s ignored: state %s has no latched fault", source, sm.state.name)
+            return
+        done = self.setup() if self.setup is not None else None
+        if done:
+            sm.reset(done)  # the set-up failed: refused, logged
+            return
+        if done == "":  # set up again: the drivers' frames since then decide (progress)
+            self.deadline = cycle + self.lim.reset_cycles
+            log.info("%s: the motor drive set up again, verifying within %g s", source, self.lim.reset_timeout)
             return
         cause = self.cause()
         if cause:

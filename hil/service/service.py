@@ -59,7 +59,7 @@ from hil.service.estimator import make_estimator
 from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
-from hil.service.reset import ResetProcedure
+from hil.service.reset import ResetProcedure, drive_setup
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import CycleRecorder, MeasuredTerms, NullTelemetry, TelemetrySink, command_columns
 from hil.service.timing import CycleTimes, RateWatch
@@ -160,7 +160,8 @@ class Service:
         self.driving = False
         self.en = safety.Enabling()  # RUNNING entered, waiting for the drivers to report ENABLED
         self._init_cycle: int | None = None
-        self.resets = ResetProcedure(self.sm, mon, link, self.lim, self._own_cause, self._reset_accepted)
+        setup = drive_setup(self.profile, lambda: ProfileIO(link.send_frame, link.poll_frame, self.peer), mon)
+        self.resets = ResetProcedure(self.sm, mon, link, self.lim, self._own_cause, self._reset_accepted, setup)
         self._run_req = False
         self.run_wanted = self.enable_mode == "auto"
         self._stop_reason = ""
