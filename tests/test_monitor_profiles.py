@@ -131,3 +131,23 @@ def test_report_of_a_profile_runs_can_log_rebuilds_the_services_telemetry(tmp_pa
     assert np.abs(tel["w_m"][a]).max() > 1.0 and np.abs(tel["tau_m"][a]).max() > 0.0
     assert np.allclose(tel["tau_out"][a], np.round(np.asarray(ref["tau_out"])[b], 3), atol=1e-9)
     assert set(tel["motor_error"]) == {0.0}
+
+
+@pytest.mark.parametrize("name", ["paper-viscous-cia402", "paper-viscous-odrive"])
+def test_identify_rebuilds_its_rows_from_a_profile_runs_can_log(tmp_path, name):
+    """Fact: `hil identify --can-log` (from_can_log with the config) of a bench run's CAN log (simulated times)
+    with a CiA 402 / ODrive motor drive: one row per control period, every row's w_m and tau_m the service's own
+    telemetry values (the profile's feedback); read as drive.dbc alone (no config) the log has no MotorFb: the
+    one-line refusal it always gave."""
+    from hil.bench.can_backend import run_can
+    from hil.identify.record import RecordError, from_can_log
+
+    cfg = config(name=name)
+    path = str(tmp_path / "run.blf")
+    tel, _ = run_can(cfg, scenario({**RUN_30, "duration": 0.6}), "baseline", can_log=path)
+    rec = from_can_log(path, 1.0 / cfg.service.rate_hz, cfg=cfg)
+    assert rec.n >= 590 and rec.dt == pytest.approx(1e-3)
+    assert np.isin(rec.w_m, np.asarray(tel["w_m"])).all() and np.isin(rec.tau_m, np.asarray(tel["tau_m"])).all()
+    assert np.abs(rec.w_m).max() > 1.0
+    with pytest.raises(RecordError, match="no MotorFb frame"):
+        from_can_log(path, 1.0 / cfg.service.rate_hz)

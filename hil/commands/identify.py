@@ -37,7 +37,7 @@ def _identify(args) -> int:
     if not os.path.isdir(out_dir):
         raise HilError(f"--out {args.out}: folder {out_dir} does not exist")
     dt = 1.0 / base.service.rate_hz
-    rec = from_csv(args.telemetry, dt) if args.telemetry else from_can_log(args.can_log, dt)
+    rec = from_csv(args.telemetry, dt) if args.telemetry else from_can_log(args.can_log, dt, cfg=base)
     log = (lambda line: print(line, flush=True)) if args.verbose else None
     ident = identify(base, rec, hold_out=args.hold_out, segment=args.segment, log=log)
     source = os.path.basename(args.telemetry or args.can_log)

@@ -51,7 +51,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     from hil.protocol.codec import get_codec
     from hil.protocol.errors import ProtocolError
     from hil.protocol.profile import make_listener
-    from hil.protocol.recording import read_log
+    from hil.protocol.recording import decode_log
     from hil.service.telemetry import MeasuredTerms
 
     codec = get_codec(cfg.can.dbc or None)
@@ -60,9 +60,6 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     terms = MeasuredTerms(p, cfg.clutch.type, cfg.control.slip_floor, period, cfg.service.derivative_tau)
     rx = codec.receiver_for(cfg.can)
     profile = make_listener(cfg)  # None: drive.dbc's MotorFb
-    pids = profile.rx_ids if profile is not None else frozenset()
-    pknown = (frozenset(f.frame_id for f in type(profile).frames(cfg)) - set(codec.by_id)) if profile is not None \
-        else frozenset()
     latest: dict[str, Any] = {}
     rows: list[tuple] = []
     bad = frames = 0
@@ -70,19 +67,13 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     counted = -1
     t0 = NAN
     try:
-        for msg in read_log(path):
+        for fr in decode_log(path, codec, rx, profile):
             frames += 1
-            cid = msg.arbitration_id
-            if (cid in pids or cid in pknown) and not msg.is_extended_id and not msg.is_error_frame:
-                pl = profile.take(msg) if cid in pids else None
-                if pl is not None:
-                    latest["MotorFb"] = pl
-                continue
-            pl = rx.check(msg)
-            if pl is None:
+            if fr.payload is None:
                 bad += 1
                 continue
-            name = pl.__class__.__name__
+            name = fr.name
+            pl = fr.payload
             if name == "Sync":
                 cycle = pl.cycle if cycle is None else M.unwrap_cycle(cycle, pl.cycle)
                 continue
@@ -98,8 +89,8 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
             if rows and cycle is not None and rows[-1][-1] == k:
                 continue  # a second DriveCmd in one Sync's cycle (the final frames at exit): the cycle has its row
             if t0 != t0:
-                t0 = msg.timestamp
-            t = k * period if cycle is not None else msg.timestamp - t0
+                t0 = fr.timestamp
+            t = k * period if cycle is not None else fr.timestamp - t0
             i_cmd = pl.i_clutch_cmd if pl.clutch_mode != M.ClutchMode.RELEASE else 0.0
             T_L = d.T_hat
             s = p.a * (e.w_f - m.w_m)  # slip by Willis, as the service's telemetry
@@ -125,5 +116,5 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
         raise HilError(f"{path}: fewer than 2 cycles with a speed reference and speeds")
     info = {"frames": frames, "bad_frames": bad, "rows": len(tel["t"]), "lockstep_cycles": cycle is not None}
     if profile is not None:
-        info["profile_ignored"] = dict(profile.ignored)
+        info["profile_ignored"] = dict(profile.ignored)  # ("frames" counts drive.dbc's and the drive's feedback)
     return tel, info

@@ -334,11 +334,23 @@ class LoggedFrame:
 
 
 def decode_log(path: str | os.PathLike[str], codec: Codec | None = None,
-               receiver: Receiver | None = None) -> Iterator[LoggedFrame]:
-    """Decode a recorded log with the project's checks (a monitor receiver: every message, counters too)."""
+               receiver: Receiver | None = None, profile: Any = None) -> Iterator[LoggedFrame]:
+    """Decode a recorded log with the project's checks (a monitor receiver: every message, counters too).
+    ``profile``: the motor drive's profile as a listener (``hil.protocol.profile.make_listener``, None: the
+    native drive): the frames of its ids are decoded by it, its feedback yielded as a MotorFb (the drive's
+    other frames, and those it ignored and counted, are not yielded: they are neither drive.dbc's nor bad)."""
     codec = codec or get_codec()
     rx = receiver or codec.receiver()
+    pids = profile.rx_ids if profile is not None else frozenset()
+    pknown = frozenset(f.frame_id for f in type(profile).frames(profile.cfg)) - set(codec.by_id) \
+        if profile is not None else frozenset()
     for msg in read_log(path):
+        cid = msg.arbitration_id
+        if (cid in pids or cid in pknown) and not msg.is_extended_id and not msg.is_error_frame:
+            fb = profile.take(msg) if cid in pids else None
+            if fb is not None:
+                yield LoggedFrame(msg.timestamp, cid, "MotorFb", fb, None, tx=not msg.is_rx)
+            continue
         rx.last_failure = None
         payload = rx.check(msg)
         spec = codec.by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
