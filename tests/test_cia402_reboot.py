@@ -12,7 +12,9 @@ import struct
 import can
 from rigs import Rig, config, scenario
 
+from hil.console.view import BusView
 from hil.protocol import cia402 as P
+from hil.protocol.codec import get_codec
 from hil.service.state import Fault, State
 
 CFG = "paper-viscous-cia402"
@@ -84,6 +86,17 @@ def test_a_drive_that_reboots_is_left_without_torque_until_a_reset_sets_it_up_ag
         assert svc.state in (State.FAULT, State.SAFE_STOP) and rig.col("tau_out")[-1] == 0.0
         assert rig.hw.plant.tau_m == 0.0
         _reset_sets_it_up_again(rig, lis)
+        # hil monitor's view of the same frames: the restart shown, then the set-up again (its NMT Start heard)
+        view = BusView(get_codec(), rig.cfg)
+        frames = lis.read()
+        for m in frames[:k_boot + 5]:
+            view.take(m)
+        snap = view.snapshot()
+        assert snap["motor_drive"]["restarted"] == "boot-up" and snap["drives"]["motor_state"] == "FAULT"
+        for m in frames[k_boot + 5:]:
+            view.take(m)
+        snap = view.snapshot()
+        assert snap["motor_drive"]["restarted"] == "" and snap["drives"]["motor_state"] == "ENABLED"
     finally:
         lis.close()
         rig.close()

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from rigs import Rig, config, scenario
 
+from hil.console import tui
 from hil.console.replay import telemetry_from_log
 from hil.console.view import BusView
 from hil.protocol.codec import get_codec
@@ -66,6 +67,8 @@ def test_the_monitor_shows_the_profiles_motor_feedback_as_the_service_decodes_it
         assert snap["bus"]["unknown_id"] == 0 and sum(snap["e2e"].values()) == 0
         md = snap["motor_drive"]
         assert md["protocol"] == name.rsplit("-", 1)[1] and md["error_code"] == 0 and md["restarted"] == ""
+        line = next(x for x in tui.render(snap) if x.startswith("motor drive "))
+        assert line.startswith(f"motor drive {md['protocol']} node 1  error 0x0")
         if name.endswith("cia402"):
             assert md["rated_torque"] == pytest.approx(rig.cfg.motor.torque_max)
             assert md["rated_source"].startswith("0x6076")

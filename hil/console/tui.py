@@ -78,6 +78,13 @@ def render(snap: dict, history: History | None = None, source: str = "", width: 
     lines.append(f"drives      motor {d['motor_state'] or '-'} ({d['motor_fault'] or '-'}) {d['motor_mode'] or '-'}   "
                  f"clutch {d['clutch_state'] or '-'} ({d['clutch_fault'] or '-'}) {d['clutch_mode'] or '-'}   "
                  f"encoder {d['encoder_status'] or '-'}")
+    md = snap.get("motor_drive")
+    if md is not None:  # a motor drive of its own protocol (CiA 402, ODrive): decoded by the service's profile
+        extra = f"  RESTARTED ({md['restarted']}): its set-up gone until the controller's reset" if md["restarted"] else ""
+        rated = f"  rated {_f(md['rated_torque'], 3)} N m ({md['rated_source'] or 'unknown: tau_m not shown'})" \
+            if "rated_torque" in md else ""
+        lines.append(f"motor drive {md['protocol']} node {md['node_id']}  error 0x{md['error_code']:X}  ignored "
+                     f"{sum(md['ignored'].values())}{rated}{extra}")
     lines.append(f"speed       w_ref {_f(v['w_ref'])}  w_o {_f(v['w_o'])}  e {_f(v['e'])}  w_m {_f(v['w_m'])}  "
                  f"w_f {_f(v['w_f'])}  slip {_f(v['slip'])}  rad/s")
     lines.append(f"torque      tau_cmd {_f(v['tau_cmd'], 3)}  tau_m {_f(v['tau_m'], 3)}  T_hat {_f(v['T_hat'], 3)}  N m")
