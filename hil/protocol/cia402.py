@@ -470,12 +470,14 @@ class Cia402Profile(MotorProfile):
         self._started = False
         self.first_feedback = self.last_fb = None
         self.state, self.fault, self.error_code, self._last_emcy = NRTSO, MotorFault.NONE, 0, -1
+        t0 = time.monotonic()
         try:
             self.open(io)
         except HilError:
             self.lost = why
             raise
-        self.log.info("CiA 402 drive node %d: set up again after its %s", self.node_id, why)
+        self.log.info("CiA 402 drive node %d: set up again after its %s in %.0f ms", self.node_id, why,
+                      (time.monotonic() - t0) * 1e3)
 
     # --- a listener -----------------------------------------------------------------------------------
     def listen(self) -> None:

@@ -29,11 +29,14 @@ from hil.errors import HilError
 from hil.service import safety
 
 log = logging.getLogger("hil.service")
+SETUP_DONE = -(10 ** 12)  # the deadline's mark: a drive's set-up again just done, counted from the next cycle
 
 
-def drive_setup(profile, io: Callable[[], object], mon) -> Callable[[], str | None] | None:
+def drive_setup(profile, io: Callable[[], object], mon, rx) -> Callable[[], str | None] | None:
     """The reset's first step for a motor drive that restarted (``profile.lost``; None without a profile): the
-    start's set-up again through ``io()`` (a ProfileIO), its first feedback to the monitor. The step returns
+    start's set-up again through ``io()`` (a ProfileIO), its first feedback to the monitor; the drive.dbc frames
+    that came meanwhile were dropped by the set-up (as at the start), so the receiver ``rx`` forgets their
+    counters (the next frame resynchronises: the gap is this controller's, not a sender's). The step returns
     None (nothing to set up), "" (done) or why it failed."""
     if profile is None:
         return None
@@ -45,6 +48,7 @@ def drive_setup(profile, io: Callable[[], object], mon) -> Callable[[], str | No
             profile.setup_again(io())
         except HilError as exc:
             return f"the motor drive's set-up after its restart ({exc})"
+        rx.reset()
         if profile.first_feedback is not None:
             mon.take_motor(profile.first_feedback)
         return ""
@@ -65,6 +69,7 @@ class ResetProcedure:
         self.deadline: int | None = None  # verifying the drivers' FAULT_RESET until this cycle
         self.start_targets: tuple[str, ...] = ()  # drivers sent FAULT_RESET at the start (safety.start_resets)
         self.start_until: int | None = None  # ... until this cycle; -1: the start's one try is spent
+        self._settle = 0  # cycles to let pass after a drive's set-up again before its reset_timeout counts
 
     @property
     def verifying(self) -> bool:
@@ -115,8 +120,9 @@ class ResetProcedure:
         if done:
             sm.reset(done)  # the set-up failed: refused, logged
             return
-        if done == "":  # set up again: the drivers' frames since then decide (progress)
-            self.deadline = cycle + self.lim.reset_cycles
+        if done == "":  # set up again: the drivers' frames since then decide (progress), from the next cycle on
+            self.deadline = SETUP_DONE  # (the set-up blocked: on the wall clock the next cycle is many periods on)
+            self._settle = 2
             log.info("%s: the motor drive set up again, verifying within %g s", source, self.lim.reset_timeout)
             return
         cause = self.cause()
@@ -132,6 +138,11 @@ class ResetProcedure:
     def progress(self, cycle: int, h) -> None:
         """Latched: the drivers' FAULT_RESET verified (or not) by its deadline."""
         if self.deadline is None:
+            return
+        if self.deadline == SETUP_DONE:  # the cycles right after the blocking set-up: the wall clock's late tick,
+            self._settle -= 1  # then the one it skipped ahead to; the reset_timeout counts from there
+            if self._settle <= 0:
+                self.deadline = cycle + self.lim.reset_cycles
             return
         verdict = safety.reset_verification(h, cycle, self.link.req_cycle, self.deadline, self.lim)
         if verdict is None:

@@ -160,7 +160,7 @@ class Service:
         self.driving = False
         self.en = safety.Enabling()  # RUNNING entered, waiting for the drivers to report ENABLED
         self._init_cycle: int | None = None
-        setup = drive_setup(self.profile, lambda: ProfileIO(link.send_frame, link.poll_frame, self.peer), mon)
+        setup = drive_setup(self.profile, lambda: ProfileIO(link.send_frame, link.poll_frame, self.peer), mon, link.rx)
         self.resets = ResetProcedure(self.sm, mon, link, self.lim, self._own_cause, self._reset_accepted, setup)
         self._run_req = False
         self.run_wanted = self.enable_mode == "auto"
