@@ -65,6 +65,7 @@ EMCY_PDO_LENGTH = 0x8210  # PDO not processed due to length error
 EMCY_HEARTBEAT = 0x8130
 EMCY_INHIBIT = 0.1  # s between two EMCYs of the same code
 _ENABLED = DriverState.ENABLED
+_REQ_NONE = DriverRequest.NONE
 
 
 def _statusword(st: int) -> int:
@@ -169,7 +170,7 @@ class Cia402Drive(DriveNode):
         off meanwhile: the core back DISABLED with no request since): the node boots with it (the EDS's values,
         no PDO mapped, pre-operational, its boot-up sent)."""
         core = self.core
-        if self._live and core.last_request == DriverRequest.NONE and core.state == DriverState.DISABLED:
+        if self._live and core.last_request is _REQ_NONE and core.state == DriverState.DISABLED:
             self._boot(t)
 
     # --- OD hooks (SDO) -----------------------------------------------------------------------------
@@ -265,7 +266,7 @@ class Cia402Drive(DriveNode):
     def receive(self, msg: can.Message, t: float) -> Sequence[can.Message]:
         if not (self.core.powered and self._was_powered) and not self._power(t):
             return ()
-        if self._live:
+        if self._live and self.core.last_request is _REQ_NONE:  # (the hot path: one check per frame)
             self._core_booted(t)
         cid = msg.arbitration_id
         op = self._operational
@@ -461,7 +462,7 @@ class Cia402Drive(DriveNode):
         core = self.core
         if not (core.powered and self._was_powered) and not self._power(t):
             return ()
-        if self._live:
+        if self._live and core.last_request is _REQ_NONE:
             self._core_booted(t)
         if core.state == DriverState.FAULT and self.state != F:  # a protection or an injected fault
             self._fault(EMCY_OF_FAULT.get(core.fault, 0x6100), t, f"drive fault {core.fault.name}")
