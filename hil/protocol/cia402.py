@@ -405,7 +405,7 @@ class Cia402Profile(MotorProfile):
         self.fault = fault_of_code(e.code)
         if not repeat:  # one line per code (a repeated EMCY is counted, not logged again)
             self.log.warning("CiA 402 drive node %d: EMCY 0x603F = 0x%04X (%s), error register 0x%02X (a fault: %s)",
-                        self.node_id, e.code, e.get_desc() or "no description", e.register, self.fault.name)
+                             self.node_id, e.code, e.get_desc() or "no description", e.register, self.fault.name)
         else:
             self.ignored["EMCY repeated"] += 1
 
