@@ -15,7 +15,9 @@ from rigs import Rig, config, scenario
 from hil.console import tui
 from hil.console.replay import telemetry_from_log
 from hil.console.view import BusView
+from hil.protocol.busload import bus_load
 from hil.protocol.codec import get_codec
+from hil.protocol.fit import profile_bus_load
 from hil.protocol.recording import CanRecorder
 
 RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 3.0, "initial": {"w_m": 30.0, "w_f": 30.0}}
@@ -65,6 +67,9 @@ def test_the_monitor_shows_the_profiles_motor_feedback_as_the_service_decodes_it
         assert snap["values"]["tau_m"] is not None and abs(snap["values"]["tau_m"]) > 0.0
         assert snap["messages"]["MotorFb"]["ok"] >= 390 and snap["messages"]["MotorFb"]["bad"] == 0
         assert snap["bus"]["unknown_id"] == 0 and sum(snap["e2e"].values()) == 0
+        # the worst case is the bus's with the drive's frames, as check-config counts it (not drive.dbc's alone)
+        assert snap["bus"]["worst_case"] == pytest.approx(profile_bus_load(rig.cfg, get_codec(), type(view.profile)))
+        assert snap["bus"]["worst_case"] > bus_load(get_codec(), 1e6, 1000.0).fraction
         md = snap["motor_drive"]
         assert md["protocol"] == name.rsplit("-", 1)[1] and md["error_code"] == 0 and md["restarted"] == ""
         line = next(x for x in tui.render(snap) if x.startswith("motor drive "))

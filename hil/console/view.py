@@ -124,6 +124,9 @@ class BusView:
             if self.profile is not None:
                 self._pids = self.profile.rx_ids
                 self._pknown = frozenset(f.frame_id for f in type(self.profile).frames(cfg)) - set(codec.by_id)
+                from hil.protocol.fit import profile_bus_load
+
+                self.worst_case = profile_bus_load(cfg, codec, type(self.profile))  # what `hil check-config` holds
         if cfg is not None:
             from hil.model import Params
             from hil.service.telemetry import MeasuredTerms

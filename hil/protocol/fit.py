@@ -93,6 +93,18 @@ def config_problems(cfg: Config, codec: Codec, load: BusLoad | None = None) -> l
     return out
 
 
+def profile_bus_load(cfg: Config, codec: Codec, cls: type) -> float:
+    """The worst-case bus load (fraction of can.bitrate) of every frame on a bus with the profile ``cls``'s motor
+    drive: drive.dbc's without MotorFb (its Sync only where it runs: lockstep or service.sync), the profile's at
+    their rates."""
+    sync_on = cfg.service.clock == "lockstep" or cfg.service.sync
+    native = [s for s in codec.messages.values() if s.senders != ("MotorDriver",) and (s.name != "Sync" or sync_on)]
+    rate = cfg.service.rate_hz
+    bits = sum(frame_bits(s.length) / (s.period(1.0 / rate) or math.inf) for s in native)
+    bits += sum(frame_bits(f.length) * f.rate_hz for f in cls.frames(cfg))
+    return bits / cfg.can.bitrate
+
+
 def profile_problems(cfg: Config, codec: Codec, cls: type | None = None) -> list[str]:
     """A profile's checks (no bus): its frame ids against drive.dbc's ids on the bus, the node ids unique,
     the worst-case bus load of every frame on the bus (drive.dbc's without MotorFb, its Sync only where it
@@ -116,9 +128,7 @@ def profile_problems(cfg: Config, codec: Codec, cls: type | None = None) -> list
             out.append(f"{k} = {n}: node id already taken by {seen[n]} (node ids must be unique on the bus)")
         seen.setdefault(n, k)
     rate = cfg.service.rate_hz
-    bits = sum(frame_bits(s.length) / (s.period(1.0 / rate) or math.inf) for s in native)
-    bits += sum(frame_bits(f.length) * f.rate_hz for f in cls.frames(cfg))
-    frac = bits / cfg.can.bitrate
+    frac = profile_bus_load(cfg, codec, cls)
     if frac > PROFILE_BUS_LOAD_LIMIT:
         lim = 100 * PROFILE_BUS_LOAD_LIMIT
         out.append(f"service.rate_hz = {rate:g}: worst-case bus load {100 * frac:.1f} % of {cfg.can.bitrate / 1000:g} "
