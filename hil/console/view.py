@@ -42,7 +42,8 @@ The snapshot (keys are a contract of `hil monitor --once --json`, README):
   ``restarted`` (why its set-up is gone, "" none), ``rated_torque`` and its ``rated_source`` (CiA 402), and the
   frames of its ids it ``ignored`` by reason; None for the native drive. Its feedback is decoded through the
   very profile the service uses (``hil.protocol.profile.make_listener``) and shown as MotorFb: ``values``,
-  ``drives``, ``at_sync`` and ``messages["MotorFb"]`` (``ok``: feedback frames decoded, ``bad``: ignored);
+  ``drives``, ``at_sync`` and ``messages["MotorFb"]`` (``ok``: feedback frames decoded, ``bad``: ignored); the
+  bus's ``worst_case`` is then the one with the drive's frames (``hil.protocol.fit.profile_bus_load``);
 * ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped; ``at_sync``:
   that cycle and the speeds w_m, w_f, w_o as of its Sync (the cycle's feedback precedes its Sync), the very
   values of the controller's telemetry row of that cycle (``values`` has the latest frames, which may be a
