@@ -125,6 +125,22 @@ class Rig:
             b.shutdown()
 
 
+class Listener:
+    """Every frame on a rig's bus, in order (a listener of its own on the rig's channel)."""
+
+    def __init__(self, rig: Rig):
+        self.bus = can.Bus(interface="virtual", channel=rig.hw_bus.channel_id)
+        self.frames: list[can.Message] = []
+
+    def read(self) -> list[can.Message]:
+        while (m := self.bus.recv(0)) is not None:
+            self.frames.append(m)
+        return self.frames
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
 @dataclass
 class FakeState:
     motor: M.DriverState = M.DriverState.DISABLED

@@ -13,7 +13,7 @@ import time
 
 import can
 import pytest
-from rigs import Rig, channel, config, scenario
+from rigs import Listener, Rig, channel, config, scenario
 
 from hil.protocol import cia402 as P
 from hil.protocol import messages as M
@@ -23,24 +23,12 @@ CFG = "paper-viscous-cia402"
 RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 3.0, "initial": {"w_m": 30.0, "w_f": 30.0}}
 
 
-class Spy:
+class Spy(Listener):
     """Every CiA 402 frame on the rig's bus (a listener of its own on the channel)."""
-
-    def __init__(self, rig: Rig):
-        self.bus = can.Bus(interface="virtual", channel=rig.hw_bus.channel_id)
-        self.frames: list[can.Message] = []
-
-    def read(self) -> list[can.Message]:
-        while (m := self.bus.recv(0)) is not None:
-            self.frames.append(m)
-        return self.frames
 
     def rpdos(self, node: int = 1) -> list[tuple[int, int]]:
         """(controlword, target torque per mille) of every RPDO1 seen."""
         return [struct.unpack("<Hh", m.data) for m in self.read() if m.arbitration_id == 0x200 + node]
-
-    def close(self) -> None:
-        self.bus.shutdown()
 
 
 def cia402_rig(scn: dict | None = None, **sections) -> Rig:

@@ -12,7 +12,7 @@ import time
 
 import can
 import numpy as np
-from rigs import Rig, config, scenario
+from rigs import Listener, Rig, config, scenario
 
 from hil.console.view import BusView
 from hil.protocol import cia402 as P
@@ -23,22 +23,6 @@ CFG = "paper-viscous-cia402"
 RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 3.0, "initial": {"w_m": 30.0, "w_f": 30.0}}
 NODE = 1
 RPDO, SDO_RX, BOOT = 0x200 + NODE, 0x600 + NODE, 0x700 + NODE
-
-
-class Listener:
-    """Every frame on the rig's bus, in order."""
-
-    def __init__(self, rig: Rig):
-        self.bus = can.Bus(interface="virtual", channel=rig.hw_bus.channel_id)
-        self.frames: list[can.Message] = []
-
-    def read(self) -> list[can.Message]:
-        while (m := self.bus.recv(0)) is not None:
-            self.frames.append(m)
-        return self.frames
-
-    def close(self) -> None:
-        self.bus.shutdown()
 
 
 def _after(frames: list[can.Message], k: int, cid: int) -> list[can.Message]:
