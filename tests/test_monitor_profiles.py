@@ -18,7 +18,8 @@ from hil.console.view import BusView
 from hil.protocol.busload import bus_load
 from hil.protocol.codec import get_codec
 from hil.protocol.fit import profile_bus_load
-from hil.protocol.recording import CanRecorder
+from hil.errors import HilError
+from hil.protocol.recording import CanRecorder, read_log
 
 RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 3.0, "initial": {"w_m": 30.0, "w_f": 30.0}}
 
@@ -159,3 +160,28 @@ def test_identify_rebuilds_its_rows_from_a_profile_runs_can_log(tmp_path, name):
     assert np.abs(rec.w_m).max() > 1.0
     with pytest.raises(RecordError, match="no MotorFb frame"):
         from_can_log(path, 1.0 / cfg.service.rate_hz)
+
+
+def test_report_of_a_cia402_log_without_the_start_needs_the_stated_rated_torque(tmp_path):
+    """Fact: a CAN log of a CiA 402 run recorded without the start's SDO exchange (the recorder joined later)
+    holds no 0x6076: replayed with drivers.motor.cia402.rated_torque 0 it is one line naming the key (never a
+    report of nan torques); with the shipped config's stated 7.2 N m its tau_m are the service's."""
+    full, cut = str(tmp_path / "full.blf"), str(tmp_path / "cut.blf")
+    rig = Rig(config(name="paper-viscous-cia402"), scenario(RUN_30), can_log=CanRecorder(full))
+    try:
+        rig.step(300)
+    finally:
+        rig.close()
+    with CanRecorder(cut) as rec:
+        for msg in read_log(full):
+            if msg.arbitration_id not in (0x581, 0x601):
+                rec(msg)
+    stated = rig.cfg
+    unstated = dataclasses.replace(stated, drivers=dataclasses.replace(
+        stated.drivers, motor=dataclasses.replace(stated.drivers.motor, cia402=dataclasses.replace(
+            stated.drivers.motor.cia402, rated_torque=0.0))))
+    with pytest.raises(HilError, match="drivers.motor.cia402.rated_torque is 0"):
+        telemetry_from_log(cut, unstated)
+    tel, _ = telemetry_from_log(cut, stated)
+    ref, _ = telemetry_from_log(full, unstated)  # the full log's own 0x6076 answer
+    assert np.isfinite(tel["tau_m"]).all() and np.array_equal(tel["tau_m"], ref["tau_m"])

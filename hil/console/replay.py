@@ -107,6 +107,9 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
         which = f"its {profile.protocol} motor drive" if profile is not None else "drive.dbc"
         raise HilError(f"{path}: no cycle with the drives' feedback, a DriveCmd and the controller's CtrlDiag "
                        f"({frames} frames): not a log of a controller speaking {which} with its diagnostics")
+    if profile is not None and getattr(profile, "rated_source", None) == "":  # CiA 402: 0x6077's unit unknown
+        raise HilError(f"{path}: the CiA 402 drive's rated torque (0x6076) is not in this log (its start's SDO answer) "
+                       "and drivers.motor.cia402.rated_torque is 0: its torque cannot be scaled; state it in the config")
     a = np.array(rows, dtype=float)
     tel = {name: a[:, k] for k, name in enumerate(COLUMNS + (("motor_error",) if profile is not None else ()))}
     good = np.isfinite(tel["w_ref"]) & np.isfinite(tel["w_o"]) & np.isfinite(tel["w_m"])

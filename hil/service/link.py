@@ -399,8 +399,12 @@ class Link:
         return True
 
     def poll_frame(self) -> Any:
-        """The next waiting frame or payload, never blocking (a profile's start, ``ProfileIO``)."""
-        return self._poll()
+        """The next waiting frame or payload, never blocking (a profile's start, ``ProfileIO``); a frame is recorded
+        in the CAN log as ``read``'s are (the start's SDO answers too: a replay learns 0x6076 from them)."""
+        msg = self._poll()
+        if self.can_log is not None and msg is not None and not self.direct:
+            self.can_log(msg)
+        return msg
 
     def bus_problem(self, why: str) -> None:
         """A receive that failed: counted as a failing cycle (the BUS fault's input) and a send error."""
