@@ -185,3 +185,26 @@ def test_report_of_a_cia402_log_without_the_start_needs_the_stated_rated_torque(
     tel, _ = telemetry_from_log(cut, stated)
     ref, _ = telemetry_from_log(full, unstated)  # the full log's own 0x6076 answer
     assert np.isfinite(tel["tau_m"]).all() and np.array_equal(tel["tau_m"], ref["tau_m"])
+
+
+@pytest.mark.parametrize("name", ["paper-viscous-cia402", "paper-viscous-odrive"])
+def test_garbage_on_the_drives_ids_is_counted_never_raised_and_the_snapshot_stays_json(name):
+    """Fact: 3000 random frames (lengths 0-8, random bytes, remote frames among them) on every id the drive's
+    profile uses, fed to a listener's view: no exception, what it cannot use counted (MotorFb bad / ignored),
+    and the snapshot is strict JSON (no nan: a value it could not decode is null)."""
+    import json
+
+    import numpy as np
+
+    cfg = config(name=name)
+    view = BusView(get_codec(), cfg)
+    ids = sorted(view._pids | view._pknown)
+    rng = np.random.default_rng(7)
+    for k in range(3000):
+        n = int(rng.integers(0, 9))
+        msg = can.Message(arbitration_id=int(rng.choice(ids)), data=bytes(rng.integers(0, 256, n, dtype=np.uint8)),
+                          is_extended_id=False, is_remote_frame=bool(k % 97 == 0) and n == 0, timestamp=k * 1e-3)
+        view.take(msg)
+    snap = view.snapshot()
+    json.dumps(snap, allow_nan=False)
+    assert sum(snap["motor_drive"]["ignored"].values()) > 0 and snap["bus"]["unknown_id"] == 0
