@@ -194,8 +194,6 @@ def test_garbage_on_the_drives_ids_is_counted_never_raised_and_the_snapshot_stay
     and the snapshot is strict JSON (no nan: a value it could not decode is null)."""
     import json
 
-    import numpy as np
-
     cfg = config(name=name)
     view = BusView(get_codec(), cfg)
     ids = sorted(view._pids | view._pknown)
