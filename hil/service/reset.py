@@ -10,6 +10,12 @@ The decisions are the fault policy's (``hil.service.safety``: ``present_causes``
 * at the start (INIT) drivers latched in CMD_TIMEOUT (this controller was absent, the drives stayed up) get
   one FAULT_RESET, verified within ``reset_timeout``; then the normal INIT rules.
 
+* a motor drive that restarted while the service ran (a CiA 402 drive's boot-up: ``MotorProfile.lost``) has lost
+  its set-up: the reset first runs the start's set-up again (``setup``: SDO, NMT, the first feedback; blocking,
+  as at the start, within the profile's start_timeout; the state is latched, torque 0, so no lost time is
+  judged meanwhile), then verifies within ``reset_timeout`` that every driver reports fresh and out of FAULT;
+  a set-up that fails refuses the reset (one line) and the drive stays lost.
+
 An accepted reset clears the monitor's windows and the link's failure count, then hands over to the
 service (``accepted``: its own flags, the state machine's reset, the controller's).
 """
@@ -19,23 +25,51 @@ from __future__ import annotations
 import logging
 from typing import Callable
 
+from hil.errors import HilError
 from hil.service import safety
 
 log = logging.getLogger("hil.service")
+SETUP_DONE = -(10 ** 12)  # the deadline's mark: a drive's set-up again just done, counted from the next cycle
+
+
+def drive_setup(profile, io: Callable[[], object], mon, rx) -> Callable[[], str | None] | None:
+    """The reset's first step for a motor drive that restarted (``profile.lost``; None without a profile): the
+    start's set-up again through ``io()`` (a ProfileIO), its first feedback to the monitor; the drive.dbc frames
+    that came meanwhile were dropped by the set-up (as at the start), so the receiver ``rx`` forgets their
+    counters (the next frame resynchronises: the gap is this controller's, not a sender's). The step returns
+    None (nothing to set up), "" (done) or why it failed."""
+    if profile is None:
+        return None
+
+    def setup() -> str | None:
+        if not profile.lost:
+            return None
+        try:
+            profile.setup_again(io())
+        except HilError as exc:
+            return f"the motor drive's set-up after its restart ({exc})"
+        rx.reset()
+        if profile.first_feedback is not None:
+            mon.take_motor(profile.first_feedback)
+        return ""
+
+    return setup
 
 
 class ResetProcedure:
     """The reset's state: a pending request, the verification deadline, the start's reset targets."""
 
     def __init__(self, sm, mon, link, lim: safety.Limits, cause: Callable[[], str],
-                 accepted: Callable[[int], None]):
+                 accepted: Callable[[int], None], setup: Callable[[], str | None] | None = None):
         self.sm, self.mon, self.link, self.lim = sm, mon, link, lim
         self.cause = cause  # the causes the controller itself sees present ("" none)
         self.accepted = accepted  # the service's part of an accepted reset, with the cycle
+        self.setup = setup  # a restarted motor drive set up again: None nothing to do, "" done, else why it failed
         self.requested: str | bool = False  # the source of a pending request
         self.deadline: int | None = None  # verifying the drivers' FAULT_RESET until this cycle
         self.start_targets: tuple[str, ...] = ()  # drivers sent FAULT_RESET at the start (safety.start_resets)
         self.start_until: int | None = None  # ... until this cycle; -1: the start's one try is spent
+        self._settle = 0  # cycles to let pass after a drive's set-up again before its reset_timeout counts
 
     @property
     def verifying(self) -> bool:
@@ -82,6 +116,15 @@ class ResetProcedure:
         if sm.state not in safety.LATCHED:
             log.info("%s ignored: state %s has no latched fault", source, sm.state.name)
             return
+        done = self.setup() if self.setup is not None else None
+        if done:
+            sm.reset(done)  # the set-up failed: refused, logged
+            return
+        if done == "":  # set up again: the drivers' frames since then decide (progress), from the next cycle on
+            self.deadline = SETUP_DONE  # (the set-up blocked: on the wall clock the next cycle is many periods on)
+            self._settle = 2
+            log.info("%s: the motor drive set up again, verifying within %g s", source, self.lim.reset_timeout)
+            return
         cause = self.cause()
         if cause:
             sm.reset(cause)  # refused, logged
@@ -95,6 +138,11 @@ class ResetProcedure:
     def progress(self, cycle: int, h) -> None:
         """Latched: the drivers' FAULT_RESET verified (or not) by its deadline."""
         if self.deadline is None:
+            return
+        if self.deadline == SETUP_DONE:  # the cycles right after the blocking set-up: the wall clock's late tick,
+            self._settle -= 1  # then the one it skipped ahead to; the reset_timeout counts from there
+            if self._settle <= 0:
+                self.deadline = cycle + self.lim.reset_cycles
             return
         verdict = safety.reset_verification(h, cycle, self.link.req_cycle, self.deadline, self.lim)
         if verdict is None:
