@@ -14,9 +14,13 @@ CAN guide leads a user to do it:
     final               Set_Input_Torque(0), Set_Axis_State(IDLE): torque off, then disarmed
 
 What the axis' frames become: one ``MotorFb`` per Get_Encoder_Estimates (the control-cycle feedback the
-monitor watches): w_m = Vel_Estimate turns/s x 2 pi, tau_m = the latest Get_Torques' Torque_Estimate (what
-the axis last reported delivering, at most ``odrive.torques_rate`` old; none before the first: nan only with
-torques_rate 0), and the state of the latest Heartbeat:
+monitor watches): w_m = Vel_Estimate turns/s x 2 pi, tau_m = the Torque_Estimate of a Get_Torques taken since
+the previous MotorFb (what the axis reported delivering, in the first MotorFb after it, once), else nan: the
+frame carries no torque report (a Get_Torques comes every ``odrive.torques_rate``, the estimates every
+cycle; the estimator then keeps its own prediction of the delivered torque instead of resetting it each
+cycle to a report up to torques_rate old, and the held values, the telemetry's tau_m, keep the last report;
+the first MotorFb waits for the first Get_Torques, never with torques_rate 0), and the state of the latest
+Heartbeat:
 
     Axis_Error != 0             FAULT, its MotorFault by the bits (``FAULT_OF``; the word itself is
                                 ``error_code``: the log line and the telemetry's motor_error column)
@@ -111,6 +115,7 @@ class ODriveProfile(MotorProfile):
         self.axis_error = 0
         self.hb_cycle: int | None = None
         self.tau = NAN  # the latest Torque_Estimate
+        self._tau_new = False  # a Get_Torques came since the last MotorFb
         self._want_tau = od.torques_rate > 0
         self.modes_sent = False
         self._request = DriverRequest.NONE
@@ -147,6 +152,7 @@ class ODriveProfile(MotorProfile):
             self._heartbeat(v[0], v[1])
         elif aid == self._tq_id:
             self.tau = v[1]
+            self._tau_new = True
         else:  # a command frame of this node from another master (or echoed): not feedback
             self.ignored["not_feedback"] += 1
         return None
@@ -160,7 +166,10 @@ class ODriveProfile(MotorProfile):
             self.ignored["no_torque_yet"] += 1  # the first MotorFb waits for the first Get_Torques
             return None
         state, fault = self.drive_state()
-        return MotorFb(state, vel * TURN, self.tau, fault)
+        if self._tau_new:  # the torque report goes with the first estimate after its Get_Torques, once
+            self._tau_new = False
+            return MotorFb(state, vel * TURN, self.tau, fault)
+        return MotorFb(state, vel * TURN, NAN, fault)  # no new report: this frame carries no torque
 
     def _heartbeat(self, error: int, state: int) -> None:
         self.heartbeats += 1

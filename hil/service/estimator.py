@@ -332,6 +332,8 @@ class Held:
     def __init__(self, period: float):
         self.period = period
         self.meas: Feedback | None = None  # the latest frames' values (the Feedback itself here)
+        self.tau_m = NAN  # the latest torque report: a MotorFb with tau_m nan carries none (an ODrive's between
+        # its Get_Torques, docs/drives.md), and the report is held as every value is until the next
 
     def commanded(self, motor_mode: MotorMode, clutch_mode: ClutchMode, tau: float, i: float) -> None:
         pass
@@ -340,10 +342,12 @@ class Held:
         m, e, c = mon.mfb, mon.efb, mon.cfb
         per = self.period
         age_e = (cycle - mon.w_encoder.fresh_cycle) * per
+        if m is not None and m.tau_m == m.tau_m:
+            self.tau_m = m.tau_m
         fb = self.meas = Feedback(m.w_m if m is not None else NAN, e.w_f if e is not None else NAN,
                                   e.w_o if e is not None else NAN, c.i_clutch if c is not None else NAN,
                                   (cycle - mon.w_motor.fresh_cycle) * per, age_e, age_e,
-                                  (cycle - mon.w_clutch.fresh_cycle) * per, m.tau_m if m is not None else NAN)
+                                  (cycle - mon.w_clutch.fresh_cycle) * per, self.tau_m)
         return fb
 
     def stats(self) -> dict[str, int]:
@@ -475,7 +479,7 @@ class Kalman:
                 P[k * n + k] = c[j].detector_var
                 P[(k + 1) * n + k + 1] = 1e-4 + c[j].var
                 k += 2
-        tau = mfb.tau_m
+        tau = self.held.tau_m  # the latest torque report (mfb's own, unless mfb carries none)
         i = cfb.i_clutch if cfb is not None else 0.0
         act[:] = (tau if tau == tau else 0.0, i if i == i else 0.0)
         self.ready = True
