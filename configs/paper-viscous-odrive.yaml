@@ -100,6 +100,6 @@ drivers:
     node_id: 1               # <axis>.config.can.node_id: frames 0x020..0x03F (node_id << 5 | cmd_id)
     watchdog_timeout: 0.1    # s: <axis>.config.watchdog_timeout, with <axis>.config.enable_watchdog = True
     odrive:
-      heartbeat_rate: 0.01   # s: <axis>.config.can.heartbeat_msg_rate_ms = 10
+      heartbeat_rate: 0.001  # s: <axis>.config.can.heartbeat_msg_rate_ms = 1: the axis state every cycle, as MotorFb
       torques_rate: 0.01     # s: <axis>.config.can.torques_msg_rate_ms = 10
     # and <axis>.config.can.encoder_msg_rate_ms = 1 (once per control period at service.rate_hz 1000)

@@ -429,10 +429,10 @@ def test_sigterm_stops_hil_run_safely_and_leaves_the_axis_idle(tmp_path, tmp_yam
 
 def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch):
     """Fact: `hil check-config`'s profile checks see the axis' frames: at 1 kHz the worst-case load of drive.dbc's
-    frames (no MotorFb) and CAN Simple's (two 8-byte frames per cycle, the heartbeat and torques at 10 ms,
-    the event frames at 10 Hz) is 56.9 % of 1 Mbit/s, within the 70 % a bus with a bought drive's cyclic
-    protocol is held to; the heartbeat and torques every cycle too are 81.2 %: refused. Node ids are CAN
-    Simple's 0..63."""
+    frames (no MotorFb) and CAN Simple's (three 8-byte frames per cycle: the torque command, the estimates and
+    the shipped heartbeat; the torques at 10 ms, the event frames at 10 Hz) is 69.1 % of 1 Mbit/s, within the
+    70 % a bus with a bought drive's cyclic protocol is held to (the heartbeat at ODrive's 10 ms: 56.9 %); the
+    torques every cycle too are 81.2 %: refused. Node ids are CAN Simple's 0..63."""
     from hil.errors import ConfigError
     from hil.protocol.codec import get_codec
     from hil.protocol.fit import config_problems
@@ -444,7 +444,9 @@ def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch
     import hil.protocol.fit as fit
 
     monkeypatch.setattr(fit, "PROFILE_BUS_LOAD_LIMIT", 0.5)  # the shipped one's figure, by the same sum
-    assert "56.9 %" in fit.profile_problems(odrive_config(), get_codec())[0]
+    assert "69.1 %" in fit.profile_problems(odrive_config(), get_codec())[0]
+    assert "56.9 %" in fit.profile_problems(odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.01}),
+                                            get_codec())[0]
     assert odrive_config(drivers={"motor.node_id": 0}).drivers.motor.node_id == 0
     slow = odrive_config({"watchdog.stale_timeout": 0.05}, drivers={"motor.odrive.heartbeat_rate": 0.05})
     assert any("heartbeat_rate = 0.05: must be shorter than service.watchdog.stale_timeout" in ln
@@ -453,7 +455,7 @@ def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch
         odrive_config(drivers={"motor.node_id": 64})
     frames = {f.name.split(" ")[0]: f for f in ODriveProfile.frames(odrive_config())}
     assert frames["Set_Input_Torque"].frame_id == 0x02E and frames["Set_Input_Torque"].rate_hz == 1000.0
-    assert frames["Get_Encoder_Estimates"].frame_id == 0x029 and frames["Heartbeat"].rate_hz == pytest.approx(100.0)
+    assert frames["Get_Encoder_Estimates"].frame_id == 0x029 and frames["Heartbeat"].rate_hz == pytest.approx(1000.0)
 
 
 def test_a_watchdog_expiring_while_idle_is_cleared_not_a_fault_but_armed_it_is():
