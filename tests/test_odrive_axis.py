@@ -112,6 +112,13 @@ def test_estop_disarms_latched_and_a_lost_encoder_stops_the_estimates():
     t, _ = run(node, 0.0, 5)
     send(node, "Estop", t=t)
     assert node.state == od.AxisState.IDLE and node.axis_error == od.AxisError.ESTOP_REQUESTED
+    assert node.core.torque_setpoint() == 0.0
+    t, _ = run(node, t, 3)  # latched: the heartbeat keeps showing it, and closed loop is refused
+    hb = od.layouts()["Heartbeat"].unpack(bytes(node.heartbeat().data))
+    assert hb[0] == od.AxisError.ESTOP_REQUESTED and hb[1] == od.AxisState.IDLE
+    arm(node, t)
+    assert node.state == od.AxisState.IDLE and node.procedure_result == od.ProcedureResult.DISARMED
+    assert node.core.torque_setpoint() == 0.0
     send(node, "Clear_Errors", 0, t=t)
     arm(node, t)
     assert node.state == od.AxisState.CLOSED_LOOP_CONTROL

@@ -231,6 +231,39 @@ def test_a_drive_fault_latches_and_clears_only_once_its_cause_is_gone():
         rig.close()
 
 
+def test_a_latched_fault_estops_the_axis_after_the_ramp_and_only_the_reset_clears_it():
+    """Fact (the stop categories: a fault is a latched stop, reset by a deliberate act; a stop is not): the
+    encoder node silenced 0.3-0.45 s (a fault not of the axis: STALE_FEEDBACK) -> the torque ramped to 0, then
+    one Estop, after the last non-zero Set_Input_Torque; the heartbeat shows ESTOP_REQUESTED and IDLE; a
+    Set_Axis_State(CLOSED_LOOP_CONTROL) from another master is refused while it is latched; the reset sends
+    Clear_Errors and drives again, with no further Estop."""
+    scn = scenario({**RUN_30, "faults": [{"kind": "silence", "node": "Encoder", "start": 0.3, "end": 0.45}]})
+    rig = ODriveRig(odrive_config(), scn)
+    try:
+        rig.run_until(lambda: rig.svc.fault != Fault.NONE, 700)
+        assert rig.svc.fault == Fault.STALE_FEEDBACK
+        rig.step(100)
+        estops = rig.sent("Estop")
+        assert len(estops) == 1 and rig.svc.link.profile.estops == 1
+        last_torque = max(c for v, c in rig.sent("Set_Input_Torque") if v[0] != 0.0)
+        assert last_torque < estops[0][1]
+        assert all(v[0] == 0.0 for v, c in rig.sent("Set_Input_Torque") if c >= estops[0][1])
+        hb = rig.sent("Heartbeat")[-1][0]
+        assert hb[0] == od.AxisError.ESTOP_REQUESTED and hb[1] == od.AxisState.IDLE
+        assert rig.col("motor_error")[-1] == float(od.AxisError.ESTOP_REQUESTED)
+        drive = rig.hw.drive
+        drive.receive(can.Message(arbitration_id=CS.ids["Set_Axis_State"], is_extended_id=False,
+                                  data=CS.encode("Set_Axis_State", od.AxisState.CLOSED_LOOP_CONTROL)), rig.hw.t)
+        assert drive.state == od.AxisState.IDLE and drive.procedure_result == od.ProcedureResult.DISARMED
+        rig.svc.request_reset("test")
+        rig.run_until(lambda: rig.svc.driving, 500)
+        rig.step(20)
+        assert rig.sent("Clear_Errors") and rig.svc.fault == Fault.NONE and drive.axis_error == 0
+        assert drive.state == od.AxisState.CLOSED_LOOP_CONTROL and len(rig.sent("Estop")) == 1
+    finally:
+        rig.close()
+
+
 def test_an_axis_dropping_to_idle_without_an_error_is_a_driver_fault():
     """Fact (field notes: a heartbeat with no error while the axis had dropped to IDLE): the state is watched,
     not only the error word: IDLE with Axis_Error 0 while running -> DRIVER_FAULT 'left ENABLED', torque 0."""
@@ -264,6 +297,7 @@ def test_safe_stop_sends_torque_zero_then_idle():
         rig._spy()
         last = [(name, v) for name, v, _ in rig.frames[n:] if name in ("Set_Input_Torque", "Set_Axis_State")]
         assert last[-2:] == [("Set_Input_Torque", (0.0,)), ("Set_Axis_State", (od.AxisState.IDLE,))]
+        assert not rig.sent("Estop")  # a stop, not a fault: disarmed, not latched
         assert rig.hw.drive.state == od.AxisState.IDLE and rig.hw.drive.axis_error == 0
         assert rig.hw.motor.torque_setpoint() == 0.0
     finally:
@@ -430,9 +464,9 @@ def test_sigterm_stops_hil_run_safely_and_leaves_the_axis_idle(tmp_path, tmp_yam
 def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch):
     """Fact: `hil check-config`'s profile checks see the axis' frames: at 1 kHz the worst-case load of drive.dbc's
     frames (no MotorFb) and CAN Simple's (three 8-byte frames per cycle: the torque command, the estimates and
-    the shipped heartbeat; the torques at 10 ms, the event frames at 10 Hz) is 69.1 % of 1 Mbit/s, within the
-    70 % a bus with a bought drive's cyclic protocol is held to (the heartbeat at ODrive's 10 ms: 56.9 %); the
-    torques every cycle too are 81.2 %: refused. Node ids are CAN Simple's 0..63."""
+    the shipped heartbeat; the torques at 10 ms, the event frames, Estop included, at 10 Hz) is 69.1 % of 1 Mbit/s, within the
+    70 % a bus with a bought drive's cyclic protocol is held to (the heartbeat at 10 ms: 57.0 %); the
+    torques every cycle too are 81.3 %: refused. Node ids are CAN Simple's 0..63."""
     from hil.errors import ConfigError
     from hil.protocol.codec import get_codec
     from hil.protocol.fit import config_problems
@@ -440,12 +474,12 @@ def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch
     assert config_problems(odrive_config(), get_codec()) == []
     fast = odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.001, "motor.odrive.torques_rate": 0.001})
     problems = config_problems(fast, get_codec())
-    assert len(problems) == 1 and "81.2 %" in problems[0] and "odrive" in problems[0], problems
+    assert len(problems) == 1 and "81.3 %" in problems[0] and "odrive" in problems[0], problems
     import hil.protocol.fit as fit
 
     monkeypatch.setattr(fit, "PROFILE_BUS_LOAD_LIMIT", 0.5)  # the shipped one's figure, by the same sum
     assert "69.1 %" in fit.profile_problems(odrive_config(), get_codec())[0]
-    assert "56.9 %" in fit.profile_problems(odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.01}),
+    assert "57.0 %" in fit.profile_problems(odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.01}),
                                             get_codec())[0]
     assert odrive_config(drivers={"motor.node_id": 0}).drivers.motor.node_id == 0
     slow = odrive_config({"watchdog.stale_timeout": 0.05}, drivers={"motor.odrive.heartbeat_rate": 0.05})

@@ -9,6 +9,10 @@ CAN guide leads a user to do it:
                         enabled only when a heartbeat shows CLOSED_LOOP_CONTROL (service.watchdog.enable_timeout)
     DISABLE (edge)      Set_Axis_State(IDLE)
     FAULT_RESET (edge)  Clear_Errors; verified when a heartbeat shows no error (reset_timeout)
+    a latched fault     the service's ramp to 0 (its requests ENABLE meanwhile), then Estop once: the axis disarms
+                        with ESTOP_REQUESTED, latched as the service's fault is, until the reset's Clear_Errors
+                        (an axis already in an error of its own keeps its word); a stop without a fault (SIGTERM,
+                        STOP, the end of a run) is Set_Axis_State(IDLE), re-armed without a reset
     every cycle         Set_Input_Torque (the torque in TORQUE mode, else 0): the torque, and the frame that
                         feeds the axis watchdog (drivers.motor.watchdog_timeout = <axis>.config.watchdog_timeout)
     final               Set_Input_Torque(0), Set_Axis_State(IDLE): torque off, then disarmed
@@ -105,6 +109,9 @@ class ODriveProfile(MotorProfile):
         self._arm = self._msg("Set_Axis_State", AxisState.CLOSED_LOOP_CONTROL)
         self._idle = self._msg("Set_Axis_State", AxisState.IDLE)
         self._clear = self._msg("Clear_Errors", 0)
+        self._estop = self._msg("Estop")
+        self.estops = 0  # Estop frames sent (one per latched fault of the service, after its torque ramp)
+        self._estopped = False  # sent for the present latched fault
         self._torque_id = ids["Set_Input_Torque"]
         self._torque = layouts()["Set_Input_Torque"].packer.pack  # the DBC's layout, called directly
         self._decode = cs.decode
@@ -230,6 +237,18 @@ class ODriveProfile(MotorProfile):
                 self.modes_sent = False
             elif request == DriverRequest.FAULT_RESET:
                 out.append(self._clear)
+        if self.service_fault:
+            # a fault stop: once the torque is ramped out (the request no longer ENABLE), Estop latches the axis
+            # down (ESTOP_REQUESTED) until the reset's Clear_Errors, as the service's fault is until its reset;
+            # an axis already latched in an error of its own is left with its own word
+            if not self._estopped and request != DriverRequest.ENABLE and self.drive_state()[0] != DriverState.FAULT:
+                out.append(self._estop)
+                self._estopped = True
+                self.estops += 1
+                log.warning("ODrive node %d: Estop (the service latched a fault): the axis disarms with "
+                            "ESTOP_REQUESTED, latched until the reset's Clear_Errors", self.node_id)
+        else:
+            self._estopped = False
         tau = tau_m if mode == MotorMode.TORQUE and tau_m == tau_m else 0.0
         torque = frame(self._torque_id, self._torque(tau))
         if not out:
@@ -258,7 +277,8 @@ class ODriveProfile(MotorProfile):
                use("Heartbeat", 1.0 / od.heartbeat_rate, "ODrive")]
         if od.torques_rate > 0:
             out.append(use("Get_Torques", 1.0 / od.torques_rate, "ODrive"))
-        out += [use(n, EVENT_RATE, "Controller") for n in ("Set_Controller_Mode", "Set_Axis_State", "Clear_Errors")]
+        out += [use(n, EVENT_RATE, "Controller")
+                for n in ("Set_Controller_Mode", "Set_Axis_State", "Clear_Errors", "Estop")]
         return out
 
     @classmethod

@@ -101,6 +101,9 @@ class MotorProfile:
         self.ignored: Counter[str] = Counter()  # frames ignored, by reason
         self.error_code = 0
         self.first_feedback: MotorFb | None = None  # a feedback the start already had (the first cycle's)
+        # the service's latched fault (hil.service.state.Fault's value, 0: none), set by the link before each
+        # write: a profile whose drive has a latched fault stop of its own (ODrive's Estop) tells it from a stop
+        self.service_fault = 0
 
     # --- the start ---------------------------------------------------------------------------------
     def open(self, io: ProfileIO) -> None:

@@ -346,6 +346,7 @@ class Link:
             if frame is not None:
                 send(frame)
         if self.profile is not None:  # the motor drive's frames of the cycle, before the DriveCmd that closes it
+            self.profile.service_fault = fault
             for msg in self.profile.write(cycle, requests[0], motor_mode, tau_m):
                 self.send_frame(msg)
         if self.direct:  # send() inline: a direct port takes it or raises (never a failed send)
