@@ -159,6 +159,84 @@ def test_heartbeat_lost_alone_stops_the_feedback():
     assert p.take(est) is None and p.ignored["heartbeat_stale"] == 2
 
 
+def test_a_rebooted_axis_is_set_up_again_before_it_is_armed_and_one_armed_by_itself_is_disarmed():
+    """Fact (the heartbeat stops and resumes: the axis may have rebooted, its saved control mode, input torque 0,
+    perhaps armed by startup_closed_loop_control): after a heartbeat silence longer than stale_timeout the
+    profile forgets its set-up: DISABLED until the next request's edge sends Set_Controller_Mode again; an axis
+    that comes back armed without this controller's arm is FAULT and sent Set_Axis_State(IDLE) each heartbeat
+    period; idle and set up, it is READY again."""
+    cfg = odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.01})  # a period of 10 cycles: the repeat seen
+    p = ODriveProfile(cfg, 1e-3)
+
+    def msg(name, *v):
+        return can.Message(arbitration_id=CS.ids[name], data=CS.encode(name, *v), is_extended_id=False)
+
+    def names(frames):
+        return [NAMES[f.arbitration_id] for f in frames]
+
+    tq, est = msg("Get_Torques", 0.0, 0.0), msg("Get_Encoder_Estimates", 0.0, 0.0)
+    p.write(0, DriverRequest.READY, 0, 0.0)
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    p.take(tq)
+    assert p.take(est).motor_state == DriverState.READY
+    gap = round(cfg.service.watchdog.stale_timeout / 1e-3) + 50  # silent (rebooting)
+    assert p.write(gap, DriverRequest.READY, 0, 0.0)[-1].arbitration_id == CS.ids["Set_Input_Torque"]
+    p.take(msg("Heartbeat", 0, od.AxisState.CLOSED_LOOP_CONTROL, 0, 0))  # back, armed by itself
+    assert p.resumed == 1 and p.setup_lost
+    p.take(tq)
+    fb = p.take(est)
+    assert fb.motor_state == DriverState.FAULT and fb.motor_fault == MotorFault.INTERNAL
+    out = names(p.write(gap + 1, DriverRequest.READY, 0, 0.0))  # the READY edge again: modes, IDLE, torque 0
+    assert out == ["Set_Controller_Mode", "Set_Axis_State", "Set_Input_Torque"]
+    assert names(p.write(gap + 2, DriverRequest.READY, 0, 0.0)) == ["Set_Input_Torque"]  # IDLE: one per period
+    p.take(msg("Heartbeat", 0, od.AxisState.CLOSED_LOOP_CONTROL, 0, 0))
+    assert names(p.write(gap + 1 + p._hb_every, DriverRequest.READY, 0, 0.0)) == ["Set_Axis_State", "Set_Input_Torque"]
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    p.write(gap + 20, DriverRequest.READY, 0, 0.0)
+    assert not p.setup_lost and p.take(est).motor_state == DriverState.READY
+    # came back idle (the usual reboot): DISABLED until the set-up is sent again by the next edge
+    p.write(2 * gap, DriverRequest.READY, 0, 0.0)
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    assert p.resumed == 2 and p.take(est).motor_state == DriverState.DISABLED
+    assert names(p.write(2 * gap + 1, DriverRequest.READY, 0, 0.0)) == ["Set_Controller_Mode", "Set_Input_Torque"]
+    assert p.take(est).motor_state == DriverState.READY
+
+
+def test_a_power_cycled_axis_gets_its_torque_mode_again_before_the_service_drives_it():
+    """Fact: the axis power-cycled while running (silence with restart, 0.3-0.4 s: it boots IDLE in ODrive's
+    default VELOCITY_CONTROL): the service latches STALE_FEEDBACK with the torque 0; once its heartbeat is back
+    the profile sends Set_Controller_Mode(TORQUE_CONTROL, PASSTHROUGH) again while the axis is idle, and no
+    non-zero torque goes out until, after the reset, the arm was sent and a heartbeat shows
+    CLOSED_LOOP_CONTROL; the axis then runs in TORQUE_CONTROL."""
+    scn = scenario({**RUN_30, "faults": [{"kind": "silence", "node": "MotorDriver", "restart": True,
+                                          "start": 0.3, "end": 0.4}]})
+    rig = ODriveRig(odrive_config(), scn)
+    try:
+        rig.run_until(lambda: rig.svc.fault != Fault.NONE, 700)
+        assert rig.svc.fault == Fault.STALE_FEEDBACK
+        rig.run_until(lambda: rig.hw.t > 0.45, 300)
+        drive = rig.hw.drive
+        assert rig.svc.link.profile.resumed == 1 and not rig.svc.link.profile.setup_lost
+        back = next(c for n, v, c in rig.frames if n == "Heartbeat" and c >= 300)  # its first after the boot at 0.4 s
+        assert back >= 399  # (stamped with the service cycle that read it)
+        modes_again = [c for n, v, c in rig.frames if n == "Set_Controller_Mode" and c >= back]
+        assert modes_again and drive.control_mode == od.ControlMode.TORQUE_CONTROL
+        assert drive.state == od.AxisState.IDLE
+        rig.svc.request_reset("test")
+        rig.run_until(lambda: rig.svc.driving, 500)
+        rig.step(20)
+        after = [(n, v, c) for n, v, c in rig.frames if c >= back]
+        modes = next(c for n, v, c in after if n == "Set_Controller_Mode")
+        arm = next(c for n, v, c in after if n == "Set_Axis_State" and v[0] == od.AxisState.CLOSED_LOOP_CONTROL)
+        closed = next(c for n, v, c in after if n == "Heartbeat" and v[1] == od.AxisState.CLOSED_LOOP_CONTROL)
+        first_torque = next(c for n, v, c in after if n == "Set_Input_Torque" and v[0] != 0.0)
+        assert modes <= arm <= closed < first_torque
+        assert drive.control_mode == od.ControlMode.TORQUE_CONTROL and drive.state == od.AxisState.CLOSED_LOOP_CONTROL
+        assert rig.svc.fault == Fault.NONE
+    finally:
+        rig.close()
+
+
 def test_axis_error_bits_map_to_the_service_faults():
     assert fault_of(0) == MotorFault.NONE
     assert fault_of(od.AxisError.WATCHDOG_TIMER_EXPIRED) == MotorFault.CMD_TIMEOUT
@@ -464,8 +542,8 @@ def test_sigterm_stops_hil_run_safely_and_leaves_the_axis_idle(tmp_path, tmp_yam
 def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch):
     """Fact: `hil check-config`'s profile checks see the axis' frames: at 1 kHz the worst-case load of drive.dbc's
     frames (no MotorFb) and CAN Simple's (three 8-byte frames per cycle: the torque command, the estimates and
-    the shipped heartbeat; the torques at 10 ms, the event frames, Estop included, at 10 Hz) is 69.1 % of 1 Mbit/s, within the
-    70 % a bus with a bought drive's cyclic protocol is held to (the heartbeat at 10 ms: 57.0 %); the
+    the shipped heartbeat; the torques at 10 ms, the event frames, Estop included, at 10 Hz) is 69.1 % of
+    1 Mbit/s, within the 70 % a bus with a bought drive's cyclic protocol is held to (the heartbeat at 10 ms: 57.0 %); the
     torques every cycle too are 81.3 %: refused. Node ids are CAN Simple's 0..63."""
     from hil.errors import ConfigError
     from hil.protocol.codec import get_codec

@@ -32,6 +32,12 @@ Heartbeat:
     IDLE                        READY once the controller modes were sent (READY / ENABLE), else DISABLED
     any other state             DISABLED (calibrating, homing, ...: not usable)
 
+The heartbeat back after a silence longer than stale_timeout (the axis may have rebooted: its saved
+control mode, input torque 0, perhaps armed by ``startup_closed_loop_control``; the service's feedback went
+stale meanwhile and it latched STALE_FEEDBACK): the set-up is forgotten (reported DISABLED until the next
+request's edge sends Set_Controller_Mode again); armed without this controller's arm since, the axis is
+FAULT (INTERNAL, one log line) and sent Set_Axis_State(IDLE) each heartbeat period while the service does
+not ask for ENABLE; it is set up again once the modes went out and it is idle (or armed by this controller).
 So an axis that drops to IDLE with no error while the service runs is "MotorDriver left ENABLED" (the state
 is watched, not only the error word), and a latched watchdog is CMD_TIMEOUT, which the service's start
 resets once (a controller restarted against an axis that stayed up). One difference from the native drive
@@ -131,6 +137,12 @@ class ODriveProfile(MotorProfile):
         self._clear_due = -1
         self._hb_every = max(1, int(round(od.heartbeat_rate / period)))
         self.heartbeats = 0
+        # the heartbeat back after a silence longer than stale_timeout: the axis may have rebooted (ODrive's
+        # saved control mode, input torque 0, perhaps armed by startup_closed_loop_control): not set up by
+        # this controller until its set-up is sent again
+        self.setup_lost = False
+        self.resumed = 0
+        self._idle_due = -1
 
     def _msg(self, name: str, *values: Any) -> tuple[int, bytes]:
         return self.cs.ids[name], self.cs.encode(name, *values)
@@ -180,6 +192,14 @@ class ODriveProfile(MotorProfile):
 
     def _heartbeat(self, error: int, state: int) -> None:
         self.heartbeats += 1
+        if self.hb_cycle is not None and self.cycle - self.hb_cycle > self._hb_limit:
+            log.warning("ODrive node %d: heartbeat back after %.0f ms of silence, state %s (the axis may have "
+                        "rebooted): set up again before it is armed", self.node_id,
+                        (self.cycle - self.hb_cycle) * self.period * 1e3, state_name(state))
+            self.resumed += 1
+            self.setup_lost = True
+            self.modes_sent = False
+            self._request = DriverRequest.NONE  # the next request's edge sends the set-up again
         self.hb_cycle = self.cycle
         # the axis watchdog runs in IDLE too (the native drive's command timeout only while ENABLED): expired
         # while the axis was idle and the service wants no torque, it is cleared here, not a fault
@@ -207,6 +227,8 @@ class ODriveProfile(MotorProfile):
         """The latest heartbeat as the service's (DriverState, MotorFault)."""
         if self.axis_error and not self.idle_watchdog:
             return DriverState.FAULT, fault_of(self.axis_error)
+        if self.axis_state == AxisState.CLOSED_LOOP_CONTROL and self.setup_lost:
+            return DriverState.FAULT, MotorFault.INTERNAL  # armed, not by this controller since it came back
         if self.axis_state == AxisState.CLOSED_LOOP_CONTROL:
             return DriverState.ENABLED, MotorFault.NONE
         if self.axis_state == AxisState.IDLE and self.modes_sent:
@@ -237,6 +259,15 @@ class ODriveProfile(MotorProfile):
                 self.modes_sent = False
             elif request == DriverRequest.FAULT_RESET:
                 out.append(self._clear)
+        if self.setup_lost:
+            if self.axis_state == AxisState.CLOSED_LOOP_CONTROL and request != DriverRequest.ENABLE:
+                if cycle >= self._idle_due or self._idle in out:  # armed without this controller's set-up:
+                    if self._idle not in out:  # disarmed, again each heartbeat period until one shows it idle
+                        out.append(self._idle)
+                    self._idle_due = cycle + self._hb_every
+            elif self.modes_sent and (self.axis_state == AxisState.IDLE or request == DriverRequest.ENABLE):
+                self.setup_lost = False  # set up again (the modes sent; idle, or armed by this controller now)
+                log.info("ODrive node %d: set up again (TORQUE_CONTROL, PASSTHROUGH)", self.node_id)
         if self.service_fault:
             # a fault stop: once the torque is ramped out (the request no longer ENABLE), Estop latches the axis
             # down (ESTOP_REQUESTED) until the reset's Clear_Errors, as the service's fault is until its reset;
