@@ -19,7 +19,8 @@ from pathlib import Path
 
 
 def verdicts(folder: str) -> dict[tuple[str, str], dict]:
-    """(experiment key, claim text) -> the finding (its "verdict", "numbers", ...) of a run's metrics.json."""
+    """(experiment key, claim text) -> the finding (its "verdict", "numbers", ...) of a run's metrics.json: every
+    experiment's findings and the sweep's (key "sweep")."""
     path = Path(folder)
     if path.is_dir():
         path = path / "metrics.json"
@@ -28,10 +29,16 @@ def verdicts(folder: str) -> dict[tuple[str, str], dict]:
         experiments = metrics["experiments"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise SystemExit(f"error: {path}: no readable metrics.json with an 'experiments' section ({exc})") from None
+    groups = [(key, (exp or {}).get("findings", []) or []) for key, exp in experiments.items()]
+    groups.append(("sweep", metrics.get("sweep_findings", []) or []))  # the robustness sweep's claims
     out = {}
-    for key, exp in experiments.items():
-        for f in (exp or {}).get("findings", []) or []:
-            out[(key, f["claim"])] = f
+    for key, findings in groups:
+        for f in findings:
+            k, n = (key, f["claim"]), 1
+            while k in out:  # the same claim text twice in one experiment: keyed by its occurrence
+                n += 1
+                k = (key, f"{f['claim']} (#{n})")
+            out[k] = f
     return out
 
 
