@@ -159,6 +159,37 @@ def test_heartbeat_lost_alone_stops_the_feedback():
     assert p.take(est) is None and p.ignored["heartbeat_stale"] == 2
 
 
+def test_estop_is_decided_once_per_latched_fault_never_during_its_reset():
+    """Fact (seen in the wall-clock soak: the reset's Clear_Errors verified a few cycles after the heartbeat
+    showed it): an axis in its own error when the service's fault ramps out gets no Estop, and none later while
+    that fault lasts, so a reset's Clear_Errors is never undone by an Estop before the service accepts it;
+    an axis not in error gets exactly one; a new fault after the reset decides again."""
+    p = ODriveProfile(odrive_config(), 1e-3)
+
+    def hb(error, state):
+        p.take(can.Message(arbitration_id=CS.ids["Heartbeat"], data=CS.encode("Heartbeat", error, state, 0, 0),
+                           is_extended_id=False))
+
+    def names(cycle, request):
+        return [NAMES[f.arbitration_id] for f in p.write(cycle, request, 0, 0.0)]
+
+    p.write(0, DriverRequest.ENABLE, 0, 0.0)
+    hb(0, od.AxisState.CLOSED_LOOP_CONTROL)
+    hb(od.AxisError.WATCHDOG_TIMER_EXPIRED, od.AxisState.IDLE)  # the axis' own last line acted
+    p.service_fault = int(Fault.DRIVER_FAULT)
+    assert "Estop" not in names(1, DriverRequest.READY)
+    assert "Clear_Errors" in names(2, DriverRequest.FAULT_RESET)
+    hb(0, od.AxisState.IDLE)  # cleared; the service verifies it a few cycles later
+    assert all("Estop" not in names(c, DriverRequest.READY) for c in range(3, 8)) and p.estops == 0
+    p.service_fault = 0
+    names(8, DriverRequest.ENABLE)
+    hb(0, od.AxisState.CLOSED_LOOP_CONTROL)
+    p.service_fault = int(Fault.STALE_FEEDBACK)  # a fault not of the axis: ramped (ENABLE), then one Estop
+    assert "Estop" not in names(9, DriverRequest.ENABLE)
+    assert names(10, DriverRequest.READY).count("Estop") == 1
+    assert all("Estop" not in names(c, DriverRequest.READY) for c in range(11, 15)) and p.estops == 1
+
+
 def test_a_rebooted_axis_is_set_up_again_before_it_is_armed_and_one_armed_by_itself_is_disarmed():
     """Fact (the heartbeat stops and resumes: the axis may have rebooted, its saved control mode, input torque 0,
     perhaps armed by startup_closed_loop_control): after a heartbeat silence longer than stale_timeout the
@@ -179,8 +210,9 @@ def test_a_rebooted_axis_is_set_up_again_before_it_is_armed_and_one_armed_by_its
     p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
     p.take(tq)
     assert p.take(est).motor_state == DriverState.READY
-    gap = round(cfg.service.watchdog.stale_timeout / 1e-3) + 50  # silent (rebooting)
-    assert p.write(gap, DriverRequest.READY, 0, 0.0)[-1].arbitration_id == CS.ids["Set_Input_Torque"]
+    gap = round(cfg.service.watchdog.stale_timeout / 1e-3) + 50  # silent (rebooting) while this controller runs
+    for c in range(1, gap + 1):
+        assert p.write(c, DriverRequest.READY, 0, 0.0)[-1].arbitration_id == CS.ids["Set_Input_Torque"]
     p.take(msg("Heartbeat", 0, od.AxisState.CLOSED_LOOP_CONTROL, 0, 0))  # back, armed by itself
     assert p.resumed == 1 and p.setup_lost
     p.take(tq)
@@ -195,11 +227,16 @@ def test_a_rebooted_axis_is_set_up_again_before_it_is_armed_and_one_armed_by_its
     p.write(gap + 20, DriverRequest.READY, 0, 0.0)
     assert not p.setup_lost and p.take(est).motor_state == DriverState.READY
     # came back idle (the usual reboot): DISABLED until the set-up is sent again by the next edge
-    p.write(2 * gap, DriverRequest.READY, 0, 0.0)
+    for c in range(gap + 21, 2 * gap + 1):
+        p.write(c, DriverRequest.READY, 0, 0.0)
     p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
     assert p.resumed == 2 and p.take(est).motor_state == DriverState.DISABLED
     assert names(p.write(2 * gap + 1, DriverRequest.READY, 0, 0.0)) == ["Set_Controller_Mode", "Set_Input_Torque"]
     assert p.take(est).motor_state == DriverState.READY
+    # a stall of this controller (no cycles run, its cycle number jumps) is no silence of the axis
+    p.write(10 * gap, DriverRequest.READY, 0, 0.0)
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    assert p.resumed == 2 and not p.setup_lost
 
 
 def test_a_power_cycled_axis_gets_its_torque_mode_again_before_the_service_drives_it():

@@ -117,7 +117,7 @@ class ODriveProfile(MotorProfile):
         self._clear = self._msg("Clear_Errors", 0)
         self._estop = self._msg("Estop")
         self.estops = 0  # Estop frames sent (one per latched fault of the service, after its torque ramp)
-        self._estopped = False  # sent for the present latched fault
+        self._estopped = False  # decided for the present latched fault (sent, or the axis already in its own error)
         self._torque_id = ids["Set_Input_Torque"]
         self._torque = layouts()["Set_Input_Torque"].packer.pack  # the DBC's layout, called directly
         self._decode = cs.decode
@@ -143,6 +143,7 @@ class ODriveProfile(MotorProfile):
         self.setup_lost = False
         self.resumed = 0
         self._idle_due = -1
+        self._runs_since_hb = 0  # cycles run (writes) since the latest heartbeat
 
     def _msg(self, name: str, *values: Any) -> tuple[int, bytes]:
         return self.cs.ids[name], self.cs.encode(name, *values)
@@ -192,7 +193,8 @@ class ODriveProfile(MotorProfile):
 
     def _heartbeat(self, error: int, state: int) -> None:
         self.heartbeats += 1
-        if self.hb_cycle is not None and self.cycle - self.hb_cycle > self._hb_limit:
+        if self.hb_cycle is not None and self._runs_since_hb > self._hb_limit:
+            # counted in cycles this controller ran (a stall of its own is no silence of the axis)
             log.warning("ODrive node %d: heartbeat back after %.0f ms of silence, state %s (the axis may have "
                         "rebooted): set up again before it is armed", self.node_id,
                         (self.cycle - self.hb_cycle) * self.period * 1e3, state_name(state))
@@ -201,6 +203,7 @@ class ODriveProfile(MotorProfile):
             self.modes_sent = False
             self._request = DriverRequest.NONE  # the next request's edge sends the set-up again
         self.hb_cycle = self.cycle
+        self._runs_since_hb = 0
         # the axis watchdog runs in IDLE too (the native drive's command timeout only while ENABLED): expired
         # while the axis was idle and the service wants no torque, it is cleared here, not a fault
         idle_wd = error == WATCHDOG and state == AxisState.IDLE and self._request != DriverRequest.ENABLE \
@@ -238,6 +241,7 @@ class ODriveProfile(MotorProfile):
     # --- frames out --------------------------------------------------------------------------------
     def write(self, cycle: int, request: DriverRequest, mode: MotorMode, tau_m: float) -> Sequence[can.Message]:
         self.cycle = cycle
+        self._runs_since_hb += 1
         out = []
         if self.idle_watchdog and cycle >= self._clear_due:
             out.append(self._clear)  # again after a heartbeat period, until a heartbeat shows it cleared
@@ -271,13 +275,15 @@ class ODriveProfile(MotorProfile):
         if self.service_fault:
             # a fault stop: once the torque is ramped out (the request no longer ENABLE), Estop latches the axis
             # down (ESTOP_REQUESTED) until the reset's Clear_Errors, as the service's fault is until its reset;
-            # an axis already latched in an error of its own is left with its own word
-            if not self._estopped and request != DriverRequest.ENABLE and self.drive_state()[0] != DriverState.FAULT:
-                out.append(self._estop)
+            # an axis already latched in an error of its own is left with its own word. Decided once per latched
+            # fault: never again while it lasts (a reset's Clear_Errors is being verified then)
+            if not self._estopped and request == DriverRequest.READY:
                 self._estopped = True
-                self.estops += 1
-                log.warning("ODrive node %d: Estop (the service latched a fault): the axis disarms with "
-                            "ESTOP_REQUESTED, latched until the reset's Clear_Errors", self.node_id)
+                if self.drive_state()[0] != DriverState.FAULT:
+                    out.append(self._estop)
+                    self.estops += 1
+                    log.warning("ODrive node %d: Estop (the service latched a fault): the axis disarms with "
+                                "ESTOP_REQUESTED, latched until the reset's Clear_Errors", self.node_id)
         else:
             self._estopped = False
         tau = tau_m if mode == MotorMode.TORQUE and tau_m == tau_m else 0.0
