@@ -13,7 +13,10 @@
         odrive:
           heartbeat_rate: 0.01     # s, <axis>.config.can.heartbeat_msg_rate_ms / 1000 (ODrive's default 0.1):
                                    #   how fast the service sees the axis state and error word; a heartbeat
-                                   #   older than service.watchdog.stale_timeout makes the motor's feedback stale
+                                   #   older than service.watchdog.stale_timeout makes the motor's feedback stale.
+                                   #   The service drives only once a heartbeat shows the axis armed (ODrive sends
+                                   #   it on its timer only): at the control period (the shipped config's 0.001 at
+                                   #   1 kHz) the enable completes in the cycle after the arm, as the native drive's
           torques_rate: 0.01       # s, <axis>.config.can.torques_msg_rate_ms / 1000 (0: none): Get_Torques,
                                    #   the delivered torque (Torque_Estimate) for the telemetry and estimator
 
