@@ -159,6 +159,121 @@ def test_heartbeat_lost_alone_stops_the_feedback():
     assert p.take(est) is None and p.ignored["heartbeat_stale"] == 2
 
 
+def test_estop_is_decided_once_per_latched_fault_never_during_its_reset():
+    """Fact (seen in the wall-clock soak: the reset's Clear_Errors verified a few cycles after the heartbeat
+    showed it): an axis in its own error when the service's fault ramps out gets no Estop, and none later while
+    that fault lasts, so a reset's Clear_Errors is never undone by an Estop before the service accepts it;
+    an axis not in error gets exactly one; a new fault after the reset decides again."""
+    p = ODriveProfile(odrive_config(), 1e-3)
+
+    def hb(error, state):
+        p.take(can.Message(arbitration_id=CS.ids["Heartbeat"], data=CS.encode("Heartbeat", error, state, 0, 0),
+                           is_extended_id=False))
+
+    def names(cycle, request):
+        return [NAMES[f.arbitration_id] for f in p.write(cycle, request, 0, 0.0)]
+
+    p.write(0, DriverRequest.ENABLE, 0, 0.0)
+    hb(0, od.AxisState.CLOSED_LOOP_CONTROL)
+    hb(od.AxisError.WATCHDOG_TIMER_EXPIRED, od.AxisState.IDLE)  # the axis' own last line acted
+    p.service_fault = int(Fault.DRIVER_FAULT)
+    assert "Estop" not in names(1, DriverRequest.READY)
+    assert "Clear_Errors" in names(2, DriverRequest.FAULT_RESET)
+    hb(0, od.AxisState.IDLE)  # cleared; the service verifies it a few cycles later
+    assert all("Estop" not in names(c, DriverRequest.READY) for c in range(3, 8)) and p.estops == 0
+    p.service_fault = 0
+    names(8, DriverRequest.ENABLE)
+    hb(0, od.AxisState.CLOSED_LOOP_CONTROL)
+    p.service_fault = int(Fault.STALE_FEEDBACK)  # a fault not of the axis: ramped (ENABLE), then one Estop
+    assert "Estop" not in names(9, DriverRequest.ENABLE)
+    assert names(10, DriverRequest.READY).count("Estop") == 1
+    assert all("Estop" not in names(c, DriverRequest.READY) for c in range(11, 15)) and p.estops == 1
+
+
+def test_a_rebooted_axis_is_set_up_again_before_it_is_armed_and_one_armed_by_itself_is_disarmed():
+    """Fact (the heartbeat stops and resumes: the axis may have rebooted, its saved control mode, input torque 0,
+    perhaps armed by startup_closed_loop_control): after a heartbeat silence longer than stale_timeout the
+    profile forgets its set-up: DISABLED until the next request's edge sends Set_Controller_Mode again; an axis
+    that comes back armed without this controller's arm is FAULT and sent Set_Axis_State(IDLE) each heartbeat
+    period; idle and set up, it is READY again."""
+    cfg = odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.01})  # a period of 10 cycles: the repeat seen
+    p = ODriveProfile(cfg, 1e-3)
+
+    def msg(name, *v):
+        return can.Message(arbitration_id=CS.ids[name], data=CS.encode(name, *v), is_extended_id=False)
+
+    def names(frames):
+        return [NAMES[f.arbitration_id] for f in frames]
+
+    tq, est = msg("Get_Torques", 0.0, 0.0), msg("Get_Encoder_Estimates", 0.0, 0.0)
+    p.write(0, DriverRequest.READY, 0, 0.0)
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    p.take(tq)
+    assert p.take(est).motor_state == DriverState.READY
+    gap = round(cfg.service.watchdog.stale_timeout / 1e-3) + 50  # silent (rebooting) while this controller runs
+    for c in range(1, gap + 1):
+        assert p.write(c, DriverRequest.READY, 0, 0.0)[-1].arbitration_id == CS.ids["Set_Input_Torque"]
+    p.take(msg("Heartbeat", 0, od.AxisState.CLOSED_LOOP_CONTROL, 0, 0))  # back, armed by itself
+    assert p.resumed == 1 and p.setup_lost
+    p.take(tq)
+    fb = p.take(est)
+    assert fb.motor_state == DriverState.FAULT and fb.motor_fault == MotorFault.INTERNAL
+    out = names(p.write(gap + 1, DriverRequest.READY, 0, 0.0))  # the READY edge again: modes, IDLE, torque 0
+    assert out == ["Set_Controller_Mode", "Set_Axis_State", "Set_Input_Torque"]
+    assert names(p.write(gap + 2, DriverRequest.READY, 0, 0.0)) == ["Set_Input_Torque"]  # IDLE: one per period
+    p.take(msg("Heartbeat", 0, od.AxisState.CLOSED_LOOP_CONTROL, 0, 0))
+    assert names(p.write(gap + 1 + p._hb_every, DriverRequest.READY, 0, 0.0)) == ["Set_Axis_State", "Set_Input_Torque"]
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    p.write(gap + 20, DriverRequest.READY, 0, 0.0)
+    assert not p.setup_lost and p.take(est).motor_state == DriverState.READY
+    # came back idle (the usual reboot): DISABLED until the set-up is sent again by the next edge
+    for c in range(gap + 21, 2 * gap + 1):
+        p.write(c, DriverRequest.READY, 0, 0.0)
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    assert p.resumed == 2 and p.take(est).motor_state == DriverState.DISABLED
+    assert names(p.write(2 * gap + 1, DriverRequest.READY, 0, 0.0)) == ["Set_Controller_Mode", "Set_Input_Torque"]
+    assert p.take(est).motor_state == DriverState.READY
+    # a stall of this controller (no cycles run, its cycle number jumps) is no silence of the axis
+    p.write(10 * gap, DriverRequest.READY, 0, 0.0)
+    p.take(msg("Heartbeat", 0, od.AxisState.IDLE, 0, 0))
+    assert p.resumed == 2 and not p.setup_lost
+
+
+def test_a_power_cycled_axis_gets_its_torque_mode_again_before_the_service_drives_it():
+    """Fact: the axis power-cycled while running (silence with restart, 0.3-0.4 s: it boots IDLE in ODrive's
+    default VELOCITY_CONTROL): the service latches STALE_FEEDBACK with the torque 0; once its heartbeat is back
+    the profile sends Set_Controller_Mode(TORQUE_CONTROL, PASSTHROUGH) again while the axis is idle, and no
+    non-zero torque goes out until, after the reset, the arm was sent and a heartbeat shows
+    CLOSED_LOOP_CONTROL; the axis then runs in TORQUE_CONTROL."""
+    scn = scenario({**RUN_30, "faults": [{"kind": "silence", "node": "MotorDriver", "restart": True,
+                                          "start": 0.3, "end": 0.4}]})
+    rig = ODriveRig(odrive_config(), scn)
+    try:
+        rig.run_until(lambda: rig.svc.fault != Fault.NONE, 700)
+        assert rig.svc.fault == Fault.STALE_FEEDBACK
+        rig.run_until(lambda: rig.hw.t > 0.45, 300)
+        drive = rig.hw.drive
+        assert rig.svc.link.profile.resumed == 1 and not rig.svc.link.profile.setup_lost
+        back = next(c for n, v, c in rig.frames if n == "Heartbeat" and c >= 300)  # its first after the boot at 0.4 s
+        assert back >= 399  # (stamped with the service cycle that read it)
+        modes_again = [c for n, v, c in rig.frames if n == "Set_Controller_Mode" and c >= back]
+        assert modes_again and drive.control_mode == od.ControlMode.TORQUE_CONTROL
+        assert drive.state == od.AxisState.IDLE
+        rig.svc.request_reset("test")
+        rig.run_until(lambda: rig.svc.driving, 500)
+        rig.step(20)
+        after = [(n, v, c) for n, v, c in rig.frames if c >= back]
+        modes = next(c for n, v, c in after if n == "Set_Controller_Mode")
+        arm = next(c for n, v, c in after if n == "Set_Axis_State" and v[0] == od.AxisState.CLOSED_LOOP_CONTROL)
+        closed = next(c for n, v, c in after if n == "Heartbeat" and v[1] == od.AxisState.CLOSED_LOOP_CONTROL)
+        first_torque = next(c for n, v, c in after if n == "Set_Input_Torque" and v[0] != 0.0)
+        assert modes <= arm <= closed < first_torque
+        assert drive.control_mode == od.ControlMode.TORQUE_CONTROL and drive.state == od.AxisState.CLOSED_LOOP_CONTROL
+        assert rig.svc.fault == Fault.NONE
+    finally:
+        rig.close()
+
+
 def test_axis_error_bits_map_to_the_service_faults():
     assert fault_of(0) == MotorFault.NONE
     assert fault_of(od.AxisError.WATCHDOG_TIMER_EXPIRED) == MotorFault.CMD_TIMEOUT
@@ -231,6 +346,39 @@ def test_a_drive_fault_latches_and_clears_only_once_its_cause_is_gone():
         rig.close()
 
 
+def test_a_latched_fault_estops_the_axis_after_the_ramp_and_only_the_reset_clears_it():
+    """Fact (the stop categories: a fault is a latched stop, reset by a deliberate act; a stop is not): the
+    encoder node silenced 0.3-0.45 s (a fault not of the axis: STALE_FEEDBACK) -> the torque ramped to 0, then
+    one Estop, after the last non-zero Set_Input_Torque; the heartbeat shows ESTOP_REQUESTED and IDLE; a
+    Set_Axis_State(CLOSED_LOOP_CONTROL) from another master is refused while it is latched; the reset sends
+    Clear_Errors and drives again, with no further Estop."""
+    scn = scenario({**RUN_30, "faults": [{"kind": "silence", "node": "Encoder", "start": 0.3, "end": 0.45}]})
+    rig = ODriveRig(odrive_config(), scn)
+    try:
+        rig.run_until(lambda: rig.svc.fault != Fault.NONE, 700)
+        assert rig.svc.fault == Fault.STALE_FEEDBACK
+        rig.step(100)
+        estops = rig.sent("Estop")
+        assert len(estops) == 1 and rig.svc.link.profile.estops == 1
+        last_torque = max(c for v, c in rig.sent("Set_Input_Torque") if v[0] != 0.0)
+        assert last_torque < estops[0][1]
+        assert all(v[0] == 0.0 for v, c in rig.sent("Set_Input_Torque") if c >= estops[0][1])
+        hb = rig.sent("Heartbeat")[-1][0]
+        assert hb[0] == od.AxisError.ESTOP_REQUESTED and hb[1] == od.AxisState.IDLE
+        assert rig.col("motor_error")[-1] == float(od.AxisError.ESTOP_REQUESTED)
+        drive = rig.hw.drive
+        drive.receive(can.Message(arbitration_id=CS.ids["Set_Axis_State"], is_extended_id=False,
+                                  data=CS.encode("Set_Axis_State", od.AxisState.CLOSED_LOOP_CONTROL)), rig.hw.t)
+        assert drive.state == od.AxisState.IDLE and drive.procedure_result == od.ProcedureResult.DISARMED
+        rig.svc.request_reset("test")
+        rig.run_until(lambda: rig.svc.driving, 500)
+        rig.step(20)
+        assert rig.sent("Clear_Errors") and rig.svc.fault == Fault.NONE and drive.axis_error == 0
+        assert drive.state == od.AxisState.CLOSED_LOOP_CONTROL and len(rig.sent("Estop")) == 1
+    finally:
+        rig.close()
+
+
 def test_an_axis_dropping_to_idle_without_an_error_is_a_driver_fault():
     """Fact (field notes: a heartbeat with no error while the axis had dropped to IDLE): the state is watched,
     not only the error word: IDLE with Axis_Error 0 while running -> DRIVER_FAULT 'left ENABLED', torque 0."""
@@ -264,6 +412,7 @@ def test_safe_stop_sends_torque_zero_then_idle():
         rig._spy()
         last = [(name, v) for name, v, _ in rig.frames[n:] if name in ("Set_Input_Torque", "Set_Axis_State")]
         assert last[-2:] == [("Set_Input_Torque", (0.0,)), ("Set_Axis_State", (od.AxisState.IDLE,))]
+        assert not rig.sent("Estop")  # a stop, not a fault: disarmed, not latched
         assert rig.hw.drive.state == od.AxisState.IDLE and rig.hw.drive.axis_error == 0
         assert rig.hw.motor.torque_setpoint() == 0.0
     finally:
@@ -429,10 +578,10 @@ def test_sigterm_stops_hil_run_safely_and_leaves_the_axis_idle(tmp_path, tmp_yam
 
 def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch):
     """Fact: `hil check-config`'s profile checks see the axis' frames: at 1 kHz the worst-case load of drive.dbc's
-    frames (no MotorFb) and CAN Simple's (two 8-byte frames per cycle, the heartbeat and torques at 10 ms,
-    the event frames at 10 Hz) is 56.9 % of 1 Mbit/s, within the 70 % a bus with a bought drive's cyclic
-    protocol is held to; the heartbeat and torques every cycle too are 81.2 %: refused. Node ids are CAN
-    Simple's 0..63."""
+    frames (no MotorFb) and CAN Simple's (three 8-byte frames per cycle: the torque command, the estimates and
+    the shipped heartbeat; the torques at 10 ms, the event frames, Estop included, at 10 Hz) is 69.1 % of
+    1 Mbit/s, within the 70 % a bus with a bought drive's cyclic protocol is held to (the heartbeat at 10 ms: 57.0 %); the
+    torques every cycle too are 81.3 %: refused. Node ids are CAN Simple's 0..63."""
     from hil.errors import ConfigError
     from hil.protocol.codec import get_codec
     from hil.protocol.fit import config_problems
@@ -440,11 +589,13 @@ def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch
     assert config_problems(odrive_config(), get_codec()) == []
     fast = odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.001, "motor.odrive.torques_rate": 0.001})
     problems = config_problems(fast, get_codec())
-    assert len(problems) == 1 and "81.2 %" in problems[0] and "odrive" in problems[0], problems
+    assert len(problems) == 1 and "81.3 %" in problems[0] and "odrive" in problems[0], problems
     import hil.protocol.fit as fit
 
     monkeypatch.setattr(fit, "PROFILE_BUS_LOAD_LIMIT", 0.5)  # the shipped one's figure, by the same sum
-    assert "56.9 %" in fit.profile_problems(odrive_config(), get_codec())[0]
+    assert "69.1 %" in fit.profile_problems(odrive_config(), get_codec())[0]
+    assert "57.0 %" in fit.profile_problems(odrive_config(drivers={"motor.odrive.heartbeat_rate": 0.01}),
+                                            get_codec())[0]
     assert odrive_config(drivers={"motor.node_id": 0}).drivers.motor.node_id == 0
     slow = odrive_config({"watchdog.stale_timeout": 0.05}, drivers={"motor.odrive.heartbeat_rate": 0.05})
     assert any("heartbeat_rate = 0.05: must be shorter than service.watchdog.stale_timeout" in ln
@@ -453,7 +604,7 @@ def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch
         odrive_config(drivers={"motor.node_id": 64})
     frames = {f.name.split(" ")[0]: f for f in ODriveProfile.frames(odrive_config())}
     assert frames["Set_Input_Torque"].frame_id == 0x02E and frames["Set_Input_Torque"].rate_hz == 1000.0
-    assert frames["Get_Encoder_Estimates"].frame_id == 0x029 and frames["Heartbeat"].rate_hz == pytest.approx(100.0)
+    assert frames["Get_Encoder_Estimates"].frame_id == 0x029 and frames["Heartbeat"].rate_hz == pytest.approx(1000.0)
 
 
 def test_a_watchdog_expiring_while_idle_is_cleared_not_a_fault_but_armed_it_is():

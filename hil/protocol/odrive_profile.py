@@ -9,14 +9,22 @@ CAN guide leads a user to do it:
                         enabled only when a heartbeat shows CLOSED_LOOP_CONTROL (service.watchdog.enable_timeout)
     DISABLE (edge)      Set_Axis_State(IDLE)
     FAULT_RESET (edge)  Clear_Errors; verified when a heartbeat shows no error (reset_timeout)
+    a latched fault     the service's ramp to 0 (its requests ENABLE meanwhile), then Estop once: the axis disarms
+                        with ESTOP_REQUESTED, latched as the service's fault is, until the reset's Clear_Errors
+                        (an axis already in an error of its own keeps its word); a stop without a fault (SIGTERM,
+                        STOP, the end of a run) is Set_Axis_State(IDLE), re-armed without a reset
     every cycle         Set_Input_Torque (the torque in TORQUE mode, else 0): the torque, and the frame that
                         feeds the axis watchdog (drivers.motor.watchdog_timeout = <axis>.config.watchdog_timeout)
     final               Set_Input_Torque(0), Set_Axis_State(IDLE): torque off, then disarmed
 
 What the axis' frames become: one ``MotorFb`` per Get_Encoder_Estimates (the control-cycle feedback the
-monitor watches): w_m = Vel_Estimate turns/s x 2 pi, tau_m = the latest Get_Torques' Torque_Estimate (what
-the axis last reported delivering, at most ``odrive.torques_rate`` old; none before the first: nan only with
-torques_rate 0), and the state of the latest Heartbeat:
+monitor watches): w_m = Vel_Estimate turns/s x 2 pi, tau_m = the Torque_Estimate of a Get_Torques taken since
+the previous MotorFb (what the axis reported delivering, in the first MotorFb after it, once), else nan: the
+frame carries no torque report (a Get_Torques comes every ``odrive.torques_rate``, the estimates every
+cycle; the estimator then keeps its own prediction of the delivered torque instead of resetting it each
+cycle to a report up to torques_rate old, and the held values, the telemetry's tau_m, keep the last report;
+the first MotorFb waits for the first Get_Torques, never with torques_rate 0), and the state of the latest
+Heartbeat:
 
     Axis_Error != 0             FAULT, its MotorFault by the bits (``FAULT_OF``; the word itself is
                                 ``error_code``: the log line and the telemetry's motor_error column)
@@ -24,6 +32,12 @@ torques_rate 0), and the state of the latest Heartbeat:
     IDLE                        READY once the controller modes were sent (READY / ENABLE), else DISABLED
     any other state             DISABLED (calibrating, homing, ...: not usable)
 
+The heartbeat back after a silence longer than stale_timeout (the axis may have rebooted: its saved
+control mode, input torque 0, perhaps armed by ``startup_closed_loop_control``; the service's feedback went
+stale meanwhile and it latched STALE_FEEDBACK): the set-up is forgotten (reported DISABLED until the next
+request's edge sends Set_Controller_Mode again); armed without this controller's arm since, the axis is
+FAULT (INTERNAL, one log line) and sent Set_Axis_State(IDLE) each heartbeat period while the service does
+not ask for ENABLE; it is set up again once the modes went out and it is idle (or armed by this controller).
 So an axis that drops to IDLE with no error while the service runs is "MotorDriver left ENABLED" (the state
 is watched, not only the error word), and a latched watchdog is CMD_TIMEOUT, which the service's start
 resets once (a controller restarted against an axis that stayed up). One difference from the native drive
@@ -101,6 +115,9 @@ class ODriveProfile(MotorProfile):
         self._arm = self._msg("Set_Axis_State", AxisState.CLOSED_LOOP_CONTROL)
         self._idle = self._msg("Set_Axis_State", AxisState.IDLE)
         self._clear = self._msg("Clear_Errors", 0)
+        self._estop = self._msg("Estop")
+        self.estops = 0  # Estop frames sent (one per latched fault of the service, after its torque ramp)
+        self._estopped = False  # decided for the present latched fault (sent, or the axis already in its own error)
         self._torque_id = ids["Set_Input_Torque"]
         self._torque = layouts()["Set_Input_Torque"].packer.pack  # the DBC's layout, called directly
         self._decode = cs.decode
@@ -111,6 +128,7 @@ class ODriveProfile(MotorProfile):
         self.axis_error = 0
         self.hb_cycle: int | None = None
         self.tau = NAN  # the latest Torque_Estimate
+        self._tau_new = False  # a Get_Torques came since the last MotorFb
         self._want_tau = od.torques_rate > 0
         self.modes_sent = False
         self._request = DriverRequest.NONE
@@ -119,6 +137,13 @@ class ODriveProfile(MotorProfile):
         self._clear_due = -1
         self._hb_every = max(1, int(round(od.heartbeat_rate / period)))
         self.heartbeats = 0
+        # the heartbeat back after a silence longer than stale_timeout: the axis may have rebooted (ODrive's
+        # saved control mode, input torque 0, perhaps armed by startup_closed_loop_control): not set up by
+        # this controller until its set-up is sent again
+        self.setup_lost = False
+        self.resumed = 0
+        self._idle_due = -1
+        self._runs_since_hb = 0  # cycles run (writes) since the latest heartbeat
 
     def _msg(self, name: str, *values: Any) -> tuple[int, bytes]:
         return self.cs.ids[name], self.cs.encode(name, *values)
@@ -147,6 +172,7 @@ class ODriveProfile(MotorProfile):
             self._heartbeat(v[0], v[1])
         elif aid == self._tq_id:
             self.tau = v[1]
+            self._tau_new = True
         else:  # a command frame of this node from another master (or echoed): not feedback
             self.ignored["not_feedback"] += 1
         return None
@@ -160,11 +186,24 @@ class ODriveProfile(MotorProfile):
             self.ignored["no_torque_yet"] += 1  # the first MotorFb waits for the first Get_Torques
             return None
         state, fault = self.drive_state()
-        return MotorFb(state, vel * TURN, self.tau, fault)
+        if self._tau_new:  # the torque report goes with the first estimate after its Get_Torques, once
+            self._tau_new = False
+            return MotorFb(state, vel * TURN, self.tau, fault)
+        return MotorFb(state, vel * TURN, NAN, fault)  # no new report: this frame carries no torque
 
     def _heartbeat(self, error: int, state: int) -> None:
         self.heartbeats += 1
+        if self.hb_cycle is not None and self._runs_since_hb > self._hb_limit:
+            # counted in cycles this controller ran (a stall of its own is no silence of the axis)
+            log.warning("ODrive node %d: heartbeat back after %.0f ms of silence, state %s (the axis may have "
+                        "rebooted): set up again before it is armed", self.node_id,
+                        (self.cycle - self.hb_cycle) * self.period * 1e3, state_name(state))
+            self.resumed += 1
+            self.setup_lost = True
+            self.modes_sent = False
+            self._request = DriverRequest.NONE  # the next request's edge sends the set-up again
         self.hb_cycle = self.cycle
+        self._runs_since_hb = 0
         # the axis watchdog runs in IDLE too (the native drive's command timeout only while ENABLED): expired
         # while the axis was idle and the service wants no torque, it is cleared here, not a fault
         idle_wd = error == WATCHDOG and state == AxisState.IDLE and self._request != DriverRequest.ENABLE \
@@ -196,6 +235,8 @@ class ODriveProfile(MotorProfile):
         """The latest heartbeat as the service's (DriverState, MotorFault)."""
         if self.axis_error and not self.idle_watchdog:
             return DriverState.FAULT, fault_of(self.axis_error)
+        if self.axis_state == AxisState.CLOSED_LOOP_CONTROL and self.setup_lost:
+            return DriverState.FAULT, MotorFault.INTERNAL  # armed, not by this controller since it came back
         if self.axis_state == AxisState.CLOSED_LOOP_CONTROL:
             return DriverState.ENABLED, MotorFault.NONE
         if self.axis_state == AxisState.IDLE and self.modes_sent:
@@ -205,6 +246,7 @@ class ODriveProfile(MotorProfile):
     # --- frames out --------------------------------------------------------------------------------
     def write(self, cycle: int, request: DriverRequest, mode: MotorMode, tau_m: float) -> Sequence[can.Message]:
         self.cycle = cycle
+        self._runs_since_hb += 1
         out = []
         if self.idle_watchdog and cycle >= self._clear_due:
             out.append(self._clear)  # again after a heartbeat period, until a heartbeat shows it cleared
@@ -226,6 +268,29 @@ class ODriveProfile(MotorProfile):
                 self.modes_sent = False
             elif request == DriverRequest.FAULT_RESET:
                 out.append(self._clear)
+        if self.setup_lost:
+            if self.axis_state == AxisState.CLOSED_LOOP_CONTROL and request != DriverRequest.ENABLE:
+                if cycle >= self._idle_due or self._idle in out:  # armed without this controller's set-up:
+                    if self._idle not in out:  # disarmed, again each heartbeat period until one shows it idle
+                        out.append(self._idle)
+                    self._idle_due = cycle + self._hb_every
+            elif self.modes_sent and (self.axis_state == AxisState.IDLE or request == DriverRequest.ENABLE):
+                self.setup_lost = False  # set up again (the modes sent; idle, or armed by this controller now)
+                log.info("ODrive node %d: set up again (TORQUE_CONTROL, PASSTHROUGH)", self.node_id)
+        if self.service_fault:
+            # a fault stop: once the torque is ramped out (the request no longer ENABLE), Estop latches the axis
+            # down (ESTOP_REQUESTED) until the reset's Clear_Errors, as the service's fault is until its reset;
+            # an axis already latched in an error of its own is left with its own word. Decided once per latched
+            # fault: never again while it lasts (a reset's Clear_Errors is being verified then)
+            if not self._estopped and request == DriverRequest.READY:
+                self._estopped = True
+                if self.drive_state()[0] != DriverState.FAULT:
+                    out.append(self._estop)
+                    self.estops += 1
+                    log.warning("ODrive node %d: Estop (the service latched a fault): the axis disarms with "
+                                "ESTOP_REQUESTED, latched until the reset's Clear_Errors", self.node_id)
+        else:
+            self._estopped = False
         tau = tau_m if mode == MotorMode.TORQUE and tau_m == tau_m else 0.0
         torque = frame(self._torque_id, self._torque(tau))
         if not out:
@@ -254,7 +319,8 @@ class ODriveProfile(MotorProfile):
                use("Heartbeat", 1.0 / od.heartbeat_rate, "ODrive")]
         if od.torques_rate > 0:
             out.append(use("Get_Torques", 1.0 / od.torques_rate, "ODrive"))
-        out += [use(n, EVENT_RATE, "Controller") for n in ("Set_Controller_Mode", "Set_Axis_State", "Clear_Errors")]
+        out += [use(n, EVENT_RATE, "Controller")
+                for n in ("Set_Controller_Mode", "Set_Axis_State", "Clear_Errors", "Estop")]
         return out
 
     @classmethod

@@ -102,6 +102,9 @@ class MotorProfile:
         self.error_code = 0
         self.first_feedback: MotorFb | None = None  # a feedback the start already had (the first cycle's)
         self.lost = ""  # why the drive's set-up is gone (it restarted while running): "" while it holds
+        # the service's latched fault (hil.service.state.Fault's value, 0: none), set by the link before each
+        # write: a profile whose drive has a latched fault stop of its own (ODrive's Estop) tells it from a stop
+        self.service_fault = 0
 
     @classmethod
     def listener(cls, cfg: Any, period: float) -> "MotorProfile":
