@@ -6,6 +6,7 @@ frames as a CAN bus carries them), against the service's own decoding and the vi
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import can
 import numpy as np
@@ -60,8 +61,12 @@ def test_the_monitor_shows_the_profiles_motor_feedback_as_the_service_decodes_it
         pairs = _step_watching(rig, view, bus, 400)
         both = [(a, b) for a, b in pairs if b is not None]
         assert len(both) >= 390
-        for seen, svc in both[-300:]:
-            assert seen == svc  # the same dataclass values: state, w_m, tau_m, fault
+        held, last = math.nan, both[-300:]
+        for k, (seen, svc) in enumerate(both):
+            held = svc.tau_m if svc.tau_m == svc.tau_m else held  # ODrive: a report once per Get_Torques
+            if k >= len(both) - len(last):
+                # the same dataclass values: state, w_m, fault, and tau_m the last report (the telemetry's)
+                assert seen == dataclasses.replace(svc, tau_m=held)
         snap = view.snapshot()
         assert rig.svc.driving and snap["drives"]["motor_state"] == "ENABLED"
         assert snap["values"]["w_m"] == pytest.approx(rig.svc.mon.mfb.w_m) and abs(snap["values"]["w_m"]) > 1.0

@@ -129,6 +129,7 @@ class ODriveProfile(MotorProfile):
         self.hb_cycle: int | None = None
         self.tau = NAN  # the latest Torque_Estimate
         self._tau_new = False  # a Get_Torques came since the last MotorFb
+        self._hold_tau = False  # a listener's MotorFb carries the latest report every time (it has no estimator)
         self._want_tau = od.torques_rate > 0
         self.modes_sent = False
         self._request = DriverRequest.NONE
@@ -186,7 +187,8 @@ class ODriveProfile(MotorProfile):
             self.ignored["no_torque_yet"] += 1  # the first MotorFb waits for the first Get_Torques
             return None
         state, fault = self.drive_state()
-        if self._tau_new:  # the torque report goes with the first estimate after its Get_Torques, once
+        if self._tau_new or self._hold_tau:  # the torque report goes with the first estimate after its
+            # Get_Torques, once (a listener: every time, the last report standing, as the service's telemetry)
             self._tau_new = False
             return MotorFb(state, vel * TURN, self.tau, fault)
         return MotorFb(state, vel * TURN, NAN, fault)  # no new report: this frame carries no torque
@@ -228,8 +230,10 @@ class ODriveProfile(MotorProfile):
 
     def listen(self) -> None:
         """A listener (hil monitor, hil report of a CAN log): IDLE without an error is READY, as the service
-        sees it once its start sent the controller modes (it sends them at every start)."""
+        sees it once its start sent the controller modes (it sends them at every start); each feedback with the
+        latest torque report, as the service's telemetry holds it."""
         self.modes_sent = True
+        self._hold_tau = True
 
     def drive_state(self) -> tuple[DriverState, MotorFault]:
         """The latest heartbeat as the service's (DriverState, MotorFault)."""
