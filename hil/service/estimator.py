@@ -87,8 +87,9 @@ NTHETA = 4 + 5 * 3
 ADAPTED = ("clutch", "friction_m", "friction_f")
 NADAPT = len(ADAPTED)
 # then, with them: their drift rates (clutch, friction), the excitation thresholds (clutch torque at the
-# config's law, N m; shaft speed, rad/s), their bounds (clutch lo, hi; friction lo, hi)
-NTHETA_ADAPT = 8
+# config's law, N m; shaft speed, rad/s), their bounds (clutch lo, hi; friction lo, hi), CALM_SIGMA
+NTHETA_ADAPT = 9
+CALM_SIGMA = 3.0  # an innovation beyond this many standard deviations: the period teaches the factors nothing
 PRIOR_SD = (0.1, 0.2, 0.2)  # the factors' standard deviation before any data (a config from `hil identify`)
 BOUNDS = ((0.1, 3.0), (0.1, 5.0), (0.1, 5.0))  # physical: a clutch keeps 10 .. 300 % of its law, friction >= 0.1 x
 
@@ -227,11 +228,21 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
             T_unit = eq.clutch_capacity(view0, ops, i0) * ops.fabs(mode)
         T_gate, w_gate = th[NTHETA + 2], th[NTHETA + 3]
         # a shaft's friction is told apart from the other's and from the load only while the clutch slips (a
-        # stuck or stiff clutch makes the drive one body: the load estimate takes up the friction's sum)
+        # stuck or stiff clutch makes the drive one body: the load estimate takes up the friction's sum), and
+        # only where the clutch's torque is known better than the friction: the unknown load takes up every
+        # torque along (a, b), the output's friction with it, so the one balance free of the load is
+        # b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c, where the clutch's share is uncertain by
+        # a sd(k_c) |T_c| (docs/estimator.md: in Exp 1/5 running 20 x the friction's share, which the factor
+        # would otherwise take up as drift); the friction factors are excited only while that is smaller
+        unsure2 = (view0.a * T_unit) ** 2 * Pm[3, 3]  # (a sd(k_c) T_c)^2, N^2 m^2
+        F_m0 = view0.b * (view0.b_m * ops.fabs(w_m) + view0.T_dm)  # the shafts' shares by the config, N m
+        F_f0 = view0.a * (view0.b_f * ops.fabs(w_f) + view0.T_df)
         slips = ops.fabs(s0) > w_gate
         gates = [ops.if_else(ops.fabs(T_unit) > T_gate, 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ops.fabs(w_m) > w_gate, slips), 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ops.fabs(w_f) > w_gate, slips), 1.0, 0.0)]
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, slips), unsure2 < F_m0 * F_m0),
+                             1.0, 0.0),
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, slips), unsure2 < F_f0 * F_f0),
+                             1.0, 0.0)]
     # each drive's PLL over the period, sampling the count at its end (hil.model.encoder.Pll, linear):
     # d = e + dtheta - dt v; e' = (1 - dt kp) d; v' = v + dt ki d; its detector's rounding enters d
     dth = (x1[IX["th_m"]], x1[IX["th_f"]], eq.output_speed(view, x1[IX["th_m"]], x1[IX["th_f"]]))
@@ -257,7 +268,9 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
     F = ca.jacobian(xp, x)
     if adapt:  # the factors' columns: one period's sensitivity at its start
         dws = _aux(view, ops, ca.vertcat(w_m, w_f, tau0, i0, mode), T_L)[3:5]
-        F[0:2, 3:3 + na] = dt * ca.jacobian(ca.vertcat(*dws), ks)
+        # a factor the period does not excite is held as known over it (its column 0): its uncertainty, its
+        # torque's share below the noise by the gate, does not widen the speeds' and the load's either
+        F[0:2, 3:3 + na] = dt * ca.jacobian(ca.vertcat(*dws), ks) * ca.repmat(ca.horzcat(*gates), 2, 1)
     Q = ca.diag(ca.vertcat(*qdiag))
     for j, k in enumerate(where):
         if k is not None:  # the detector's noise: G = (-dt kp, dt ki)
@@ -277,6 +290,8 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
     h0 = ca.substitute(hy, y, xp[:3])
     xk, Pk = xp, Pp
     nus = []
+    calm = 1.0  # adapt: no innovation of this period beyond calm_sigma standard deviations so far
+    calm_sigma2 = th[NTHETA + 8] ** 2 if adapt else 0.0
     for j in range(3):
         if where[j] is None:
             # (the factors reach a reported speed through the state; their direct share, through the M-method's
@@ -292,8 +307,12 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
         S = ca.mtimes([Hj, PH]) + var[j]
         nu = z[j] - hj
         K = PH / S * m[j]
-        if adapt:  # an unexcited factor takes no share of the correction (a suboptimal gain: Joseph's form)
-            K = ca.vertcat(K[:3], *[K[3 + a] * gates[a] for a in range(na)], K[3 + na:])
+        if adapt:  # an unexcited factor takes no share of the correction (a suboptimal gain: Joseph's form), nor
+            # does any after an innovation the model's noise does not explain within this period (a load step:
+            # 8 N m in a period is 130 standard deviations of the load's random walk; while the load estimate
+            # catches up, its innovation is no evidence on the slow parameters)
+            calm = calm * ops.if_else(m[j] * nu * nu < calm_sigma2 * S, 1.0, 0.0)  # (an absent one: 0)
+            K = ca.vertcat(K[:3], *[K[3 + a] * gates[a] * calm for a in range(na)], K[3 + na:])
             Pk = Pk - ca.mtimes(K, PH.T) - ca.mtimes(PH, K.T) + ca.mtimes(K, K.T) * S
         else:
             Pk = Pk - ca.mtimes(K, K.T) * S
@@ -380,7 +399,7 @@ class Kalman:
         extra = []
         if self.adapting:  # drift rates, excitation thresholds (2 % of the motor's torque, 2 speed quanta), bounds
             gate_w = 2.0 * TWO_PI / (cfg.motor.encoder_cpr * period)
-            extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1]]
+            extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1], CALM_SIGMA]
         self.theta = np.array([ec.model_noise, ec.load_noise, cfg.control.slip_floor, period]
                               + [v for c in chans for v in (c.var, c.lag, c.kp, c.ki, c.detector_var)] + extra)
         self.factors = [1.0] * na  # the factors' last estimate: kept over a restart of the filter
