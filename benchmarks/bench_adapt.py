@@ -149,7 +149,36 @@ def run_one(cfg_name: str, strategy: str, drift: str | None, mode: str) -> dict:
             out[name] = (float(k[-1]), float(truth[-1, j]),
                          float(np.nanmax(np.abs(rel[sel]))) if sel.any() else float("nan"),
                          float(tel[name + "_sd"][-1]), float(np.nanmax(np.abs(k[t >= 1.0] - 1.0))))
+        if drift == "friction":
+            out["observability"] = observability(cfg, tel)
     return out
+
+
+def observability(cfg, tel) -> dict:
+    """What the run can tell of the friction (docs/estimator.md). The unknown load takes up every torque along
+    (a, b) (the output's friction with it), so the one balance free of it is b Q_m - a Q_f = b tau_e - b F_m +
+    a F_f + a T_c: per row (after 1 s, the plant's true speeds and clutch torque, the config's friction) the
+    shares b F_m and a F_f, the change a x1.5 on every shaft makes there (0.5 (a F_f - b F_m): the two nearly
+    cancel), the clutch factor's uncertainty there (a sd(k_c) |T_c|), the correlation of F_m and F_f over the
+    run (near 1: one combination only), and the rows where the filter's friction gate is open (the clutch
+    slipping, its uncertainty below the shaft's share): medians in N m."""
+    import numpy as np
+
+    from hil.model import Params
+
+    p = Params.from_config(cfg)
+    use = tel["t"] >= 1.0
+    w_m, w_f, T_c = tel["w_m_true"][use], tel["w_f_true"][use], tel["T_c_true"][use]
+    F_m = p.b_m * w_m + p.T_dm * np.tanh(w_m / p.w_eps)
+    F_f = p.b_f * w_f + p.T_df * np.tanh(w_f / p.w_eps)
+    unsure = p.a * tel["k_clutch_sd"][use] * np.abs(T_c)
+    gate_w = 2.0 * 2.0 * math.pi / (cfg.motor.encoder_cpr * cfg.service.period)
+    slips = np.abs(p.a * (w_f - w_m)) > gate_w
+    return {"bF_m": float(np.median(p.b * np.abs(F_m))), "aF_f": float(np.median(p.a * np.abs(F_f))),
+            "x1.5": float(np.median(np.abs(0.5 * (p.a * F_f - p.b * F_m)))), "clutch_sd": float(np.median(unsure)),
+            "aT_c": float(np.median(p.a * np.abs(T_c))), "corr": float(np.corrcoef(F_m, F_f)[0, 1]),
+            "open_m": float(np.mean(slips & (unsure < p.b * np.abs(F_m)))),
+            "open_f": float(np.mean(slips & (unsure < p.a * np.abs(F_f))))}
 
 
 def cost(pairs, strategies, rounds: int, estimator_only: bool = False) -> None:
@@ -237,7 +266,12 @@ def main() -> int:
                 extra = ""
                 if drift == "friction":
                     km = r["on"]["k_friction_m"]
-                    extra = f"; motor friction {km[0]:.3f} (err {100 * km[2]:.1f} %)"
+                    o = r["on"]["observability"]
+                    extra = (f"; motor friction {km[0]:.3f} (sd {km[3]:.3f})\n      load-free balance (medians, N m): "
+                             f"b F_m {o['bF_m']:.4f}, a F_f {o['aF_f']:.4f}, x1.5 on every shaft moves it by "
+                             f"{o['x1.5']:.4f}, the clutch's a T_c {o['aT_c']:.3f} known to {o['clutch_sd']:.4f}; "
+                             f"corr(F_m, F_f) {o['corr']:.3f}; friction gate open {100 * o['open_m']:.1f} / "
+                             f"{100 * o['open_f']:.1f} % of the rows")
                 ok = ratio <= 1.2 and all(r[m]["fault"] == "NONE" for m in r)
                 goal_ok &= ok
                 print(f"  {pair:15s} {st:15s} off {r['off']['rms']:.4f}  on {r['on']['rms']:.4f}  oracle "

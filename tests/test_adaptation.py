@@ -330,3 +330,36 @@ def test_the_clutch_heat_estimate_follows_the_adapted_law():
     ad.refresh(0)
     assert ctrl.heat.power(2.0, 5.0) == pytest.approx(0.7 * P0, rel=1e-6)
     assert ctrl.cmap.ys == pytest.approx(tuple(0.7 * y for y in ctrl.p.table_y))
+
+
+def test_the_friction_factors_hold_where_the_load_free_balance_cannot_tell_them():
+    """Fact: the unknown load takes up every torque along (a, b), the output's friction with it; the one balance
+    free of it, b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c, carries the clutch's torque known to
+    a sd(k_c) |T_c|, far above the shafts' friction there (about 0.004 N m each; x1.5 on every shaft moves the
+    balance by 0.0005 N m, the two shares nearly cancel). So on a slipping, current-carrying drive whose friction
+    is 1.5x the config's, the friction factors stay near 1 with their prior's spread (the filter says it does
+    not know, and the strategies keep the config's friction), and the clutch factor does not take the friction
+    up: it stays at the truth, 1."""
+    base = config(service={"adaptation": "monitor"})
+    tel, info = run_can(base, scenario(SLIPPING), "predictive", plant_cfg=friction_scaled(config(), 1.5))
+    assert info["fault"] == "NONE"
+    for name in ("k_friction_m", "k_friction_f"):
+        k = tel[name][~np.isnan(tel[name])]
+        assert np.max(np.abs(k - 1.0)) < 0.02, (name, k.min(), k.max())
+        assert tel[name + "_sd"][-1] > 0.18  # about the prior's 0.2: the data said next to nothing
+    assert abs(tel["k_clutch"][-1] - 1.0) < 0.02
+
+
+def test_the_motor_friction_factor_moves_to_the_truth_where_the_data_separate_it():
+    """Fact: with a friction plate released (no current: no clutch torque at all) the load-free balance is the
+    shafts' friction and the motor torque alone, and identify.yaml's segment A swings the motor between +-35 %
+    of speed_max, both directions, while the flywheel hardly turns: F_m(w_m) changes sign and size apart from
+    F_f, so the motor's friction is told apart. Its factor moves from 1 towards the truth 1.5 (past 1.3 in
+    9 s, its standard deviation falling from 0.2); the clutch factor, never excited, holds at exactly 1."""
+    pair = "friction-plate"
+    base = config(name=pair, service={"adaptation": "monitor"})
+    scn = replace(scenario("identify"), duration=9.0)
+    tel, info = run_can(base, scn, "baseline", plant_cfg=friction_scaled(config(name=pair), 1.5))
+    assert info["fault"] == "NONE"
+    assert tel["k_friction_m"][-1] > 1.3 and tel["k_friction_m_sd"][-1] < 0.15
+    assert np.all(tel["k_clutch"][~np.isnan(tel["k_clutch"])] == 1.0)
