@@ -363,3 +363,25 @@ def test_the_motor_friction_factor_moves_to_the_truth_where_the_data_separate_it
     assert info["fault"] == "NONE"
     assert tel["k_friction_m"][-1] > 1.3 and tel["k_friction_m_sd"][-1] < 0.15
     assert np.all(tel["k_clutch"][~np.isnan(tel["k_clutch"])] == 1.0)
+
+
+def test_hil_identify_says_when_the_held_clutch_drag_leaves_the_friction_at_zero():
+    """Fact: `hil identify` holds a viscous clutch's c(0) at BASE's (with two speeds, four dampers make one 2x2
+    damping matrix) and lets the b absorb its error, which works only while the b stay >= 0. A clutch drifted to
+    0.8 of its whole law (c(0) included) drags less than BASE's c(0): the fit leaves b_m and b_o at 0 and biases
+    the table (0.84) and J_m (+62 %) (docs/identification.md); the identification says so in one note, and says
+    nothing where the b are inside their range."""
+    from hil.config import CLUTCH_TABLE
+    from hil.identify.parameters import parameter_set
+    from hil.identify.pipeline import _held_damper_note
+    from hil.model import Params
+    from types import SimpleNamespace
+
+    p = Params.from_config(config())
+    thetas = parameter_set(p, CLUTCH_TABLE[p.clutch][0])
+    assert _held_damper_note(p, thetas, SimpleNamespace(params=p)) == []
+    note = _held_damper_note(p, thetas, SimpleNamespace(params=p.replace(b_m=0.0, b_o=0.0)))
+    assert len(note) == 1 and note[0].startswith("b_m, b_o fitted at the bound 0") and "c(0)" in note[0]
+    pf = Params.from_config(config(name="friction-plate"))  # no held damper: nothing to say
+    assert _held_damper_note(pf, parameter_set(pf, CLUTCH_TABLE[pf.clutch][0]),
+                             SimpleNamespace(params=pf.replace(b_m=0.0))) == []

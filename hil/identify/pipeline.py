@@ -172,9 +172,31 @@ def identify(base: Config, rec: Record, *, hold_out: float = 9.0, segment: float
         wall["validate"] = time.perf_counter() - t2
         span = (float(held.t[0]), float(held.t[-1]))
     values = _values(base, p, thetas, res, coil, table_key)
+    notes += _held_damper_note(p, thetas, res)
     wall["total"] = time.perf_counter() - t0
     return Identification(base, rec, coil, res, prob, values, validation, validation_base, span, wall,
                           notes + list(res.messages))
+
+
+def _held_damper_note(p: Params, thetas: list[F.Theta], res: F.FitResult) -> list[str]:
+    """A held clutch damper (a viscous clutch's c(0), an MR clutch's c_v) and the b at their bound 0: the b
+    absorb an error of the held one only where that leaves them >= 0. A clutch drifted weaker than BASE (its
+    whole law scaled: heat, wear) drags less at zero current too; then the record's damping is below what the
+    held damper gives alone and the misfit goes into the inertias and the table (a table at 0.8 of BASE's,
+    c(0) included, came out at 0.84 with J_m +62 % and b_m, b_o at 0: docs/identification.md)."""
+    held = {"viscous": "table_y[0]", "mr": "c_v"}.get(p.clutch)
+    if held is None:
+        return []
+    at0 = [th.name for th in thetas if th.name in ("b_m", "b_f", "b_o") and not th.fixed
+           and float(getattr(res.params, th.name)) <= 1e-9 * th.scale]
+    if not at0:
+        return []
+    what, sym = (("the zero-current coupling", "c(0)") if p.clutch == "viscous" else
+                 ("the post-yield viscosity", "c_v"))
+    return [f"{', '.join(at0)} fitted at the bound 0 with {what} {sym} held at BASE's: the record's damping is below "
+            f"what BASE's {sym} gives alone, so the b cannot absorb its error and the inertias and the clutch table "
+            f"are biased; {sym} is likely lower than BASE's (a clutch weaker than BASE drags less at zero current "
+            f"too): put a lower {sym} in BASE (e.g. BASE's scaled as the fitted table is) and fit again"]
 
 
 def digits_for(v: float, half: float) -> int:
