@@ -227,22 +227,16 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
         else:  # a friction plate shows its capacity only while slipping
             T_unit = eq.clutch_capacity(view0, ops, i0) * ops.fabs(mode)
         T_gate, w_gate = th[NTHETA + 2], th[NTHETA + 3]
-        # a shaft's friction is told apart from the other's and from the load only while the clutch slips (a
-        # stuck or stiff clutch makes the drive one body: the load estimate takes up the friction's sum), and
-        # only where the clutch's torque is known better than the friction: the unknown load takes up every
-        # torque along (a, b), the output's friction with it, so the one balance free of the load is
-        # b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c, where the clutch's share is uncertain by
-        # a sd(k_c) |T_c| (docs/estimator.md: in Exp 1/5 running 20 x the friction's share, which the factor
-        # would otherwise take up as drift); the friction factors are excited only while that is smaller
+        # a shaft's friction is told from the other's and the load's only while the clutch slips (a stiff clutch
+        # makes one body) and its torque is known better than the friction's share of the one balance the load
+        # leaves, b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c (docs/estimator.md): a sd(k_c) |T_c| below it
         unsure2 = (view0.a * T_unit) ** 2 * Pm[3, 3]  # (a sd(k_c) T_c)^2, N^2 m^2
         F_m0 = view0.b * (view0.b_m * ops.fabs(w_m) + view0.T_dm)  # the shafts' shares by the config, N m
         F_f0 = view0.a * (view0.b_f * ops.fabs(w_f) + view0.T_df)
         slips = ops.fabs(s0) > w_gate
         gates = [ops.if_else(ops.fabs(T_unit) > T_gate, 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, slips), unsure2 < F_m0 * F_m0),
-                             1.0, 0.0),
-                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, slips), unsure2 < F_f0 * F_f0),
-                             1.0, 0.0)]
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, slips), unsure2 < F_m0 ** 2), 1.0, 0.0),
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, slips), unsure2 < F_f0 ** 2), 1.0, 0.0)]
     # each drive's PLL over the period, sampling the count at its end (hil.model.encoder.Pll, linear):
     # d = e + dtheta - dt v; e' = (1 - dt kp) d; v' = v + dt ki d; its detector's rounding enters d
     dth = (x1[IX["th_m"]], x1[IX["th_f"]], eq.output_speed(view, x1[IX["th_m"]], x1[IX["th_f"]]))
@@ -268,8 +262,7 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
     F = ca.jacobian(xp, x)
     if adapt:  # the factors' columns: one period's sensitivity at its start
         dws = _aux(view, ops, ca.vertcat(w_m, w_f, tau0, i0, mode), T_L)[3:5]
-        # a factor the period does not excite is held as known over it (its column 0): its uncertainty, its
-        # torque's share below the noise by the gate, does not widen the speeds' and the load's either
+        # an unexcited factor is held as known over the period (column 0: no widening of the speeds' covariance)
         F[0:2, 3:3 + na] = dt * ca.jacobian(ca.vertcat(*dws), ks) * ca.repmat(ca.horzcat(*gates), 2, 1)
     Q = ca.diag(ca.vertcat(*qdiag))
     for j, k in enumerate(where):
@@ -308,9 +301,7 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
         nu = z[j] - hj
         K = PH / S * m[j]
         if adapt:  # an unexcited factor takes no share of the correction (a suboptimal gain: Joseph's form), nor
-            # does any after an innovation the model's noise does not explain within this period (a load step:
-            # 8 N m in a period is 130 standard deviations of the load's random walk; while the load estimate
-            # catches up, its innovation is no evidence on the slow parameters)
+            # any after an innovation beyond CALM_SIGMA this period (a load step: no evidence on the factors)
             calm = calm * ops.if_else(m[j] * nu * nu < calm_sigma2 * S, 1.0, 0.0)  # (an absent one: 0)
             K = ca.vertcat(K[:3], *[K[3 + a] * gates[a] * calm for a in range(na)], K[3 + na:])
             Pk = Pk - ca.mtimes(K, PH.T) - ca.mtimes(PH, K.T) + ca.mtimes(K, K.T) * S
