@@ -64,7 +64,7 @@
                                  # held: the frames' values held (no model: a missing frame is only older)
         load_noise: 2.0          # N m/sqrt(s): how fast the unknown load torque may change (its random walk)
         model_noise: 0.5         # rad/s/sqrt(s): speed changes the model does not explain, per body
-        clutch_drift: 0.03       # 1/sqrt(s): how fast the clutch law's factor may drift (adaptation; its
+        clutch_drift: 0.01       # 1/sqrt(s): how fast the clutch law's factor may drift (adaptation; its
                                  #   random walk while the clutch is excited: a current and a slip)
         friction_drift: 0.01     # 1/sqrt(s): the same for the motor's and the flywheel's friction factors
       adaptation: on             # the slow parameters (docs/estimator.md): off: not estimated; monitor: the
@@ -124,7 +124,7 @@ class EstimatorConfig:
     kind: str = "kalman"
     load_noise: float = 2.0
     model_noise: float = 0.5
-    clutch_drift: float = 0.03  # 1/sqrt(s)
+    clutch_drift: float = 0.01  # 1/sqrt(s): 1 % (1 sd) in 1 s; the viscous law's own heat, 0.5 %/s at 600 W of slip
     friction_drift: float = 0.01  # 1/sqrt(s)
 
 
