@@ -228,15 +228,16 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
             T_unit = eq.clutch_capacity(view0, ops, i0) * ops.fabs(mode)
         T_gate, w_gate = th[NTHETA + 2], th[NTHETA + 3]
         # a shaft's friction is told from the other's and the load's only while the clutch slips (a stiff clutch
-        # makes one body) and its torque is known better than the friction's share of the one balance the load
-        # leaves, b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c (docs/estimator.md): a sd(k_c) |T_c| below it
+        # makes one body) and carries no torque to speak of: in the one balance the load leaves,
+        # b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c (docs/estimator.md), the clutch factor's random walk
+        # takes up any slow residual while T_c is not ~0, and its uncertainty a sd(k_c) |T_c| must be below
         unsure2 = (view0.a * T_unit) ** 2 * Pm[3, 3]  # (a sd(k_c) T_c)^2, N^2 m^2
         F_m0 = view0.b * (view0.b_m * ops.fabs(w_m) + view0.T_dm)  # the shafts' shares by the config, N m
         F_f0 = view0.a * (view0.b_f * ops.fabs(w_f) + view0.T_df)
-        slips = ops.fabs(s0) > w_gate
+        free = ca.logic_and(ops.fabs(s0) > w_gate, ops.fabs(T_unit) <= T_gate)  # slipping, the clutch released
         gates = [ops.if_else(ops.fabs(T_unit) > T_gate, 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, slips), unsure2 < F_m0 ** 2), 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, slips), unsure2 < F_f0 ** 2), 1.0, 0.0)]
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, free), unsure2 < F_m0 ** 2), 1.0, 0.0),
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, free), unsure2 < F_f0 ** 2), 1.0, 0.0)]
     # each drive's PLL over the period, sampling the count at its end (hil.model.encoder.Pll, linear):
     # d = e + dtheta - dt v; e' = (1 - dt kp) d; v' = v + dt ki d; its detector's rounding enters d
     dth = (x1[IX["th_m"]], x1[IX["th_f"]], eq.output_speed(view, x1[IX["th_m"]], x1[IX["th_f"]]))
