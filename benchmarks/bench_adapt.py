@@ -161,7 +161,8 @@ def observability(cfg, tel) -> dict:
     shares b F_m and a F_f, the change a x1.5 on every shaft makes there (0.5 (a F_f - b F_m): the two nearly
     cancel), the clutch factor's uncertainty there (a sd(k_c) |T_c|), the correlation of F_m and F_f over the
     run (near 1: one combination only), and the rows where the filter's friction gate is open (the clutch
-    slipping, its uncertainty below the shaft's share): medians in N m."""
+    slipping with next to no torque, under 2 % of torque_max, its uncertainty below the shaft's share):
+    medians in N m."""
     import numpy as np
 
     from hil.model import Params
@@ -173,7 +174,7 @@ def observability(cfg, tel) -> dict:
     F_f = p.b_f * w_f + p.T_df * np.tanh(w_f / p.w_eps)
     unsure = p.a * tel["k_clutch_sd"][use] * np.abs(T_c)
     gate_w = 2.0 * 2.0 * math.pi / (cfg.motor.encoder_cpr * cfg.service.period)
-    slips = np.abs(p.a * (w_f - w_m)) > gate_w
+    slips = (np.abs(p.a * (w_f - w_m)) > gate_w) & (np.abs(T_c) <= 0.02 * p.tau_max)
     return {"bF_m": float(np.median(p.b * np.abs(F_m))), "aF_f": float(np.median(p.a * np.abs(F_f))),
             "x1.5": float(np.median(np.abs(0.5 * (p.a * F_f - p.b * F_m)))), "clutch_sd": float(np.median(unsure)),
             "aT_c": float(np.median(p.a * np.abs(T_c))), "corr": float(np.corrcoef(F_m, F_f)[0, 1]),

@@ -44,8 +44,8 @@ every 10 ms, the current is carried forward through the coil model by the setpoi
 
 Adaptation (``service.adaptation`` monitor or on; ``_build``'s adapt): the state carries ADAPTED, factors on
 the config's clutch table and on the motor's and the flywheel's friction, after T_L; random walks only
-while a period excites them (otherwise held, gain and process noise zero, Joseph's form), within BOUNDS;
-``adapted()`` gives them with their standard deviations (hil.service.adaptation reports and uses them).
+while a period excites them (otherwise held: gain, process noise and Jacobian column zero, Joseph's form; no
+gain after an innovation beyond CALM_SIGMA), within BOUNDS; ``adapted()`` gives them with their sd.
 
 One compiled CasADi call per cycle (``hil.codegen``, cached; evaluated in process without a compiler),
 structure keyed by the clutch type, table length and substeps: ``benchmarks/bench_control.py`` times it.
