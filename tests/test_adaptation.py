@@ -369,11 +369,12 @@ def test_hil_identify_says_when_the_held_clutch_drag_leaves_the_friction_at_zero
     """Fact: `hil identify` holds a viscous clutch's c(0) at BASE's (with two speeds, four dampers make one 2x2
     damping matrix) and lets the b absorb its error, which works only while the b stay >= 0. A clutch drifted to
     0.8 of its whole law (c(0) included) drags less than BASE's c(0): the fit leaves b_m and b_o at 0 and biases
-    the table (0.84) and J_m (+62 %) (docs/identification.md); the identification says so in one note, and says
-    nothing where the b are inside their range."""
+    the table (0.84) and J_m (+62 %) (docs/identification.md); the identification says so in one note, says
+    nothing where the b are inside their range, and refits once with c(0) scaled as the table came out (an
+    eddy-current clutch's drag and coupling are one rotor's conductivity): here 0.8 x BASE's c(0)."""
     from hil.config import CLUTCH_TABLE
     from hil.identify.parameters import parameter_set
-    from hil.identify.pipeline import _held_damper_note
+    from hil.identify.pipeline import _drag_from_table, _held_damper_note
     from hil.model import Params
     from types import SimpleNamespace
 
@@ -382,6 +383,9 @@ def test_hil_identify_says_when_the_held_clutch_drag_leaves_the_friction_at_zero
     assert _held_damper_note(p, thetas, SimpleNamespace(params=p)) == []
     note = _held_damper_note(p, thetas, SimpleNamespace(params=p.replace(b_m=0.0, b_o=0.0)))
     assert len(note) == 1 and note[0].startswith("b_m, b_o fitted at the bound 0") and "c(0)" in note[0]
+    weaker = p.replace(b_m=0.0, table_y=tuple(0.8 * y for y in p.table_y))
+    assert _drag_from_table(p, thetas, SimpleNamespace(params=weaker)) == pytest.approx(0.8 * p.table_y[0])
+    assert _drag_from_table(p, thetas, SimpleNamespace(params=p)) is None  # the b inside their range: no refit
     pf = Params.from_config(config(name="friction-plate"))  # no held damper: nothing to say
     assert _held_damper_note(pf, parameter_set(pf, CLUTCH_TABLE[pf.clutch][0]),
                              SimpleNamespace(params=pf.replace(b_m=0.0))) == []

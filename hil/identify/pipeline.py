@@ -149,16 +149,29 @@ def identify(base: Config, rec: Record, *, hold_out: float = 9.0, segment: float
     table_key = CLUTCH_TABLE[p.clutch][0]
     cpr = base.motor.encoder_cpr
     notes: list[str] = []
-    for attempt in range(2):
+    rescaled = stiffer = False  # each refit at most once: c(0) scaled with the table, more substeps
+    drag_note = ""
+    while True:
         thetas = F.parameter_set(pc, table_key)
+        if drag_note:
+            thetas[[th.name for th in thetas].index("table_y[0]")].note = drag_note
         prob = F.Problem(train, pc, thetas, coil.i_sim[:k_val], substeps=substeps, window=window, segment=segment,
                          cpr=cpr)
         t1 = time.perf_counter()
         res = F.fit(prob, log=log)
         wall["fit"] = time.perf_counter() - t1
+        c0 = None if rescaled else _drag_from_table(pc, thetas, res)
+        if c0 is not None:
+            rescaled = True
+            drag_note = (f"BASE's c(0) {pc.table_y[0]:.4g} left the b at 0: scaled as the table fitted "
+                         f"(x{c0 / pc.table_y[0]:.3f}) and held")
+            notes.append(f"refitted with c(0) {c0:.4g} N m s/rad ({drag_note})")
+            pc = pc.replace(table_y=(c0,) + tuple(pc.table_y[1:]))
+            continue
         need = choose_substeps(res.params, rec.dt)
-        if need <= substeps or attempt:
+        if need <= substeps or stiffer:
             break
+        stiffer = True
         notes.append(f"the fitted drive is stiffer than BASE: refitted with {need} substeps (was {substeps})")
         substeps = need
     validation = validation_base = None
@@ -172,10 +185,21 @@ def identify(base: Config, rec: Record, *, hold_out: float = 9.0, segment: float
         wall["validate"] = time.perf_counter() - t2
         span = (float(held.t[0]), float(held.t[-1]))
     values = _values(base, p, thetas, res, coil, table_key)
-    notes += _held_damper_note(p, thetas, res)
+    notes += _held_damper_note(pc, thetas, res)
     wall["total"] = time.perf_counter() - t0
     return Identification(base, rec, coil, res, prob, values, validation, validation_base, span, wall,
                           notes + list(res.messages))
+
+
+def _drag_from_table(p: Params, thetas: list[F.Theta], res: F.FitResult) -> float | None:
+    """A viscous clutch's c(0) held at BASE's that left a b at its bound 0 (``_held_damper_note``): c(0) scaled
+    as the fitted table is (an eddy-current clutch's drag at zero current and its coupling are one rotor's
+    conductivity: heat and wear scale them alike), else None. Only where c(0) is still BASE's (once)."""
+    if p.clutch != "viscous" or not _held_damper_note(p, thetas, res):
+        return None
+    ratio = np.array(res.params.table_y[1:]) / np.array(p.table_y[1:])
+    # 4 digits: the table's scale is known to about 0.1 % (a held value is written as it is)
+    return float(f"{p.table_y[0] * np.mean(ratio):.4g}") if np.all(np.isfinite(ratio)) else None
 
 
 def _held_damper_note(p: Params, thetas: list[F.Theta], res: F.FitResult) -> list[str]:
@@ -193,10 +217,14 @@ def _held_damper_note(p: Params, thetas: list[F.Theta], res: F.FitResult) -> lis
         return []
     what, sym = (("the zero-current coupling", "c(0)") if p.clutch == "viscous" else
                  ("the post-yield viscosity", "c_v"))
-    return [f"{', '.join(at0)} fitted at the bound 0 with {what} {sym} held at BASE's: the record's damping is below "
-            f"what BASE's {sym} gives alone, so the b cannot absorb its error and the inertias and the clutch table "
-            f"are biased; {sym} is likely lower than BASE's (a clutch weaker than BASE drags less at zero current "
-            f"too): put a lower {sym} in BASE (e.g. BASE's scaled as the fitted table is) and fit again"]
+    return [f"{', '.join(at0)} fitted at the bound 0 with {what} {sym} held at {_held_value(p, sym)}: the record's damping "
+            f"is below what that {sym} gives alone, so the b cannot absorb its error and the inertias and the clutch "
+            f"table are biased; {sym} is likely lower still (a weaker clutch drags less at zero current too): put a "
+            f"lower {sym} in BASE and fit again"]
+
+
+def _held_value(p: Params, sym: str) -> str:
+    return f"{p.table_y[0]:.4g} N m s/rad" if sym == "c(0)" else f"{p.c_v:.4g} N m s/rad"
 
 
 def digits_for(v: float, half: float) -> int:
