@@ -225,8 +225,8 @@ def test_the_online_factor_converges_to_what_the_identification_fits_from_the_sa
     on a drive whose clutch is at 0.8 of its config, the online factor at the end is within 1.5 % of the
     offline output-error fit of the clutch table (hil.identify.fit, multiple shooting, the rest of the model
     held at the config's as the filter holds it), and both within 2 % of the truth. (The full fit, which
-    frees the friction too, trades part of the clutch's viscous torque for the flywheel's damping, as
-    docs/identification.md says of c(0): its table comes out at about 0.83.)"""
+    frees the inertias and friction too, held c(0) at BASE's, above this truth's, and came out at 0.836;
+    it now refits with c(0) scaled as the table: 0.796, docs/estimator.md.)"""
     from hil.config import CLUTCH_TABLE
     from hil.identify import fit as F
     from hil.identify.coil import fit_coil
