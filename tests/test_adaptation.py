@@ -225,8 +225,8 @@ def test_the_online_factor_converges_to_what_the_identification_fits_from_the_sa
     on a drive whose clutch is at 0.8 of its config, the online factor at the end is within 1.5 % of the
     offline output-error fit of the clutch table (hil.identify.fit, multiple shooting, the rest of the model
     held at the config's as the filter holds it), and both within 2 % of the truth. (The full fit, which
-    frees the friction too, trades part of the clutch's viscous torque for the flywheel's damping, as
-    docs/identification.md says of c(0): its table comes out at about 0.83.)"""
+    frees the inertias and friction too, held c(0) at BASE's, above this truth's, and came out at 0.836;
+    it now refits with c(0) scaled as the table: 0.796, docs/estimator.md.)"""
     from hil.config import CLUTCH_TABLE
     from hil.identify import fit as F
     from hil.identify.coil import fit_coil
@@ -330,3 +330,62 @@ def test_the_clutch_heat_estimate_follows_the_adapted_law():
     ad.refresh(0)
     assert ctrl.heat.power(2.0, 5.0) == pytest.approx(0.7 * P0, rel=1e-6)
     assert ctrl.cmap.ys == pytest.approx(tuple(0.7 * y for y in ctrl.p.table_y))
+
+
+def test_the_friction_factors_hold_where_the_load_free_balance_cannot_tell_them():
+    """Fact: the unknown load takes up every torque along (a, b), the output's friction with it; the one balance
+    free of it, b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c, carries the clutch's torque known to
+    a sd(k_c) |T_c|, far above the shafts' friction there (about 0.004 N m each; x1.5 on every shaft moves the
+    balance by 0.0005 N m, the two shares nearly cancel). So on a slipping, current-carrying drive whose friction
+    is 1.5x the config's, the friction factors stay near 1 with their prior's spread (the filter says it does
+    not know, and the strategies keep the config's friction), and the clutch factor does not take the friction
+    up: it stays at the truth, 1."""
+    base = config(service={"adaptation": "monitor"})
+    tel, info = run_can(base, scenario(SLIPPING), "predictive", plant_cfg=friction_scaled(config(), 1.5))
+    assert info["fault"] == "NONE"
+    for name in ("k_friction_m", "k_friction_f"):
+        k = tel[name][~np.isnan(tel[name])]
+        assert np.max(np.abs(k - 1.0)) < 0.02, (name, k.min(), k.max())
+        assert tel[name + "_sd"][-1] > 0.18  # about the prior's 0.2: the data said next to nothing
+    assert abs(tel["k_clutch"][-1] - 1.0) < 0.02
+
+
+def test_the_motor_friction_factor_moves_to_the_truth_where_the_data_separate_it():
+    """Fact: with a friction plate released (no current: no clutch torque at all) the load-free balance is the
+    shafts' friction and the motor torque alone, and identify.yaml's segment A swings the motor between +-35 %
+    of speed_max, both directions, while the flywheel hardly turns: F_m(w_m) changes sign and size apart from
+    F_f, so the motor's friction is told apart. Its factor moves from 1 towards the truth 1.5 (past 1.3 in
+    9 s, its standard deviation falling from 0.2); the clutch factor, never excited, holds at exactly 1."""
+    pair = "friction-plate"
+    base = config(name=pair, service={"adaptation": "monitor"})
+    scn = replace(scenario("identify"), duration=9.0)
+    tel, info = run_can(base, scn, "baseline", plant_cfg=friction_scaled(config(name=pair), 1.5))
+    assert info["fault"] == "NONE"
+    assert tel["k_friction_m"][-1] > 1.3 and tel["k_friction_m_sd"][-1] < 0.15
+    assert np.all(tel["k_clutch"][~np.isnan(tel["k_clutch"])] == 1.0)
+
+
+def test_hil_identify_says_when_the_held_clutch_drag_leaves_the_friction_at_zero():
+    """Fact: `hil identify` holds a viscous clutch's c(0) at BASE's (with two speeds, four dampers make one 2x2
+    damping matrix) and lets the b absorb its error, which works only while the b stay >= 0. A clutch drifted to
+    0.8 of its whole law (c(0) included) drags less than BASE's c(0): the fit leaves b_m and b_o at 0 and biases
+    the table (0.84) and J_m (+62 %) (docs/identification.md); the identification says so in one note, says
+    nothing where the b are inside their range, and refits once with c(0) scaled as the table came out (an
+    eddy-current clutch's drag and coupling are one rotor's conductivity): here 0.8 x BASE's c(0)."""
+    from hil.config import CLUTCH_TABLE
+    from hil.identify.parameters import parameter_set
+    from hil.identify.pipeline import _drag_from_table, _held_damper_note
+    from hil.model import Params
+    from types import SimpleNamespace
+
+    p = Params.from_config(config())
+    thetas = parameter_set(p, CLUTCH_TABLE[p.clutch][0])
+    assert _held_damper_note(p, thetas, SimpleNamespace(params=p)) == []
+    note = _held_damper_note(p, thetas, SimpleNamespace(params=p.replace(b_m=0.0, b_o=0.0)))
+    assert len(note) == 1 and note[0].startswith("b_m, b_o fitted at the bound 0") and "c(0)" in note[0]
+    weaker = p.replace(b_m=0.0, table_y=tuple(0.8 * y for y in p.table_y))
+    assert _drag_from_table(p, thetas, SimpleNamespace(params=weaker)) == pytest.approx(0.8 * p.table_y[0])
+    assert _drag_from_table(p, thetas, SimpleNamespace(params=p)) is None  # the b inside their range: no refit
+    pf = Params.from_config(config(name="friction-plate"))  # no held damper: nothing to say
+    assert _held_damper_note(pf, parameter_set(pf, CLUTCH_TABLE[pf.clutch][0]),
+                             SimpleNamespace(params=pf.replace(b_m=0.0))) == []

@@ -44,8 +44,8 @@ every 10 ms, the current is carried forward through the coil model by the setpoi
 
 Adaptation (``service.adaptation`` monitor or on; ``_build``'s adapt): the state carries ADAPTED, factors on
 the config's clutch table and on the motor's and the flywheel's friction, after T_L; random walks only
-while a period excites them (otherwise held, gain and process noise zero, Joseph's form), within BOUNDS;
-``adapted()`` gives them with their standard deviations (hil.service.adaptation reports and uses them).
+while a period excites them (otherwise held: gain, process noise and Jacobian column zero, Joseph's form; no
+gain after an innovation beyond CALM_SIGMA), within BOUNDS; ``adapted()`` gives them with their sd.
 
 One compiled CasADi call per cycle (``hil.codegen``, cached; evaluated in process without a compiler),
 structure keyed by the clutch type, table length and substeps: ``benchmarks/bench_control.py`` times it.
@@ -87,8 +87,9 @@ NTHETA = 4 + 5 * 3
 ADAPTED = ("clutch", "friction_m", "friction_f")
 NADAPT = len(ADAPTED)
 # then, with them: their drift rates (clutch, friction), the excitation thresholds (clutch torque at the
-# config's law, N m; shaft speed, rad/s), their bounds (clutch lo, hi; friction lo, hi)
-NTHETA_ADAPT = 8
+# config's law, N m; shaft speed, rad/s), their bounds (clutch lo, hi; friction lo, hi), CALM_SIGMA
+NTHETA_ADAPT = 9
+CALM_SIGMA = 3.0  # an innovation beyond this many standard deviations: the period teaches the factors nothing
 PRIOR_SD = (0.1, 0.2, 0.2)  # the factors' standard deviation before any data (a config from `hil identify`)
 BOUNDS = ((0.1, 3.0), (0.1, 5.0), (0.1, 5.0))  # physical: a clutch keeps 10 .. 300 % of its law, friction >= 0.1 x
 
@@ -226,12 +227,17 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
         else:  # a friction plate shows its capacity only while slipping
             T_unit = eq.clutch_capacity(view0, ops, i0) * ops.fabs(mode)
         T_gate, w_gate = th[NTHETA + 2], th[NTHETA + 3]
-        # a shaft's friction is told apart from the other's and from the load only while the clutch slips (a
-        # stuck or stiff clutch makes the drive one body: the load estimate takes up the friction's sum)
-        slips = ops.fabs(s0) > w_gate
+        # a shaft's friction is told from the other's and the load's only while the clutch slips (a stiff clutch
+        # makes one body) and carries no torque to speak of: in the one balance the load leaves,
+        # b Q_m - a Q_f = b tau_e - b F_m + a F_f + a T_c (docs/estimator.md), the clutch factor's random walk
+        # takes up any slow residual while T_c is not ~0, and its uncertainty a sd(k_c) |T_c| must be below
+        unsure2 = (view0.a * T_unit) ** 2 * Pm[3, 3]  # (a sd(k_c) T_c)^2, N^2 m^2
+        F_m0 = view0.b * (view0.b_m * ops.fabs(w_m) + view0.T_dm)  # the shafts' shares by the config, N m
+        F_f0 = view0.a * (view0.b_f * ops.fabs(w_f) + view0.T_df)
+        free = ca.logic_and(ops.fabs(s0) > w_gate, ops.fabs(T_unit) <= T_gate)  # slipping, the clutch released
         gates = [ops.if_else(ops.fabs(T_unit) > T_gate, 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ops.fabs(w_m) > w_gate, slips), 1.0, 0.0),
-                 ops.if_else(ca.logic_and(ops.fabs(w_f) > w_gate, slips), 1.0, 0.0)]
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, free), unsure2 < F_m0 ** 2), 1.0, 0.0),
+                 ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, free), unsure2 < F_f0 ** 2), 1.0, 0.0)]
     # each drive's PLL over the period, sampling the count at its end (hil.model.encoder.Pll, linear):
     # d = e + dtheta - dt v; e' = (1 - dt kp) d; v' = v + dt ki d; its detector's rounding enters d
     dth = (x1[IX["th_m"]], x1[IX["th_f"]], eq.output_speed(view, x1[IX["th_m"]], x1[IX["th_f"]]))
@@ -257,7 +263,8 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
     F = ca.jacobian(xp, x)
     if adapt:  # the factors' columns: one period's sensitivity at its start
         dws = _aux(view, ops, ca.vertcat(w_m, w_f, tau0, i0, mode), T_L)[3:5]
-        F[0:2, 3:3 + na] = dt * ca.jacobian(ca.vertcat(*dws), ks)
+        # an unexcited factor is held as known over the period (column 0: no widening of the speeds' covariance)
+        F[0:2, 3:3 + na] = dt * ca.jacobian(ca.vertcat(*dws), ks) * ca.repmat(ca.horzcat(*gates), 2, 1)
     Q = ca.diag(ca.vertcat(*qdiag))
     for j, k in enumerate(where):
         if k is not None:  # the detector's noise: G = (-dt kp, dt ki)
@@ -277,6 +284,8 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
     h0 = ca.substitute(hy, y, xp[:3])
     xk, Pk = xp, Pp
     nus = []
+    calm = 1.0  # adapt: no innovation of this period beyond calm_sigma standard deviations so far
+    calm_sigma2 = th[NTHETA + 8] ** 2 if adapt else 0.0
     for j in range(3):
         if where[j] is None:
             # (the factors reach a reported speed through the state; their direct share, through the M-method's
@@ -292,8 +301,10 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
         S = ca.mtimes([Hj, PH]) + var[j]
         nu = z[j] - hj
         K = PH / S * m[j]
-        if adapt:  # an unexcited factor takes no share of the correction (a suboptimal gain: Joseph's form)
-            K = ca.vertcat(K[:3], *[K[3 + a] * gates[a] for a in range(na)], K[3 + na:])
+        if adapt:  # an unexcited factor takes no share of the correction (a suboptimal gain: Joseph's form), nor
+            # any after an innovation beyond CALM_SIGMA this period (a load step: no evidence on the factors)
+            calm = calm * ops.if_else(m[j] * nu * nu < calm_sigma2 * S, 1.0, 0.0)  # (an absent one: 0)
+            K = ca.vertcat(K[:3], *[K[3 + a] * gates[a] * calm for a in range(na)], K[3 + na:])
             Pk = Pk - ca.mtimes(K, PH.T) - ca.mtimes(PH, K.T) + ca.mtimes(K, K.T) * S
         else:
             Pk = Pk - ca.mtimes(K, K.T) * S
@@ -384,7 +395,7 @@ class Kalman:
         extra = []
         if self.adapting:  # drift rates, excitation thresholds (2 % of the motor's torque, 2 speed quanta), bounds
             gate_w = 2.0 * TWO_PI / (cfg.motor.encoder_cpr * period)
-            extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1]]
+            extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1], CALM_SIGMA]
         self.theta = np.array([ec.model_noise, ec.load_noise, cfg.control.slip_floor, period]
                               + [v for c in chans for v in (c.var, c.lag, c.kp, c.ki, c.detector_var)] + extra)
         self.factors = [1.0] * na  # the factors' last estimate: kept over a restart of the filter
