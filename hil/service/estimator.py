@@ -176,10 +176,7 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
     n = 3 + na + 2 * sum(pll)
     x = ca.SX.sym("x", n)
     Pm = ca.reshape(ca.SX.sym("P", n * n), n, n).T
-    act = ca.SX.sym("act", 2)
-    u = ca.SX.sym("u", 2)
-    z = ca.SX.sym("z", 3)
-    m = ca.SX.sym("m", 3)
+    act, u, z, m = (ca.SX.sym(name, size) for name, size in (("act", 2), ("u", 2), ("z", 3), ("m", 3)))
     th = ca.SX.sym("theta", NTHETA + (NTHETA_ADAPT if adapt else 0))
     q_w, q_L, floor, dt = th[0], th[1], th[2], th[3]
     var, lag, kp, ki, qn = ([th[4 + 5 * j + f] for j in range(3)] for f in range(5))
@@ -343,8 +340,7 @@ class Held:
     def __init__(self, period: float):
         self.period = period
         self.meas: Feedback | None = None  # the latest frames' values (the Feedback itself here)
-        self.tau_m = NAN  # the latest torque report: a MotorFb with tau_m nan carries none (an ODrive's between
-        # its Get_Torques, docs/drives.md), and the report is held as every value is until the next
+        self.tau_m = NAN  # the latest torque report (a MotorFb with tau_m nan carries none: ODrive, drives.md)
 
     def commanded(self, motor_mode: MotorMode, clutch_mode: ClutchMode, tau: float, i: float) -> None:
         pass
