@@ -327,7 +327,8 @@ def test_the_clutch_heat_estimate_follows_the_adapted_law():
 
     ad = Adaptation(cfg, Est(), ctrl, None, 1e-3)
     P0 = ctrl.heat.power(2.0, 5.0)
-    ad.refresh(0)
+    for k in range(ad.settle):  # a verdict counts once it held for SETTLE of refreshes
+        ad.refresh(k * ad.every)
     assert ctrl.heat.power(2.0, 5.0) == pytest.approx(0.7 * P0, rel=1e-6)
     assert ctrl.cmap.ys == pytest.approx(tuple(0.7 * y for y in ctrl.p.table_y))
 
@@ -389,3 +390,43 @@ def test_hil_identify_says_when_the_held_clutch_drag_leaves_the_friction_at_zero
     pf = Params.from_config(config(name="friction-plate"))  # no held damper: nothing to say
     assert _held_damper_note(pf, parameter_set(pf, CLUTCH_TABLE[pf.clutch][0]),
                              SimpleNamespace(params=pf.replace(b_m=0.0))) == []
+
+
+def test_a_factor_swinging_for_less_than_the_settling_time_neither_warns_nor_is_used(caplog):
+    """Fact: a drift takes seconds or more, a start transient of the filter about 0.1 s (friction-plate's clutch
+    factor 1.0 -> 0.50 +- 0.07 -> 0.83 +- 0.04 -> 0.99 on exp6 with the buffer strategy): a factor outside the
+    band, or determined, for fewer refreshes than SETTLE (0.5 s) gives no warning and no hand-over; held for
+    SETTLE it gives one warning and is handed over."""
+    from hil.model import Params
+    from hil.service.adaptation import SETTLE, Adaptation
+    from hil.service.controller import Controller
+    from hil.service.reference import ConstantReference
+
+    cfg = config(service={"adaptation": "on"})
+    ctrl = Controller(cfg, Params.from_config(cfg), 1e-3, ConstantReference(10.0), strategy="baseline")
+    values = []
+
+    class Est:
+        adapting, ready = True, True
+        adapt_row = ()
+
+        def adapted(self):
+            return values[-1]
+
+    ad = Adaptation(cfg, Est(), ctrl, None, 1e-3)
+    assert ad.settle * ad.every * 1e-3 == pytest.approx(SETTLE) and ad.settle >= 2
+    swing = [((0.5, 1.0, 1.0), (0.07, 0.2, 0.2)), ((0.83, 1.0, 1.0), (0.004, 0.2, 0.2))] * (ad.settle // 2)
+    swing += [((1.0, 1.0, 1.0), (0.004, 0.2, 0.2))]
+    n = 0
+    with caplog.at_level(logging.WARNING, logger="hil.service"):
+        for v in swing[:ad.settle - 1] + swing[-1:]:
+            values.append(v)
+            ad.refresh(n * ad.every)
+            n += 1
+        assert ad.warnings == 0 and ad.applied == 0 and ctrl.cmap.ys == pytest.approx(ctrl.p.table_y)
+        for _ in range(ad.settle):  # the clutch truly at 0.7, determined: SETTLE of refreshes
+            values.append(((0.7, 1.0, 1.0), (0.005, 0.2, 0.2)))
+            ad.refresh(n * ad.every)
+            n += 1
+    assert ad.warnings == 1 and ad.applied == 1 and "clutch law is at 70 %" in caplog.text
+    assert ctrl.cmap.ys == pytest.approx(tuple(0.7 * y for y in ctrl.p.table_y))

@@ -10,13 +10,14 @@ and on the motor's and the flywheel's friction (hil.service.estimator.ADAPTED, d
 * puts them, with their standard deviations, into the telemetry's columns (``estimator.adapt_row``,
   hil.analysis.telemetry.ADAPT_COLUMNS) and the AdaptDiag frame (sent by the link at its DBC period);
 * logs ONE warning line when a factor leaves 1 by more than ``service.adaptation_band`` with its 95 %
-  interval outside the band too (the drive has drifted from its config: run ``hil identify`` again), and
-  one info line when it comes back;
+  interval outside the band too, for ``SETTLE`` (0.5 s) of refreshes in a row (the drive has drifted from
+  its config: run ``hil identify`` again), and one info line when it comes back;
 * with ``on``, hands them to the controller (``Controller.adapt``): the clutch map inverse and every
   strategy (Strategy.set_params) run on the adapted model from the next update, and the clutch heat
   estimate (hil.service.heat, ``law_factor``) on the adapted law; a factor whose 95 % interval
-  is still wider than the band (the prior before the data, a friction the run does not excite) is handed
-  over as 1, the config's; with ``monitor`` the strategies keep the config's.
+  is still wider than the band (the prior before the data, a friction the run does not excite), or has not
+  been narrower for ``SETTLE`` yet, is handed over as 1, the config's; with ``monitor`` the strategies keep
+  the config's.
 
 ``off``: the filter carries no factors (hil.service.estimator as before), nothing here runs after the first
 refresh. The refresh costs a few microseconds once per period; with ``on`` a hand-over (a Params, the clutch maps, the
@@ -40,6 +41,12 @@ NAMES = ("clutch law", "motor friction", "flywheel friction")  # hil.service.est
 MODES = {"off": AdaptationMode.OFF, "monitor": AdaptationMode.MONITOR, "on": AdaptationMode.ON}
 Z95 = 1.96
 STEP = 0.002  # a factor moved by more than this fraction since the last hand-over: the controller gets it (on)
+# s a factor's verdict must hold, refresh after refresh, before it counts (the warning, the hand-over): a drift
+# of the clutch or the friction takes seconds to hours, while the filter's start, with the load estimate still
+# settling beside the factors, can swing the clutch factor for about 0.1 s (friction-plate, the buffer strategy
+# releasing a slipping plate at 0.02-0.06 A on exp6: 1.0 -> 0.50 +- 0.07 -> 0.83 +- 0.04 -> 0.99 within 0.15 s,
+# which warned and was handed over before it settled)
+SETTLE = 0.5
 
 
 class Adaptation:
@@ -53,6 +60,9 @@ class Adaptation:
         self.diagnostics = diagnostics
         self.every = max(1, int(round(sc.adaptation_period / period)))
         self.band = sc.adaptation_band
+        self.settle = max(1, math.ceil(SETTLE / (self.every * period) - 1e-9))  # refreshes a verdict must hold
+        self._outside = [0, 0, 0]  # consecutive refreshes each factor's 95 % interval was outside the band
+        self._known = [0, 0, 0]  # ... its 95 % interval was narrower than the band (determined by the data)
         self.due = 0 if self.mode != "off" else math.inf  # the cycle of the next refresh
         self.drifted = [False, False, False]
         self.warnings = 0
@@ -72,10 +82,12 @@ class Adaptation:
         self.estimator.adapt_row = (k[0], sd[0], k[1], sd[1], k[2], sd[2])
         f = self.frame
         f.k_clutch, f.k_clutch_sd, f.k_friction_m, f.k_friction_f = k[0], sd[0], k[1], k[2]
-        band = self.band
+        band, settle, outside, known = self.band, self.settle, self._outside, self._known
         for j in range(3):
             off = abs(k[j] - 1.0)
-            if not self.drifted[j] and off - Z95 * sd[j] > band:
+            outside[j] = outside[j] + 1 if off - Z95 * sd[j] > band else 0
+            known[j] = known[j] + 1 if Z95 * sd[j] < band else 0
+            if not self.drifted[j] and outside[j] >= settle:
                 self.drifted[j] = True
                 self.warnings += 1
                 log.warning("adaptation: the %s is at %.0f %% of the config's (95 %%: %.0f .. %.0f %%), beyond the "
@@ -86,8 +98,8 @@ class Adaptation:
                 log.info("adaptation: the %s is back within +-%.0f %% of the config's (%.0f %%)", NAMES[j],
                          100 * band, 100 * k[j])
         if self.mode == "on":  # a factor the data have not determined yet (its 95 % interval wider than the
-            # band: the prior, or a friction the run does not excite) stays the config's
-            used = tuple(k[j] if Z95 * sd[j] < band else 1.0 for j in range(3))
+            # band: the prior, or a friction the run does not excite; or not for SETTLE yet) stays the config's
+            used = tuple(k[j] if known[j] >= settle else 1.0 for j in range(3))
             last = self.used
             # handed over when one moved by more than STEP since the last hand-over (a refresh of the model
             # costs the predictive strategy about 80 us: not every period for a factor that creeps)
