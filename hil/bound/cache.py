@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = 3  # bump when the NLP or the result's meaning changes: old answers are then never used
+FORMAT = 4  # bump when the NLP or the result's meaning changes: old answers are then never used
 _log = logging.getLogger("hil.bound")
 
 

@@ -72,10 +72,28 @@ class Grid:
         return float(self.t[1] - self.t[0])
 
 
+def coupling_control(p: Params) -> bool:
+    """Whether the NLP's second command is the clutch's table value c (e.g. N m s/rad) instead of the coil
+    current: with an ideal coil (no lag, no slew) the interval's clutch law sees c(i_sp) only, and the table's
+    piecewise-linear kinks (0.5 A, 1 A, ... on paper-viscous) make Newton's steps cycle where the optimum's
+    current sits at one (measured: the one-period full-drive solve stalls at inf_pr 0.1-0.2 with the worst
+    defect at i_sp 0.49-0.51 A). With c as the command the current is its inverse table value and
+    c(i(c)) = c: smooth. Needs a strictly increasing table (the inverse); a rigid drive has no clutch law."""
+    return (p.clutch != "friction" and p.tau_coil == 0.0 and p.slew == 0.0
+            and all(b > a for a, b in zip(p.table_y, p.table_y[1:])))
+
+
+def current_of(p: Params, ops, c):
+    """The coil current whose table value is c (the inverse table: the same piecewise-linear table with its
+    columns swapped), A."""
+    return eq.table_value(ops, p.table_y, p.table_x, c)
+
+
 def interval_function(p: Params, substeps: int, h: float):
     """F(x4, u2, l2) -> (x4 at the interval's end, the six energy integrals over it): ``substeps`` of the
     integrator's RK4 substep of length h, commands held, the load linear from l0 to l1 (the samples
-    period_kernel gives). The drive's numbers are folded in as constants (about twice as fast to
+    period_kernel gives). u2 = (tau_cmd, i_sp), or (tau_cmd, c_sp) with coupling_control(p): i_sp =
+    current_of(c_sp). The drive's numbers are folded in as constants (about twice as fast to
     differentiate as a parameter vector)."""
     import casadi as ca
 
@@ -83,7 +101,8 @@ def interval_function(p: Params, substeps: int, h: float):
     xr, u, load = ca.SX.sym("x", 4), ca.SX.sym("u", 2), ca.SX.sym("l", 2)
     x = ca.SX.zeros(NX)
     x[IX["w_m"]], x[IX["w_f"]], x[IX["tau_m"]], x[IX["i_clutch"]] = xr[0], xr[1], xr[2], xr[3]
-    tau, isp, l0, l1 = u[0], u[1], load[0], load[1]
+    tau, l0, l1 = u[0], load[0], load[1]
+    isp = current_of(p, ops, u[1]) if coupling_control(p) else u[1]
     for j in range(substeps):
         f0, fm, f1 = j / substeps, (j + 0.5) / substeps, (j + 1) / substeps
         u9 = ca.vertcat(tau, isp, l0 + (l1 - l0) * f0, tau, isp, l0 + (l1 - l0) * fm, tau, isp, l0 + (l1 - l0) * f1)
@@ -162,7 +181,7 @@ def build_nlp(p: Params, shape: Shape, h: float):
     if shape.speed_limit:
         add(w_m - s["speed_max"], -inf, 0.0)
         add(w_m + s["speed_max"], 0.0, inf)
-    if shape.held:
+    if shape.held:  # i_held is the held table value when the command is c (coupling_control)
         add(isp - s["i_held"], 0.0, 0.0)
     if shape.periodic:
         add(X[:, N] - X[:, 0], 0.0, 0.0)

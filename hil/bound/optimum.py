@@ -166,15 +166,17 @@ def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initi
             "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_constr_viol_tol": 1e-8, "ipopt.acceptable_iter": 10}
     S = ca.nlpsol("bound", "ipopt", nlp_, opts)
     cap = p.tau_max if torque_cap is None else min(float(torque_cap), p.tau_max)
+    by_c = nlp.coupling_control(p)  # the second command is the table value c, the current its inverse
     scal = {"band": band or 0.0, "cap": cap, "P_lim": nlp.POWER_MARGIN * p.P_max,
             "speed_max": speed_max if math.isfinite(speed_max) else 0.0, "w_m0": initial[0], "w_f0": initial[1],
-            "i_held": i_held or 0.0}
+            "i_held": (float(eq.clutch_capacity(p, eq.FLOAT, i_held)) if by_c else i_held) if i_held is not None else 0.0}
     P = np.concatenate([[scal[n] for n in nlp.SCALARS], grid.w_ref, grid.T_L])
     # bounds on the variables: the motor's torque, the coil's range, q >= 0, z >= 0
     inf = np.inf
     lbX, ubX = np.full((4, N + 1), -inf), np.full((4, N + 1), inf)
-    lbU = np.vstack([np.full(N, -p.tau_max), np.zeros(N)])
-    ubU = np.vstack([np.full(N, p.tau_max), np.full(N, p.i_max)])
+    lo2, hi2 = (p.table_y[0], p.table_y[-1]) if by_c else (0.0, p.i_max)
+    lbU = np.vstack([np.full(N, -p.tau_max), np.full(N, lo2)])
+    ubU = np.vstack([np.full(N, p.tau_max), np.full(N, hi2)])
     lbx = np.concatenate([lbX.ravel("F"), lbU.ravel("F"), np.zeros(N), [0.0]])
     ubx = np.concatenate([ubX.ravel("F"), ubU.ravel("F"), np.full(N, inf), [inf]])
     # the initial guess: the output on its reference, the motor carrying the load (within the cap), the
@@ -186,6 +188,8 @@ def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initi
     U0 = np.vstack([tau0[:-1], np.full(N, i0)])
     if not shape.periodic:  # a fixed start: a guess the dynamics agree with, from a speed loop on the integrator
         X0, U0 = _simulated_guess(p, grid, shape.substeps, initial, i0, cap)
+    if by_c:
+        U0 = np.vstack([U0[0], eq.clutch_capacity(p, eq.NUMPY, U0[1])])
     z0 = cap if shape.objective == "peak" else 1.0
     x0 = np.concatenate([X0.ravel("F"), U0.ravel("F"), np.maximum(tau0[:-1] * w0[:-1] * dt, 0.0), [z0]])
     t0 = time.perf_counter()
@@ -194,7 +198,10 @@ def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initi
     st = S.stats()
     x = np.asarray(out["x"]).ravel()
     lay = Layout(N)
-    return _Sol(lay.X(x), lay.U(x), str(st.get("return_status", "unknown")), bool(st.get("success", False)),
+    U = lay.U(x)
+    if by_c:  # back to the coil current the integrator (and a controller) is given
+        U = np.vstack([U[0], nlp.current_of(p, eq.NUMPY, np.clip(U[1], lo2, hi2))])
+    return _Sol(lay.X(x), U, str(st.get("return_status", "unknown")), bool(st.get("success", False)),
                 int(st.get("iter_count", -1)), seconds)
 
 
