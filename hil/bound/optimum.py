@@ -28,7 +28,7 @@ from hil.model import equations as eq
 from hil.model.integrator import IX, Integrator, substeps_for
 from hil.model.params import Params
 from hil.scenario import Scenario
-from hil.bound import nlp
+from hil.bound import nlp, warm
 from hil.bound.nlp import DRIVES, OBJECTIVES, Grid, Layout, Shape
 from hil.bound.result import BoundResult
 
@@ -38,6 +38,12 @@ DEFAULT_DT = 0.002  # s: the grid of the study (field notes); the integrator's s
 MAX_WORK = 60_000
 _SOLVE_LOCK = threading.Lock()
 GUESS_BW = 30.0  # rad/s: the speed loop of a fixed start's initial guess
+# IPOPT's options beside the usual ones when the solve starts from a tiled guess: a small first barrier and the
+# guess kept (not pushed 1e-2 into the bounds' interior). Measured on load-pulses' whole 6.5 s full drive:
+# with them 140 iterations, 191 s to 2.777 N m; with IPOPT's default mu_init 0.1 the first iterations left
+# the guess (the objective above 100 after 150 iterations, stopped)
+WARM_OPTIONS: dict = {"ipopt.mu_init": 1e-3, "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
+                      "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6}
 LIFT = 1.1  # the least-peak problem's torque limit: this times the load's peak (or the config's, if higher)
 
 
@@ -93,11 +99,14 @@ def check_work(N: int, substeps: int, what: str = "the bound") -> None:
 def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: float | None = None,
           objective: str = "peak", periodic: bool = True, coil_lag: bool = False, drive: str = "full",
           coupling: float | None = None, dt: float = DEFAULT_DT, window: tuple[float, float] | None = None,
-          load_scale: float = 1.0, cache: bool = True, verbose: bool = False, max_iter: int = 3000) -> BoundResult:
+          load_scale: float = 1.0, cache: bool = True, verbose: bool = False, max_iter: int = 3000,
+          tile: bool = True) -> BoundResult:
     """The bound (module docstring). window: only [t0, t1] of the scenario (a period of a periodic load, with
     periodic=True, is the bound of the whole train); load_scale: the load times this. cache: look the answer
     up in / store it into the compile cache's ``bound/`` folder, keyed by everything the solve depends on
-    (hil.bound.cache)."""
+    (hil.bound.cache). tile: with periodic=True on a load that repeats at least twice within the horizon, the
+    periodic optimum of one period (solved first, cached) tiled over the horizon is the initial guess
+    (hil.bound.warm; the result's warm_start says so)."""
     if objective not in OBJECTIVES:
         raise HilError(f"objective {objective!r}: must be one of {', '.join(OBJECTIVES)}")
     if objective in ("peak", "energy") and not (band is not None and 0 < band < 1e4):
@@ -123,20 +132,33 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
         i_held = float(current_for_value(p, c_held))
     args = dict(band=band, torque_cap=torque_cap, objective=objective, periodic=periodic, coil_lag=coil_lag,
                 drive=drive, dt=dt)
+    P = warm.load_period(grid) if (tile and periodic) else None
     key = None
     if cache:
         from hil.bound import cache as bcache
 
-        key = bcache.key(p, grid, substeps, i_held, scn.initial, cfg.motor.speed_max, max_iter, **args)
+        key = bcache.key(p, grid, substeps, i_held, scn.initial, cfg.motor.speed_max, max_iter, tiled=P or 0, **args)
         found = bcache.load(key)
         if found is not None:
             return found
+    guess, note = None, ""
+    if P is not None:  # one period first (its own solve, cached), tiled as the whole horizon's initial guess
+        t0 = float(grid.t[0])
+        per = solve(cfg, scn, band=band, torque_cap=torque_cap, objective=objective, periodic=True, coil_lag=coil_lag,
+                    drive=drive, coupling=coupling, dt=dt, window=(t0, t0 + P * dt), load_scale=load_scale,
+                    cache=cache, verbose=verbose, max_iter=max_iter, tile=False)
+        if per.ok:
+            guess = warm.tiled(per.trajectories, grid.N, P)
+        note = (f"tiled: one period of {P * dt:g} s ({per.status}, {per.iterations} iterations, "
+                f"{per.solve_seconds:.0f} s{', cached' if per.cached else ''}; least peak {per.peak_tau_m:.4g})"
+                if per.ok else f"cold: the one-period solve did not converge ({per.status})")
     shape = Shape(p.clutch, p.n_table, substeps, grid.N, objective, periodic, drive == "rigid", i_held is not None,
                   math.isfinite(cfg.motor.speed_max))
     with _SOLVE_LOCK:  # CasADi's symbolic construction is not thread safe: one NLP built and solved at a time
         sol = _solve_shape(p, shape, grid, band=band, torque_cap=torque_cap, initial=scn.initial, i_held=i_held,
-                           speed_max=cfg.motor.speed_max, verbose=verbose, max_iter=max_iter)
+                           speed_max=cfg.motor.speed_max, verbose=verbose, max_iter=max_iter, guess=guess)
     res = replay(p, grid, substeps, sol, **args)
+    res.warm_start = note
     if key is not None:
         bcache.store(key, res)
     return res
@@ -153,14 +175,15 @@ class _Sol:
 
 
 def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initial, i_held, speed_max, verbose,
-                 max_iter) -> _Sol:
+                 max_iter, guess=None) -> _Sol:
     import casadi as ca
 
     N, dt = grid.N, grid.dt
     nlp_, lbg, ubg = nlp.build_nlp(p, shape, dt / shape.substeps)
     opts = {"ipopt.max_iter": max_iter, "ipopt.tol": 1e-7, "ipopt.constr_viol_tol": 1e-9,
             "ipopt.print_level": 5 if verbose else 0, "print_time": False, "ipopt.sb": "yes",
-            "ipopt.mu_strategy": "adaptive",
+            # monotone barrier: the one-period full-drive solve 80 iterations, 37 s (adaptive: 208, 54 s)
+            "ipopt.mu_strategy": "monotone",
             # a flat optimum (the peak's tiny regularisation) may stall IPOPT short of tol: stop at an acceptable
             # point whose constraints (the dynamics: the replay) still hold to 1e-8
             "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_constr_viol_tol": 1e-8, "ipopt.acceptable_iter": 10}
@@ -188,10 +211,16 @@ def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initi
     U0 = np.vstack([tau0[:-1], np.full(N, i0)])
     if not shape.periodic:  # a fixed start: a guess the dynamics agree with, from a speed loop on the integrator
         X0, U0 = _simulated_guess(p, grid, shape.substeps, initial, i0, cap)
+    q0 = np.maximum(tau0[:-1] * w0[:-1] * dt, 0.0)
+    z0 = cap if shape.objective == "peak" else 1.0
+    if guess is not None:  # a tiled periodic optimum (hil.bound.warm): its states, commands, energies and peak
+        X0, U0, q0 = guess
+        z0 = float(np.max(np.abs(U0[0]))) if shape.objective == "peak" else z0
     if by_c:
         U0 = np.vstack([U0[0], eq.clutch_capacity(p, eq.NUMPY, U0[1])])
-    z0 = cap if shape.objective == "peak" else 1.0
-    x0 = np.concatenate([X0.ravel("F"), U0.ravel("F"), np.maximum(tau0[:-1] * w0[:-1] * dt, 0.0), [z0]])
+    x0 = np.concatenate([X0.ravel("F"), U0.ravel("F"), q0, [z0]])
+    if guess is not None:
+        S = ca.nlpsol("bound", "ipopt", nlp_, {**opts, **WARM_OPTIONS})
     t0 = time.perf_counter()
     out = S(x0=x0, p=P, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     seconds = time.perf_counter() - t0

@@ -36,6 +36,7 @@ class BoundResult:
     flywheel_speed_range: tuple[float, float]  # rad/s (min, max) of w_f
     replay_error: float  # rad/s
     torque_limit: float = float("nan")  # N m: the motor torque limit the NLP and the replay took (lifted_torque)
+    warm_start: str = ""  # the initial guess when not the default (hil.bound.warm: a tiled periodic optimum)
     trajectories: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     cached: bool = False
 
@@ -52,7 +53,8 @@ class BoundResult:
                                              "status", "success", "iterations", "solve_seconds", "peak_tau_m",
                                              "peak_tau_cmd", "max_abs_error", "rms_error", "energy_motor",
                                              "energy_motor_net", "energy_clutch_heat", "peak_motor_power",
-                                             "peak_motor_speed", "replay_error", "torque_limit", "cached")}
+                                             "peak_motor_speed", "replay_error", "torque_limit", "warm_start",
+                                             "cached")}
         out["flywheel_speed_min"], out["flywheel_speed_max"] = self.flywheel_speed_range
         out["ok"] = self.ok
         return out
