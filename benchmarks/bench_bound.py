@@ -8,8 +8,9 @@ Prints per drive the least peak motor torque against the study's figure (field n
 do at its limit": full 2.8, rigid 8.9, clutch held at coupling_max 8.7 N m) with the 5 % rule, the replay
 error, motor energy and clutch heat, and the solve's wall time and iterations (each solve once, no cache:
 a median over one run is that run; IPOPT's time on this 2-core shared VM varies 2-4x with the load from other
-work). --energy-cap T also solves the least motor energy under a T N m cap and the band (the figure a
-strategy's energy is held against). --out DIR writes bound.json and bound.png as `hil bound` does.
+work; the wall time includes a tiled warm start's one-period solve, hil.bound.warm). --energy-cap T also
+solves the least motor energy under a T N m cap and the band (the figure a strategy's energy is held against).
+--out DIR writes bound.json and bound.png as `hil bound` does.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ def main() -> int:
               f"{r.max_abs_error:.3f} rad/s; motor energy {r.energy_motor:.0f} J, clutch heat "
               f"{r.energy_clutch_heat:.0f} J, peak power {r.peak_motor_power:.0f} W, w_m up to "
               f"{r.peak_motor_speed:.0f} rad/s, w_f {r.flywheel_speed_range[0]:.0f} .. "
-              f"{r.flywheel_speed_range[1]:.0f} rad/s (torque limit {r.torque_limit:.2f} N m)")
+              f"{r.flywheel_speed_range[1]:.0f} rad/s (torque limit {r.torque_limit:.2f} N m)"
+              + (f"; warm start {r.warm_start}" if r.warm_start else ""))
     if args.energy_cap:
         r = solve(cfg, scn, band=args.band, torque_cap=args.energy_cap, objective="energy", dt=args.dt, window=window,
                   coil_lag=args.coil_lag, cache=False)

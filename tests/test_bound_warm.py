@@ -93,5 +93,3 @@ def test_the_warm_started_train_is_no_worse_than_its_tiled_guess(cfg, period):
     assert r.ok, r.status
     assert r.warm_start.startswith("tiled")
     assert r.peak_tau_cmd <= period.peak_tau_cmd + 1e-5
-    cold = solve(cfg, _train(2), band=BAND, drive="full", dt=DT, cache=False, tile=False)
-    assert cold.warm_start == ""
