@@ -2,7 +2,7 @@
 paper-viscous, load-pulses (9 N m pulses on a 1 N m base), output within +-2 rad/s, periodic, 2 ms grid.
 
     python benchmarks/bench_bound.py [--drives full,rigid,held] [--band 2] [--window T0,T1] [--coil-lag]
-                                     [--energy-cap T] [--out DIR]
+                                     [--energy-cap T [--fixed-start [--end-state W_M,W_F]]] [--out DIR]
 
 Prints per drive the least peak motor torque against the study's figure (field notes, "What the drive can
 do at its limit": full 2.8, rigid 8.9, clutch held at coupling_max 8.7 N m) with the 5 % rule, the replay
@@ -10,6 +10,8 @@ error, motor energy and clutch heat, and the solve's wall time and iterations (e
 a median over one run is that run; IPOPT's time on this 2-core shared VM varies 2-4x with the load from other
 work; the wall time includes a tiled warm start's one-period solve, hil.bound.warm). --energy-cap T also
 solves the least motor energy under a T N m cap and the band (the figure a strategy's energy is held against).
+--fixed-start: that energy bound from the scenario's initial state (as a bench run starts), keeping at the end
+the start's flywheel speed and kinetic energy, or --end-state's (a compared run's own end). --drives '': none.
 --out DIR writes bound.json and bound.png as `hil bound` does.
 """
 
@@ -42,6 +44,8 @@ def main() -> int:
     ap.add_argument("--window", default="", help="T0,T1: only that part of the scenario (periodic)")
     ap.add_argument("--coil-lag", action="store_true")
     ap.add_argument("--energy-cap", type=float, default=None)
+    ap.add_argument("--fixed-start", action="store_true", help="the energy bound from the scenario's initial state")
+    ap.add_argument("--end-state", default="", help="W_M,W_F: the end reserve of a compared run (with --fixed-start)")
     ap.add_argument("--out", default="")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, load average "
@@ -49,7 +53,7 @@ def main() -> int:
     cfg, scn = load_config(args.config), load_scenario(args.scenario)
     window = tuple(float(v) for v in args.window.split(",")) if args.window else None
     results, ok = [], True
-    for d in args.drives.split(","):
+    for d in [d for d in args.drives.split(",") if d]:
         t0 = time.perf_counter()
         r = solve(cfg, scn, band=args.band, drive=d, dt=args.dt, window=window, coil_lag=args.coil_lag, cache=False)
         wall = time.perf_counter() - t0
@@ -68,12 +72,18 @@ def main() -> int:
               f"{r.flywheel_speed_range[1]:.0f} rad/s (torque limit {r.torque_limit:.2f} N m)"
               + (f"; warm start {r.warm_start}" if r.warm_start else ""))
     if args.energy_cap:
+        end = tuple(float(v) for v in args.end_state.split(",")) if args.end_state else None
+        t0 = time.perf_counter()
         r = solve(cfg, scn, band=args.band, torque_cap=args.energy_cap, objective="energy", dt=args.dt, window=window,
-                  coil_lag=args.coil_lag, cache=False)
+                  coil_lag=args.coil_lag, cache=False, periodic=not args.fixed_start, end_state=end)
+        wall = time.perf_counter() - t0
         results.append(r)
         print(f"least motor energy under {args.energy_cap:g} N m and +-{args.band:g} rad/s: {r.energy_motor:.0f} J "
               f"(clutch heat {r.energy_clutch_heat:.0f} J, peak {r.peak_tau_m:.3f} N m); {r.status}, "
-              f"{r.iterations} iterations, {r.solve_seconds:.0f} s; replay error {r.replay_error:.1e}")
+              f"{r.iterations} iterations, {r.solve_seconds:.0f} s (wall {wall:.0f} s); replay error {r.replay_error:.1e}; "
+              f"{'periodic' if r.periodic else 'fixed start'}{', end reserve of ' + args.end_state if end else ''}, "
+              f"coil {'lag' if r.coil_lag else 'ideal'}; ok {r.ok}"
+              + (f"; warm start {r.warm_start}" if r.warm_start else ""))
     if args.out:
         from hil.bound.plot import trajectories
 

@@ -128,7 +128,7 @@ class Shape:
 
 
 # the NLP's parameter vector: these, then w_ref and T_L at the nodes
-SCALARS = ("band", "cap", "P_lim", "speed_max", "w_m0", "w_f0", "i_held")
+SCALARS = ("band", "cap", "P_lim", "speed_max", "w_m0", "w_f0", "i_held", "w_f_end", "ke_end")
 
 
 @dataclass
@@ -187,9 +187,10 @@ def build_nlp(p: Params, shape: Shape, h: float):
         add(X[:, N] - X[:, 0], 0.0, 0.0)
     else:
         add(X[:, 0] - ca.vertcat(s["w_m0"], s["w_f0"], 0.0, 0.0), 0.0, 0.0)
-        # the reserve not spent: the flywheel no slower and the kinetic energy no less at the end than at the start
-        add(X[1, N] - X[1, 0], 0.0, inf)
-        add(eq.kinetic_energy(p, X[0, N], X[1, N]) - eq.kinetic_energy(p, X[0, 0], X[1, 0]), 0.0, inf)
+        # the reserve not spent: the flywheel no slower and the kinetic energy no less at the end than w_f_end and
+        # ke_end (the start's, or a compared run's end state: solve's end_state)
+        add(X[1, N] - s["w_f_end"], 0.0, inf)
+        add(eq.kinetic_energy(p, X[0, N], X[1, N]) - s["ke_end"], 0.0, inf)
     if shape.rigid:
         add(X[1, 0] - X[0, 0], 0.0, 0.0)
     add(q.T - W[0, :], 0.0, inf)

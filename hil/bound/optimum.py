@@ -100,13 +100,15 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
           objective: str = "peak", periodic: bool = True, coil_lag: bool = False, drive: str = "full",
           coupling: float | None = None, dt: float = DEFAULT_DT, window: tuple[float, float] | None = None,
           load_scale: float = 1.0, cache: bool = True, verbose: bool = False, max_iter: int = 3000,
-          tile: bool = True) -> BoundResult:
+          tile: bool = True, end_state: tuple[float, float] | None = None) -> BoundResult:
     """The bound (module docstring). window: only [t0, t1] of the scenario (a period of a periodic load, with
     periodic=True, is the bound of the whole train); load_scale: the load times this. cache: look the answer
     up in / store it into the compile cache's ``bound/`` folder, keyed by everything the solve depends on
     (hil.bound.cache). tile: with periodic=True on a load that repeats at least twice within the horizon, the
     periodic optimum of one period (solved first, cached) tiled over the horizon is the initial guess
-    (hil.bound.warm; the result's warm_start says so)."""
+    (hil.bound.warm; the result's warm_start says so). end_state (w_m, w_f), with periodic=False only: the
+    reserve the end must keep is that state's flywheel speed and kinetic energy instead of the start's (a
+    compared run's own end, so the bound is given the momentum that run did not restore)."""
     if objective not in OBJECTIVES:
         raise HilError(f"objective {objective!r}: must be one of {', '.join(OBJECTIVES)}")
     if objective in ("peak", "energy") and not (band is not None and 0 < band < 1e4):
@@ -117,6 +119,8 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
         raise HilError(f"--dt {dt}: must be within (0, 0.1] s")
     if not (math.isfinite(load_scale) and 0 <= load_scale <= 100):
         raise HilError(f"load scale {load_scale}: must be within 0 .. 100")
+    if end_state is not None and (periodic or not all(math.isfinite(float(v)) for v in end_state)):
+        raise HilError(f"end_state {end_state}: a fixed start's finite end speeds (w_m, w_f) only")
     p = drive_params(cfg, drive, coil_lag)
     grid = grid_for(scn, dt, window, load_scale)
     p = p.replace(tau_max=lifted_torque(p.tau_max, grid, objective, torque_cap))
@@ -137,7 +141,8 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
     if cache:
         from hil.bound import cache as bcache
 
-        key = bcache.key(p, grid, substeps, i_held, scn.initial, cfg.motor.speed_max, max_iter, tiled=P or 0, **args)
+        key = bcache.key(p, grid, substeps, i_held, scn.initial, cfg.motor.speed_max, max_iter, tiled=P or 0,
+                         end_state=None if end_state is None else [float(v) for v in end_state], **args)
         found = bcache.load(key)
         if found is not None:
             return found
@@ -156,6 +161,7 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
                   math.isfinite(cfg.motor.speed_max))
     with _SOLVE_LOCK:  # CasADi's symbolic construction is not thread safe: one NLP built and solved at a time
         sol = _solve_shape(p, shape, grid, band=band, torque_cap=torque_cap, initial=scn.initial, i_held=i_held,
+                           end=scn.initial if end_state is None else end_state,
                            speed_max=cfg.motor.speed_max, verbose=verbose, max_iter=max_iter, guess=guess)
     res = replay(p, grid, substeps, sol, **args)
     res.warm_start = note
@@ -175,7 +181,7 @@ class _Sol:
 
 
 def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initial, i_held, speed_max, verbose,
-                 max_iter, guess=None) -> _Sol:
+                 max_iter, guess=None, end=None) -> _Sol:
     import casadi as ca
 
     N, dt = grid.N, grid.dt
@@ -193,6 +199,8 @@ def _solve_shape(p: Params, shape: Shape, grid: Grid, *, band, torque_cap, initi
     scal = {"band": band or 0.0, "cap": cap, "P_lim": nlp.POWER_MARGIN * p.P_max,
             "speed_max": speed_max if math.isfinite(speed_max) else 0.0, "w_m0": initial[0], "w_f0": initial[1],
             "i_held": (float(eq.clutch_capacity(p, eq.FLOAT, i_held)) if by_c else i_held) if i_held is not None else 0.0}
+    end = initial if end is None else end
+    scal["w_f_end"], scal["ke_end"] = float(end[1]), float(eq.kinetic_energy(p, end[0], end[1]))
     P = np.concatenate([[scal[n] for n in nlp.SCALARS], grid.w_ref, grid.T_L])
     # bounds on the variables: the motor's torque, the coil's range, q >= 0, z >= 0
     inf = np.inf
