@@ -238,7 +238,7 @@ def test_a_fixed_start_keeps_the_reserve_it_started_with(cfg):
     r = solve(cfg, _pulse(), band=BAND, drive="rigid", dt=DT, periodic=False, cache=False)
     assert r.ok, r.status
     tr = r.trajectories
-    assert tr["w_m"][0] == pytest.approx(40.0) and tr["w_f"][0] == pytest.approx(40.0) and tr["tau_m"][0] == 0.0
+    assert tr["w_m"][0] == pytest.approx(40.0) and tr["w_f"][0] == pytest.approx(40.0) and abs(tr["tau_m"][0]) < 1e-12
     p = Params.from_config(cfg)
     assert tr["w_f"][-1] >= 40.0 - 1e-6
     E = eq.kinetic_energy(p, tr["w_m"], tr["w_f"])
