@@ -12,8 +12,8 @@ A variant's drive: ``drive: rigid`` -> the rigid drive; the baseline PI or ``exc
 held at its fixed coupling (control.fixed_coupling, default coupling_max); otherwise the full drive.
 Each bound is cached (hil.bound.cache, under the compile cache): the first run pays the solves, every
 later one reads them; a solve may take MAX_ITER iterations (the cold cost bounded: the --quick scenario's
-full drive converges in about 220; one that does not is reported not solved and its claims not decidable).
-Below ``MIN_SCALE`` of the durations
+full drive, from its load period's optimum tiled (hil.bound.warm), converges in 50 after the period's 60; one
+that does not is reported not solved and its claims not decidable). Below ``MIN_SCALE`` of the durations
 (the tests' smoke runs) the bound is not taken and the report says so.
 """
 
@@ -171,7 +171,7 @@ def bound_lines(variants: Sequence[Variant], runs: dict, cfg: Config, bounds: Se
 def start(exp_results: Sequence, cfg: Config, scale: float, executor=None, take: bool = True) -> list[tuple]:
     """The bounds of the experiments that have one, submitted to the executor (None: solved in finish):
     [(experiment result, band, [future or job])]. Nothing below MIN_SCALE of the durations, nothing unless
-    ``take`` (`hil experiments --bound`: a cold solve takes minutes to a quarter of an hour here)."""
+    ``take`` (`hil experiments --bound`: a cold solve takes about a minute a drive here, the --quick scenario's)."""
     from hil.bench.runner import scaled
 
     out = []
@@ -181,7 +181,7 @@ def start(exp_results: Sequence, cfg: Config, scale: float, executor=None, take:
             continue
         if not take:
             er.bound_note = ("The bound (docs/bound.md) was not taken: `hil experiments --bound` takes it (the first "
-                             "solve minutes to a quarter of an hour on a 2-core PC, cached afterwards), `hil bound` alone.")
+                             "solves about a minute a drive on a 2-core PC, cached afterwards), `hil bound` alone.")
             continue
         if scale < MIN_SCALE:
             er.bound_note = (f"The bound (docs/bound.md) is not taken at durations x{scale:g} (below x{MIN_SCALE:g}: "
