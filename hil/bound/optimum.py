@@ -104,11 +104,12 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
     """The bound (module docstring). window: only [t0, t1] of the scenario (a period of a periodic load, with
     periodic=True, is the bound of the whole train); load_scale: the load times this. cache: look the answer
     up in / store it into the compile cache's ``bound/`` folder, keyed by everything the solve depends on
-    (hil.bound.cache). tile: with periodic=True on a load that repeats at least twice within the horizon, the
-    periodic optimum of one period (solved first, cached) tiled over the horizon is the initial guess
-    (hil.bound.warm; the result's warm_start says so). end_state (w_m, w_f), with periodic=False only: the
-    reserve the end must keep is that state's flywheel speed and kinetic energy instead of the start's (a
-    compared run's own end, so the bound is given the momentum that run did not restore)."""
+    (hil.bound.cache). tile: on a load that repeats at least twice within the horizon, the periodic optimum of
+    one period (solved first, cached) tiled over the horizon is the initial guess (hil.bound.warm; the
+    result's warm_start says so); with a fixed start it then misses the start's state only. end_state (w_m,
+    w_f), with periodic=False only: the reserve the end must keep is that state's flywheel speed and kinetic
+    energy instead of the start's (a compared run's own end, so the bound is given the momentum that run did
+    not restore)."""
     if objective not in OBJECTIVES:
         raise HilError(f"objective {objective!r}: must be one of {', '.join(OBJECTIVES)}")
     if objective in ("peak", "energy") and not (band is not None and 0 < band < 1e4):
@@ -136,7 +137,7 @@ def solve(cfg: Config, scn: Scenario, *, band: float | None = 2.0, torque_cap: f
         i_held = float(current_for_value(p, c_held))
     args = dict(band=band, torque_cap=torque_cap, objective=objective, periodic=periodic, coil_lag=coil_lag,
                 drive=drive, dt=dt)
-    P = warm.load_period(grid) if (tile and periodic) else None
+    P = warm.load_period(grid) if tile else None
     key = None
     if cache:
         from hil.bound import cache as bcache
