@@ -8,6 +8,9 @@ expressions the plant and the bench integrate, the current loop's and the coil's
 clip inside), repeated ``substeps_for(p, dt)`` times as ``period_kernel`` repeats it. The load and the
 reference are known in advance (the whole profile is in the NLP).
 
+With an ideal coil the NLP's clutch command is the table value c, the current its inverse
+(``coupling_control``): the same clutch torque, without the table's kinks in the command.
+
 Shooting state per node: (w_m, w_f, tau_m, i_clutch) (rad/s, rad/s, N m, A); the angles, the friction
 clutch's mode (0: the rigid drive is a friction clutch that never slips) and the energy integrals start at
 zero each interval, so the interval's energy integrals are its increments (J).
