@@ -74,7 +74,7 @@ def register(sub) -> None:
     p.add_argument("--only", action="append", metavar="EXP", help="run only this experiment (exp1 .. exp6; repeat)")
     p.add_argument("--no-sweep", action="store_true", help="skip the robustness sweep")
     p.add_argument("--bound", action="store_true", help="also take the optimal-control bound of the load-pulse "
-                   "experiment (docs/bound.md): the first solve takes minutes to a quarter of an hour, cached after it")
+                   "experiment (docs/bound.md): the first solves take about a minute a drive here, cached after it")
     p.add_argument("--telemetry", action="store_true", help="also write each run's telemetry as CSV under runs/")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--duration-scale", type=float, default=None, help="cut every run to this fraction of its "
