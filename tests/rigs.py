@@ -93,13 +93,17 @@ class Rig:
             msg = self.spy.recv(0)
             if msg is None:
                 return
-            p = self.rx.check(msg)
-            if isinstance(p, M.DriveCmd):
-                self.cmds.append(p)
-            elif isinstance(p, M.StateRequest):
-                self.requests.append(p)
-            elif isinstance(p, M.CtrlHeartbeat):
-                self.heartbeats.append(p)
+            self._keep(msg)
+
+    def _keep(self, msg) -> None:
+        """A drive.dbc frame the spy saw, decoded and kept by kind (DriveCmd, StateRequest, CtrlHeartbeat)."""
+        p = self.rx.check(msg)
+        if isinstance(p, M.DriveCmd):
+            self.cmds.append(p)
+        elif isinstance(p, M.StateRequest):
+            self.requests.append(p)
+        elif isinstance(p, M.CtrlHeartbeat):
+            self.heartbeats.append(p)
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):

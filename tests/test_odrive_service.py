@@ -13,7 +13,6 @@ import can
 import pytest
 from rigs import Rig, channel, config, scenario
 
-from hil.protocol import messages as M
 from hil.protocol import odrive as od
 from hil.protocol.messages import DriverRequest, DriverState, MotorFault
 from hil.protocol.odrive_profile import ODriveProfile, fault_of
@@ -46,13 +45,7 @@ class ODriveRig(Rig):
                 if len(msg.data) == CS.layout(name).length:
                     self.frames.append((name, CS.layout(name).unpack(bytes(msg.data)), self.svc.cycle_no))
                 continue
-            p = self.rx.check(msg)  # drive.dbc's, as the shared rig keeps them
-            if isinstance(p, M.DriveCmd):
-                self.cmds.append(p)
-            elif isinstance(p, M.StateRequest):
-                self.requests.append(p)
-            elif isinstance(p, M.CtrlHeartbeat):
-                self.heartbeats.append(p)
+            self._keep(msg)  # drive.dbc's, as the shared rig keeps them
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):  # the spy read every cycle: each frame stamped with its cycle
