@@ -93,7 +93,8 @@ def truth_of(scn, t: float) -> tuple[float, float, float]:
 
 
 def oracle_estimator(scn, period: float):
-    """A Kalman subclass whose adapted() is the truth (and whose filter is given it): the oracle."""
+    """A Kalman subclass whose adapted() is the truth: the oracle (with service.adaptation_deadband 0 the
+    adaptation hands it to the strategies and to the filter, Kalman.use, once it has held for SETTLE)."""
     from hil.service import estimator as est_mod
 
     base = est_mod.Kalman
@@ -102,9 +103,7 @@ def oracle_estimator(scn, period: float):
         def adapted(self):
             if not self.ready:
                 return None
-            k = truth_of(scn, self.cycle * period)
-            self._sets[self._k][0][3:6] = k  # the filter predicts with the truth too
-            return k, (0.0, 0.0, 0.0)
+            return truth_of(scn, self.cycle * period), (0.0, 0.0, 0.0)
 
     return Oracle
 
@@ -120,7 +119,8 @@ def run_one(cfg_name: str, strategy: str, drift: str | None, mode: str) -> dict:
     from hil.service import estimator as est_mod
 
     cfg = load_config(cfg_name)
-    cfg = replace(cfg, service=replace(cfg.service, adaptation="on" if mode in ("on", "oracle") else mode))
+    cfg = replace(cfg, service=replace(cfg.service, adaptation="on" if mode in ("on", "oracle") else mode,
+                                       adaptation_deadband=0.0 if mode == "oracle" else cfg.service.adaptation_deadband))
     scn = parse_scenario(scenario_data(drift), source=f"bench_adapt {drift}")
     saved = est_mod.Kalman
     if mode == "oracle":

@@ -430,3 +430,59 @@ def test_a_factor_swinging_for_less_than_the_settling_time_neither_warns_nor_is_
             n += 1
     assert ad.warnings == 1 and ad.applied == 1 and "clutch law is at 70 %" in caplog.text
     assert ctrl.cmap.ys == pytest.approx(tuple(0.7 * y for y in ctrl.p.table_y))
+
+
+def test_monitor_and_on_without_a_hand_over_are_adaptation_off_bit_for_bit():
+    """Fact: the factors are learnt by a filter of their own (hil.service.learner); the control's filter carries
+    none and predicts with the config's model until a factor is handed over, so on the drive the config
+    describes (the estimates within the dead band) monitor and on command exactly what off does, while their
+    learner still reports a determined clutch factor near 1."""
+    scn = scenario(SLIPPING)
+    runs = {m: run_can(config(service={"adaptation": m}), scn, "predictive")[0] for m in ("off", "monitor", "on")}
+    for m in ("monitor", "on"):
+        for name in ("tau_cmd", "i_cmd", "T_hat", "w_m_est", "T_L_est", "w_o_true"):
+            assert np.array_equal(runs[m][name], runs["off"][name], equal_nan=True), (m, name)
+        assert abs(runs[m]["k_clutch"][-1] - 1.0) < 0.02 and runs[m]["k_clutch_sd"][-1] < 0.02
+
+
+def test_a_factor_is_handed_over_beyond_the_dead_band_and_given_back_under_half_of_it():
+    """Fact: with on, a determined factor within service.adaptation_deadband (2 %) of 1 stays the config's
+    (estimation noise never moves the control); beyond it the controller and the control's filter
+    (Kalman.use) get it; it is given back, the config's exactly, only under half the dead band."""
+    from hil.model import Params
+    from hil.service.adaptation import Adaptation
+    from hil.service.controller import Controller
+    from hil.service.reference import ConstantReference
+
+    cfg = config(service={"adaptation": "on"})
+    p = Params.from_config(cfg)
+    ctrl = Controller(cfg, p, 1e-3, ConstantReference(10.0), strategy="baseline")
+    used = []
+
+    class Est:
+        adapting, ready = True, True
+        adapt_row = ()
+        value = 1.0
+
+        def adapted(self):
+            return (self.value, 1.0, 1.0), (0.002, 0.2, 0.2)
+
+        def use(self, pa):
+            used.append(pa.table_y[-1] / p.table_y[-1])
+
+    est = Est()
+    ad = Adaptation(cfg, est, ctrl, None, 1e-3)
+
+    def hold(value):
+        est.value = value
+        for _ in range(ad.settle + 1):
+            ad.refresh(ad.due)
+
+    hold(0.985)  # determined, 1.5 % off: inside the dead band
+    assert ad.applied == 0 and used == [] and ctrl.cmap.ys == pytest.approx(p.table_y)
+    hold(0.975)  # beyond it: handed over to the strategy and to the filter
+    assert ad.applied == 1 and used == [pytest.approx(0.975)]
+    hold(0.988)  # back inside, but not under half of it: kept, following the estimate
+    assert used[-1] == pytest.approx(0.988) and ad.used[0] == pytest.approx(0.988)
+    hold(0.995)  # under half the dead band: the config's again, exactly
+    assert used[-1] == 1.0 and ad.used == (1.0, 1.0, 1.0) and ctrl.cmap.ys == pytest.approx(p.table_y)

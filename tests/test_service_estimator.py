@@ -118,7 +118,6 @@ def test_the_prediction_is_the_plant_integrators_own_step(name):
     k = Kalman(cfg, p, cfg.service.period)
     x, P, act = k._sets[k._k]
     x[:3], act[:] = (31.0, 27.5, 0.6), (1.2, 0.9)
-    x[3:3 + k.na] = 1.0  # the adaptation's factors (service.adaptation): the config's law and friction
     P[:] = np.eye(k.n).ravel()
     k.inp[:] = (2.0, 1.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     k._one()

@@ -12,12 +12,15 @@ and on the motor's and the flywheel's friction (hil.service.estimator.ADAPTED, d
 * logs ONE warning line when a factor leaves 1 by more than ``service.adaptation_band`` with its 95 %
   interval outside the band too, for ``SETTLE`` (0.5 s) of refreshes in a row (the drive has drifted from
   its config: run ``hil identify`` again), and one info line when it comes back;
-* with ``on``, hands them to the controller (``Controller.adapt``): the clutch map inverse and every
-  strategy (Strategy.set_params) run on the adapted model from the next update, and the clutch heat
-  estimate (hil.service.heat, ``law_factor``) on the adapted law; a factor whose 95 % interval
-  is still wider than the band (the prior before the data, a friction the run does not excite), or has not
-  been narrower for ``SETTLE`` yet, is handed over as 1, the config's; with ``monitor`` the strategies keep
-  the config's.
+* with ``on``, hands them to the controller (``Controller.adapt``) and to the control's filter
+  (``Kalman.use``; the factors are learnt by a filter of their own, hil.service.learner): the clutch map
+  inverse and every strategy (Strategy.set_params) run on the adapted model from the next update, the
+  filter predicts with it, and the clutch heat estimate (hil.service.heat, ``law_factor``) runs on the
+  adapted law; a factor whose 95 % interval is still wider than the band (the prior before the data, a
+  friction the run does not excite), or has not been narrower for ``SETTLE`` yet, is handed over as 1, the
+  config's, and so is one within ``service.adaptation_deadband`` of 1 (beyond it: handed over, given back
+  under half of it): estimation noise on an undrifted drive never moves the control, which is then
+  adaptation off's bit for bit; with ``monitor`` nothing is handed over.
 
 ``off``: the filter carries no factors (hil.service.estimator as before), nothing here runs after the first
 refresh. The refresh costs a few microseconds once per period; with ``on`` a hand-over (a Params, the clutch maps, the
@@ -68,6 +71,8 @@ class Adaptation:
         self.warnings = 0
         self.applied = 0  # refreshes handed to the controller (on)
         self.used = (1.0, 1.0, 1.0)  # the factors the controller runs on (on)
+        self.deadband = sc.adaptation_deadband
+        self.adopted = [False, False, False]  # each factor handed over (beyond the dead band)
         self.frame = AdaptDiag(MODES[self.mode])  # the latest AdaptDiag's values
         if diagnostics is not None:
             diagnostics.adapt = self.frame
@@ -98,19 +103,30 @@ class Adaptation:
                 log.info("adaptation: the %s is back within +-%.0f %% of the config's (%.0f %%)", NAMES[j],
                          100 * band, 100 * k[j])
         if self.mode == "on":  # a factor the data have not determined yet (its 95 % interval wider than the
-            # band: the prior, or a friction the run does not excite; or not for SETTLE yet) stays the config's
-            used = tuple(k[j] if known[j] >= settle else 1.0 for j in range(3))
+            # band: the prior, or a friction the run does not excite; or not for SETTLE yet) stays the config's,
+            # and so does one within the dead band of 1 (beyond it: handed over; given back under half of it)
+            dead, adopted = self.deadband, self.adopted
+            for j in range(3):
+                off = abs(k[j] - 1.0)
+                adopted[j] = known[j] >= settle and (off > dead or (adopted[j] and off >= 0.5 * dead))
+            used = tuple(k[j] if adopted[j] else 1.0 for j in range(3))
             last = self.used
             # handed over when one moved by more than STEP since the last hand-over (a refresh of the model
-            # costs the predictive strategy about 80 us: not every period for a factor that creeps)
-            if any(abs(used[j] - last[j]) > STEP * last[j] for j in range(3)):
-                self.controller.adapt(used)
+            # costs the predictive strategy about 80 us: not every period for a factor that creeps), or when
+            # one is given back (the config's exactly)
+            if any(abs(used[j] - last[j]) > STEP * last[j] or (used[j] == 1.0) != (last[j] == 1.0)
+                   for j in range(3)):
+                pa = self.controller.adapt(used)
+                use = getattr(self.estimator, "use", None)
+                if use is not None:  # the control's filter predicts with them too (the learner stays on the config)
+                    use(pa)
                 self.used = used
                 self.applied += 1
                 heat = getattr(self.controller, "heat", None)
                 if heat is not None:  # the clutch heat estimate on the adapted law: the factor besides its own
                     # k(T) (the filter's factor is the whole law's scale, heat and drift together)
-                    heat.law_factor = used[0] / heat.model.law_scale(heat.T)
+                    # (not handed over: the heat model's own k(T) on the config's law, as before any data)
+                    heat.law_factor = used[0] / heat.model.law_scale(heat.T) if adopted[0] else 1.0
 
     def stats(self) -> dict[str, int]:
         return {"adaptation_warnings": self.warnings, "adaptation_applied": self.applied}

@@ -42,10 +42,12 @@ every 10 ms, the current is carried forward through the coil model by the setpoi
 * Guard: an innovation beyond ``RESET_SIGMA`` standard deviations (the model lost the drive: a wrong
   config, a driver that stopped obeying) starts the filter again from the measurements (counted).
 
-Adaptation (``service.adaptation`` monitor or on; ``_build``'s adapt): the state carries ADAPTED, factors on
-the config's clutch table and on the motor's and the flywheel's friction, after T_L; random walks only
-while a period excites them (otherwise held: gain, process noise and Jacobian column zero, Joseph's form; no
-gain after an innovation beyond CALM_SIGMA), within BOUNDS; ``adapted()`` gives them with their sd.
+Adaptation (``service.adaptation`` monitor or on): a second filter, the learner (hil.service.learner), runs
+the step with ``_build``'s adapt: its state carries ADAPTED, factors on the config's clutch table and on the
+motor's and the flywheel's friction, after T_L; random walks only while a period excites them (otherwise
+held: gain, process noise and Jacobian column zero, Joseph's form; no gain after an innovation beyond
+CALM_SIGMA), within BOUNDS; ``adapted()`` gives them with their sd. This filter carries none: it predicts
+with the config's model times the factors handed over (``use``), the config's own until then.
 
 One compiled CasADi call per cycle (``hil.codegen``, cached; evaluated in process without a compiler),
 structure keyed by the clutch type, table length and substeps: ``benchmarks/bench_control.py`` times it.
@@ -68,6 +70,7 @@ from hil.model.encoder import Pll
 from hil.model.integrator import IX, NX, choose_substeps, compile_function, period_expr
 from hil.codegen import BUILD_LOCK
 from hil.protocol.messages import ClutchMode, MotorMode
+from hil.service.learner import Learner, start_state
 
 log = logging.getLogger("hil.service")
 
@@ -80,14 +83,12 @@ TWO_PI = 2.0 * math.pi
 CHANNELS = ("w_m", "w_f", "w_o")  # MotorFb w_m, EncoderFb w_f and w_o
 # theta: model_noise, load_noise, slip floor, period; then per channel: variance, lag, PLL kp, ki, detector noise
 NTHETA = 4 + 5 * 3
-# the slow parameters the adaptive filter estimates (service.adaptation on / monitor): factors on the config's
-# clutch law (its whole table: c(i), T_y(i) or T_cap(i)), on the motor shaft's and on the flywheel shaft's
-# friction (viscous b and Coulomb T_d alike); the output shaft's friction is not among them: the unknown load
-# on that shaft (a random walk) takes up whatever it does not explain
+# the slow parameters the learner estimates: factors on the config's clutch law (its whole table), on the motor's
+# and the flywheel's friction (b and T_d alike); not the output's: the unknown load there takes it up
 ADAPTED = ("clutch", "friction_m", "friction_f")
 NADAPT = len(ADAPTED)
-# then, with them: their drift rates (clutch, friction), the excitation thresholds (clutch torque at the
-# config's law, N m; shaft speed, rad/s), their bounds (clutch lo, hi; friction lo, hi), CALM_SIGMA
+# the learner's theta then: drift rates (clutch, friction), excitation thresholds (clutch torque at the config's
+# law, N m; shaft speed, rad/s), bounds (clutch lo, hi; friction lo, hi), CALM_SIGMA
 NTHETA_ADAPT = 9
 CALM_SIGMA = 3.0  # an innovation beyond this many standard deviations: the period teaches the factors nothing
 PRIOR_SD = (0.1, 0.2, 0.2)  # the factors' standard deviation before any data (a config from `hil identify`)
@@ -368,10 +369,8 @@ class Kalman:
                  adapt: bool | None = None):
         if kind not in ("kalman", "measured"):
             raise ValueError(f"estimator kind {kind!r}")
-        # the slow parameters too (service.adaptation on or monitor; ``adapt`` overrides)
+        # the slow parameters too (service.adaptation on or monitor; ``adapt`` overrides): the learner's
         self.adapting = adapt if adapt is not None else cfg.service.adaptation != "off"
-        na = NADAPT if self.adapting else 0
-        self.na = na
         self.kind = kind
         self.estimates = kind == "kalman"
         self.p = p
@@ -381,20 +380,21 @@ class Kalman:
         ec = cfg.service.estimator
         self.channels = chans = channels(cfg, period)
         self.pll = tuple(c.kind == "pll" for c in chans)
-        self.n = n = 3 + na + 2 * sum(self.pll)
+        self.n = n = 3 + 2 * sum(self.pll)
         self.substeps = choose_substeps(p, period)
-        fun = ekf_function(p, self.substeps, self.pll, compile, self.adapting)
+        fun = ekf_function(p, self.substeps, self.pll, compile)
         # two sets of (x, P, act): each call reads one and writes the other (no copies)
         self._sets = [(np.zeros(n), np.zeros(n * n), np.zeros(2)) for _ in range(2)]
         self.inp = np.zeros(8)  # u (2), z (3), m (3): written per cycle
-        self.pvec = p.vector()
-        extra = []
+        self.pvec = p.vector()  # the model predicted with: the config's, times the factors handed over (use)
+        self.theta = np.array([ec.model_noise, ec.load_noise, cfg.control.slip_floor, period]
+                              + [v for c in chans for v in (c.var, c.lag, c.kp, c.ki, c.detector_var)])
+        self.learner: Learner | None = None
         if self.adapting:  # drift rates, excitation thresholds (2 % of the motor's torque, 2 speed quanta), bounds
             gate_w = 2.0 * TWO_PI / (cfg.motor.encoder_cpr * period)
             extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1], CALM_SIGMA]
-        self.theta = np.array([ec.model_noise, ec.load_noise, cfg.control.slip_floor, period]
-                              + [v for c in chans for v in (c.var, c.lag, c.kp, c.ki, c.detector_var)] + extra)
-        self.factors = [1.0] * na  # the factors' last estimate: kept over a restart of the filter
+            self.learner = Learner(ekf_function(p, self.substeps, self.pll, compile, True), self.inp, self.pvec,
+                                   np.concatenate((self.theta, extra)), n + NADAPT, NADAPT, PRIOR_SD)
         self.adapt_row = (NAN,) * 6  # (k, sd) of each factor as the service last read them (its telemetry columns)
         self.nu = np.zeros(3)
         # the inputs written in place by one struct call (exact doubles: the same bits as inp[:] = ...)
@@ -443,60 +443,53 @@ class Kalman:
         self.meas: Feedback | None = None  # the latest frames' values (the telemetry's measured columns)
 
     def stats(self) -> dict[str, int]:
-        return {"estimator_steps": self.steps, "estimator_resets": self.resets}
+        lr = {} if self.learner is None else {"learner_resets": self.learner.resets}
+        return {"estimator_steps": self.steps, "estimator_resets": self.resets, **lr}
 
     def adapted(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
-        """(the ADAPTED factors now, their standard deviations), None without adaptation or before the
-        first frames."""
-        if not self.na or not self.ready:
-            return None
-        na, n = self.na, self.n
-        x, P = self._sets[self._k][0], self._sets[self._k][1]
-        return (tuple(x[3:3 + na].tolist()),
-                tuple(math.sqrt(max(float(P[(3 + j) * (n + 1)]), 0.0)) for j in range(na)))
+        """(the ADAPTED factors now, their standard deviations: the learner's), None without adaptation or
+        before the first frames."""
+        return None if self.learner is None or not self.ready else self.learner.adapted()
+
+    def use(self, p: Params) -> None:
+        """Predict with ``p`` (the config's times the factors handed over) from the next period on."""
+        self.pvec[:] = p.vector()
 
     def commanded(self, motor_mode: MotorMode, clutch_mode: ClutchMode, tau: float, i: float) -> None:
         """The DriveCmd just sent (its modes and setpoints): what acts over the coming period."""
         self.motor_mode, self.clutch_mode, self.tau_cmd, self.i_cmd = motor_mode, clutch_mode, tau, i
 
-    def _start(self, mfb: Any, efb: Any, cfb: Any) -> bool:
-        """The filter's first state from the frames (False while a speed is missing)."""
+    def _start(self, mfb: Any, efb: Any, cfb: Any, learner: bool = True) -> bool:
+        """The filter's first state from the frames (False while a speed is missing); the learner's too."""
         if mfb is None or efb is None:
             return False
         w_m, w_f = mfb.w_m, efb.w_f
         if not (w_m - w_m == 0.0 and w_f - w_f == 0.0):
             return False
         x, P, act = self._sets[self._k]
-        n = self.n
-        na = self.na
-        if na and self.steps:  # a restart: the factors as estimated so far
-            self.factors = x[3:3 + na].tolist()
-        x[:] = 0.0
-        x[:3] = (w_m, w_f, 0.0)
-        P[:] = 0.0
-        c = self.channels
-        P[0], P[n + 1], P[2 * n + 2] = max(c[0].var, 1e-4), max(c[1].var, 1e-4), self.load0_var
-        for j in range(na):  # the factors: their prior (or last) value, the prior's spread
-            x[3 + j] = self.factors[j]
-            P[(3 + j) * (n + 1)] = PRIOR_SD[j] ** 2
-        k = 3 + na
-        for j, reported in enumerate((w_m, w_f, efb.w_o)):  # a PLL locked on its shaft: no error, its speed
-            if self.pll[j]:
-                x[k + 1] = reported if reported == reported else (w_m, w_f, self.a * w_m + self.b * w_f)[j]
-                P[k * n + k] = c[j].detector_var
-                P[(k + 1) * n + k + 1] = 1e-4 + c[j].var
-                k += 2
+        w = (w_m, w_f, self.a * w_m + self.b * w_f)
+        start_state(x, P, self.n, (), (), self.channels, self.pll, self.load0_var, w, (w_m, w_f, efb.w_o))
         tau = self.held.tau_m  # the latest torque report (mfb's own, unless mfb carries none)
         i = cfb.i_clutch if cfb is not None else 0.0
         act[:] = (tau if tau == tau else 0.0, i if i == i else 0.0)
         self.ready = True
+        if learner:
+            self._start_learner(efb)
         return True
+
+    def _start_learner(self, efb: Any) -> None:
+        if self.learner is not None:  # from the same frames (and the control filter's actuators)
+            x, _, act = self._sets[self._k]
+            w = (float(x[0]), float(x[1]), self.a * float(x[0]) + self.b * float(x[1]))
+            self.learner.start(self.channels, self.pll, self.load0_var, w, (w[0], w[1], efb.w_o), act)
 
     def _one(self) -> None:
         """One period: prediction with u, correction with z where m; the posterior into the other set."""
         self._calls[self._k][1]()
         self._k ^= 1
         self.steps += 1
+        if self.learner is not None:
+            self.learner.step()
 
     def feedback(self, mon: Any, cycle: int) -> Feedback:
         if cycle == self.cycle and self.fb is not None:
@@ -546,22 +539,30 @@ class Kalman:
             self._calls[k][1]()
             self._k = k ^ 1
             self.steps += 1
+            lr = self.learner
+            lost = lr is not None and lr.step() > RESET_SIGMA  # (nan: no reset)
             n0, n1, n2 = self.nu.tolist()  # the innovations in standard deviations
             if abs(n0) > RESET_SIGMA or abs(n1) > RESET_SIGMA or abs(n2) > RESET_SIGMA:  # nan: no reset
                 self.resets += 1
                 if self.resets == 1 or self.resets % 100 == 0:
                     log.warning("estimator: innovation of %.0f standard deviations: started again from the frames "
                                 "(%d so far)", max(abs(n0), abs(n1), abs(n2)), self.resets)
-                self._start(mfb, efb, cfb)
+                self._start(mfb, efb, cfb, False)
+            if lost:  # each filter starts again on its own innovations only
+                lr.resets += 1
+                self._start_learner(efb)
             act = self._heads[self._k][1]
+            acts = (act,) if lr is None else (act, lr.act)
             if fresh_m:
                 tau = mfb.tau_m
                 if tau == tau:
-                    act[0] = tau  # the delivered torque as the driver reports it
+                    for a in acts:
+                        a[0] = tau  # the delivered torque as the driver reports it
             if fresh_c:
                 i = cfb.i_clutch
                 if i == i:
-                    act[1] = i
+                    for a in acts:
+                        a[1] = i
         # the cycle's Feedback: the estimates of now (kalman), or the frames' values bridged by them (measured)
         x3, act = self._heads[self._k]
         w_m, w_f, T_L = x3.tolist()

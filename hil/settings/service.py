@@ -75,6 +75,10 @@
       adaptation_band: 0.1       # a factor further than this from 1 (and its 95 % interval too): one warning
                                  #   line (run `hil identify` again), one more when it comes back
       adaptation_period: 0.05    # s between two refreshes of the strategies' model from the estimates (on)
+      adaptation_deadband: 0.02  # on: a factor within this of 1 is not handed over (the config's is kept;
+                                 #   handed over beyond it, given back under half of it): the undrifted drive's
+                                 #   estimates stay within 2 % (docs/estimator.md), so there the control is
+                                 #   adaptation off's, bit for bit; 0: every determined factor is handed over
 """
 
 from __future__ import annotations
@@ -152,6 +156,7 @@ class ServiceConfig:
     adaptation: str = "on"
     adaptation_band: float = 0.1
     adaptation_period: float = 0.05  # s
+    adaptation_deadband: float = 0.02
 
     @property
     def period(self) -> float:
@@ -245,6 +250,7 @@ def load_service(sec: Section) -> ServiceConfig:
         adaptation=_adaptation(sec, d.adaptation),
         adaptation_band=sec.number("adaptation_band", d.adaptation_band, positive=True, hi=10.0),
         adaptation_period=sec.number("adaptation_period", d.adaptation_period, positive=True, hi=60.0),
+        adaptation_deadband=sec.number("adaptation_deadband", d.adaptation_deadband, nonneg=True, hi=1.0),
     )
     if cfg.adaptation != "off" and estimator.kind == "held":
         if sec.has("adaptation"):
