@@ -62,10 +62,25 @@
       lockstep:
         command_timeout: 1.0       # wall s a cross-process lockstep run waits for the controller's
                                    #   DriveCmd after a Sync before stepping without it (0 = forever)
+      encoder_drive:               # optional: a second drive that only reads an encoder (an ODrive's other axis,
+                                   #   a second CiA 402 drive) on the flywheel or output shaft, never enabled,
+                                   #   never sent a torque (docs/drives.md, "An encoder drive"); absent: none
+        protocol: odrive           # required in the section: odrive | cia402 (the native encoder is the
+                                   #   encoder node itself: speeds ... encoder)
+        node_id: 2                 # its node id (required; ODrive 0..63, CiA 402 1..127), unique on the bus
+        odrive:                    # protocol odrive: hil/settings/odrive.py's keys, for this axis
+          heartbeat_rate: 0.01     # s, as the motor axis' (shorter than service.watchdog.stale_timeout)
+          torques_rate: 0.0        # s: must be 0 here (torques_msg_rate_ms = 0: an idle axis' torque is unused)
+        cia402:                    # protocol cia402: hil/settings/cia402.py's keys, for this drive; used:
+          sync_cob_id: 0x80        #   sync_cob_id (with a CiA 402 motor drive: the same, its SYNC serves both),
+          velocity_unit: 1.0471975511965976e-4   # velocity_unit (rad/s per unit of 0x606C), sdo_timeout,
+                                   #   start_timeout, eds; the heartbeat keys and rated_torque are the motor's
+                                   #   only (the encoder drive's heartbeat consumer 0x1016:1 is switched off)
       speeds:                      # where the Feedback's three speeds come from
         w_m: motor                 # the motor drive's own encoder (MotorFb, or the profile's feedback)
-        w_f: encoder               # the encoder node's EncoderFb (the only source implemented)
-        w_o: encoder
+        w_f: encoder               # encoder (the encoder node's EncoderFb) | encoder_drive (the speed of the
+        w_o: encoder               #   drivers.encoder_drive, rad/s of this shaft, replaces the EncoderFb's;
+                                   #   at most one of w_f, w_o: one encoder per drive)
 
 The schema is here, in hil, and ``hil.config`` reads it with the rest of the file (``Config.drivers``,
 typed, always present), although the virtual hardware (``firmware_sim``) is what plays these values:
@@ -94,7 +109,10 @@ SPEED_ESTIMATORS = ("m_method", "pll")  # hil.model.encoder
 # registry, the virtual drive firmware_sim.profiles'
 PROFILE_SECTIONS = {"cia402": load_cia402, "odrive": load_odrive}
 PROTOCOLS = ("native", *PROFILE_SECTIONS)
-SPEED_SOURCES = {"w_m": ("motor",), "w_f": ("encoder",), "w_o": ("encoder",)}  # implemented sources per speed
+SPEED_SOURCES = {"w_m": ("motor",), "w_f": ("encoder", "encoder_drive"),
+                 "w_o": ("encoder", "encoder_drive")}  # implemented sources per speed
+ENCODER_DRIVE_PROTOCOLS = ("odrive", "cia402")  # drivers.encoder_drive.protocol (no native: that is the encoder node)
+ODRIVE_ENCODER = ODriveConfig(torques_rate=0.0)  # an encoder axis' defaults: no Get_Torques
 
 
 @dataclass(frozen=True)
@@ -157,12 +175,24 @@ class SpeedsConfig:
 
 
 @dataclass(frozen=True)
+class EncoderDriveConfig:
+    """drivers.encoder_drive: a second drive read only for its encoder (``shaft``: the speed it gives)."""
+
+    protocol: str = "odrive"
+    node_id: int = 2
+    shaft: str = ""  # "w_f" | "w_o": the speed that names it (drivers.speeds)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
+    odrive: ODriveConfig = ODRIVE_ENCODER
+
+
+@dataclass(frozen=True)
 class DriversConfig:
     motor: MotorDriverConfig = field(default_factory=MotorDriverConfig)
     clutch: ClutchDriverConfig = field(default_factory=ClutchDriverConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     lockstep: LockstepConfig = field(default_factory=LockstepConfig)
     speeds: SpeedsConfig = field(default_factory=SpeedsConfig)
+    encoder_drive: EncoderDriveConfig | None = None  # None: no encoder drive (the section absent)
 
 
 def _estimator(sec: Section, d: MotorDriverConfig | EncoderConfig, period: float | None) -> dict:
@@ -245,5 +275,31 @@ def load_drivers(sec: Section, encoder_cpr: int, safe_state: str, period: float 
     sd = d.speeds
     speeds = SpeedsConfig(**{k: sp.choice(k, SPEED_SOURCES[k], getattr(sd, k)) for k in SPEED_SOURCES})
     sp.finish()
+    encoder_drive = _encoder_drive(sec, sp, speeds)
     sec.finish()
-    return DriversConfig(motor, clutch, encoder, lockstep, speeds)
+    return DriversConfig(motor, clutch, encoder, lockstep, speeds, encoder_drive)
+
+
+def _encoder_drive(sec: Section, sp: Section, speeds: SpeedsConfig) -> EncoderDriveConfig | None:
+    """drivers.encoder_drive (None when absent), and the speeds that name it: exactly one of w_f, w_o."""
+    named = [k for k in ("w_f", "w_o") if getattr(speeds, k) == "encoder_drive"]
+    if len(named) > 1:
+        sp.check(False, "w_o", "encoder_drive", "w_f names it too: one encoder per drive (at most one of w_f, w_o)")
+    if not sec.has("encoder_drive"):
+        if named:
+            sp.check(False, named[0], "encoder_drive", "no drivers.encoder_drive section (its protocol and node_id)")
+        return None
+    e = sec.section("encoder_drive")
+    protocol = e.choice("protocol", ENCODER_DRIVE_PROTOCOLS)
+    odrive = protocol == "odrive"
+    node_id = e.number("node_id", integer=True, lo=0 if odrive else 1, hi=63 if odrive else 127)
+    out = EncoderDriveConfig(protocol=protocol, node_id=node_id, shaft=named[0] if named else "",
+                             cia402=load_cia402(e.section("cia402", required=False)),
+                             odrive=load_odrive(e.section("odrive", required=False), defaults=ODRIVE_ENCODER))
+    if odrive and out.odrive.torques_rate == out.odrive.torques_rate:
+        e.check(out.odrive.torques_rate == 0, "odrive.torques_rate", out.odrive.torques_rate,
+                "must be 0 for an encoder drive (<axis>.config.can.torques_msg_rate_ms = 0: its torque is unused)")
+    if not named:
+        e.check(False, "protocol", protocol, "no speed names this drive (drivers.speeds.w_f or w_o: encoder_drive)")
+    e.finish()
+    return out

@@ -40,11 +40,13 @@ class ODriveConfig:
     torques_rate: float = 0.01  # s, 0 = not sent
 
 
-def load_odrive(sec: Section, period: float | None = None, stale_timeout: float | None = None) -> ODriveConfig:
+def load_odrive(sec: Section, period: float | None = None, stale_timeout: float | None = None,
+                defaults: ODriveConfig | None = None) -> ODriveConfig:
     """Validate a `drivers.motor.odrive:` section (problems recorded in ``sec.problems``); ``period``: the
     control period, s (the drive's cyclic messages come at whole milliseconds, at least one period apart);
-    ``stale_timeout`` (service.watchdog's): the heartbeat must come more often."""
-    d = ODriveConfig()
+    ``stale_timeout`` (service.watchdog's): the heartbeat must come more often; ``defaults``: the keys'
+    defaults (drivers.encoder_drive.odrive's: no Get_Torques)."""
+    d = defaults or ODriveConfig()
     cfg = ODriveConfig(
         heartbeat_rate=sec.number("heartbeat_rate", d.heartbeat_rate, positive=True, hi=10.0),
         torques_rate=sec.number("torques_rate", d.torques_rate, nonneg=True, hi=10.0),
