@@ -190,6 +190,7 @@ class Cia402Profile(MotorProfile):
 
     protocol = "cia402"
     drive_name = "CiA 402 drive"
+    section = "drivers.motor"  # the config section of this drive (its keys in the start's error lines)
 
     def __init__(self, cfg: Any, period: float):
         super().__init__(cfg, period)
@@ -307,67 +308,74 @@ class Cia402Profile(MotorProfile):
             return plain()
 
         sdo.read_response = read_response
-        step = "NMT pre-operational"
+        self.step = "NMT pre-operational"
         try:
             node.nmt.state = "PRE-OPERATIONAL"
             io.pump()
-            step = "0x1000 device type"
+            self.step = "0x1000 device type"
             device = sdo[0x1000].raw
             if device & 0xFFFF != PROFILE_402:
                 raise HilError(f"CiA 402 drive node {n}: 0x1000 device type 0x{device:08x} is not profile 402")
-            step = "0x6076 rated torque"
-            rated = sdo[0x6076].raw
-            if not rated > 0:
-                raise HilError(f"CiA 402 drive node {n}: 0x6076 rated torque {rated} mN m: must be > 0")
-            stated = c.rated_torque
-            if stated > 0 and abs(rated - stated * 1000.0) > 1.0:
-                raise HilError(f"CiA 402 drive node {n}: 0x6076 rated torque {rated} mN m differs from "
-                               f"drivers.motor.cia402.rated_torque {stated:g} N m")
-            self._set_rated(rated / 1000.0, "0x6076")
-            step = "0x6072 max torque"
-            self.tq_max = min(32767, int(sdo[0x6072].raw)) if 0x6072 in od else 32767
-            step = "0x1005 COB-ID SYNC"
-            if sdo[0x1005].raw & 0x7FF != c.sync_cob_id:
-                sdo[0x1005].raw = c.sync_cob_id
-            step = "RPDO1 mapping"
-            self._map(node.rpdo, (0x6040, 0x6071), "RPDO1")
-            step = "TPDO1 mapping"
-            self._map(node.tpdo, (0x6041, 0x606C, 0x6077), "TPDO1")
-            step = "0x6060 modes of operation"
-            sdo[0x6060].raw = MODE_CST
-            step = "0x6061 modes of operation display"
-            shown = sdo[0x6061].raw
-            while shown != MODE_CST and time.monotonic() < deadline:
-                io.pump()
-                shown = sdo[0x6061].raw
-            if shown != MODE_CST:
-                raise HilError(f"CiA 402 drive node {n}: 0x6061 shows mode {shown}, not {MODE_CST} (cyclic "
-                               "synchronous torque) after 0x6060 = 10")
-            step = "0x6007 abort connection option"
-            sdo[0x6007].raw = ABORT_CONNECTION[c.abort_connection]
-            step = "0x1016 consumer heartbeat time"
-            ms = int(round(self.cfg.drivers.motor.watchdog_timeout * 1000))
-            sdo[0x1016][1].raw = (c.master_node_id << 16) | min(ms, 0xFFFF)
-            step = "NMT operational"
+            done = self._configure(sdo, od, io, deadline)
+            self.step = "NMT operational"
             node.nmt.state = "OPERATIONAL"
             io.send(self._sync)  # the first SYNC: the drive's first TPDO is there for the first cycle's read
             io.pump()
-            step = "the first TPDO1 after a SYNC"
+            self.step = "the first TPDO1 after a SYNC"
             while io.other is None and self.first_feedback is None and time.monotonic() < deadline:
                 if not io.pump():  # (in one process the hardware sends it with its first frames)
                     time.sleep(0.0005)
             if io.other is None and self.first_feedback is None:
                 raise HilError(f"CiA 402 drive node {n}: no TPDO1 (0x{self.tpdo_id:03x}) after a SYNC "
-                               f"(0x{c.sync_cob_id:03x}) within drivers.motor.cia402.start_timeout")
+                               f"(0x{c.sync_cob_id:03x}) within {self.section}.cia402.start_timeout")
         except HilError:
             raise
         except Exception as exc:  # canopen's SdoAbortedError / SdoCommunicationError ...: one line
-            raise HilError(f"CiA 402 drive node {n} at start, {step}: {type(exc).__name__}: {exc}") from None
+            raise HilError(f"CiA 402 drive node {n} at start, {self.step}: {type(exc).__name__}: {exc}") from None
         self.nmt_state = "OPERATIONAL"
         self._started = True
-        log.info("CiA 402 drive node %d: rated torque %g N m, RPDO1 0x%03x, TPDO1 0x%03x, SYNC 0x%03x, heartbeat "
-                 "consumer %d ms on node %d, 0x6007 = %s", n, self.rated, self._rpdo_id, self.tpdo_id,
-                 c.sync_cob_id, ms, c.master_node_id, c.abort_connection)
+        log.info("CiA 402 drive node %d: %s", n, done)
+
+    def _configure(self, sdo: Any, od: Any, io: ProfileIO, deadline: float) -> str:
+        """The start's set-up between the device type check and NMT operational (the motor drive's: the torque
+        PDOs, the mode, the heartbeat consumer); returns what the start's log line says of it."""
+        c, n = self.c, self.node_id
+        self.step = "0x6076 rated torque"
+        rated = sdo[0x6076].raw
+        if not rated > 0:
+            raise HilError(f"CiA 402 drive node {n}: 0x6076 rated torque {rated} mN m: must be > 0")
+        stated = c.rated_torque
+        if stated > 0 and abs(rated - stated * 1000.0) > 1.0:
+            raise HilError(f"CiA 402 drive node {n}: 0x6076 rated torque {rated} mN m differs from "
+                           f"drivers.motor.cia402.rated_torque {stated:g} N m")
+        self._set_rated(rated / 1000.0, "0x6076")
+        self.step = "0x6072 max torque"
+        self.tq_max = min(32767, int(sdo[0x6072].raw)) if 0x6072 in od else 32767
+        self.step = "0x1005 COB-ID SYNC"
+        if sdo[0x1005].raw & 0x7FF != c.sync_cob_id:
+            sdo[0x1005].raw = c.sync_cob_id
+        self.step = "RPDO1 mapping"
+        self._map(self.node.rpdo, (0x6040, 0x6071), "RPDO1")
+        self.step = "TPDO1 mapping"
+        self._map(self.node.tpdo, (0x6041, 0x606C, 0x6077), "TPDO1")
+        self.step = "0x6060 modes of operation"
+        sdo[0x6060].raw = MODE_CST
+        self.step = "0x6061 modes of operation display"
+        shown = sdo[0x6061].raw
+        while shown != MODE_CST and time.monotonic() < deadline:
+            io.pump()
+            shown = sdo[0x6061].raw
+        if shown != MODE_CST:
+            raise HilError(f"CiA 402 drive node {n}: 0x6061 shows mode {shown}, not {MODE_CST} (cyclic "
+                           "synchronous torque) after 0x6060 = 10")
+        self.step = "0x6007 abort connection option"
+        sdo[0x6007].raw = ABORT_CONNECTION[c.abort_connection]
+        self.step = "0x1016 consumer heartbeat time"
+        ms = int(round(self.cfg.drivers.motor.watchdog_timeout * 1000))
+        sdo[0x1016][1].raw = (c.master_node_id << 16) | min(ms, 0xFFFF)
+        return (f"rated torque {self.rated:g} N m, RPDO1 0x{self._rpdo_id:03x}, TPDO1 0x{self.tpdo_id:03x}, SYNC "
+                f"0x{c.sync_cob_id:03x}, heartbeat consumer {ms} ms on node {c.master_node_id}, 0x6007 = "
+                f"{c.abort_connection}")
 
     def _map(self, maps: Any, objects: tuple[int, ...], name: str) -> None:
         """PDO 1 of ``maps`` -> ``objects``, synchronous (transmission type 1); the others disabled; by SDO."""

@@ -249,8 +249,7 @@ class ODriveProfile(MotorProfile):
 
     # --- frames out --------------------------------------------------------------------------------
     def write(self, cycle: int, request: DriverRequest, mode: MotorMode, tau_m: float) -> Sequence[can.Message]:
-        self.cycle = cycle
-        self._runs_since_hb += 1
+        self.tick(cycle)
         out = []
         if self.idle_watchdog and cycle >= self._clear_due:
             out.append(self._clear)  # again after a heartbeat period, until a heartbeat shows it cleared
@@ -300,6 +299,12 @@ class ODriveProfile(MotorProfile):
         if not out:
             return (torque,)
         return [frame(i, d) for i, d in out] + [torque]
+
+    def tick(self, cycle: int) -> None:
+        """The cycle now (each write's; an axis only read, hil.protocol.encoder_drive's, is told it alone): the
+        heartbeat's age is counted in the cycles this controller ran."""
+        self.cycle = cycle
+        self._runs_since_hb += 1
 
     def final(self) -> Sequence[can.Message]:
         self._request = DriverRequest.DISABLE
