@@ -66,10 +66,11 @@ def _rx_ids(cfg: Any) -> list[int]:
     """The frame ids the drivers and the encoder node receive (the bus's receive filter)."""
     from hil.protocol.codec import get_codec
 
-    from firmware_sim.profiles import drive_ids
+    from firmware_sim.profiles import drive_ids, encoder_drive_ids
 
     codec = get_codec(cfg.can.dbc or None)
-    return sorted({s.frame_id for s in codec.received_by("MotorDriver", "ClutchDriver", "Encoder")} | drive_ids(cfg))
+    return sorted({s.frame_id for s in codec.received_by("MotorDriver", "ClutchDriver", "Encoder")} | drive_ids(cfg)
+                  | encoder_drive_ids(cfg))
 
 
 def _run(args: Any) -> int:

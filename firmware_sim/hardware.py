@@ -26,6 +26,9 @@ The motor drive is the one the config names (``drivers.motor.protocol``, ``firmw
 is drive.dbc's MotorDriver; another protocol's node wraps the same MotorDriver (``self.motor``, the plant's
 and the faults' interface), takes the frames of its ids and sends its own after each period, before the
 Sync; drive.dbc's MotorFb is then not sent and the DriveCmd's / StateRequest's motor parts are not used.
+An encoder drive (``drivers.encoder_drive``: ``firmware_sim.profiles.EncoderDriveSim``, node ``EncoderDrive``
+of a scenario's faults) is a second such node whose encoder reads the flywheel or the output shaft; its frames
+go out after the motor drive's, before the EncoderFb.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import can
 
 from firmware_sim.drivers import ClutchDriver, EncoderNode, MotorDriver, Transition
 from firmware_sim.faults import FaultSchedule, FrameFaults
-from firmware_sim.profiles import make_drive
+from firmware_sim.profiles import make_drive, make_encoder_drive
 from firmware_sim.plant import Truth, VirtualPlant
 from hil.config import Config
 from hil.scenario import FaultInjection, Scenario
@@ -110,6 +113,10 @@ class VirtualHardware:
         # the motor drive's protocol (None: drive.dbc's MotorDriver itself)
         self.drive = make_drive(cfg, self.motor, self.period, lockstep)
         self._drive_ids = self.drive.ids if self.drive is not None else frozenset()
+        self.enc_drive = make_encoder_drive(cfg, self.period, lockstep, self._on_transition)  # None: none
+        self._enc_ids = self.enc_drive.ids if self.enc_drive is not None else frozenset()
+        if self.enc_drive is not None:
+            self._nodes["EncoderDrive"] = self.enc_drive.core
         self._new_senders()
         # the drivers check the controller's frames by the same E2E rules as the controller checks theirs
         self.rx = self.codec.receiver_for(cfg.can, "MotorDriver", "ClutchDriver", "Encoder")
@@ -171,6 +178,8 @@ class VirtualHardware:
         self.motor.encoder.seed(p.th_m, p.w_m)
         self.motor.w = self.motor.encoder.speed
         self.encoder.seed(t, p.th_f, p.w_f, p.th_o, p.w_o)
+        if self.enc_drive is not None:
+            self.enc_drive.seed(p)
         self.motor.tau = p.tau_m
         self._apply_fault_state(t)
         self.motor.check(t)
@@ -188,7 +197,7 @@ class VirtualHardware:
             for payload in payloads:
                 self.received += 1
                 if payload.__class__ is can.Message:  # a drive profile's frame (DirectPort.frame)
-                    self._drive_frames(self.drive.receive(payload, t))
+                    self._node_frame(payload, t)
                 else:
                     take(payload, t)
             return len(payloads)
@@ -224,6 +233,8 @@ class VirtualHardware:
             motor.measure(t, plant.th_m, plant.tau_m)
             clutch.measure(t, plant.i_clutch)
             self.encoder.measure(t, plant.th_f, plant.th_o)
+            if self.enc_drive is not None:
+                self.enc_drive.measure(t, plant)
         return self._emit_cycle() if emit else []
 
     def catch_up(self, periods: int) -> list[can.Message]:
@@ -272,15 +283,25 @@ class VirtualHardware:
         self.received += 1
         if self.tap is not None:
             self.tap(msg, True)
-        if msg.arbitration_id in self._drive_ids:
-            if self.motor.powered:
-                self._drive_frames(self.drive.receive(msg, self.plant.t))
-            return
+        aid = msg.arbitration_id
+        if aid in self._drive_ids or aid in self._enc_ids:
+            self._node_frame(msg, self.plant.t)
+            if aid in self._drive_ids or aid not in self._name_of:  # (an ODrive encoder axis hears every id of
+                return  # its node's 32, drive.dbc's among them: those go on to the drive.dbc nodes too)
         if self._msg_faults and msg.arbitration_id in self._cmd_ids:
             msg = self._frame_faults.received(self._name_of[msg.arbitration_id], msg, self.plant.t, self.cycle)
             if msg is None:
                 return
         self._deliver(msg)
+
+    def _node_frame(self, msg: can.Message, t: float) -> None:
+        """A frame of a drive node's ids: to the motor drive node and / or the encoder drive (a SYNC, an NMT
+        broadcast to both)."""
+        aid = msg.arbitration_id
+        if aid in self._drive_ids and self.motor.powered:
+            self._drive_frames(self.drive.receive(msg, t))
+        if aid in self._enc_ids:
+            self._drive_frames(self.enc_drive.receive(msg, t))
 
     def _deliver(self, msg: can.Message) -> None:
         rx = self.rx
@@ -353,6 +374,9 @@ class VirtualHardware:
                            injected=self.motor.injected)
         self.clutch.measure(t, plant.i_clutch, coil_open=plant.coil_open, injected=self.clutch.injected)
         self.encoder.measure(t, plant.th_f, plant.th_o, stuck=stuck, lost=lost)
+        if self.enc_drive is not None:  # the same shaft's encoder faults act on it too
+            sh = self.enc_drive.shaft
+            self.enc_drive.measure(t, plant, stuck=sh in stuck, lost=sh in lost)
 
     # --- sent frames ---------------------------------------------------------------------------------
     def _emit_cycle(self) -> list[can.Message]:
@@ -378,6 +402,8 @@ class VirtualHardware:
                 self._drive_frames(self.drive.emit(self.t))
         elif self.motor.powered and "MotorDriver" not in silent:
             due.append((self._tx_MotorDriver, "MotorFb", self.motor.feedback()))
+        if self.enc_drive is not None and "EncoderDrive" not in silent:
+            self._drive_frames(self.enc_drive.emit(self.t))
         if self.encoder.powered and "Encoder" not in silent:
             due.append((self._tx_Encoder, "EncoderFb", self.encoder.feedback()))
         if c - self._clutch_sent >= self._every["ClutchFb"] and self.clutch.powered:
@@ -407,6 +433,8 @@ class VirtualHardware:
         else:
             out = [*self._drive_frames(self.drive.emit(self.t)), send["EncoderFb"](self.encoder.feedback())]
         sent["EncoderFb"] += 1
+        if self.enc_drive is not None:
+            out += self._drive_frames(self.enc_drive.emit(self.t))
         if c - self._clutch_sent >= self._every["ClutchFb"]:
             self._clutch_sent = c
             out.append(send["ClutchFb"](self.clutch.feedback()))
@@ -425,6 +453,8 @@ class VirtualHardware:
         else:
             self._drive_frames(self.drive.emit(self.t))
             out = [self._tx_Encoder.encode(self.encoder.feedback())]
+        if self.enc_drive is not None:
+            self._drive_frames(self.enc_drive.emit(self.t))
         if c - self._clutch_sent >= self._every["ClutchFb"]:
             self._clutch_sent = c
             out.append(self._tx_ClutchDriver.encode(self.clutch.feedback()))

@@ -72,3 +72,65 @@ def make_drive(cfg: Any, core: MotorDriver, period: float, lockstep: bool) -> Dr
     """The motor drive node ``cfg`` names around ``core`` (None: the native drive.dbc MotorDriver)."""
     cls = _drive_class(cfg.drivers.motor.protocol)
     return None if cls is None else cls(cfg, core, period, lockstep)
+
+
+class EncoderDriveSim:
+    """The encoder drive (``drivers.encoder_drive``, hil.protocol.encoder_drive): a second drive node of its
+    protocol around a MotorDriver ``core`` of its own whose encoder reads the plant's ``shaft`` (w_f: the
+    flywheel, w_o: the output) with the encoder node's model (drivers.encoder: cpr, speed_window, estimator).
+    It drives nothing: the core's torque never reaches the plant, its speed limit is off (the shaft is not the
+    motor's), and an ODrive axis' watchdog is off (``enable_watchdog`` False: the service sends it nothing)."""
+
+    node_name = "EncoderDrive"  # a scenario's silence / restart of it (hil.scenario NODES)
+
+    def __init__(self, cfg: Any, period: float, lockstep: bool, listener: Any = None):
+        import dataclasses
+        import math
+
+        from hil.protocol.encoder_drive import drive_view
+
+        view = drive_view(cfg)
+        enc = cfg.drivers.encoder
+        drv = dataclasses.replace(view.drivers.motor, speed_window=enc.speed_window,
+                                  speed_estimator=enc.speed_estimator, pll_bandwidth=enc.pll_bandwidth)
+        self.shaft = cfg.drivers.encoder_drive.shaft
+        self.core = core = MotorDriver(dataclasses.replace(cfg.motor, encoder_cpr=enc.cpr), drv, period, listener)
+        core.node = self.node_name
+        core.w_trip = math.inf
+        self.node = make_drive(view, core, period, lockstep)
+        if hasattr(self.node, "watchdog_timeout"):
+            self.node.watchdog_timeout = math.inf
+        self.ids = self.node.ids  # (a CiA 402 node updates its set in place)
+
+    def theta(self, plant: Any) -> float:
+        return plant.th_f if self.shaft == "w_f" else plant.th_o
+
+    def seed(self, plant: Any) -> None:
+        core = self.core
+        core.encoder.seed(self.theta(plant), plant.w_f if self.shaft == "w_f" else plant.w_o)
+        core.w = core.encoder.speed
+        core.check(plant.t)
+
+    def measure(self, t: float, plant: Any, stuck: bool = False, lost: bool = False) -> None:
+        self.core.measure(t, self.theta(plant), 0.0, stuck=stuck, lost=lost)
+
+    def receive(self, msg: can.Message, t: float) -> Sequence[can.Message]:
+        return self.node.receive(msg, t) if self.core.powered else ()
+
+    def emit(self, t: float) -> Sequence[can.Message]:
+        return self.node.emit(t) if self.core.powered else ()
+
+
+def make_encoder_drive(cfg: Any, period: float, lockstep: bool, listener: Any = None) -> EncoderDriveSim | None:
+    """The encoder drive of ``cfg`` (None without drivers.encoder_drive)."""
+    return None if cfg.drivers.encoder_drive is None else EncoderDriveSim(cfg, period, lockstep, listener)
+
+
+def encoder_drive_ids(cfg: Any) -> frozenset[int]:
+    """The ids the encoder drive of ``cfg`` takes (empty without one)."""
+    if cfg.drivers.encoder_drive is None:
+        return frozenset()
+    from hil.protocol.encoder_drive import drive_view
+
+    view = drive_view(cfg)
+    return _drive_class(view.drivers.motor.protocol).ids_for(view)

@@ -38,7 +38,7 @@ kinds and their own keys:
     {kind: lose_encoder,   channel: w_m | w_f | w_o}
         the encoder signal is lost: the channel's speed is SNA; w_f/w_o: EncoderFb.encoder_status FAULT;
         w_m: the motor driver latches ENCODER.
-    {kind: silence,        node: MotorDriver | ClutchDriver | Encoder | TimeMaster, restart: false}
+    {kind: silence,        node: MotorDriver | ClutchDriver | Encoder | TimeMaster | EncoderDrive, restart: false}
         the node sends nothing. restart: true = the node loses power for the window (no torque / no coil
         current, ignores frames) and boots again at its end (DISABLED, counters from 0, encoder INIT).
     {kind: driver_fault,   node: MotorDriver | ClutchDriver, fault: CODE}
@@ -110,7 +110,7 @@ SENT_MESSAGES = ("MotorFb", "EncoderFb", "ClutchFb", "Sync")
 RECEIVED_MESSAGES = ("DriveCmd", "StateRequest")
 MESSAGES = SENT_MESSAGES + RECEIVED_MESSAGES
 CHANNELS = ("w_m", "w_f", "w_o")
-NODES = ("MotorDriver", "ClutchDriver", "Encoder", "TimeMaster")
+NODES = ("MotorDriver", "ClutchDriver", "Encoder", "TimeMaster", "EncoderDrive")  # EncoderDrive: drivers.encoder_drive
 DRIVER_NODES = ("MotorDriver", "ClutchDriver")
 MESSAGE_KINDS = ("drop", "delay", "corrupt_crc", "freeze_counter")
 DRIFT_KINDS = ("clutch_drift", "friction_drift")  # the plant drifts from the config (not a failure)

@@ -163,6 +163,10 @@ def _run(args: Any) -> int:
 
         cls = profile_class(cfg.drivers.motor.protocol)
         receive_ids = set(receive_ids) | (cls.rx_ids_for(cfg) if cls is not None else set())
+        from hil.protocol.encoder_drive import encoder_drive_class  # and the encoder drive's (none without one)
+
+        enc = encoder_drive_class(cfg)
+        receive_ids |= enc.rx_ids_for(cfg) if enc is not None else set()
     bus = open_bus(cfg.can, receive_ids=receive_ids)
     stop = StopFlag()
     previous: dict = {}

@@ -31,6 +31,9 @@ A motor drive of another protocol than drive.dbc's (``profile``: ``hil.protocol.
 the frames of its ids go to the profile, whose MotorFb takes the route of MotorFb; its frames of the
 cycle go out just before the DriveCmd (which, in lockstep, closes the answer), its final frames before the
 final DriveCmd. On a direct port its frames travel as ``can.Message`` objects (``DirectPort.frame``).
+An encoder drive (``encoder_drive``: ``hil.protocol.encoder_drive``) likewise: its frames' DriveSpeed takes
+the route of DriveSpeed (``hil.service.speeds``), its frames of the cycle (a SYNC, if any) go out after the
+motor profile's; it has no final frames (never enabled).
 """
 
 from __future__ import annotations
@@ -144,7 +147,7 @@ class Link:
 
     def __init__(self, bus: can.BusABC, codec: Codec, can_cfg: CanConfig, period: float, *, lockstep: bool,
                  can_log: Any = None, supervisor: bool = True, supervisor_mode: str | None = None,
-                 profile: MotorProfile | None = None):
+                 profile: MotorProfile | None = None, encoder_drive: Any = None):
         self.bus = bus
         self.codec = codec
         ep = codec.endpoint_for(can_cfg, "Controller")
@@ -192,6 +195,8 @@ class Link:
         # the motor drive's profile (None: drive.dbc's own MotorFb / DriveCmd)
         self.profile = profile
         self._pids = profile.rx_ids if profile is not None else frozenset()
+        self.encoder_drive = encoder_drive  # an encoder drive (None: none)
+        self._eids = encoder_drive.rx_ids if encoder_drive is not None else frozenset()
 
     # --- read ---------------------------------------------------------------------------------------
 
@@ -206,7 +211,10 @@ class Link:
                 if cls is Sync:
                     self._sync(payload, 0.0)
                 elif cls is can.Message:  # a profile's frame (DirectPort.frame)
-                    self._take_profile(payload)
+                    if payload.arbitration_id in self._eids:
+                        self._take_encoder_drive(payload)
+                    else:
+                        self._take_profile(payload)
                 else:
                     handler = route.get(cls)
                     if handler is not None:
@@ -231,6 +239,9 @@ class Link:
         if msg.arbitration_id in self._pids:
             self._take_profile(msg)
             return
+        if msg.arbitration_id in self._eids:
+            self._take_encoder_drive(msg)
+            return
         if msg.arbitration_id == self._drop_id and not msg.is_extended_id:
             self.supervisor_ignored += 1
             if self.supervisor_ignored == 1:
@@ -253,6 +264,14 @@ class Link:
             handler = self.route.get(MotorFb)
             if handler is not None:
                 handler(fb)
+
+    def _take_encoder_drive(self, msg: can.Message) -> None:
+        """A frame of the encoder drive: its DriveSpeed, if it carries one, takes DriveSpeed's route."""
+        speed = self.encoder_drive.take(msg)
+        if speed is not None:
+            handler = self.route.get(speed.__class__)
+            if handler is not None:
+                handler(speed)
 
     def deliver(self, payload: Any, ts: float) -> None:
         """One good payload (received at ``ts``, time.time() based; 0: unknown): the Sync is the link's own,
@@ -348,6 +367,9 @@ class Link:
         if self.profile is not None:  # the motor drive's frames of the cycle, before the DriveCmd that closes it
             self.profile.service_fault = fault
             for msg in self.profile.write(cycle, requests[0], motor_mode, tau_m):
+                self.send_frame(msg)
+        if self.encoder_drive is not None:  # its SYNC, if it sends one (never a command)
+            for msg in self.encoder_drive.write(cycle):
                 self.send_frame(msg)
         if self.direct:  # send() inline: a direct port takes it or raises (never a failed send)
             self._send_drive(DriveCmd(motor_mode, clutch_mode, tau_m, i_clutch))

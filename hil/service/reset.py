@@ -32,26 +32,31 @@ log = logging.getLogger("hil.service")
 SETUP_DONE = -(10 ** 12)  # the deadline's mark: a drive's set-up again just done, counted from the next cycle
 
 
-def drive_setup(profile, io: Callable[[], object], mon, rx) -> Callable[[], str | None] | None:
+def drive_setup(profile, io: Callable[[], object], mon, rx, encoder=None) -> Callable[[], str | None] | None:
     """The reset's first step for a motor drive that restarted (``profile.lost``; None without a profile): the
     start's set-up again through ``io()`` (a ProfileIO), its first feedback to the monitor; the drive.dbc frames
     that came meanwhile were dropped by the set-up (as at the start), so the receiver ``rx`` forgets their
     counters (the next frame resynchronises: the gap is this controller's, not a sender's). The step returns
-    None (nothing to set up), "" (done) or why it failed."""
-    if profile is None:
+    None (nothing to set up), "" (done) or why it failed. ``encoder``: an encoder drive
+    (hil.protocol.encoder_drive) that restarted is set up again the same way (its first speed is not needed:
+    the next SYNC brings one)."""
+    if profile is None and encoder is None:
         return None
 
     def setup() -> str | None:
-        if not profile.lost:
-            return None
-        try:
-            profile.setup_again(io())
-        except HilError as exc:
-            return f"the motor drive's set-up after its restart ({exc})"
-        rx.reset()
-        if profile.first_feedback is not None:
-            mon.take_motor(profile.first_feedback)
-        return ""
+        done = None
+        for drive, what in ((profile, "motor"), (encoder, "encoder")):
+            if drive is None or not drive.lost:
+                continue
+            try:
+                drive.setup_again(io())
+            except HilError as exc:
+                return f"the {what} drive's set-up after its restart ({exc})"
+            done = ""
+            rx.reset()
+            if drive is profile and profile.first_feedback is not None:
+                mon.take_motor(profile.first_feedback)
+        return done
 
     return setup
 

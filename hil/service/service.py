@@ -60,6 +60,7 @@ from hil.service.monitor import FeedbackMonitor
 from hil.service.notify import Notifier
 from hil.service.reference import ReferenceSource, SupervisorReference
 from hil.service.reset import ResetProcedure, drive_setup
+from hil.service.speeds import make_encoder_drive, open_drives, speed_routes
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import CycleRecorder, MeasuredTerms, NullTelemetry, TelemetrySink, command_columns
 from hil.service.timing import CycleTimes, RateWatch
@@ -108,11 +109,11 @@ class Service:
         self.supervisor_source = isinstance(reference, SupervisorReference)
         self.supervisor_mode = reference.mode if self.supervisor_source else None  # "watch" | "hold" | None
         # the motor drive's profile (hil.protocol.profile; None: drive.dbc's native drive), its start in start()
-        self.profile = make_profile(cfg, period)
+        self.profile, self.encoder_drive = make_profile(cfg, period), make_encoder_drive(cfg, period)  # + speeds.py
         self.peer: Callable[[], Any] | None = None  # one process (the bench): the other end's poll, for the start
         self.link = link = Link(bus, codec, cfg.can, period, lockstep=self.mode == "lockstep", can_log=can_log,
                                 supervisor=self.supervisor_source, supervisor_mode=self.supervisor_mode,
-                                profile=self.profile)
+                                profile=self.profile, encoder_drive=self.encoder_drive)
         self.rx = link.rx
         # the fault policy's numbers, every time limit in cycles (hil.service.limits; docs/safety.md)
         self.lim = safety.Limits.from_config(cfg, period, codec)
@@ -123,7 +124,7 @@ class Service:
             cfg = dataclasses.replace(cfg, service=dataclasses.replace(sc, adaptation="off"))
         self.mon = mon = FeedbackMonitor(cfg, self.p, sc.watchdog, codec, self.rx, period, self.supervisor_mode,
                                          limits=self.lim, estimator=make_estimator(cfg, self.p, period))
-        link.route = {**mon.route(), SupervisorRef: self._on_supervisor}
+        link.route = {**mon.route(), SupervisorRef: self._on_supervisor, **speed_routes(self.encoder_drive, mon)}
         link.on_bad = mon.bad_frame
         self.h, self.fb = mon.health(-1), mon.feedback(-1)  # the cycle's (observe())
         self.adaptation = Adaptation(cfg, mon.estimator, self.ctrl, link.diagnostics, period)  # service.adaptation
@@ -160,7 +161,8 @@ class Service:
         self.driving = False
         self.en = safety.Enabling()  # RUNNING entered, waiting for the drivers to report ENABLED
         self._init_cycle: int | None = None
-        setup = drive_setup(self.profile, lambda: ProfileIO(link.send_frame, link.poll_frame, self.peer), mon, link.rx)
+        setup = drive_setup(self.profile, lambda: ProfileIO(link.send_frame, link.poll_frame, self.peer), mon, link.rx,
+                            self.encoder_drive)
         self.resets = ResetProcedure(self.sm, mon, link, self.lim, self._own_cause, self._reset_accepted, setup)
         self._run_req = False
         self.run_wanted = self.enable_mode == "auto"
@@ -221,11 +223,9 @@ class Service:
         if self.started:
             return
         self.started = True
-        if self.profile is not None:  # the drive's set-up (SDO, NMT, ...): before the loop, bounded
-            self.profile.open(ProfileIO(self.link.send_frame, self.link.poll_frame, self.peer))
-            log.info("motor drive: %s set up", self.profile.describe())
-            if self.profile.first_feedback is not None:
-                self.mon.take_motor(self.profile.first_feedback)
+        # the drives' set-up (SDO, NMT, ...: a profile's, an encoder drive's): before the loop, bounded
+        open_drives(self.profile, self.encoder_drive, ProfileIO(self.link.send_frame, self.link.poll_frame, self.peer),
+                    self.mon, self.link.route)
         self.recorder.open()
         self.times.summary()  # the first numpy percentile call is slow (lazy set-up): not inside the loop
         log.info("service: %s clock, %g Hz, strategy %s, reference %s, enable %s, clutch safe state %s",
