@@ -220,6 +220,21 @@ class Cia402Encoder(EncoderDrive):
         return self._sync if self.own_sync else ()
 
     @classmethod
+    def problems(cls, cfg: Any) -> list[str]:
+        """Its TPDO needs the controller's SYNC: a stall of the controller that service.watchdog.lost_time rides
+        through is a gap in its speeds as long as itself + the SYNC -> TPDO latency, so the EncoderFb's staleness
+        limit (can.timeouts.EncoderFb, else stale_timeout) must be at least lost_time + two periods, as
+        configs/paper-viscous-cia402.yaml's MotorFb's is."""
+        wd, period = cfg.service.watchdog, cfg.service.period
+        limit = dict(cfg.can.timeouts).get("EncoderFb", wd.stale_timeout)
+        need = wd.lost_time + 2 * period
+        if limit >= need - 1e-9:
+            return []
+        return [f"can.timeouts.EncoderFb = {limit:g}: with a CiA 402 encoder drive (its TPDO on the controller's SYNC) "
+                f"at least service.watchdog.lost_time + two periods = {need:g} s (a stall the service rides through "
+                "would make the speed stale)"]
+
+    @classmethod
     def frames(cls, cfg: Any) -> list[FrameUse]:
         from hil.protocol.cia402 import cob_ids
 
