@@ -62,12 +62,25 @@
       lockstep:
         command_timeout: 1.0       # wall s a cross-process lockstep run waits for the controller's
                                    #   DriveCmd after a Sync before stepping without it (0 = forever)
+      speeds:                      # where the Feedback's three speeds come from
+        w_m: motor                 # the motor drive's own encoder (MotorFb, or the profile's feedback)
+        w_f: encoder               # encoder (the encoder node's EncoderFb) | encoder_drive (the speed of the
+        w_o: encoder               #   drivers.encoder_drive, rad/s of this shaft, replaces the EncoderFb's;
+                                   #   at most one of w_f, w_o: one encoder per drive)
+
+``drivers.encoder_drive:`` is optional and absent by default (no encoder drive: the EncoderFb gives w_f and
+w_o, no frame of one on the bus); present, exactly one of ``speeds.w_f`` / ``w_o`` names it (its keys'
+defaults shown)::
+
+    drivers:
       encoder_drive:               # optional: a second drive that only reads an encoder (an ODrive's other axis,
                                    #   a second CiA 402 drive) on the flywheel or output shaft, never enabled,
                                    #   never sent a torque (docs/drives.md, "An encoder drive"); absent: none
-        protocol: odrive           # required in the section: odrive | cia402 (the native encoder is the
-                                   #   encoder node itself: speeds ... encoder)
-        node_id: 2                 # its node id (required; ODrive 0..63, CiA 402 1..127), unique on the bus
+        protocol: odrive           # required, no default: odrive | cia402 (no native: the native encoder is
+                                   #   the encoder node itself, speeds ... encoder)
+        node_id: 3                 # required, no default: its node id (ODrive 0..63, CiA 402 1..127), unique
+                                   #   on the bus; an ODrive axis takes all 32 ids of its node, none may be
+                                   #   drive.dbc's (check-config: node 2 holds StateRequest, 0x040)
         odrive:                    # protocol odrive: hil/settings/odrive.py's keys, for this axis
           heartbeat_rate: 0.01     # s, as the motor axis' (shorter than service.watchdog.stale_timeout)
           torques_rate: 0.0        # s: must be 0 here (torques_msg_rate_ms = 0: an idle axis' torque is unused)
@@ -75,12 +88,9 @@
           sync_cob_id: 0x80        #   sync_cob_id (with a CiA 402 motor drive: the same, its SYNC serves both),
           velocity_unit: 1.0471975511965976e-4   # velocity_unit (rad/s per unit of 0x606C), sdo_timeout,
                                    #   start_timeout, eds; the heartbeat keys and rated_torque are the motor's
-                                   #   only (the encoder drive's heartbeat consumer 0x1016:1 is switched off)
-      speeds:                      # where the Feedback's three speeds come from
-        w_m: motor                 # the motor drive's own encoder (MotorFb, or the profile's feedback)
-        w_f: encoder               # encoder (the encoder node's EncoderFb) | encoder_drive (the speed of the
-        w_o: encoder               #   drivers.encoder_drive, rad/s of this shaft, replaces the EncoderFb's;
-                                   #   at most one of w_f, w_o: one encoder per drive)
+                                   #   only (the encoder drive's heartbeat consumer 0x1016:1 is switched off);
+                                   #   its TPDO needs the controller's SYNC: can.timeouts.EncoderFb at least
+                                   #   service.watchdog.lost_time + two periods (check-config)
 
 The schema is here, in hil, and ``hil.config`` reads it with the rest of the file (``Config.drivers``,
 typed, always present), although the virtual hardware (``firmware_sim``) is what plays these values:
@@ -178,8 +188,8 @@ class SpeedsConfig:
 class EncoderDriveConfig:
     """drivers.encoder_drive: a second drive read only for its encoder (``shaft``: the speed it gives)."""
 
-    protocol: str = "odrive"
-    node_id: int = 2
+    protocol: str = "odrive"  # (required in the section: no default there)
+    node_id: int = 3
     shaft: str = ""  # "w_f" | "w_o": the speed that names it (drivers.speeds)
     cia402: Cia402Config = field(default_factory=Cia402Config)
     odrive: ODriveConfig = ODRIVE_ENCODER
