@@ -20,10 +20,10 @@ The role never enables the drive nor commands a torque:
   WATCHDOG_TIMER_EXPIRED of an idle axis that reads an encoder is no fault and is not one here); any other axis
   error, or the axis armed (CLOSED_LOOP_CONTROL: not the service's doing), is the drive's fault;
 - CiA 402: at start NMT pre-operational, 0x1000 profile 402, 0x1005 COB-ID SYNC, every RPDO disabled (the drive
-  takes no controlword, no torque), TPDO1 = statusword 0x6041 + velocity actual value 0x606C + torque actual
-  value 0x6077, synchronous (the motor drive's layout), the heartbeat consumer 0x1016:1 off (the drive is never
-  enabled: nothing to stop when the controller goes silent; with an ODrive or native motor no controller
-  heartbeat runs at all), NMT operational; no 0x6060 mode. Every cycle the SYNC: the CiA 402 motor drive's
+  takes no controlword, no torque), TPDO1 = statusword 0x6041 + velocity actual value 0x606C, synchronous (6
+  bytes: the motor drive's layout without the torque, which is not read), the heartbeat consumer 0x1016:1 off
+  (the drive is never enabled: nothing to stop when the controller goes silent; with an ODrive or native motor
+  no controller heartbeat runs at all), NMT operational; no 0x6060 mode. Every cycle the SYNC: the CiA 402 motor drive's
   when there is one on the same COB-ID (one SYNC serves both nodes), else this role's. A statusword in Fault, an
   EMCY error code or a boot-up while running (the mapping gone: ``lost``, set up again by the operator's reset)
   is the drive's fault.
@@ -240,7 +240,7 @@ class Cia402Encoder(EncoderDrive):
 
         view = drive_view(cfg)
         ids, n, rate = cob_ids(view), cfg.drivers.encoder_drive.node_id, cfg.service.rate_hz
-        out = [FrameUse(f"TPDO1 (node {n})", ids["TPDO1"], 8, rate, "CiA 402 encoder drive"),
+        out = [FrameUse(f"TPDO1 (node {n})", ids["TPDO1"], 6, rate, "CiA 402 encoder drive"),
                FrameUse(f"EMCY (node {n})", ids["EMCY"], 8, 0.0, "CiA 402 encoder drive"),
                FrameUse(f"heartbeat (node {n})", ids["heartbeat"], 1, 0.0, "CiA 402 encoder drive"),
                FrameUse(f"SDO (node {n})", ids["SDO tx"], 8, 0.0, "CiA 402 encoder drive"),
@@ -252,6 +252,20 @@ class Cia402Encoder(EncoderDrive):
 
 
 _ENCODER_PROFILE: list[type] = []
+TPDO1 = (0x6041, 0x606C)  # statusword, velocity actual value
+
+
+class _NoTorque:
+    """TPDO1 without 0x6077 as the motor profile's ``take`` reads its layout: (statusword, velocity, 0), the 0 by a
+    torque unit of nan (the torque is not read)."""
+
+    def __init__(self, layout: Any):
+        self.size = layout.size
+        self._unpack = layout.unpack
+
+    def unpack(self, data: bytes) -> tuple[int, int, int]:
+        sw, vel = self._unpack(data)
+        return sw, vel, 0
 
 
 def _cia402_encoder_profile() -> type:
@@ -277,10 +291,11 @@ def _cia402_encoder_profile() -> type:
                 m.enabled = False
             maps.save()
             self.step = "TPDO1 mapping"
-            self._map(self.node.tpdo, (0x6041, 0x606C, 0x6077), "TPDO1")
+            self._map(self.node.tpdo, TPDO1, "TPDO1")
+            self._tpdo = _NoTorque(self._tpdo)
+            self.tq_unit = float("nan")  # its torque is not read
             self.step = "0x1016 consumer heartbeat time"
             sdo[0x1016][1].raw = 0  # off: never enabled, nothing to stop
-            self.tq_unit = float("nan")  # its torque is not read
             return (f"encoder only: every RPDO disabled, TPDO1 0x{self.tpdo_id:03x} on SYNC 0x{c.sync_cob_id:03x}, "
                     "heartbeat consumer off")
 
@@ -289,6 +304,9 @@ def _cia402_encoder_profile() -> type:
 
         def final(self) -> Sequence[can.Message]:
             return ()
+
+        def describe(self) -> str:
+            return f"CiA 402 node {self.node_id} (TPDO1 on SYNC 0x{self.c.sync_cob_id:03x})"
 
     _ENCODER_PROFILE.append(Cia402EncoderProfile)
     return Cia402EncoderProfile
