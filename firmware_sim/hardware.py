@@ -353,7 +353,8 @@ class VirtualHardware:
             elif not f.active(t) and self._off.get(f.node) is f:
                 del self._off[f.node]
                 node.boot(t)
-                self._new_senders(f.node)
+                if f.node != "EncoderDrive":  # (a drive.dbc node: its counters from 0)
+                    self._new_senders(f.node)
                 if f.node == "ClutchDriver":
                     self._clutch_sent = -(10**9)  # its 10 ms schedule starts again at boot
 

@@ -115,10 +115,10 @@ class EncoderDriveSim:
         self.core.measure(t, self.theta(plant), 0.0, stuck=stuck, lost=lost)
 
     def receive(self, msg: can.Message, t: float) -> Sequence[can.Message]:
-        return self.node.receive(msg, t) if self.core.powered else ()
+        return self.node.receive(msg, t)  # (each node sees its core's power itself: off, nothing; back, a boot)
 
     def emit(self, t: float) -> Sequence[can.Message]:
-        return self.node.emit(t) if self.core.powered else ()
+        return self.node.emit(t)
 
 
 def make_encoder_drive(cfg: Any, period: float, lockstep: bool, listener: Any = None) -> EncoderDriveSim | None:

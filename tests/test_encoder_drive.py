@@ -219,3 +219,32 @@ def test_without_the_section_nothing_changes():
     dbc = {s.frame_id for s in get_codec().messages.values()}
     assert {aid for aid, _, _ in rig.bus_frames} - dbc <= set(range(0x20, 0x40))
     assert math.isfinite(_rms(rig))
+
+
+def test_a_cia402_encoder_drive_that_reboots_is_a_driver_fault_until_a_reset_sets_it_up_again():
+    """Fact: the CiA 402 encoder drive power-cycled for 5 ms while running (under the EncoderFb's 97 ms limit:
+    only its boot-up tells) comes back pre-operational with no PDO mapped: the service latches DRIVER_FAULT at
+    its boot-up (its TPDOs no longer trusted) and the operator's reset runs the encoder-only set-up again (SDO:
+    every RPDO disabled, TPDO1 mapped, NMT operational) and drives again; the drive never left Switch on
+    disabled and never got an RPDO."""
+    cfg = config(name="paper-viscous-cia402", can=CIA402_CAN, drivers={**CIA402_ENC, "speeds.w_o": "encoder_drive"})
+    rig = SpyRig(cfg, scenario({**STEPS, "duration": 3.0, "faults": [
+        {"kind": "silence", "node": "EncoderDrive", "start": 0.4, "end": 0.405, "restart": True}]}))
+    try:
+        rig.run_until(lambda: rig.svc.fault != Fault.NONE, 800)
+        assert rig.svc.fault == Fault.DRIVER_FAULT and "Encoder FAULT" in rig.svc.sm.fault_reason
+        assert rig.svc.encoder_drive.lost and 400 <= rig.svc.cycle_no <= 410
+        k0 = len(rig.bus_frames)
+        rig.step(50)
+        rig.svc.request_reset("test")
+        rig.run_until(lambda: rig.svc.driving, 1500)
+        rig.step(20)
+        assert rig.svc.fault == Fault.NONE and not rig.svc.encoder_drive.lost
+        after = rig.bus_frames[k0:]
+        assert len([1 for aid, _, _ in after if aid == 0x603]) >= 8  # the set-up's SDO requests again
+        assert (0x000, bytes((0x01, 3))) in {(aid, d) for aid, d, _ in after}  # NMT Start of node 3
+        assert not [1 for aid, _, _ in rig.bus_frames if aid == 0x203]  # never an RPDO
+        drive = rig.hw.enc_drive.node
+        assert drive.transitions == [] and drive._tpdo is not None and drive._tpdo[2] == [0x6041, 0x606C]
+    finally:
+        rig.close()
