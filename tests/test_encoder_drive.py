@@ -24,10 +24,15 @@ TWO_AXIS = "paper-viscous-odrive-2axis"
 STEPS = {"reference": {"steps": [[0.0, 30.0], [0.6, 60.0]]}, "duration": 1.2}
 CYCLES = 1200
 SETTLED = 300  # cycles: the start (INIT, READY, enable) and the first step's rise left out of the RMS error
-# a CiA 402 encoder drive on node 3 (its TPDO1 0x183): the SYNC shared with a CiA 402 motor drive (0x0FF), and
+# a CiA 402 encoder drive on node 3 (its TPDO1 0x183, cia402_enc): the SYNC shared with a CiA 402 motor drive (0x0FF), and
 # the EncoderFb's staleness limit lost_time + two periods (its speed needs the controller's SYNC)
-CIA402_ENC = {"encoder_drive": {"protocol": "cia402", "node_id": 3, "cia402": {"sync_cob_id": 0x0FF}}}
 CIA402_CAN = {"timeouts": {"MotorFb": 0.097, "EncoderFb": 0.097}}
+
+
+def cia402_enc(shaft: str, node_id: int = 3) -> dict:
+    """drivers: edits for a CiA 402 encoder drive giving ``shaft`` (a fresh dict: config() edits in place)."""
+    return {"encoder_drive": {"protocol": "cia402", "node_id": node_id, "cia402": {"sync_cob_id": 0x0FF}},
+            "speeds." + shaft: "encoder_drive"}
 
 
 class SpyRig(Rig):
@@ -110,7 +115,7 @@ def test_w_f_from_a_cia402_encoder_drive_tracks_and_the_drive_is_never_enabled(m
     motor drive one SYNC a cycle serves both nodes, beside the native drive the encoder drive's role sends its
     own; the drive never gets an RPDO (no controlword, no torque: every RPDO disabled by SDO at start), its SDO
     traffic is the start's only, and it never leaves Switch on disabled."""
-    cfg = config(name=motor, can=CIA402_CAN, drivers={**CIA402_ENC, "speeds.w_f": "encoder_drive"})
+    cfg = config(name=motor, can=CIA402_CAN, drivers=cia402_enc("w_f"))
     rig = _run(cfg, broken_node_channel="w_f", cls=SpyRig)
     assert rig.end[:2] == (State.RUNNING, Fault.NONE), rig.end
     assert _rms(rig) == pytest.approx(one_axis, rel=0.01)
@@ -184,11 +189,10 @@ def test_the_two_axis_config_passes_check_config_and_the_encoder_drive_rules_are
     in_dbc = config(name=TWO_AXIS, drivers={"encoder_drive.node_id": 2})
     assert any(ln.startswith("drivers.encoder_drive.node_id = 2: drive.dbc's StateRequest (0x040)")
                for ln in config_problems(in_dbc, codec))
-    master = config(name="paper-viscous-cia402", can=CIA402_CAN, drivers={**CIA402_ENC, "encoder_drive.node_id": 127,
-                                                                          "speeds.w_o": "encoder_drive"})
+    master = config(name="paper-viscous-cia402", can=CIA402_CAN, drivers=cia402_enc("w_o", node_id=127))
     assert any("drivers.encoder_drive.node_id = 127: node id already taken by drivers.motor.cia402.master_node_id"
                in ln for ln in config_problems(master, codec))
-    slow = config(name="paper-viscous-cia402", drivers={**CIA402_ENC, "speeds.w_o": "encoder_drive"})
+    slow = config(name="paper-viscous-cia402", drivers=cia402_enc("w_o"))
     assert any(ln.startswith("can.timeouts.EncoderFb = 0.08: with a CiA 402 encoder drive")
                for ln in config_problems(slow, codec))
     for drivers, key in (({"speeds.w_f": "encoder_drive"}, "drivers.speeds.w_o = 'encoder_drive': w_f names it too"),
@@ -227,7 +231,7 @@ def test_a_cia402_encoder_drive_that_reboots_is_a_driver_fault_until_a_reset_set
     its boot-up (its TPDOs no longer trusted) and the operator's reset runs the encoder-only set-up again (SDO:
     every RPDO disabled, TPDO1 mapped, NMT operational) and drives again; the drive never left Switch on
     disabled and never got an RPDO."""
-    cfg = config(name="paper-viscous-cia402", can=CIA402_CAN, drivers={**CIA402_ENC, "speeds.w_o": "encoder_drive"})
+    cfg = config(name="paper-viscous-cia402", can=CIA402_CAN, drivers=cia402_enc("w_o"))
     rig = SpyRig(cfg, scenario({**STEPS, "duration": 3.0, "faults": [
         {"kind": "silence", "node": "EncoderDrive", "start": 0.4, "end": 0.405, "restart": True}]}))
     try:
