@@ -252,3 +252,47 @@ def test_a_cia402_encoder_drive_that_reboots_is_a_driver_fault_until_a_reset_set
         assert drive.transitions == [] and drive._tpdo is not None and drive._tpdo[2] == [0x6041, 0x606C]
     finally:
         rig.close()
+
+
+def test_canopens_own_remote_node_sees_the_encoder_only_set_up():
+    """Fact (a third-party master's view): after the service's start against the virtual CiA 402 encoder drive,
+    canopen's RemoteNode (its own SDO client, reading the drive's object dictionary over the bus) finds every
+    RPDO disabled, TPDO1 = 0x6041 + 0x606C, synchronous (transmission type 1) and valid, the heartbeat consumer
+    0x1016:1 off, the SYNC COB-ID the config's, and the statusword SWITCH ON DISABLED (0x6041 & 0x4F = 0x40)."""
+    import threading
+
+    import canopen
+
+    from hil.protocol.cia402 import shipped_eds
+
+    cfg = config(name="paper-viscous-cia402", can=CIA402_CAN, drivers=cia402_enc("w_o"))
+    rig = Rig(cfg, scenario(STEPS))
+    rig.step(20)
+    stop = threading.Event()
+
+    def serve() -> None:  # the hardware answers SDO as frames come (nothing else steps meanwhile)
+        while not stop.is_set():
+            rig.hw.poll()
+            stop.wait(0.0005)
+
+    th = threading.Thread(target=serve, daemon=True)
+    net = canopen.Network()
+    net.connect(interface="virtual", channel=rig.spy.channel_id)  # the rig's bus
+    try:
+        th.start()
+        node = canopen.RemoteNode(3, shipped_eds())
+        net.add_node(node)
+        node.rpdo.read()
+        node.tpdo.read()
+        assert [m.enabled for m in node.rpdo.map.values()] == [False] * len(node.rpdo.map)
+        t1 = node.tpdo[1]
+        assert [v.index for v in t1.map] == [0x6041, 0x606C] and t1.trans_type == 1 and t1.enabled
+        assert all(not m.enabled for k, m in node.tpdo.map.items() if k != 1)
+        assert node.sdo[0x1016][1].raw == 0
+        assert node.sdo[0x1005].raw & 0x7FF == 0x0FF
+        assert node.sdo[0x6041].raw & 0x4F == 0x40
+    finally:
+        stop.set()
+        th.join(2)
+        net.disconnect()
+        rig.close()
