@@ -296,3 +296,22 @@ def test_canopens_own_remote_node_sees_the_encoder_only_set_up():
         th.join(2)
         net.disconnect()
         rig.close()
+
+
+def test_a_rebooted_odrive_encoder_axis_needs_nothing_but_the_reset_of_its_silence():
+    """Fact: the encoder axis powered off for 200 ms (longer than the EncoderFb's 80 ms limit): STALE_FEEDBACK
+    from its silence; it boots IDLE with no error and streams again (the profile notes the heartbeat back after
+    the silence), and the operator's reset drives again: an encoder axis has no set-up to lose."""
+    rig = Rig(config(name=TWO_AXIS), scenario({**STEPS, "duration": 3.0, "faults": [
+        {"kind": "silence", "node": "EncoderDrive", "start": 0.4, "end": 0.6, "restart": True}]}))
+    try:
+        rig.run_until(lambda: rig.svc.fault != Fault.NONE, 800)
+        assert rig.svc.fault == Fault.STALE_FEEDBACK and "EncoderFb" in rig.svc.sm.fault_reason
+        rig.step(300)
+        rig.svc.request_reset("test")
+        rig.run_until(lambda: rig.svc.driving, 1500)
+        rig.step(100)
+        assert rig.svc.state == State.RUNNING and rig.svc.fault == Fault.NONE
+        assert rig.svc.encoder_drive.profile.resumed == 1 and rig.hw.enc_drive.node.state == od.AxisState.IDLE
+    finally:
+        rig.close()
