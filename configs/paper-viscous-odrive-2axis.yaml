@@ -4,7 +4,8 @@
 # encoder node still gives w_f, the clutch driver stays the lab's own drive.dbc board. Only drivers: differs.
 # The bus at 1 kHz, 1 Mbit/s: the second axis' Get_Encoder_Estimates every cycle (13.5 %) fits the 70 % held
 # for a bus with a bought drive's cyclic protocol only with both heartbeats and the torque report at 20 ms
-# (69.8 %, `hil check-config`; the one-axis config's 1 ms heartbeat and 10 ms torques: 83.3 %).
+# (69.8 %, `hil check-config`; the one-axis config's 1 ms heartbeat and 10 ms torques: 83.3 %). That slower
+# heartbeat costs three of the paper's 39 verdicts against the one-axis config (docs/drives.md, "An encoder drive").
 name: paper-viscous-odrive-2axis
 
 gear:
