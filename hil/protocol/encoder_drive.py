@@ -187,7 +187,8 @@ class Cia402Encoder(EncoderDrive):
         m = cfg.drivers.motor
         # one SYNC serves both nodes when the motor drive is CiA 402 on the same COB-ID; else this role sends it
         self.own_sync = not (m.protocol == "cia402" and m.cia402.sync_cob_id == cfg.drivers.encoder_drive.cia402.sync_cob_id)
-        self._sync = (self.profile._sync,)
+        self._sync = (can.Message(arbitration_id=cfg.drivers.encoder_drive.cia402.sync_cob_id, data=b"",
+                                  is_extended_id=False),)
 
     @staticmethod
     def _profile_class() -> type:
