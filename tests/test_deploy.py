@@ -191,7 +191,7 @@ def test_nowhere_to_write_means_in_process_evaluation_or_one_line(tmp_path, monk
 # --- building ahead ---------------------------------------------------------------------------------------
 def test_hil_build_compiles_what_hil_run_needs_and_refuses_an_unwritable_cache(tmp_path, tmp_yaml):
     """Fact: `hil build` builds the predictive solver of the config's control period (and the feedback
-    estimator's step) into the cache and says where; a second run finds it there; every other strategy has
+    estimator's steps) into the cache and says where; a second run finds it there; every other strategy has
     nothing to compile; with a cache that cannot be written it stops at once with one line (exit 2), before
     building anything."""
     cfg = tmp_yaml(edited(control=SMALL_SOLVER))
@@ -203,8 +203,11 @@ def test_hil_build_compiles_what_hil_run_needs_and_refuses_an_unwritable_cache(t
     pred = [ln for ln in first.stdout.splitlines() if ln.startswith("predictive:")]
     assert len(pred) == 1 and "hil_rti_n4" in pred[0] and " built in " in pred[0] and so in pred[0]
     assert "baseline: nothing to compile" in first.stdout and f"compile cache: {so}" in first.stdout
-    est = [ln for ln in first.stdout.splitlines() if ln.startswith("estimator:")]  # the feedback filter's step
-    assert len(est) == 1 and "hil_ekf_" in est[0] and so in est[0]
+    # the feedback filter's step and, with service.adaptation on (the default), the learner's (the factors in
+    # its state: hil.service.learner)
+    est = [ln for ln in first.stdout.splitlines() if ln.startswith("estimator:")]
+    assert len(est) == 2 and all("hil_ekf_" in ln and so in ln for ln in est)
+    assert sum(ln.split()[1].endswith("a") for ln in est) == 1  # one of them the adaptive step
     second = subprocess.run(cmd + ["--strategy", "predictive"], capture_output=True, text=True, env=env, timeout=120)
     assert second.returncode == 0 and "already built" in second.stdout and pred[0].split(": ")[-1] in second.stdout
     (tmp_path / "file").write_text("")
