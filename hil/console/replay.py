@@ -25,6 +25,11 @@ does; the telemetry then has the service's ``motor_error`` column too (the drive
 the frames of its ids it ignored (``profile_ignored``). The profile's other frames (SYNC, RPDO, heartbeats,
 NMT, SDO; ODrive's commands) are neither bad nor feedback.
 
+An encoder drive (``drivers.encoder_drive``): its frames decoded by the service's own role as a listener and its
+speed joined into the EncoderFb by the service's own SpeedJoin (``hil.protocol.encoder_drive.EncoderListener``),
+so ``w_f`` or ``w_o`` is the drive's, as the service's telemetry has it; ``info["encoder_drive_ignored"]`` the
+frames of its ids it ignored. (The telemetry has no column of its error code: its log line carries it.)
+
 Rows before the first CtrlDiag and before the first complete feedback are left out (nothing to compare).
 Frames failing their check are skipped and counted (``info["bad_frames"]``).
 """
@@ -49,6 +54,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     """(telemetry columns, info) of a CAN log; HilError (one line) for a log with nothing to report."""
     from hil.model import Params
     from hil.protocol.codec import get_codec
+    from hil.protocol.encoder_drive import encoder_listener
     from hil.protocol.errors import ProtocolError
     from hil.protocol.profile import make_listener
     from hil.protocol.recording import decode_log
@@ -60,6 +66,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     terms = MeasuredTerms(p, cfg.clutch.type, cfg.control.slip_floor, period, cfg.service.derivative_tau)
     rx = codec.receiver_for(cfg.can)
     profile = make_listener(cfg)  # None: drive.dbc's MotorFb
+    encoder = encoder_listener(cfg, dbc_ids=set(codec.by_id))  # None: the encoder node's EncoderFb as it is
     latest: dict[str, Any] = {}
     rows: list[tuple] = []
     bad = frames = 0
@@ -67,7 +74,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     counted = -1
     t0 = NAN
     try:
-        for fr in decode_log(path, codec, rx, profile):
+        for fr in decode_log(path, codec, rx, profile, encoder):
             frames += 1
             if fr.payload is None:
                 bad += 1
@@ -120,4 +127,6 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     info = {"frames": frames, "bad_frames": bad, "rows": len(tel["t"]), "lockstep_cycles": cycle is not None}
     if profile is not None:
         info["profile_ignored"] = dict(profile.ignored)  # ("frames" counts drive.dbc's and the drive's feedback)
+    if encoder is not None:
+        info["encoder_drive_ignored"] = dict(encoder.drive.ignored)
     return tel, info

@@ -85,6 +85,13 @@ def render(snap: dict, history: History | None = None, source: str = "", width: 
             if "rated_torque" in md else ""
         lines.append(f"motor drive {md['protocol']} node {md['node_id']}  error 0x{md['error_code']:X}  ignored "
                      f"{sum(md['ignored'].values())}{rated}{extra}")
+    ed = snap.get("encoder_drive")
+    if ed is not None:  # drivers.encoder_drive: read only for its encoder, its speed the EncoderFb's w_f or w_o
+        age = "never" if ed["age"] is None else f"{ed['age'] * 1e3:.1f} ms ago"
+        lines.append(f"encoder drive {ed['protocol']} node {ed['node_id']} {ed['shaft']}  {ed['state'] or '-'}  error "
+                     f"0x{ed['error_code']:X}  {_f(ed['w']).strip()} rad/s {age}  ignored {sum(ed['ignored'].values())}")
+        if ed["fault"]:
+            lines.append(f"  fault     {ed['fault']}: its speed not used")
     lines.append(f"speed       w_ref {_f(v['w_ref'])}  w_o {_f(v['w_o'])}  e {_f(v['e'])}  w_m {_f(v['w_m'])}  "
                  f"w_f {_f(v['w_f'])}  slip {_f(v['slip'])}  rad/s")
     lines.append(f"torque      tau_cmd {_f(v['tau_cmd'], 3)}  tau_m {_f(v['tau_m'], 3)}  T_hat {_f(v['T_hat'], 3)}  N m")

@@ -44,6 +44,15 @@ The snapshot (keys are a contract of `hil monitor --once --json`, README):
   very profile the service uses (``hil.protocol.profile.make_listener``) and shown as MotorFb: ``values``,
   ``drives``, ``at_sync`` and ``messages["MotorFb"]`` (``ok``: feedback frames decoded, ``bad``: ignored); the
   bus's ``worst_case`` is then the one with the drive's frames (``hil.protocol.fit.profile_bus_load``);
+* ``encoder_drive`` (only with ``drivers.encoder_drive``): the drive read only for its encoder, decoded as the
+  service decodes it (``hil.protocol.encoder_drive.EncoderListener``: the role's own decoder as a listener, the
+  service's own SpeedJoin): its ``protocol``, ``node_id``, ``shaft`` (w_f | w_o), ``state`` (its own: the axis
+  state, the CiA 402 power state; None before a frame), ``fault`` (why its speed is not used, as the service
+  logs it; "" none), ``error_code``, ``restarted``, its latest speed ``w`` (rad/s) and that speed's ``age`` (s),
+  ``speeds`` decoded and the frames it ``ignored`` by reason. The EncoderFb everywhere (``values``, ``drives``,
+  ``at_sync``, ``messages["EncoderFb"]``'s age and rate; its ok / bad: the encoder node's frames) is then the
+  joined one the service controls on; a fault the drive reports is its ``encoder_status`` FAULT and, latched,
+  the cause "Encoder FAULT (encoder drive ...: the fault)"; the bus's ``worst_case`` counts its frames;
 * ``cycle``: the latest Sync's cycle (lockstep, or a controller with service.sync), unwrapped; ``at_sync``:
   that cycle and the speeds w_m, w_f, w_o as of its Sync (the cycle's feedback precedes its Sync), the very
   values of the controller's telemetry row of that cycle (``values`` has the latest frames, which may be a
@@ -118,16 +127,23 @@ class BusView:
         self._pids: frozenset[int] = frozenset()
         self._pknown: frozenset[int] = frozenset()
         self._profile_ok = 0
+        # the encoder drive (drivers.encoder_drive): its speed joined into the EncoderFb by the service's SpeedJoin
+        self.enc = None
+        self._ts = NAN
         if cfg is not None:
+            from hil.protocol.encoder_drive import encoder_listener
             from hil.protocol.profile import make_listener
 
             self.profile = make_listener(cfg)
+            self.enc = encoder_listener(cfg, self._joined, set(codec.by_id))
             if self.profile is not None:
                 self._pids = self.profile.rx_ids
                 self._pknown = frozenset(f.frame_id for f in type(self.profile).frames(cfg)) - set(codec.by_id)
+            if self.profile is not None or self.enc is not None:
                 from hil.protocol.fit import profile_bus_load
 
-                self.worst_case = profile_bus_load(cfg, codec, type(self.profile))  # what `hil check-config` holds
+                # what `hil check-config` holds: the drives' frames too (the encoder drive's, fit._frames)
+                self.worst_case = profile_bus_load(cfg, codec, type(self.profile) if self.profile is not None else None)
         if cfg is not None:
             from hil.model import Params
             from hil.service.telemetry import MeasuredTerms
@@ -150,6 +166,12 @@ class BusView:
             self._bits.append((ts, bits))
             self._bits_sum += bits
         cid = msg.arbitration_id
+        self._ts = ts
+        enc = self.enc
+        if enc is not None and enc.owns(msg):
+            enc.take(msg)  # its speed into the join (an EncoderFb to _joined when paired)
+            if cid not in self._pids and cid not in self._pknown:  # (a SYNC or NMT id the motor drive shares)
+                return None
         if (cid in self._pids or cid in self._pknown) and not msg.is_extended_id and not msg.is_error_frame:
             payload = self.profile.take(msg) if cid in self._pids else None
             if payload is None:
@@ -159,6 +181,16 @@ class BusView:
             payload = self.rx.check(msg)
             if payload is None:
                 return None
+            if enc is not None and payload.__class__ is M.EncoderFb:
+                enc.encoder(payload)  # the encoder node's: joined with the drive's speed, as the service does
+                return payload
+        return self._put(payload, ts)
+
+    def _joined(self, fb: M.EncoderFb) -> None:
+        """The EncoderFb the service's SpeedJoin hands on (the encoder drive's speed in it), as the latest."""
+        self._put(fb, self._ts)
+
+    def _put(self, payload: Any, ts: float) -> Any:
         name = payload.__class__.__name__
         self.latest[name] = payload
         self.stamp[name] = ts
@@ -262,7 +294,9 @@ class BusView:
                 out.append(f"ClutchDriver FAULT ({g('ClutchFb', 'clutch_fault').name})")
             status = g("EncoderFb", "encoder_status")
             if status not in (None, M.EncoderStatus.OK):
-                out.append(f"Encoder {status.name}")
+                ed = self.enc.drive if self.enc is not None else None
+                why = f" (encoder drive {ed.protocol} node {ed.node_id}: {ed.fault})" if ed is not None and ed.fault else ""
+                out.append(f"Encoder {status.name}{why}")
             if not out:
                 out.append("no driver in FAULT now: a driver not ENABLED in time, or one that left ENABLED")
         elif fault == M.ControllerFault.STALE_FEEDBACK:
@@ -339,6 +373,14 @@ class BusView:
                            "restarted": prof.lost, "ignored": dict(prof.ignored)}
             if hasattr(prof, "rated_source"):
                 motor_drive.update(rated_torque=_num(prof.rated), rated_source=prof.rated_source or None)
+        encoder_drive = None
+        if self.enc is not None:
+            ed, sp = self.enc.drive, self.enc.speed
+            encoder_drive = {"protocol": ed.protocol, "node_id": ed.node_id, "shaft": ed.shaft,
+                             "state": ed.state_name() or None, "fault": ed.fault, "error_code": ed.profile.error_code,
+                             "restarted": ed.lost, "w": _num(sp.w) if sp is not None else None,
+                             "age": _num(max(0.0, now - self.enc.stamp)) if sp is not None else None,
+                             "speeds": self.enc.speeds, "ignored": dict(ed.ignored)}
         e2e = dict(self.rx.totals())
         e2e["lost"] = sum(self.rx.stats(n).lost for n in self.codec.messages)
         load = self._bits_sum / span / self.bitrate
@@ -347,9 +389,12 @@ class BusView:
                "worst_case": self.worst_case, "bitrate": self.bitrate, "unknown_id": self.rx.unknown_id,
                "error_frames": self.rx.error_frames, "time_rate": rate,
                "load_controller": load / rate if rate is not None else None}
-        return {"time": now, "listening": (now - self.first) if self.first == self.first else 0.0,
+        snap = {"time": now, "listening": (now - self.first) if self.first == self.first else 0.0,
                 "frames": self.frames, "cycle": self.cycle, "at_sync": self.at_sync, "controller": controller,
                 "drives": drives, "motor_drive": motor_drive,
                 "values": self.values(), "adaptation": self.adaptation(),
                 "messages": messages, "e2e": {k: e2e[k] for k in (*FAILURE_KINDS, "lost")},
                 "bus": bus}
+        if encoder_drive is not None:  # only with the section (the snapshot without it as it always was)
+            snap["encoder_drive"] = encoder_drive
+        return snap

@@ -156,18 +156,22 @@ def from_can_log(path: str, nominal_dt: float, codec=None, cfg=None) -> Record:
     """Rows rebuilt from a CAN log: each MotorFb starts a row (the drivers send MotorFb, EncoderFb and every
     10 ms ClutchFb, then the controller answers with DriveCmd); frames failing their E2E check are skipped.
     With ``cfg`` naming a motor drive of another protocol (drivers.motor.protocol), its feedback decoded by the
-    service's profile (``hil.protocol.profile.make_listener``) is the MotorFb."""
+    service's profile (``hil.protocol.profile.make_listener``) is the MotorFb; with an encoder drive
+    (drivers.encoder_drive) the EncoderFb is the service's join of the encoder node's and the drive's speed
+    (``hil.protocol.encoder_drive.EncoderListener``)."""
     from hil.protocol.codec import get_codec
+    from hil.protocol.encoder_drive import encoder_listener
     from hil.protocol.profile import make_listener
     from hil.protocol.recording import decode_log
 
     codec = codec or get_codec()
     profile = make_listener(cfg) if cfg is not None else None
+    encoder = encoder_listener(cfg, dbc_ids=set(codec.by_id))  # None without one (or without cfg)
     rows: list[list[float]] = []  # t, w_m, tau_m, w_f, w_o, i_meas, i_cmd, tau_cmd
     nan = math.nan
     bad = 0
     last_cmd = last_tau = 0.0
-    for fr in decode_log(path, codec, None, profile):
+    for fr in decode_log(path, codec, None, profile, encoder):
         if fr.payload is None:
             bad += 1
             continue

@@ -36,15 +36,17 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import Any, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import can
 
 from hil.errors import ConfigError
+from hil.protocol.messages import EncoderFb, EncoderStatus
 from hil.protocol.profile import FrameUse, ProfileIO
 
 log = logging.getLogger("hil.service")
 KEY = "drivers.encoder_drive"
+_FAULT = EncoderStatus.FAULT
 
 
 class DriveSpeed(NamedTuple):
@@ -85,6 +87,26 @@ class EncoderDrive:
         self.ignored = self.profile.ignored
         self.first: DriveSpeed | None = None
         self._fault = ""  # the latest fault logged (one line per change)
+        self.quiet = False  # a listener's (the tools'): no log line of its own
+
+    @classmethod
+    def listener(cls, cfg: Any, period: float) -> "EncoderDrive":
+        """The role as a listener (`hil monitor`, `hil report` / `hil identify --can-log` of a CAN log): its profile's
+        own listener (``MotorProfile.listen``), ``take`` only, never ``open`` / ``write``, no log line."""
+        d = cls(cfg, period)
+        d.profile.listen()
+        d.rx_ids = d.profile.rx_ids
+        d.quiet = True
+        return d
+
+    @property
+    def fault(self) -> str:
+        """Why its latest speed is not used ("": it is), as ``take`` last said."""
+        return self._fault
+
+    def state_name(self) -> str:
+        """The drive's own state as its protocol names it ("" before a frame told it)."""
+        return ""
 
     @staticmethod
     def _profile_class() -> type:
@@ -105,7 +127,9 @@ class EncoderDrive:
         if fb is None:
             return None
         fault = self.fault_of(fb)
-        if fault != self._fault:
+        if fault != self._fault and self.quiet:
+            self._fault = fault
+        elif fault != self._fault:
             self._fault = fault
             if fault:
                 log.warning("encoder drive (%s node %d, %s): %s: its speed is not used", self.protocol,
@@ -167,6 +191,12 @@ class ODriveEncoder(EncoderDrive):
         self.profile.tick(cycle)  # the heartbeat's age; nothing is sent to the axis
         return ()
 
+    def state_name(self) -> str:
+        from hil.protocol.odrive import state_name
+
+        st = self.profile.axis_state
+        return "" if st is None else state_name(st)
+
     @classmethod
     def frames(cls, cfg: Any) -> list[FrameUse]:
         """The axis' own cyclic frames only: the service sends it none."""
@@ -219,6 +249,12 @@ class Cia402Encoder(EncoderDrive):
 
     def write(self, cycle: int) -> Sequence[can.Message]:
         return self._sync if self.own_sync else ()
+
+    def state_name(self) -> str:
+        from hil.protocol.cia402 import STATE_NAMES
+
+        p = self.profile
+        return "" if p.last_fb is None and not p.lost else STATE_NAMES[p.state]
 
     @classmethod
     def problems(cls, cfg: Any) -> list[str]:
@@ -300,6 +336,16 @@ def _cia402_encoder_profile() -> type:
             return (f"encoder only: every RPDO disabled, TPDO1 0x{self.tpdo_id:03x} on SYNC 0x{c.sync_cob_id:03x}, "
                     "heartbeat consumer off")
 
+        def listen(self) -> None:
+            """The motor drive's listener, TPDO1 decoded by the encoder-only layout (0x6041 + 0x606C)."""
+            import struct
+
+            from hil.protocol.cia402 import _layout
+
+            super().listen()
+            self._tpdo = _NoTorque(struct.Struct(_layout(self.node.object_dictionary, TPDO1)))
+            self.tq_unit = float("nan")
+
         def write(self, cycle: int, request: Any, mode: Any, tau_m: float) -> Sequence[can.Message]:
             raise AssertionError("an encoder drive is never written to")
 
@@ -326,3 +372,96 @@ def make_encoder_drive(cfg: Any, period: float) -> EncoderDrive | None:
     """The encoder drive of ``cfg`` (None without the section)."""
     cls = encoder_drive_class(cfg)
     return None if cls is None else cls(cfg, period)
+
+
+class SpeedJoin:
+    """The encoder node's EncoderFb with ``shaft`` (w_f | w_o) from the encoder drive, to ``deliver``: the service's
+    join (``hil.service.speeds``, whose docstring says the rules) and the operator tools' (``EncoderListener``)."""
+
+    def __init__(self, shaft: str, deliver: Callable[[EncoderFb], Any]):
+        if shaft not in ("w_f", "w_o"):
+            raise ValueError(f"shaft {shaft!r}: w_f or w_o")
+        self.flywheel = shaft == "w_f"
+        self.deliver = deliver
+        self._fb: EncoderFb | None = None
+        self._speed: DriveSpeed | None = None
+        self.joined = 0  # EncoderFb handed on
+
+    def encoder(self, fb: EncoderFb) -> None:
+        """The encoder node's EncoderFb."""
+        self._fb = fb
+        if self._speed is not None:
+            self._join()
+
+    def speed(self, s: DriveSpeed) -> None:
+        """The encoder drive's speed."""
+        self._speed = s
+        if self._fb is not None:
+            self._join()
+
+    def _join(self) -> None:
+        fb, s = self._fb, self._speed
+        self._fb = self._speed = None
+        status = _FAULT if s.fault else fb.encoder_status
+        self.joined += 1
+        if self.flywheel:
+            self.deliver(EncoderFb(status, s.w, fb.w_o))
+        else:
+            self.deliver(EncoderFb(status, fb.w_f, s.w))
+
+    def routes(self) -> dict[type, Callable[[Any], None]]:
+        """The link's routes of the two (EncoderFb, DriveSpeed)."""
+        return {EncoderFb: self.encoder, DriveSpeed: self.speed}
+
+
+class EncoderListener:
+    """The encoder drive as the operator's tools hear it (`hil monitor`, `hil report` and `hil identify --can-log`
+    of a CAN log): the role's decoder as a listener (``EncoderDrive.listener``: it never sends) and the service's
+    own ``SpeedJoin``, so each EncoderFb it hands on is the one the service's monitor gets from the same frames::
+
+        lis = encoder_listener(cfg, dbc_ids=set(codec.by_id))   # None without drivers.encoder_drive
+        if lis.owns(msg):
+            lis.take(msg)                       # a frame of the drive's ids: its speed into the join
+        lis.encoder(fb)                         # the encoder node's EncoderFb (drive.dbc, E2E-checked)
+        for fb in lis.drain(): ...              # the joined EncoderFb since the last drain (or ``deliver``'s)
+
+    ``ids``: every id of the drive's that is no drive.dbc frame (its rx_ids, and the frames it does not take:
+    a CiA 402 SYNC, SDO requests), neither bad nor unknown to a listener."""
+
+    def __init__(self, cfg: Any, deliver: Any = None, dbc_ids: Any = ()):
+        cls = encoder_drive_class(cfg)
+        self.drive = cls.listener(cfg, 1.0 / cfg.service.rate_hz)
+        self._out: list[EncoderFb] = []
+        self.join = SpeedJoin(self.drive.shaft, deliver if deliver is not None else self._out.append)
+        self.rx_ids = self.drive.rx_ids
+        self.ids = self.rx_ids | (frozenset(f.frame_id for f in cls.frames(cfg)) - frozenset(dbc_ids))
+        self.speed: DriveSpeed | None = None  # the latest
+        self.stamp = float("nan")  # its frame's timestamp (s)
+        self.speeds = 0
+
+    def owns(self, msg: can.Message) -> bool:
+        return msg.arbitration_id in self.ids and not msg.is_extended_id and not msg.is_error_frame
+
+    def take(self, msg: can.Message) -> DriveSpeed | None:
+        """A frame of ``ids``: the drive's speed, if it carries one (joined)."""
+        if msg.arbitration_id not in self.rx_ids:
+            return None
+        s = self.drive.take(msg)
+        if s is not None:
+            self.speed, self.stamp = s, msg.timestamp
+            self.speeds += 1
+            self.join.speed(s)
+        return s
+
+    def encoder(self, fb: EncoderFb) -> None:
+        """The encoder node's EncoderFb."""
+        self.join.encoder(fb)
+
+    def drain(self) -> list[EncoderFb]:
+        out, self._out[:] = list(self._out), []
+        return out
+
+
+def encoder_listener(cfg: Any, deliver: Any = None, dbc_ids: Any = ()) -> EncoderListener | None:
+    """The tools' EncoderListener of ``cfg`` (None without drivers.encoder_drive)."""
+    return None if cfg is None or cfg.drivers.encoder_drive is None else EncoderListener(cfg, deliver, dbc_ids)

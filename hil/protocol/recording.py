@@ -334,11 +334,14 @@ class LoggedFrame:
 
 
 def decode_log(path: str | os.PathLike[str], codec: Codec | None = None,
-               receiver: Receiver | None = None, profile: Any = None) -> Iterator[LoggedFrame]:
+               receiver: Receiver | None = None, profile: Any = None, encoder: Any = None) -> Iterator[LoggedFrame]:
     """Decode a recorded log with the project's checks (a monitor receiver: every message, counters too).
     ``profile``: the motor drive's profile as a listener (``hil.protocol.profile.make_listener``, None: the
     native drive): the frames of its ids are decoded by it, its feedback yielded as a MotorFb (the drive's
-    other frames, and those it ignored and counted, are not yielded: they are neither drive.dbc's nor bad)."""
+    other frames, and those it ignored and counted, are not yielded: they are neither drive.dbc's nor bad).
+    ``encoder``: the encoder drive's listener (``hil.protocol.encoder_drive.encoder_listener``, None: none): its
+    frames are decoded by it and the encoder node's EncoderFb joined with its speed as the service joins them;
+    each joined EncoderFb is yielded (at the frame that completed the pair), the node's own are not."""
     codec = codec or get_codec()
     rx = receiver or codec.receiver()
     pids = profile.rx_ids if profile is not None else frozenset()
@@ -346,6 +349,12 @@ def decode_log(path: str | os.PathLike[str], codec: Codec | None = None,
         if profile is not None else frozenset()
     for msg in read_log(path):
         cid = msg.arbitration_id
+        if encoder is not None and encoder.owns(msg):
+            encoder.take(msg)
+            for fb in encoder.drain():
+                yield LoggedFrame(msg.timestamp, cid, "EncoderFb", fb, None, tx=not msg.is_rx)
+            if cid not in pids and cid not in pknown:  # (a SYNC or NMT id the motor drive shares)
+                continue
         if (cid in pids or cid in pknown) and not msg.is_extended_id and not msg.is_error_frame:
             fb = profile.take(msg) if cid in pids else None
             if fb is not None:
@@ -353,6 +362,11 @@ def decode_log(path: str | os.PathLike[str], codec: Codec | None = None,
             continue
         rx.last_failure = None
         payload = rx.check(msg)
+        if encoder is not None and payload is not None and payload.__class__.__name__ == "EncoderFb":
+            encoder.encoder(payload)
+            for fb in encoder.drain():
+                yield LoggedFrame(msg.timestamp, cid, "EncoderFb", fb, None, tx=not msg.is_rx)
+            continue
         spec = codec.by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
         yield LoggedFrame(msg.timestamp, msg.arbitration_id, spec.name if spec else None, payload,
                           None if payload is not None else rx.last_failure, tx=not msg.is_rx)

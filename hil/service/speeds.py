@@ -20,52 +20,11 @@ from __future__ import annotations
 import logging
 from typing import Any, Callable
 
-from hil.protocol.encoder_drive import DriveSpeed, EncoderDrive, make_encoder_drive
-from hil.protocol.messages import EncoderFb, EncoderStatus
+from hil.protocol.encoder_drive import DriveSpeed, EncoderDrive, SpeedJoin, make_encoder_drive
 from hil.protocol.profile import ProfileIO
 
 log = logging.getLogger("hil.service")
-_FAULT = EncoderStatus.FAULT
 __all__ = ["SpeedJoin", "make_encoder_drive", "open_drives", "speed_routes"]
-
-
-class SpeedJoin:
-    """The encoder node's EncoderFb with ``shaft`` (w_f | w_o) from the encoder drive, to ``deliver``."""
-
-    def __init__(self, shaft: str, deliver: Callable[[EncoderFb], Any]):
-        if shaft not in ("w_f", "w_o"):
-            raise ValueError(f"shaft {shaft!r}: w_f or w_o")
-        self.flywheel = shaft == "w_f"
-        self.deliver = deliver
-        self._fb: EncoderFb | None = None
-        self._speed: DriveSpeed | None = None
-        self.joined = 0  # EncoderFb handed on
-
-    def encoder(self, fb: EncoderFb) -> None:
-        """The encoder node's EncoderFb."""
-        self._fb = fb
-        if self._speed is not None:
-            self._join()
-
-    def speed(self, s: DriveSpeed) -> None:
-        """The encoder drive's speed."""
-        self._speed = s
-        if self._fb is not None:
-            self._join()
-
-    def _join(self) -> None:
-        fb, s = self._fb, self._speed
-        self._fb = self._speed = None
-        status = _FAULT if s.fault else fb.encoder_status
-        self.joined += 1
-        if self.flywheel:
-            self.deliver(EncoderFb(status, s.w, fb.w_o))
-        else:
-            self.deliver(EncoderFb(status, fb.w_f, s.w))
-
-    def routes(self) -> dict[type, Callable[[Any], None]]:
-        """The link's routes of the two (EncoderFb, DriveSpeed)."""
-        return {EncoderFb: self.encoder, DriveSpeed: self.speed}
 
 
 def speed_routes(drive: EncoderDrive | None, mon: Any) -> dict[type, Callable[[Any], None]]:
