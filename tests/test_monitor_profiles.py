@@ -1,7 +1,9 @@
 """`hil monitor` (BusView) and `hil report` of a CAN log (telemetry_from_log) with a motor drive of another
 protocol than drive.dbc's (issue 23): the CiA 402 drive's TPDO1 and the ODrive axis' frames decoded through the
 profile the service uses (hil.protocol.profile.make_listener), under the lockstep bench in one process (the
-frames as a CAN bus carries them), against the service's own decoding and the virtual drive's own state."""
+frames as a CAN bus carries them), against the service's own decoding and the virtual drive's own state. And an
+encoder drive (drivers.encoder_drive: an ODrive's second axis, a CiA 402 drive) read by the tools as the service
+reads it: the role's decoder as a listener, its speed joined into the EncoderFb by the service's SpeedJoin."""
 
 from __future__ import annotations
 
@@ -211,3 +213,183 @@ def test_garbage_on_the_drives_ids_is_counted_never_raised_and_the_snapshot_stay
     snap = view.snapshot()
     json.dumps(snap, allow_nan=False)
     assert sum(snap["motor_drive"]["ignored"].values()) > 0 and snap["bus"]["unknown_id"] == 0
+
+
+# --- an encoder drive (drivers.encoder_drive): the tools decode it as the service does ---------------------------
+
+ENC_CAN = {"timeouts": {"MotorFb": 0.097, "EncoderFb": 0.097}}  # a CiA 402 encoder drive's TPDO needs the SYNC
+ENC_KINDS = ["odrive-2axis", "cia402-pair", "native+cia402"]
+
+
+def _enc_config(kind: str):
+    """The two-axis ODrive config (w_o from axis 1), a CiA 402 encoder drive on node 3 beside the CiA 402 motor
+    drive (one SYNC serves both, w_f from it) or beside the native motor drive (its own SYNC, w_o from it)."""
+    if kind == "odrive-2axis":
+        return config(name="paper-viscous-odrive-2axis")
+    motor, shaft = {"cia402-pair": ("paper-viscous-cia402", "w_f"), "native+cia402": ("paper-viscous", "w_o")}[kind]
+    return config(name=motor, can=ENC_CAN, drivers={
+        "encoder_drive": {"protocol": "cia402", "node_id": 3, "cia402": {"sync_cob_id": 0x0FF}},
+        "speeds." + shaft: "encoder_drive"})
+
+
+def _zero_the_nodes_shaft(rig: Rig) -> str:
+    """The encoder node's own speed of the encoder drive's shaft sent as 0 rad/s (so a tool that showed the node's
+    speed, not the drive's, could not agree with the service); returns that shaft."""
+    from hil.protocol.messages import EncoderFb
+
+    shaft = rig.cfg.drivers.encoder_drive.shaft
+    node, good = rig.hw.encoder, rig.hw.encoder.feedback
+
+    def zeroed() -> EncoderFb:
+        fb = good()
+        return EncoderFb(fb.encoder_status, 0.0 if shaft == "w_f" else fb.w_f, 0.0 if shaft == "w_o" else fb.w_o)
+
+    node.feedback = zeroed
+    return shaft
+
+
+def _without_encoder_drive(cfg):
+    return dataclasses.replace(cfg, drivers=dataclasses.replace(cfg.drivers, encoder_drive=None))
+
+
+@pytest.mark.parametrize("kind", ENC_KINDS)
+def test_the_monitor_shows_the_encoder_drives_speed_joined_into_the_encoderfb_as_the_service_does(kind):
+    """Fact: with an encoder drive (an ODrive's second axis; a CiA 402 drive beside a CiA 402 or the native motor
+    drive) and the encoder node's own speed of that shaft sent as 0 rad/s, a listener that heard the run from the
+    start holds, every cycle, the very EncoderFb the service's monitor holds (the drive's speed joined in by the
+    service's SpeedJoin: never the node's 0); its "encoder drive" line and JSON give the protocol, node, shaft, its
+    own state (IDLE / SWITCH ON DISABLED: never enabled), no fault, a speed a fraction of a period old; its frames
+    (a CiA 402 SYNC of its own too) are neither unknown nor bad; the bus's worst case counts them, as check-config."""
+    from hil.protocol.encoder_drive import encoder_drive_class
+
+    cfg = _enc_config(kind)
+    rig = Rig(cfg, scenario(RUN_30))
+    shaft = _zero_the_nodes_shaft(rig)
+    try:
+        view = BusView(get_codec(), rig.cfg)
+        pairs = []
+        for _ in range(400):
+            rig.svc.cycle()
+            _feed(view, rig.spy)
+            pairs.append((view.latest.get("EncoderFb"), rig.svc.mon.efb))
+            rig.hw.poll()
+            rig.hw.advance()
+        both = [(a, b) for a, b in pairs if b is not None]
+        assert len(both) >= 390 and all(a == b for a, b in both)
+        assert min(abs(getattr(b, shaft)) for _, b in both[-300:]) > 1.0  # the drive's speed, not the node's 0
+        snap = view.snapshot()
+        assert rig.svc.driving and snap["drives"]["encoder_status"] == "OK"
+        assert snap["values"][shaft] == pytest.approx(getattr(rig.svc.mon.efb, shaft))
+        ed = snap["encoder_drive"]
+        protocol = "odrive" if kind == "odrive-2axis" else "cia402"
+        assert (ed["protocol"], ed["node_id"], ed["shaft"], ed["fault"], ed["restarted"]) == (protocol, 3, shaft, "", "")
+        assert ed["state"] == ("IDLE" if protocol == "odrive" else "SWITCH ON DISABLED") and ed["error_code"] == 0
+        assert ed["w"] == pytest.approx(getattr(rig.svc.mon.efb, shaft)) and 0.0 <= ed["age"] < 1e-3
+        assert ed["speeds"] >= 390 and ed["ignored"] == {}
+        assert snap["bus"]["unknown_id"] == 0 and sum(snap["e2e"].values()) == 0
+        assert snap["messages"]["EncoderFb"]["bad"] == 0
+        cls = type(view.profile) if view.profile is not None else None
+        assert snap["bus"]["worst_case"] == pytest.approx(profile_bus_load(rig.cfg, get_codec(), cls))
+        extra = sum(f.length for f in encoder_drive_class(rig.cfg).frames(rig.cfg) if f.rate_hz > 0)
+        assert extra > 0 and snap["bus"]["worst_case"] > profile_bus_load(_without_encoder_drive(rig.cfg), get_codec(), cls)
+        line = next(x for x in tui.render(snap) if x.startswith("encoder drive "))
+        assert line.startswith(f"encoder drive {protocol} node 3 {shaft}  {ed['state']}  error 0x0")
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("kind", ["odrive-2axis", "cia402-pair"])
+def test_a_fault_the_encoder_drive_reports_shows_in_the_monitor_as_the_service_has_it(kind):
+    """Fact: an ODrive encoder axis' error (an injected drive fault: Axis_Error != 0) or a CiA 402 encoder drive's
+    reboot while running (its boot-up): the service latches DRIVER_FAULT with "Encoder FAULT"; the listener's view
+    has the joined EncoderFb FAULT as the service's monitor has it, the controller's DRIVER_FAULT, the cause
+    "Encoder FAULT (encoder drive <protocol> node 3: <why>)" with the service's own reason for not using the speed,
+    and the drive's fault (the axis error word; "restarted") in its JSON and screen line."""
+    from hil.protocol.messages import MotorFault
+    from hil.service.state import Fault
+
+    faults = [] if kind == "odrive-2axis" else [{"kind": "silence", "node": "EncoderDrive", "start": 0.4,
+                                                  "end": 0.405, "restart": True}]
+    rig = Rig(_enc_config(kind), scenario({**RUN_30, "faults": faults}))
+    try:
+        view = BusView(get_codec(), rig.cfg)
+
+        def cycle() -> None:
+            rig.svc.cycle()
+            _feed(view, rig.spy)
+            rig.hw.poll()
+            rig.hw.advance()
+
+        for _ in range(300):
+            cycle()
+        assert rig.svc.driving
+        if kind == "odrive-2axis":
+            rig.hw.enc_drive.core._trip(MotorFault.INTERNAL, "test", rig.hw.t)
+        for _ in range(400):
+            cycle()
+            if rig.svc.fault != Fault.NONE:
+                break
+        for _ in range(30):  # the CtrlHeartbeat with the latched fault
+            cycle()
+        assert rig.svc.fault == Fault.DRIVER_FAULT and "Encoder FAULT" in rig.svc.sm.fault_reason
+        why = rig.svc.encoder_drive.fault
+        assert why.startswith("axis error 0x" if kind == "odrive-2axis" else "restarted (")
+        snap = view.snapshot()
+        assert view.latest["EncoderFb"] == rig.svc.mon.efb and snap["drives"]["encoder_status"] == "FAULT"
+        assert snap["controller"]["fault"] == "DRIVER_FAULT"
+        assert f"Encoder FAULT (encoder drive {rig.svc.encoder_drive.protocol} node 3: {why})" in snap["controller"]["cause"]
+        ed = snap["encoder_drive"]
+        assert ed["fault"] == why
+        if kind == "odrive-2axis":
+            assert ed["error_code"] == rig.svc.encoder_drive.profile.axis_error != 0
+        else:
+            assert ed["restarted"] == rig.svc.encoder_drive.lost != ""
+        assert f"  fault     {why}: its speed not used" in tui.render(snap)
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("kind", ["odrive-2axis", "cia402-pair"])
+def test_report_of_an_encoder_drive_runs_can_log_has_the_services_speeds(tmp_path, kind):
+    """Fact: the service's CAN log of a run with an encoder drive, the encoder node's own speed of that shaft sent
+    as 0 rad/s, replayed (`hil report`'s telemetry_from_log with that config) gives per cycle the w_f and w_o of the
+    service's own telemetry of that cycle (the drive's speed, never the node's 0), no frame bad."""
+    path = str(tmp_path / "bus.blf")
+    rig = Rig(_enc_config(kind), scenario(RUN_30), can_log=CanRecorder(path))
+    shaft = _zero_the_nodes_shaft(rig)
+    try:
+        rig.step(600)
+    finally:
+        rig.close()
+    ref = rig.tel.columns_dict()
+    tel, info = telemetry_from_log(path, rig.cfg)
+    assert info["bad_frames"] == 0 and info["lockstep_cycles"] and info["encoder_drive_ignored"] == {}
+    idx = {int(c): k for k, c in enumerate(ref["cycle"])}
+    rows = [(k, idx[int(c)]) for k, c in enumerate(tel["cycle"]) if int(c) in idx][:-1]  # (the exit's row left out)
+    assert len(rows) >= 550
+    a, b = np.array([k for k, _ in rows]), np.array([j for _, j in rows])
+    for col in ("w_m", "w_f", "w_o"):
+        assert np.allclose(tel[col][a], np.asarray(ref[col])[b], atol=1e-9), col
+    assert np.abs(tel[shaft][a][-300:]).min() > 1.0
+
+
+@pytest.mark.parametrize("kind", ["odrive-2axis", "cia402-pair"])
+def test_identify_of_an_encoder_drive_runs_can_log_records_the_services_speeds(tmp_path, kind):
+    """Fact: `hil identify --can-log` (from_can_log with the config) of a bench run with an encoder drive: one row a
+    period, every row's w_f and w_o the service's own telemetry values (the drive's speed joined in); the same log
+    read without the encoder drive (the encoder node's EncoderFb alone) has the drive's shaft at values the service
+    never controlled on."""
+    from hil.bench.can_backend import run_can
+    from hil.identify.record import from_can_log
+
+    cfg = _enc_config(kind)
+    shaft = cfg.drivers.encoder_drive.shaft
+    path = str(tmp_path / "run.blf")
+    tel, _ = run_can(cfg, scenario({**RUN_30, "duration": 0.6}), "baseline", can_log=path)
+    rec = from_can_log(path, 1.0 / cfg.service.rate_hz, cfg=cfg)
+    assert rec.n >= 590 and rec.dt == pytest.approx(1e-3)
+    for col in ("w_m", "w_f", "w_o"):
+        assert np.isin(getattr(rec, col), np.asarray(tel[col])).all(), col
+    assert np.abs(getattr(rec, shaft)).max() > 1.0
+    node = from_can_log(path, 1.0 / cfg.service.rate_hz, cfg=_without_encoder_drive(cfg))
+    assert not np.isin(getattr(node, shaft), np.asarray(tel[shaft])).all()

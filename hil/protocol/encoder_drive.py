@@ -28,8 +28,11 @@ The role never enables the drive nor commands a torque:
   EMCY error code or a boot-up while running (the mapping gone: ``lost``, set up again by the operator's reset)
   is the drive's fault.
 
-The drive's speed replaces the EncoderFb's w_f or w_o (``hil.service.speeds``); its fault is the encoder node's
-FAULT status (DRIVER_FAULT), its silence the EncoderFb's staleness (STALE_FEEDBACK), the same limits.
+The drive's speed replaces the EncoderFb's w_f or w_o (``SpeedJoin``, wired into the service by
+``hil.service.speeds``); its fault is the encoder node's FAULT status (DRIVER_FAULT), its silence the EncoderFb's
+staleness (STALE_FEEDBACK), the same limits. The operator's tools (`hil monitor`, `hil report` and `hil identify
+--can-log` of a CAN log) hear it through ``EncoderListener``: the role as a listener (``EncoderDrive.listener``,
+its profile's own ``listen``) and the same SpeedJoin, so they show and record the EncoderFb the service controls on.
 """
 
 from __future__ import annotations
