@@ -8,7 +8,11 @@
   hil.protocol, no hil.service: the virtual hardware driven as any third-party tool would) and ``rigs()``
   behind each firmware test module's ``rig`` fixture; ``latest``, ``of`` over its received frames;
 * what the machine offers: ``socketcan_available``, ``tcp_listening`` (skip conditions);
-* ``notify_listener``: a fake systemd notify socket (sd_notify READY, WATCHDOG, STOPPING).
+* ``notify_listener``: a fake systemd notify socket (sd_notify READY, WATCHDOG, STOPPING);
+* the wall clock's: ``wall_run`` (`hil run` against a `firmware-sim` process over python-can-remote, its stderr
+  waited on line by line, every process ended however the test ends) and ``crashing_life`` (one in-process
+  controller life that dies while RUNNING, kill -9 style: no final frames); ``hardware_thread`` (the virtual
+  hardware's own loops in a thread, for those lives to restart against).
 
 The facts that make the rigs fair judges are checked in tests/test_rigs.py.
 """
@@ -18,10 +22,15 @@ from __future__ import annotations
 
 import itertools
 import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
+import time
 import uuid
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 import can
 import cantools
@@ -33,10 +42,11 @@ from hil.protocol import messages as M
 from hil.protocol.codec import get_codec
 from hil.scenario import load_scenario, parse_scenario
 from hil.service.reference import ConstantReference, ScenarioReference
-from hil.service.service import Service
+from hil.service.service import Service, StopFlag
 from hil.service.telemetry import MemoryTelemetry
 
 DT = 1e-3
+ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}  # for child processes
 DBC = os.path.join(ROOT, "dbc", "drive.dbc")
 _DB = None
 _CHANNELS = itertools.count()
@@ -121,6 +131,16 @@ class Rig:
 
     def col(self, name: str):
         return self.tel.columns_dict()[name]
+
+    def freeze(self, cycles: int) -> list[tuple[float, float]]:
+        """The controller frozen for ``cycles`` periods: the plant and the drives run on, no frame from the
+        controller; (t, delivered tau_m) after each period."""
+        out = []
+        for _ in range(cycles):
+            self.hw.poll()
+            self.hw.advance()
+            out.append((self.hw.t, self.hw.plant.tau_m))
+        return out
 
     def close(self) -> None:
         self.svc.close("test end")
@@ -446,3 +466,134 @@ def notify_listener(addr: str):
         return got
 
     return stop
+
+
+# --- the wall clock's: processes and controller lives -----------------------------------------------------
+def _drain(stream, into: list[str]) -> None:
+    for line in stream:
+        into.append(line)
+
+
+@dataclass
+class WallRun:
+    """`hil run` as a process against a firmware-sim process (see ``wall_run``). ``lines``: its stderr lines as
+    they come (a reader thread; its stdout is read by another, so neither pipe can fill and block it);
+    ``head``: the lines up to the ready line; ``sim_err``: the firmware-sim's stderr, once the block is left."""
+
+    proc: subprocess.Popen
+    url: str
+    lines: list[str] = field(default_factory=list)
+    head: list[str] = field(default_factory=list)
+    sim_err: str = ""
+    _out: list[str] = field(default_factory=list)
+    _threads: list[threading.Thread] = field(default_factory=list)
+
+    def wait_for(self, text: str, timeout: float = 20.0, after: int = 0) -> int:
+        """The index of the first stderr line from ``after`` on holding ``text``; AssertionError (the last
+        lines shown) after ``timeout`` s, or as soon as the process closed its stderr without one."""
+        end = time.monotonic() + timeout
+        k = after
+        while True:
+            done = not self._threads[0].is_alive()  # read before scanning: no line is missed at the end
+            n = len(self.lines)
+            for i in range(k, n):
+                if text in self.lines[i]:
+                    return i
+            k = max(k, n)
+            if done or time.monotonic() >= end:
+                raise AssertionError(f"no {text!r} within {timeout:g} s{' (stderr closed)' if done else ''}:\n"
+                                     + "".join(self.lines)[-3000:])
+            time.sleep(0.02)
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 20.0) -> tuple[str, str]:
+        """Send ``sig``, wait up to ``timeout`` s for the exit (subprocess.TimeoutExpired if it does not end);
+        its whole stdout and stderr."""
+        self.proc.send_signal(sig)
+        self.proc.wait(timeout=timeout)
+        for th in self._threads:
+            th.join(10)
+        return "".join(self._out), "".join(self.lines)
+
+
+@contextmanager
+def wall_run(cfg_file: str, *run_args: str, sim_args: tuple[str, ...] = (), ready: str | None = "in control",
+             timeout: float = 30.0):
+    """`firmware-sim --config cfg_file *sim_args --serve-remote 0 --clock realtime --forever` (started from this
+    interpreter, up once it printed its ready line), then `hil run --config cfg_file --speed 20 --interface
+    remote --channel URL *run_args` against it; yields a ``WallRun`` once `hil run` printed ``ready`` (within
+    ``timeout`` s, else AssertionError; None: at once). On leaving, however: `hil run` killed if still running,
+    the firmware-sim stopped (SIGTERM, 20 s) and its stderr kept in ``sim_err``."""
+    from hil.bench.firmware_process import start_firmware_sim
+
+    sim = start_firmware_sim(cfg_file, *sim_args, "--serve-remote", "0", "--clock", "realtime", "--forever",
+                             env=ENV, cwd=ROOT)
+    run = None
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
+                                 "--interface", "remote", "--channel", sim.url, *run_args],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
+        run = WallRun(proc, sim.url)
+        run._threads = [threading.Thread(target=_drain, args=(proc.stderr, run.lines), daemon=True),
+                        threading.Thread(target=_drain, args=(proc.stdout, run._out), daemon=True)]
+        for th in run._threads:
+            th.start()
+        if ready is not None:
+            run.head = run.lines[:run.wait_for(ready, timeout) + 1]
+        yield run
+    finally:
+        if run is not None and run.proc.poll() is None:  # a failed wait must not leave the service running
+            run.proc.kill()
+            run.proc.wait()
+        _, sim_err = sim.stop(timeout=20)
+        if run is not None:
+            run.sim_err = sim_err
+
+
+class Crash(Exception):
+    """The controller process dies (kill -9): no final frames, its bus just goes away."""
+
+
+def crashing_life(cfg, ch: str, clock: str, driving_cycles: int = 100, limit: float = 8.0) -> tuple[bool, list]:
+    """One controller life on virtual channel ``ch`` (reference 20 rad/s): True once it drove ``driving_cycles``
+    cycles in RUNNING (then it crashes: ``Crash`` from its cycle, no final frames); False if it never got there
+    within ``limit`` wall seconds (a timer stops it); and its state machine's transitions."""
+    bus = can.Bus(interface="virtual", channel=ch)
+    svc = Service(cfg, bus, ConstantReference(20.0), clock=clock)
+    cycle = svc.cycle
+    driven = [0]
+
+    def crashing_cycle(tick=None):
+        ran = cycle(tick)
+        driven[0] += bool(svc.driving)
+        if driven[0] >= driving_cycles:
+            raise Crash
+        return ran
+
+    svc.cycle = crashing_cycle
+    svc.close = lambda reason="": None  # a crash sends no final frames
+    stop = StopFlag()
+    timer = threading.Timer(limit, stop.set, args=("test limit",))
+    timer.start()
+    try:
+        svc.run(stop)
+    except Crash:
+        pass
+    finally:
+        timer.cancel()
+        bus.shutdown()
+    return driven[0] >= driving_cycles, list(svc.sm.transitions)
+
+
+def hardware_thread(cfg, ch: str, lockstep: bool):
+    """The virtual hardware on channel ``ch`` run by its own loop (firmware_sim.runtime: lockstep, or the wall
+    clock without keeping lateness) in a daemon thread, not yet started: (hw, bus, stop, thread)."""
+    from firmware_sim.hardware import VirtualHardware
+    from firmware_sim.runtime import StopFlag as HwStop, run_lockstep, run_realtime
+    from firmware_sim.transport import open_bus
+
+    bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
+    hw = VirtualHardware(cfg, bus, None, lockstep=lockstep)
+    stop = HwStop()
+    target, kwargs = (run_lockstep, {"stop": stop}) if lockstep else \
+        (run_realtime, {"stop": stop, "keep_lateness": False})
+    return hw, bus, stop, threading.Thread(target=target, args=(hw,), kwargs=kwargs, daemon=True)

@@ -6,75 +6,24 @@ without its final frames."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import can
-from rigs import channel, config
+from rigs import channel, config, crashing_life, hardware_thread
 
 from hil.protocol.messages import DriverState
 from hil.service.reference import ConstantReference
 from hil.service.service import Service, StopFlag
 
 
-class Crash(Exception):
-    """The controller process dies (kill -9): no final frames, its bus just goes away."""
-
-
-def _life(cfg, ch: str, clock: str, driving_cycles: int = 100, limit: float = 8.0) -> tuple[bool, list]:
-    """One controller life on channel ``ch``: True once it drove ``driving_cycles`` cycles in RUNNING
-    (then it crashes); False if it never got there within ``limit`` wall seconds."""
-    bus = can.Bus(interface="virtual", channel=ch)
-    svc = Service(cfg, bus, ConstantReference(20.0), clock=clock)
-    cycle = svc.cycle
-    driven = [0]
-
-    def crashing_cycle(tick=None):
-        ran = cycle(tick)
-        driven[0] += bool(svc.driving)
-        if driven[0] >= driving_cycles:
-            raise Crash
-        return ran
-
-    svc.cycle = crashing_cycle
-    svc.close = lambda reason="": None  # a crash sends no final frames
-    stop = StopFlag()
-    timer = threading.Timer(limit, stop.set, args=("test limit",))
-    timer.start()
-    try:
-        svc.run(stop)
-    except Crash:
-        pass
-    finally:
-        timer.cancel()
-        bus.shutdown()
-    return driven[0] >= driving_cycles, list(svc.sm.transitions)
-
-
-def _hardware(cfg, ch: str, lockstep: bool):
-    from firmware_sim.hardware import VirtualHardware
-    from firmware_sim.runtime import StopFlag as HwStop, run_lockstep, run_realtime
-    from firmware_sim.transport import open_bus
-
-    bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
-    hw = VirtualHardware(cfg, bus, None, lockstep=lockstep)
-    stop = HwStop()
-    if lockstep:
-        target, kwargs = run_lockstep, {"stop": stop}
-    else:
-        target, kwargs = run_realtime, {"stop": stop, "keep_lateness": False}
-    th = threading.Thread(target=target, args=(hw,), kwargs=kwargs, daemon=True)
-    return hw, bus, stop, th
-
-
 def _three_restarts(cfg, clock: str) -> None:
     ch = channel("restart")
-    hw, bus, stop, th = _hardware(cfg, ch, lockstep=clock == "lockstep")
+    hw, bus, stop, th = hardware_thread(cfg, ch, lockstep=clock == "lockstep")
     th.start()
     try:
         lives = []
         for _ in range(4):  # the first start and three restarts
-            lives.append(_life(cfg, ch, clock))
+            lives.append(crashing_life(cfg, ch, clock))
             time.sleep(0.6)  # the crashed controller is silent longer than can.e2e_resync_after (0.5 s)
     finally:
         stop.set()
@@ -133,7 +82,7 @@ def test_lockstep_against_a_simulator_that_already_ran_runs_its_whole_duration()
     run (was: the simulator's t = 3 s > 0.3 s, 1 cycle, 'duration reached' in INIT)."""
     cfg = config()
     ch = channel("joined")
-    hw, bus, hw_stop, th = _hardware(cfg, ch, lockstep=True)
+    hw, bus, hw_stop, th = hardware_thread(cfg, ch, lockstep=True)
     hw.run(3000)  # 3 s of simulated time before any controller
     th.start()
     time.sleep(0.3)  # the simulator waits in its command_timeout for a controller
