@@ -6,18 +6,16 @@ restart against an axis that stayed up, garbage and wrong-node frames ignored an
 
 from __future__ import annotations
 
-import threading
+import signal
 import time
 
 import can
 import pytest
-from rigs import Rig, channel, config, scenario
+from rigs import Rig, channel, config, crashing_life, hardware_thread, scenario, wall_run
 
 from hil.protocol import odrive as od
 from hil.protocol.messages import DriverRequest, DriverState, MotorFault
 from hil.protocol.odrive_profile import ODriveProfile, fault_of
-from hil.service.reference import ConstantReference
-from hil.service.service import Service, StopFlag
 from hil.service.state import Fault, State
 
 NAME = "paper-viscous-odrive"
@@ -291,11 +289,7 @@ def test_a_frozen_controller_is_stopped_by_the_axis_watchdog_then_held_until_a_r
         t_last = hw.t - hw.period
         tau_before = hw.plant.tau_m
         timeout = hw.drivers.motor.watchdog_timeout
-        torque = []
-        for _ in range(round(timeout / hw.period) + 20):
-            hw.poll()
-            hw.advance()
-            torque.append((hw.t, hw.plant.tau_m))
+        torque = rig.freeze(round(timeout / hw.period) + 20)
         trip = next(tr for tr in hw.transitions if tr.node == "MotorDriver" and tr.new == "FAULT")
         assert "watchdog" in trip.reason
         assert t_last + timeout - 1e-9 <= trip.t <= t_last + timeout + hw.period + 1e-9
@@ -439,38 +433,6 @@ def test_garbage_and_other_nodes_frames_are_ignored_and_counted():
         rig.close()
 
 
-def _life(cfg, ch: str, clock: str, driving_cycles: int = 100, limit: float = 8.0) -> tuple[bool, list]:
-    """One controller life that crashes after driving ``driving_cycles`` cycles: no final frames."""
-    bus = can.Bus(interface="virtual", channel=ch)
-    svc = Service(cfg, bus, ConstantReference(20.0), clock=clock)
-    cycle = svc.cycle
-    driven = [0]
-
-    class Crash(Exception):
-        pass
-
-    def crashing_cycle(tick=None):
-        ran = cycle(tick)
-        driven[0] += bool(svc.driving)
-        if driven[0] >= driving_cycles:
-            raise Crash
-        return ran
-
-    svc.cycle = crashing_cycle
-    svc.close = lambda reason="": None
-    stop = StopFlag()
-    timer = threading.Timer(limit, stop.set, args=("test limit",))
-    timer.start()
-    try:
-        svc.run(stop)
-    except Crash:
-        pass
-    finally:
-        timer.cancel()
-        bus.shutdown()
-    return driven[0] >= driving_cycles, list(svc.sm.transitions)
-
-
 @pytest.mark.parametrize("clock", ["lockstep", "wall"])
 def test_restarts_against_an_axis_that_stayed_up_reach_running(clock):
     """Fact: a controller killed while RUNNING (no final frames) and started again, twice, against the
@@ -478,27 +440,18 @@ def test_restarts_against_an_axis_that_stayed_up_reach_running(clock):
     watchdog disarms it (WATCHDOG_TIMER_EXPIRED, latched), and each new controller clears that once at its
     start (CMD_TIMEOUT: the fault its own absence caused), arms it and drives. (Watchdogs widened where a
     loaded 2-core VM stalls both threads of this one process: the fact here is the restart.)"""
-    from firmware_sim.hardware import VirtualHardware
-    from firmware_sim.runtime import StopFlag as HwStop, run_lockstep, run_realtime
-    from firmware_sim.transport import open_bus
-
     if clock == "lockstep":
         cfg = odrive_config(drivers={"lockstep": {"command_timeout": 0.2}})
     else:
         cfg = odrive_config({"watchdog.lost_time": 0.4, "watchdog.stale_timeout": 0.3},
                             drivers={"motor.watchdog_timeout": 0.5, "clutch.watchdog_timeout": 0.5})
     ch = channel("odrive-restart")
-    bus = open_bus(cfg.can, interface="virtual", channel=ch, fast_virtual=True)
-    hw = VirtualHardware(cfg, bus, None, lockstep=clock == "lockstep")
-    stop = HwStop()
-    target, kw = (run_lockstep, {"stop": stop}) if clock == "lockstep" else \
-        (run_realtime, {"stop": stop, "keep_lateness": False})
-    th = threading.Thread(target=target, args=(hw,), kwargs=kw, daemon=True)
+    hw, bus, stop, th = hardware_thread(cfg, ch, lockstep=clock == "lockstep")
     th.start()
     try:
         lives = []
         for _ in range(3):  # the first start and two restarts
-            lives.append(_life(cfg, ch, clock))
+            lives.append(crashing_life(cfg, ch, clock))
             time.sleep(0.6)  # the axis' watchdog (0.5 s on the wall clock) expires meanwhile
     finally:
         stop.set()
@@ -517,41 +470,16 @@ def test_sigterm_stops_hil_run_safely_and_leaves_the_axis_idle(tmp_path, tmp_yam
     127.0.0.1), SIGTERM while running -> the torque ramps to zero, exit status 0, and the axis' next heartbeat
     (read from the bus after the exit) shows IDLE with no error: the final Set_Input_Torque(0),
     Set_Axis_State(IDLE) arrived. (The watchdogs far above any VM stall: the fact is the exit.)"""
-    import os
-    import signal
-    import subprocess
-    import sys
+    from conftest import edited
 
-    from conftest import ROOT, edited
-
-    from hil.bench.firmware_process import start_firmware_sim
-
-    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     cfg_file = tmp_yaml(edited(NAME, service={"watchdog": {"stale_timeout": 9.0, "lost_time": 9.0, "enable_timeout": 9.0}},
                                drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
-    sim = start_firmware_sim(cfg_file, "--serve-remote", "0", "--clock", "realtime", "--forever", "-q", env=env,
-                             cwd=ROOT)
-    proc = None
-    try:
-        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
-                                 "--interface", "remote", "--channel", sim.url], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
-        lines = []
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            lines.append(line)
-            if "in control" in line:
-                break
-        assert any("in control" in ln for ln in lines), "".join(lines)
+    with wall_run(cfg_file, sim_args=("-q",), timeout=30) as run:
         time.sleep(0.3)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-        assert proc.returncode == 0, err
+        out, err = run.stop(signal.SIGTERM, timeout=20)
+        assert run.proc.returncode == 0, err
         assert "state RUNNING -> READY: SIGTERM" in err
-        listener = can.Bus(interface="remote", channel=sim.url)
+        listener = can.Bus(interface="remote", channel=run.url)
         try:
             hb = None
             end = time.monotonic() + 5
@@ -562,11 +490,6 @@ def test_sigterm_stops_hil_run_safely_and_leaves_the_axis_idle(tmp_path, tmp_yam
         finally:
             listener.shutdown()
         assert hb is not None and hb[1] == od.AxisState.IDLE and hb[0] == 0, hb
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-        sim.stop(timeout=20)
 
 
 def test_check_config_counts_the_odrive_frames_and_its_node_id_range(monkeypatch):
