@@ -12,17 +12,13 @@ import time
 
 import can
 from conftest import ROOT, edited
-from rigs import channel, config, notify_listener
+from rigs import ENV, channel, config, notify_listener, wall_run
 
 from hil.analysis.telemetry import CONTRACT_COLUMNS, read_csv
-from hil.bench.firmware_process import start_firmware_sim
 from hil.service.reference import ConstantReference
 from hil.service.service import Service, StopFlag
 from hil.service.state import State
 from hil.service.telemetry import MemoryTelemetry
-
-ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
-
 
 def test_wall_clock_lost_time_ends_in_the_safe_state():
     """Fact: on the wall clock a cycle waking later than watchdog.lost_time (here one 1.2 s stall inside the
@@ -81,12 +77,6 @@ def test_wall_clock_lost_time_ends_in_the_safe_state():
     assert "lost time" in [r for a, b, r in summary.transitions if b == "FAULT"][0]
 
 
-def _start_firmware(cfg_file: str):
-    sim = start_firmware_sim(cfg_file, "--serve-remote", "0", "--clock", "realtime", "--forever", "-q", env=ENV,
-                             cwd=ROOT)
-    return sim, sim.url
-
-
 def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
     """Fact: `hil run` against firmware-sim in another process (python-can-remote on 127.0.0.1), SIGTERM while
     running -> the torque ramps to zero, exit status 0, and the telemetry CSV holds one complete row for every
@@ -97,31 +87,11 @@ def test_sigterm_clean_exit_with_complete_telemetry(tmp_path, tmp_yaml):
     # far above any stall
     cfg_file = tmp_yaml(edited(service={"watchdog": {"stale_timeout": 9.0, "lost_time": 9.0, "enable_timeout": 9.0}},
                                drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
-    sim, url = _start_firmware(cfg_file)
     csv_path = str(tmp_path / "run.csv")
-    proc = None
-    try:
-        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
-                                 "--interface", "remote", "--channel", url, "--telemetry", csv_path],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
-        lines = []
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            lines.append(line)
-            if "in control" in line:
-                break
-        assert any("in control" in ln for ln in lines), "".join(lines)
+    with wall_run(cfg_file, "--telemetry", csv_path, sim_args=("-q",), timeout=20) as run:
         time.sleep(0.4)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc is not None and proc.poll() is None:  # a failed wait must not leave the service running
-            proc.kill()
-            proc.communicate()
-        sim.stop(timeout=20)
+        out, err = run.stop(signal.SIGTERM, timeout=20)
+    proc = run.proc
     assert proc.returncode == 0, err
     summary = [ln for ln in out.splitlines() if ln.startswith("wall:")][0]
     cycles = int(summary.split()[1])
