@@ -13,7 +13,7 @@ import time
 
 import can
 import pytest
-from rigs import Listener, Rig, channel, config, scenario
+from rigs import Listener, Rig, channel, config, scenario, wall_run
 
 from hil.protocol import cia402 as P
 from hil.protocol import messages as M
@@ -161,16 +161,6 @@ def test_lost_tpdo_zeroes_the_torque_within_the_staleness_limit_and_one_cycle():
         rig.close()
 
 
-def _freeze(rig: Rig, cycles: int) -> list[tuple[float, float]]:
-    """The controller frozen: the plant and the drive run on, no frame from the controller."""
-    out = []
-    for _ in range(cycles):
-        rig.hw.poll()
-        rig.hw.advance()
-        out.append((rig.hw.t, rig.hw.plant.tau_m))
-    return out
-
-
 def test_a_frozen_controller_is_stopped_by_the_drives_heartbeat_consumer_then_held_until_a_reset():
     """Fact (0x1016 + 0x6007 = 1): the controller frozen (no heartbeat, no SYNC) -> the drive goes to Fault with
     EMCY 0x8130 within the consumer time (100 ms) + one period of the last heartbeat, its torque under 1 % one
@@ -187,7 +177,7 @@ def test_a_frozen_controller_is_stopped_by_the_drives_heartbeat_consumer_then_he
         assert hb and all(m.data == b"\x05" for m in hb)
         t_hb = drive._hb_last
         tau_before = hw.plant.tau_m
-        torque = _freeze(rig, 130)
+        torque = rig.freeze(130)
         t_f, _, _, why = next(tr for tr in drive.transitions if tr[2] == "FAULT")
         assert "heartbeat of node 127 missing" in why
         assert t_hb + 0.1 - 1e-9 <= t_f <= t_hb + 0.1 + hw.period + 1e-9
@@ -252,7 +242,7 @@ def test_a_restarted_controller_takes_over_a_drive_that_stayed_up():
     try:
         rig.run_until(lambda: rig.svc.driving, limit=300)
         for k in range(3):
-            _freeze(rig, 150)  # the old controller is gone: the drive's consumer trips
+            rig.freeze(150)  # the old controller is gone: the drive's consumer trips
             assert rig.hw.drive.state == P.F and rig.hw.drive.error_code == 0x8130
             rig.svc = Service(rig.cfg, rig.svc_bus, ScenarioReference(scenario({**RUN_30, "duration": 10.0})),
                               clock="lockstep", telemetry=MemoryTelemetry())
@@ -324,7 +314,7 @@ def test_the_final_frames_are_quick_stop_then_disable_voltage():
         names = [new for _, _, new, _ in rig.hw.drive.transitions]
         assert names[-2:] == ["QUICK STOP ACTIVE", "SWITCH ON DISABLED"]
         assert rig.hw.plant.tau_m == pytest.approx(0.0, abs=1e-3)
-        _freeze(rig, 150)  # the controller gone after disabling the drive: the heartbeat event, no fault
+        rig.freeze(150)  # the controller gone after disabling the drive: the heartbeat event, no fault
         assert rig.hw.drive.state == P.SOD and rig.hw.drive.sent_emcy[-2:] == [0x8130, 0]
     finally:
         spy.close()
@@ -421,48 +411,23 @@ def test_sigterm_stops_hil_run_against_a_cia402_firmware_sim_process_safely(tmp_
     process up by SDO, enables it and drives; SIGTERM -> the torque ramps to zero, the final RPDOs take the drive
     Operation enabled -> Switched on (the ramp's end) or Quick stop -> Switch on disabled, exit status 0, the
     telemetry's last row torque 0 and not RUNNING; the drive's log shows no fault."""
-    import os
     import signal
-    import subprocess
-    import sys
 
-    from conftest import ROOT, edited
+    from conftest import edited
 
     from hil.analysis.telemetry import read_csv
-    from hil.bench.firmware_process import start_firmware_sim
 
-    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     # the watchdogs far above a shared VM's stalls (and the Willis check above the skew such a stall puts between
     # the drive's SYNC sample and the encoder node's): this test is about the start and the exit path
     cfg_file = tmp_yaml(edited(CFG, service={"watchdog": {"stale_timeout": 9.0, "lost_time": 9.0,
                                                           "enable_timeout": 9.0, "willis_tolerance": 200.0}},
                                drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
-    sim = start_firmware_sim(cfg_file, "--serve-remote", "0", "--clock", "realtime", "--forever", env=env, cwd=ROOT)
     csv_path = str(tmp_path / "run.csv")
-    proc = None
-    try:
-        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
-                                 "--interface", "remote", "--channel", sim.url, "--telemetry", csv_path],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
-        lines = []
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            lines.append(line)
-            if "in control" in line:
-                break
-        assert any("in control" in ln for ln in lines), "".join(lines)
-        assert any("CiA 402 drive node 1: rated torque 7.2 N m" in ln for ln in lines), "".join(lines)
+    with wall_run(cfg_file, "--telemetry", csv_path, timeout=30) as run:
+        assert any("CiA 402 drive node 1: rated torque 7.2 N m" in ln for ln in run.head), "".join(run.head)
         time.sleep(0.4)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-        _, sim_err = sim.stop(timeout=20)
+        out, err = run.stop(signal.SIGTERM, timeout=20)
+    proc, sim_err = run.proc, run.sim_err
     assert proc.returncode == 0, err
     assert "ended: SIGTERM" in out
     tel = read_csv(csv_path)
@@ -487,7 +452,7 @@ def test_the_abort_connection_options_other_than_fault_stop_the_torque_without_l
         svc, hw, drive = rig.svc, rig.hw, rig.hw.drive
         assert svc.driving and struct.unpack("<h", drive.local.get_data(0x6007, 0))[0] == code
         t_hb, tau_before = drive._hb_last, hw.plant.tau_m
-        torque = _freeze(rig, 130)
+        torque = rig.freeze(130)
         t_off, _, new, why = next(tr for tr in drive.transitions if tr[0] > t_hb and tr[1] == "OPERATION ENABLED")
         assert "heartbeat of node 127 missing" in why and t_off <= t_hb + 0.1 + hw.period + 1e-9
         assert new == ("SWITCH ON DISABLED" if option == "disable_voltage" else "QUICK STOP ACTIVE")
