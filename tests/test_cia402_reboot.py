@@ -12,7 +12,7 @@ import time
 
 import can
 import numpy as np
-from rigs import Listener, Rig, config, scenario
+from rigs import Listener, Rig, config, scenario, wall_run
 
 from hil.console.view import BusView
 from hil.protocol import cia402 as P
@@ -157,60 +157,30 @@ def test_hil_run_sets_a_rebooted_firmware_sim_drive_up_again_on_sigusr1(tmp_path
     the reset is verified and the service drives again (RUNNING rows with torque after it; the drive in
     Operation enabled again); SIGTERM then exits 0. (This is where a reset_timeout counted from before the
     blocking set-up refused every reset.)"""
-    import os
     import signal
-    import subprocess
-    import sys
 
-    from conftest import ROOT, edited
+    from conftest import edited
 
     from hil.analysis.telemetry import read_csv
-    from hil.bench.firmware_process import start_firmware_sim
 
-    env = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     # the watchdogs far above a shared VM's stalls (as the SIGTERM test's): this test is about the restart
     cfg_file = tmp_yaml(edited(CFG, service={"watchdog": {"stale_timeout": 9.0, "lost_time": 9.0,
                                                           "enable_timeout": 9.0, "willis_tolerance": 200.0}},
                                drivers={"motor.watchdog_timeout": 10.0, "clutch.watchdog_timeout": 10.0}))
     scn = tmp_yaml({"name": "reboot", "duration": 60.0, "reference": 0.0, "load": 0.0, "faults": [
         {"kind": "silence", "node": "MotorDriver", "start": 1.5, "end": 1.505, "restart": True}]}, "reboot.yaml")
-    sim = start_firmware_sim(cfg_file, "--scenario", scn, "--serve-remote", "0", "--clock", "realtime",
-                             "--forever", env=env, cwd=ROOT)
     csv_path = str(tmp_path / "run.csv")
-    proc = None
-    lines: list[str] = []
-
-    def wait_for(text: str, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            lines.append(line)
-            if text in line:
-                return
-        raise AssertionError(f"no {text!r} in: {''.join(lines)[-3000:]}")
-
-    try:
-        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
-                                 "--interface", "remote", "--channel", sim.url, "--telemetry", csv_path],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
-        wait_for("in control", 30)
-        wait_for("boot-up while running", 30)
+    with wall_run(cfg_file, "--telemetry", csv_path, sim_args=("--scenario", scn), timeout=30) as run:
+        k = run.wait_for("boot-up while running", 30, after=len(run.head))
         time.sleep(0.3)
-        proc.send_signal(signal.SIGUSR1)
-        wait_for("set up again after its boot-up", 20)
-        wait_for("in control", 20)
+        run.proc.send_signal(signal.SIGUSR1)
+        k = run.wait_for("set up again after its boot-up", 20, after=k + 1)
+        k = run.wait_for("in control", 20, after=k + 1)
+        text = "".join(run.lines[:k + 1])
         time.sleep(0.3)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-        _, sim_err = sim.stop(timeout=20)
+        out, err = run.stop(signal.SIGTERM, timeout=20)
+    proc, sim_err = run.proc, run.sim_err
     assert proc.returncode == 0, err
-    text = "".join(lines)
     assert "DRIVER_FAULT" in text and "reset refused" not in text
     tel = read_csv(csv_path)
     running = tel["state"] == float(State.RUNNING)
