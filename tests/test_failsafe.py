@@ -7,21 +7,15 @@ another process). All feedback silent: tests/test_service_faults.py (the stalene
 from __future__ import annotations
 
 import csv
-import os
 import re
 import signal
-import subprocess
-import sys
-import threading
 import time
 
-from conftest import ROOT, edited
-from rigs import Rig, config, scenario
+from conftest import edited
+from rigs import Rig, config, scenario, wall_run
 
-from hil.bench.firmware_process import start_firmware_sim
 from hil.service.state import Fault, State
 
-ENV = {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
 RUN_30 = {"reference": {"steps": [[0.0, 30.0]]}, "duration": 5.0}
 
 
@@ -39,11 +33,7 @@ def test_a_frozen_controller_in_lockstep_is_stopped_by_the_drive_then_held_until
         t_last = hw.t - hw.period  # the last DriveCmd acted from here (consumed before the last advance)
         tau_before = hw.plant.tau_m
         timeout = hw.drivers.motor.watchdog_timeout
-        torque = []
-        for _ in range(round(timeout / hw.period) + 20):  # frozen: the plant runs on, no DriveCmd
-            hw.poll()
-            hw.advance()
-            torque.append((hw.t, hw.plant.tau_m))
+        torque = rig.freeze(round(timeout / hw.period) + 20)  # frozen: the plant runs on, no DriveCmd
         trip = next(tr for tr in hw.transitions if tr.node == "MotorDriver" and tr.new == "FAULT")
         assert "CMD_TIMEOUT" in trip.reason
         assert t_last + timeout - 1e-9 <= trip.t <= t_last + timeout + hw.period + 1e-9
@@ -62,29 +52,6 @@ def test_a_frozen_controller_in_lockstep_is_stopped_by_the_drive_then_held_until
         rig.close()
 
 
-class Lines:
-    """A process's stderr lines as they come (a reader thread), to wait for one."""
-
-    def __init__(self, stream):
-        self.lines: list[str] = []
-        self._th = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._th.start()
-
-    def _read(self, stream) -> None:
-        for line in stream:
-            self.lines.append(line)
-
-    def wait(self, pattern: str, after: int = 0, timeout: float = 20.0) -> int:
-        """The index of the first line from ``after`` on matching ``pattern``; AssertionError after ``timeout``."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for k in range(after, len(self.lines)):
-                if re.search(pattern, self.lines[k]):
-                    return k
-            time.sleep(0.02)
-        raise AssertionError(f"no line matching {pattern!r} within {timeout:g} s:\n" + "".join(self.lines[-30:]))
-
-
 def test_a_sigstopped_hil_run_is_stopped_by_the_drive_and_after_sigcont_held_until_a_reset(tmp_path, tmp_yaml):
     """Fact (wall clock, two processes over python-can-remote): `hil run` frozen by SIGSTOP for 1 s while
     driving -> firmware-sim's motor driver latches CMD_TIMEOUT its watchdog_timeout after the last command (in
@@ -97,32 +64,22 @@ def test_a_sigstopped_hil_run_is_stopped_by_the_drive_and_after_sigcont_held_unt
     cfg = tmp_yaml(edited(service={"watchdog": {"stale_timeout": 0.5, "lost_time": 0.5}},
                           drivers={"motor.watchdog_timeout": 0.6, "clutch.watchdog_timeout": 0.6}))
     csv_path = str(tmp_path / "run.csv")
-    sim = start_firmware_sim(cfg, "--serve-remote", "0", "--clock", "realtime", "--forever", env=ENV, cwd=ROOT)
-    proc = None
-    try:
-        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg, "--speed", "20",
-                                 "--interface", "remote", "--channel", sim.url, "--telemetry", csv_path],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
-        out = Lines(proc.stderr)
-        k = out.wait("in control")
+    with wall_run(cfg, "--telemetry", csv_path, timeout=20) as run:
+        proc, lines = run.proc, run.lines
+        k = len(run.head) - 1
         time.sleep(0.3)
         proc.send_signal(signal.SIGSTOP)
         time.sleep(1.0)
         proc.send_signal(signal.SIGCONT)
-        k = out.wait(r"-> FAULT: INTERNAL: lost time", after=k)
-        lag_ms = float(re.search(r"lost time: ([0-9.]+) ms behind", out.lines[k]).group(1))
+        k = run.wait_for("-> FAULT: INTERNAL: lost time", after=k)
+        lag_ms = float(re.search(r"lost time: ([0-9.]+) ms behind", lines[k]).group(1))
         time.sleep(0.5)
-        assert not any("-> RUNNING" in ln or "-> INIT" in ln for ln in out.lines[k:]), "".join(out.lines[k:])
+        assert not any("-> RUNNING" in ln or "-> INIT" in ln for ln in lines[k:]), "".join(lines[k:])
         proc.send_signal(signal.SIGUSR1)
-        out.wait(r"in control", after=k)
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=20)
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        _, sim_err = sim.stop(timeout=20)
-    assert proc.returncode == 0, "".join(out.lines[-20:])
+        run.wait_for("in control", after=k)
+        run.stop(signal.SIGTERM, timeout=20)
+    sim_err = run.sim_err
+    assert proc.returncode == 0, "".join(lines[-20:])
     trips = [ln for ln in sim_err.splitlines() if "MotorDriver: ENABLED -> FAULT" in ln]
     assert len(trips) == 1 and "CMD_TIMEOUT" in trips[0], sim_err[-2000:]
     silent_ms = float(re.search(r"no valid DriveCmd for ([0-9.]+) ms", trips[0]).group(1))
