@@ -9,10 +9,8 @@
   behind each firmware test module's ``rig`` fixture; ``latest``, ``of`` over its received frames;
 * what the machine offers: ``socketcan_available``, ``tcp_listening`` (skip conditions);
 * ``notify_listener``: a fake systemd notify socket (sd_notify READY, WATCHDOG, STOPPING);
-* the wall clock's: ``wall_run`` (`hil run` against a `firmware-sim` process over python-can-remote, its stderr
-  waited on line by line, every process ended however the test ends) and ``crashing_life`` (one in-process
-  controller life that dies while RUNNING, kill -9 style: no final frames); ``hardware_thread`` (the virtual
-  hardware's own loops in a thread, for those lives to restart against).
+* the wall clock's: ``wall_run`` (`hil run` against a `firmware-sim` process, every process ended however the
+  test ends); ``crashing_life`` (a controller dying while RUNNING, no final frames) and ``restarts`` of it.
 
 The facts that make the rigs fair judges are checked in tests/test_rigs.py.
 """
@@ -133,8 +131,7 @@ class Rig:
         return self.tel.columns_dict()[name]
 
     def freeze(self, cycles: int) -> list[tuple[float, float]]:
-        """The controller frozen for ``cycles`` periods: the plant and the drives run on, no frame from the
-        controller; (t, delivered tau_m) after each period."""
+        """The controller frozen ``cycles`` periods (the plant, the drives run on): (t, delivered tau_m) each."""
         out = []
         for _ in range(cycles):
             self.hw.poll()
@@ -476,11 +473,10 @@ def _drain(stream, into: list[str]) -> None:
 
 @dataclass
 class WallRun:
-    """`hil run` as a process against a firmware-sim process (see ``wall_run``). ``lines``: its stderr lines as
-    they come (a reader thread; its stdout is read by another, so neither pipe can fill and block it);
-    ``head``: the lines up to the ready line; ``sim_err``: the firmware-sim's stderr, once the block is left."""
+    """`hil run` against a firmware-sim process (``wall_run``): ``lines``, its stderr as it comes (reader threads
+    drain both pipes); ``head``, those up to the ready line; ``sim_err``, the firmware-sim's, after the block."""
 
-    proc: subprocess.Popen
+    proc: subprocess.Popen | None
     url: str
     lines: list[str] = field(default_factory=list)
     head: list[str] = field(default_factory=list)
@@ -491,8 +487,7 @@ class WallRun:
     def wait_for(self, text: str, timeout: float = 20.0, after: int = 0) -> int:
         """The index of the first stderr line from ``after`` on holding ``text``; AssertionError (the last
         lines shown) after ``timeout`` s, or as soon as the process closed its stderr without one."""
-        end = time.monotonic() + timeout
-        k = after
+        end, k = time.monotonic() + timeout, after
         while True:
             done = not self._threads[0].is_alive()  # read before scanning: no line is missed at the end
             n = len(self.lines)
@@ -506,8 +501,7 @@ class WallRun:
             time.sleep(0.02)
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 20.0) -> tuple[str, str]:
-        """Send ``sig``, wait up to ``timeout`` s for the exit (subprocess.TimeoutExpired if it does not end);
-        its whole stdout and stderr."""
+        """Send ``sig``, wait ``timeout`` s for the exit (else subprocess.TimeoutExpired): all its stdout, stderr."""
         self.proc.send_signal(sig)
         self.proc.wait(timeout=timeout)
         for th in self._threads:
@@ -527,12 +521,11 @@ def wall_run(cfg_file: str, *run_args: str, sim_args: tuple[str, ...] = (), read
 
     sim = start_firmware_sim(cfg_file, *sim_args, "--serve-remote", "0", "--clock", "realtime", "--forever",
                              env=ENV, cwd=ROOT)
-    run = None
+    run = WallRun(None, sim.url)
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
+        run.proc = proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--config", cfg_file, "--speed", "20",
                                  "--interface", "remote", "--channel", sim.url, *run_args],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
-        run = WallRun(proc, sim.url)
         run._threads = [threading.Thread(target=_drain, args=(proc.stderr, run.lines), daemon=True),
                         threading.Thread(target=_drain, args=(proc.stdout, run._out), daemon=True)]
         for th in run._threads:
@@ -541,12 +534,10 @@ def wall_run(cfg_file: str, *run_args: str, sim_args: tuple[str, ...] = (), read
             run.head = run.lines[:run.wait_for(ready, timeout) + 1]
         yield run
     finally:
-        if run is not None and run.proc.poll() is None:  # a failed wait must not leave the service running
+        if run.proc is not None and run.proc.poll() is None:  # a failed wait must not leave the service running
             run.proc.kill()
             run.proc.wait()
-        _, sim_err = sim.stop(timeout=20)
-        if run is not None:
-            run.sim_err = sim_err
+        run.sim_err = sim.stop(timeout=20)[1]
 
 
 class Crash(Exception):
@@ -554,9 +545,8 @@ class Crash(Exception):
 
 
 def crashing_life(cfg, ch: str, clock: str, driving_cycles: int = 100, limit: float = 8.0) -> tuple[bool, list]:
-    """One controller life on virtual channel ``ch`` (reference 20 rad/s): True once it drove ``driving_cycles``
-    cycles in RUNNING (then it crashes: ``Crash`` from its cycle, no final frames); False if it never got there
-    within ``limit`` wall seconds (a timer stops it); and its state machine's transitions."""
+    """One controller life on channel ``ch``: True once it drove ``driving_cycles`` cycles in RUNNING (then it
+    crashes: no final frames), False if not within ``limit`` wall s (a timer stops it); and its transitions."""
     bus = can.Bus(interface="virtual", channel=ch)
     svc = Service(cfg, bus, ConstantReference(20.0), clock=clock)
     cycle = svc.cycle
@@ -597,3 +587,20 @@ def hardware_thread(cfg, ch: str, lockstep: bool):
     target, kwargs = (run_lockstep, {"stop": stop}) if lockstep else \
         (run_realtime, {"stop": stop, "keep_lateness": False})
     return hw, bus, stop, threading.Thread(target=target, args=(hw,), kwargs=kwargs, daemon=True)
+
+
+def restarts(cfg, ch: str, clock: str, lives: int, gap: float = 0.6):
+    """``lives`` crashing_life()s one after the other, ``gap`` s of silence after each, against one virtual
+    hardware that stays up (hardware_thread, lockstep if ``clock`` is): (hw, [(drove, transitions)] a life)."""
+    hw, bus, stop, th = hardware_thread(cfg, ch, lockstep=clock == "lockstep")
+    th.start()
+    try:
+        out = []
+        for _ in range(lives):
+            out.append(crashing_life(cfg, ch, clock))
+            time.sleep(gap)
+    finally:
+        stop.set()
+        th.join(3.0)
+        bus.shutdown()
+    return hw, out

@@ -11,7 +11,7 @@ import time
 
 import can
 import pytest
-from rigs import Rig, channel, config, crashing_life, hardware_thread, scenario, wall_run
+from rigs import Rig, channel, config, restarts, scenario, wall_run
 
 from hil.protocol import odrive as od
 from hil.protocol.messages import DriverRequest, DriverState, MotorFault
@@ -445,18 +445,8 @@ def test_restarts_against_an_axis_that_stayed_up_reach_running(clock):
     else:
         cfg = odrive_config({"watchdog.lost_time": 0.4, "watchdog.stale_timeout": 0.3},
                             drivers={"motor.watchdog_timeout": 0.5, "clutch.watchdog_timeout": 0.5})
-    ch = channel("odrive-restart")
-    hw, bus, stop, th = hardware_thread(cfg, ch, lockstep=clock == "lockstep")
-    th.start()
-    try:
-        lives = []
-        for _ in range(3):  # the first start and two restarts
-            lives.append(crashing_life(cfg, ch, clock))
-            time.sleep(0.6)  # the axis' watchdog (0.5 s on the wall clock) expires meanwhile
-    finally:
-        stop.set()
-        th.join(3.0)
-        bus.shutdown()
+    # the first start and two restarts; the axis' watchdog (0.5 s on the wall clock) expires after each
+    hw, lives = restarts(cfg, channel("odrive-restart"), clock, 3, gap=0.6)
     assert [ok for ok, _ in lives] == [True] * 3, [tr for _, tr in lives]
     if clock == "wall":
         latched = [tr for tr in hw.transitions if tr.node == "MotorDriver" and "watchdog" in tr.reason]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 
 import can
-from rigs import channel, config, crashing_life, hardware_thread
+from rigs import channel, config, hardware_thread, restarts
 
 from hil.protocol.messages import DriverState
 from hil.service.reference import ConstantReference
@@ -17,18 +17,8 @@ from hil.service.service import Service, StopFlag
 
 
 def _three_restarts(cfg, clock: str) -> None:
-    ch = channel("restart")
-    hw, bus, stop, th = hardware_thread(cfg, ch, lockstep=clock == "lockstep")
-    th.start()
-    try:
-        lives = []
-        for _ in range(4):  # the first start and three restarts
-            lives.append(crashing_life(cfg, ch, clock))
-            time.sleep(0.6)  # the crashed controller is silent longer than can.e2e_resync_after (0.5 s)
-    finally:
-        stop.set()
-        th.join(3.0)
-        bus.shutdown()
+    # the first start and three restarts, each crashed controller silent longer than can.e2e_resync_after (0.5 s)
+    hw, lives = restarts(cfg, channel("restart"), clock, 4, gap=0.6)
     assert [ok for ok, _ in lives] == [True] * 4, [tr for _, tr in lives]
     # the drivers took each restarted controller's counters as a new reference: never a counter_jump
     for name in ("DriveCmd", "StateRequest"):
