@@ -5,6 +5,7 @@ keeps the config (adaptation off) and against an oracle given the true drifted l
     python benchmarks/bench_adapt.py                           # clutch x0.7 and friction x1.5, all three pairs
     python benchmarks/bench_adapt.py --pairs paper-viscous --strategies predictive,energy_shaping --drifts clutch
     python benchmarks/bench_adapt.py --no-drift                # the estimates on an undrifted drive
+    python benchmarks/bench_adapt.py --friction-excitation     # friction x1.5 on the run that tells it
 
 The run: 60 s of Exp 1/5 style running (Exp 1's quasi-periodic reference and load regimes, Exp 5's plateaus
 and transitions, in turn), through CAN in lockstep (the bench's direct transport, M-method encoders), with
@@ -225,6 +226,46 @@ def cost(pairs, strategies, rounds: int, estimator_only: bool = False) -> None:
               f"(rounds {', '.join(f'{a:.1f}/{b:.1f}' for a, b in zip(got['off'], got['on']))})", flush=True)
 
 
+def friction_excitation(pairs: list[str]) -> int:
+    """Every shaft's friction at 1.5x the config's on the friction excitation run (the clutch released, the motor
+    swung, the load alternating: configs/scenarios/friction-excitation.yaml; adaptation monitor): each friction
+    factor every 10 s, and when it came, for good, within 5 % of the truth."""
+    from hil.bench.can_backend import run_can
+    from hil.config import Triple, load_config
+    from hil.scenario import load_scenario
+
+    from dataclasses import replace
+
+    import numpy as np
+
+    print("friction x1.5 on every shaft, configs/scenarios/friction-excitation.yaml (60 s, the clutch released; "
+          "adaptation monitor): k_friction_m / k_friction_f (sd) against the truth 1.5")
+    scn = load_scenario(os.path.join(ROOT, "configs", "scenarios", "friction-excitation.yaml"))
+    for pair in pairs:
+        cfg = load_config(pair)
+        cfg = replace(cfg, service=replace(cfg.service, adaptation="monitor"))
+        fr = cfg.friction
+
+        def mul(t):
+            return Triple(t.motor * 1.5, t.flywheel * 1.5, t.output * 1.5)
+
+        truth = replace(cfg, friction=replace(fr, viscous=mul(fr.viscous), coulomb=mul(fr.coulomb)))
+        t0 = time.perf_counter()
+        tel, info = run_can(cfg, scn, "baseline", plant_cfg=truth)
+        t = tel["t"]
+        marks = [min(int(np.searchsorted(t, m)), len(t) - 1) for m in (10.0, 20.0, 30.0, 40.0, 50.0, t[-1])]
+        row = "  ".join(f"{t[j]:.0f} s {tel['k_friction_m'][j]:.3f} / {tel['k_friction_f'][j]:.3f} "
+                        f"({tel['k_friction_m_sd'][j]:.3f} / {tel['k_friction_f_sd'][j]:.3f})" for j in marks)
+        within = []
+        for name in ("k_friction_m", "k_friction_f"):
+            bad = np.flatnonzero(~(np.abs(tel[name] - 1.5) <= 0.075))
+            within.append("never" if len(bad) and bad[-1] == len(t) - 1 else
+                          f"{t[bad[-1] + 1] if len(bad) else t[0]:.1f} s")
+        print(f"  {pair:15s} {row}\n      within 5 % for good from: motor {within[0]}, flywheel {within[1]}; "
+              f"fault {info['fault']}; wall {time.perf_counter() - t0:.0f} s", flush=True)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", default=",".join(PAIRS))
@@ -234,6 +275,8 @@ def main() -> int:
     ap.add_argument("--cost", action="store_true", help="the cycle's cost with adaptation off and on instead")
     ap.add_argument("--rounds", type=int, default=3, help="--cost: A/B rounds")
     ap.add_argument("--estimator-only", action="store_true", help="--cost: the estimator's cycle only")
+    ap.add_argument("--friction-excitation", action="store_true",
+                    help="friction x1.5 on configs/scenarios/friction-excitation.yaml instead: the estimates over time")
     args = ap.parse_args()
     import logging
 
@@ -244,6 +287,8 @@ def main() -> int:
     if args.cost:
         cost(pairs, strategies, args.rounds, args.estimator_only)
         return 0
+    if args.friction_excitation:
+        return friction_excitation(pairs)
     if args.no_drift:
         print("no drift, adaptation on: the factors' largest |k - 1| after 1 s (goal <= 2 %), RMS on / off")
         for pair in pairs:

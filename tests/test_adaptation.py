@@ -486,3 +486,19 @@ def test_a_factor_is_handed_over_beyond_the_dead_band_and_given_back_under_half_
     assert used[-1] == pytest.approx(0.988) and ad.used[0] == pytest.approx(0.988)
     hold(0.995)  # under half the dead band: the config's again, exactly
     assert used[-1] == 1.0 and ad.used == (1.0, 1.0, 1.0) and ctrl.cmap.ys == pytest.approx(p.table_y)
+
+
+def test_the_friction_excitation_run_tells_both_shafts_friction_to_within_5_percent():
+    """Fact: with the friction plate released (no clutch torque at all) the load-free balance holds the
+    motor's and the flywheel's friction alone, and configs/scenarios/friction-excitation.yaml moves w_m and
+    w_f apart (the motor swung +-30 % of speed_max, the load alternating +-1.5 N m at another frequency): on a
+    plant whose friction is 1.5x the config's on every shaft, both factors end within 5 % of 1.5, each with
+    its spread well under the prior's 0.2, while the never-excited clutch factor holds at exactly 1."""
+    pair = "friction-plate"
+    tel, info = run_can(config(name=pair, service={"adaptation": "monitor"}), scenario("friction-excitation"),
+                        "baseline", plant_cfg=friction_scaled(config(name=pair), 1.5))
+    assert info["fault"] == "NONE"
+    for name in ("k_friction_m", "k_friction_f"):
+        assert abs(tel[name][-1] - 1.5) < 0.05 * 1.5, (name, tel[name][-1])
+        assert tel[name + "_sd"][-1] < 0.1, (name, tel[name + "_sd"][-1])
+    assert np.all(tel["k_clutch"][~np.isnan(tel["k_clutch"])] == 1.0)
