@@ -122,6 +122,7 @@ class ODriveProfile(MotorProfile):
         self._torque = layouts()["Set_Input_Torque"].packer.pack  # the DBC's layout, called directly
         self._decode = cs.decode
         self._unpack_enc = layouts()["Get_Encoder_Estimates"].packer.unpack
+        self._unpack_hb = layouts()["Heartbeat"].packer.unpack  # (error, state, result, flag byte: unmasked)
         # what the latest frames said
         self.cycle = -1
         self.axis_state: int | None = None
@@ -157,6 +158,11 @@ class ODriveProfile(MotorProfile):
             pos, vel = self._unpack_enc(data)
             if pos - pos == 0.0 and vel - vel == 0.0:  # finite (inf - inf and nan are nan)
                 return self._estimates(vel)
+        elif msg.arbitration_id == self._hb_id and len(data) == 8 and not (msg.is_extended_id or msg.is_remote_frame):
+            # the heartbeat's (every period with the shipped 1 ms rate): its two integers need no check
+            error, state, _, _ = self._unpack_hb(data)
+            self._heartbeat(error, state)
+            return None
         try:
             decoded = self._decode(msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame)
         except FrameError as exc:
