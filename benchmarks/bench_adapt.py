@@ -5,6 +5,7 @@ keeps the config (adaptation off) and against an oracle given the true drifted l
     python benchmarks/bench_adapt.py                           # clutch x0.7 and friction x1.5, all three pairs
     python benchmarks/bench_adapt.py --pairs paper-viscous --strategies predictive,energy_shaping --drifts clutch
     python benchmarks/bench_adapt.py --no-drift                # the estimates on an undrifted drive
+    python benchmarks/bench_adapt.py --no-drift --no-heat      # ... whose clutch heat does not fade it either
     python benchmarks/bench_adapt.py --friction-excitation     # friction x1.5 on the run that tells it
 
 The run: 60 s of Exp 1/5 style running (Exp 1's quasi-periodic reference and load regimes, Exp 5's plateaus
@@ -109,7 +110,7 @@ def oracle_estimator(scn, period: float):
     return Oracle
 
 
-def run_one(cfg_name: str, strategy: str, drift: str | None, mode: str) -> dict:
+def run_one(cfg_name: str, strategy: str, drift: str | None, mode: str, heat: bool = True) -> dict:
     from dataclasses import replace
 
     import numpy as np
@@ -120,6 +121,8 @@ def run_one(cfg_name: str, strategy: str, drift: str | None, mode: str) -> dict:
     from hil.service import estimator as est_mod
 
     cfg = load_config(cfg_name)
+    if not heat:  # the clutch's own heat off, in the plant and the controller: its law is the config's, always
+        cfg = replace(cfg, clutch_heat=replace(cfg.clutch_heat, enabled=False))
     cfg = replace(cfg, service=replace(cfg.service, adaptation="on" if mode in ("on", "oracle") else mode,
                                        adaptation_deadband=0.0 if mode == "oracle" else cfg.service.adaptation_deadband))
     scn = parse_scenario(scenario_data(drift), source=f"bench_adapt {drift}")
@@ -272,6 +275,8 @@ def main() -> int:
     ap.add_argument("--strategies", default="predictive")
     ap.add_argument("--drifts", default="clutch,friction")
     ap.add_argument("--no-drift", action="store_true", help="the estimates on the undrifted drive instead")
+    ap.add_argument("--no-heat", action="store_true",
+                    help="--no-drift: the clutch's own heat off (a friction plate's lining fades above 180 deg C)")
     ap.add_argument("--cost", action="store_true", help="the cycle's cost with adaptation off and on instead")
     ap.add_argument("--rounds", type=int, default=3, help="--cost: A/B rounds")
     ap.add_argument("--estimator-only", action="store_true", help="--cost: the estimator's cycle only")
@@ -290,11 +295,12 @@ def main() -> int:
     if args.friction_excitation:
         return friction_excitation(pairs)
     if args.no_drift:
-        print("no drift, adaptation on: the factors' largest |k - 1| after 1 s (goal <= 2 %), RMS on / off")
+        print("no drift, adaptation on: the factors' largest |k - 1| after 1 s (goal <= 2 %), RMS on / off"
+              + ("; the clutch heat off (its law the config's throughout)" if args.no_heat else ""))
         for pair in pairs:
             for st in strategies:
-                off = run_one(pair, st, None, "off")
-                on = run_one(pair, st, None, "on")
+                off = run_one(pair, st, None, "off", heat=not args.no_heat)
+                on = run_one(pair, st, None, "on", heat=not args.no_heat)
                 ks = "  ".join(f"{n[2:]} {100 * on[n][4]:.1f} %" for n in ("k_clutch", "k_friction_m", "k_friction_f"))
                 print(f"  {pair:15s} {st:15s} {ks}   rms off {off['rms']:.4f} on {on['rms']:.4f} "
                       f"({100 * (on['rms'] / off['rms'] - 1):+.2f} %)", flush=True)
