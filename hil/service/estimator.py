@@ -540,7 +540,7 @@ class Kalman:
             self._k = k ^ 1
             self.steps += 1
             lr = self.learner
-            lost = lr is not None and lr.step() > RESET_SIGMA  # (nan: no reset)
+            lost = lr is not None and lr.step(RESET_SIGMA)
             n0, n1, n2 = self.nu.tolist()  # the innovations in standard deviations
             if abs(n0) > RESET_SIGMA or abs(n1) > RESET_SIGMA or abs(n2) > RESET_SIGMA:  # nan: no reset
                 self.resets += 1

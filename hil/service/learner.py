@@ -95,13 +95,14 @@ class Learner:
         a[:] = act
         self.started = True
 
-    def step(self) -> float:
-        """One period on the shared inputs; the largest |innovation| in standard deviations (nan: none)."""
+    def step(self, limit: float = math.inf) -> bool:
+        """One period on the shared inputs; True when an innovation is beyond ``limit`` standard deviations
+        (nan: not)."""
         k = self._k
         self._calls[k][1]()
         self._k = k ^ 1
         n0, n1, n2 = self.nu.tolist()
-        return max(abs(n0), abs(n1), abs(n2))
+        return abs(n0) > limit or abs(n1) > limit or abs(n2) > limit
 
     def adapted(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
         """(the factors now, their standard deviations); None before the first frames."""
