@@ -192,6 +192,33 @@ def test_verdicts_follow_the_metrics(cfg):
     assert f[sat].verdict is False
 
 
+def test_the_settling_claim_judges_the_true_error_where_the_bench_has_it(cfg):
+    """Fact: on the CAN backend the measured speed is quantised at one encoder count per period (about 1.5
+    rad/s at 1 kHz, 4096 counts), 7x the settling band of Figs. 9-10's reference, so whether the measured
+    error "ends within the band" says which count the last sample fell on (the same run: native not settled,
+    CiA 402 and ODrive settled at 1.99 s; the true error settled at 0.69 s in all three and stayed within
+    0.026 rad/s). The claim judges settling_time_true when the run has it, the measured one otherwise (the
+    offline backend's exact speeds), and it can fail: a true error that does not settle is NOT reproduced."""
+    from hil.bench.catalog import experiment
+    from hil.bench.claims import Ctx, claims_fig9_10
+
+    scn = load_scenario(scenario_path("fig9-10"))
+
+    def verdict(metrics):
+        runs = {}
+        for v in scn.compare:
+            t = np.linspace(0.0, 2.0, 201)
+            tel = {"t": t, "w_ref": np.full_like(t, 40.0), "w_o": np.full_like(t, 40.0),
+                   "w_o_true": np.full_like(t, 40.0), "T_L": np.where(t > 0.5, 2.0, 0.5)}
+            runs[v.label] = BenchRun(scn.name, v.label, v.strategy, "can", tel, dict(metrics, final_abs_error=1.42),
+                                     0.0)
+        return claims_fig9_10(Ctx(experiment("fig9-10"), cfg, scn.compare, runs))[0].verdict
+
+    assert verdict({"settling_time": None, "settling_time_true": 0.69, "final_abs_error_true": 0.01}) is True
+    assert verdict({"settling_time": 1.99, "settling_time_true": None, "final_abs_error_true": 0.5}) is False
+    assert verdict({"settling_time": 0.7}) is True and verdict({"settling_time": None}) is False  # offline
+
+
 # --- the sweep ---------------------------------------------------------------------------------------------
 def test_apply_point_scales_what_each_axis_names(cfg):
     from hil.bench.robustness import apply_point

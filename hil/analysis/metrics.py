@@ -36,9 +36,11 @@ Extra metrics (``extended_metrics``, the bench's; SI units), beside CONTRACT_MET
 * coupling_cmd_min, coupling_cmd_max, coupling_cmd_mean: the range and mean of the coupling the strategy
   asked for (N m s/rad): whether an adaptive clutch law moves at all.
 * rms_error_rate: RMS of de/dt (rad/s^2): how oscillatory the tracking error is.
-* rms_error_true, max_abs_error_true: the tracking error from the plant's true output speed, when the
-  telemetry has the bench's ``w_o_true`` column (a CAN bench run: the contract's rms_error then comes
-  from the measured, encoder-quantised speed).
+* rms_error_true, max_abs_error_true, settling_time_true, final_abs_error_true: the same from the plant's
+  true output speed, when the telemetry has the bench's ``w_o_true`` column (a CAN bench run: the
+  contract's metrics then come from the measured, encoder-quantised speed, whose one count at 1 kHz, about
+  1.5 rad/s with 4096 counts, is 7x the settling band of a 40 rad/s reference: a settling time of the
+  measured error says which count the last sample fell on).
 """
 
 from __future__ import annotations
@@ -215,6 +217,8 @@ def extended_metrics(tel: Mapping[str, np.ndarray], torque_max: float,
         e = np.asarray(tel["w_ref"], dtype=float) - np.asarray(tel["w_o_true"], dtype=float)
         out["rms_error_true"] = float(np.sqrt(np.mean(e ** 2)))
         out["max_abs_error_true"] = float(np.max(np.abs(e)))
+        out["settling_time_true"] = settling_time(t, e, np.asarray(tel["w_ref"])) if len(t) else None
+        out["final_abs_error_true"] = float(abs(e[-1])) if len(e) else None
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
 
 

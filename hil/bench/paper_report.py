@@ -289,7 +289,8 @@ def render_report(res: ExperimentsResult, cfg: Config, out: str) -> str:
              "this project's choices, so every verdict above holds for them, not for the paper's own numbers.")
     if res.backend == "can":
         L.append("- CAN backend: the contract's speeds are the controller's measurements (encoder-quantised); the "
-                 "verdicts on tracking use the plant's true output speed (`rms_error_true`, `max_abs_error_true`).")
+                 "verdicts on tracking use the plant's true output speed (`rms_error_true`, `max_abs_error_true`, "
+                 "`settling_time_true`).")
     L.append("- Telemetry columns per run: `hil experiments --telemetry` writes them as CSV under `runs/`.")
     L.append("")
     return "\n".join(L)

@@ -64,6 +64,7 @@ WORST_METRICS = ("peak_tau_m", "peak_tau_cmd", "rms_error", "max_abs_error", "vi
                  "saturation_fraction", "peak_motor_power", "energy_motor", "energy_clutch_heat")
 KEPT_METRICS = WORST_METRICS + ("settling_time", "peak_motor_speed", "final_abs_error")
 TRUE_METRICS = ("rms_error_true", "max_abs_error_true")  # CAN backend: from the plant's true output speed
+KEPT_TRUE = ("settling_time_true", "final_abs_error_true")  # ... kept per point too (the findings' why)
 
 
 @dataclass(frozen=True)
@@ -197,7 +198,7 @@ def run_task(task: SweepTask) -> tuple[int, str, dict[str, float | None]]:
     else:
         r = run(cfg, scn, task.variant, backend=task.backend, duration_scale=task.duration_scale,
                 predictive_compile=task.predictive_compile)
-    keep = KEPT_METRICS + tuple(k for k in TRUE_METRICS if k in r.metrics)
+    keep = KEPT_METRICS + tuple(k for k in TRUE_METRICS + KEPT_TRUE if k in r.metrics)
     return task.index, task.variant.label, {k: r.metrics.get(k) for k in keep}
 
 

@@ -40,7 +40,7 @@ from hil.scenario import Scenario, Variant
 BACKENDS = ("offline", "can")
 # the metrics an open-loop run (no speed reference, w_ref = 0) does not have: null in its metrics
 OPEN_LOOP_UNDEFINED = ("rms_error", "max_abs_error", "settling_time", "final_abs_error", "rms_error_rate",
-                       "rms_error_true", "max_abs_error_true")
+                       "rms_error_true", "max_abs_error_true", "settling_time_true", "final_abs_error_true")
 
 
 @dataclass

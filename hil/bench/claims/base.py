@@ -54,7 +54,14 @@ class Ctx:
         return self.runs[label].telemetry
 
 
-TRUE_OF = {"rms_error": "rms_error_true", "max_abs_error": "max_abs_error_true"}
+TRUE_OF = {"rms_error": "rms_error_true", "max_abs_error": "max_abs_error_true",
+           "settling_time": "settling_time_true", "final_abs_error": "final_abs_error_true"}
+
+
+def settled(metrics: Mapping[str, Any]) -> float | None:
+    """The settling time of a run, of its true error where the bench has it (CAN backend: the measured one
+    is quantised coarser than the band); None when the error does not end within the band."""
+    return metrics.get("settling_time_true", metrics.get("settling_time"))
 
 
 def _metric(metrics: Mapping[str, Any], name: str) -> float:

@@ -10,7 +10,7 @@ import numpy as np
 
 from hil.analysis.metrics import settling_band
 from hil.analysis.report import Finding, fmt
-from hil.bench.claims.base import RULES, Ctx, _e, _less, _metric, _missing
+from hil.bench.claims.base import RULES, Ctx, _e, _less, _metric, _missing, settled
 from hil.bench.claims.signals import _stage_end, power_balance_sampled, recovery_time
 
 def claims_fig3_5(c: Ctx) -> list[Finding]:
@@ -94,7 +94,7 @@ def claims_fig9_10(c: Ctx) -> list[Finding]:
     out = []
     tel = c.tel(A)
     band = settling_band(np.asarray(tel["w_ref"]))
-    st = c.runs[A].metrics.get("settling_time")
+    st = settled(c.runs[A].metrics)  # of the true error on the CAN backend (TRUE_OF)
     out.append(Finding("energy shaping keeps the drive stable through the load step (the error settles)",
                        f"A settles within {fmt(band)} rad/s at t = {fmt(st)} s, final |e| "
                        f"{fmt(c.m(A, 'final_abs_error'))} rad/s", st is not None, source=src9,

@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 from hil.analysis.report import Finding, fmt
 from hil.bench.catalog import SWEEP_EXPERIMENT, experiment
-from hil.bench.claims.base import RULES, Ctx, _less, _metric, _missing
+from hil.bench.claims.base import RULES, Ctx, _less, _metric, _missing, settled
 from hil.config import Config
 from hil.scenario import Variant
 
@@ -44,8 +44,8 @@ def claims_sweep(sw, cfg: Config, variants: Sequence[Variant], w_ref_scale: floa
     why = ""
     if not ok:
         row = sw.metrics[B][k]
-        sat, w_pk, st, fin = (row.get(n_) for n_ in ("saturation_fraction", "peak_motor_speed", "settling_time",
-                                                      "final_abs_error"))
+        sat, w_pk = row.get("saturation_fraction"), row.get("peak_motor_speed")
+        st, fin = settled(row), _metric(row, "final_abs_error")  # the true error's on the CAN backend
         p_max = cfg.motor.power_max
         why = f"At that point B full's motor is at its torque or power limit {100 * (sat or 0):.0f} % of the time"
         if w_pk:
@@ -54,7 +54,7 @@ def claims_sweep(sw, cfg: Config, variants: Sequence[Variant], w_ref_scale: floa
         if st is None:
             why += f"; it has not recovered by the end of the run (|e| = {fmt(fin)} rad/s at the end)"
             if A:
-                sa = sw.metrics[A][k].get("settling_time")
+                sa = settled(sw.metrics[A][k])
                 why += (f", while A at the same point settles at t = {sa:.2f} s" if sa is not None
                         else ", nor has A")
             why += "."
