@@ -181,6 +181,19 @@ def test_estop_is_decided_once_per_latched_fault_never_during_its_reset():
     assert all("Estop" not in names(c, DriverRequest.READY) for c in range(11, 15)) and p.estops == 1
 
 
+def test_the_final_frames_zero_the_torque_then_disarm_the_axis_whatever_the_request_before():
+    """Fact (the service's last frames, sent after its ramp and on every exit path: docs/drives.md): an armed
+    axis gets Set_Input_Torque 0 then Set_Axis_State(IDLE), as ODrive's own guide stops an axis, even when the
+    service never passed through READY (a crash's close, a lost bus): the final frames alone disarm it, they do
+    not rely on the READY edge's IDLE."""
+    p = ODriveProfile(odrive_config(), 1e-3)
+    p.write(0, DriverRequest.ENABLE, 1, 0.5)  # armed and driving: no READY edge before the end
+    frames = p.final()
+    assert [NAMES[f.arbitration_id] for f in frames] == ["Set_Input_Torque", "Set_Axis_State"]
+    assert CS.decode(frames[0].arbitration_id, frames[0].data)[1][0] == 0.0
+    assert CS.decode(frames[1].arbitration_id, frames[1].data)[1][0] == od.AxisState.IDLE
+
+
 def test_a_rebooted_axis_is_set_up_again_before_it_is_armed_and_one_armed_by_itself_is_disarmed():
     """Fact (the heartbeat stops and resumes: the axis may have rebooted, its saved control mode, input torque 0,
     perhaps armed by startup_closed_loop_control): after a heartbeat silence longer than stale_timeout the
