@@ -73,7 +73,9 @@ def scenario(data: dict | str):
 class Rig:
     """Service + VirtualHardware in lockstep in one process (the bench's arrangement)."""
 
-    def __init__(self, cfg, scn=None, reference=None, strategy=None, **service_kwargs):
+    def __init__(self, cfg, scn=None, reference=None, strategy=None, *, stamped: bool = False, **service_kwargs):
+        """``stamped``: the spy read after every cycle, so each frame of ``seen`` carries the cycle it was sent
+        in or answered after (otherwise at the end of each ``step``)."""
         from firmware_sim.hardware import VirtualHardware
         from firmware_sim.transport import open_bus
 
@@ -92,6 +94,8 @@ class Rig:
         self.cmds: list[M.DriveCmd] = []  # every DriveCmd the service sent, in order
         self.requests: list[M.StateRequest] = []
         self.heartbeats: list[M.CtrlHeartbeat] = []
+        self.stamped = stamped
+        self.seen: list[tuple[int, bytes, int]] = []  # every frame the spy saw: (id, data, the service's cycle)
         self.svc.peer = self.hw.poll  # a motor drive profile's start (SDO, NMT) answered in this process
         self.svc.start()
         self.hw.start()
@@ -101,6 +105,7 @@ class Rig:
             msg = self.spy.recv(0)
             if msg is None:
                 return
+            self.seen.append((msg.arbitration_id, bytes(msg.data), self.svc.cycle_no))
             self._keep(msg)
 
     def _keep(self, msg) -> None:
@@ -118,6 +123,8 @@ class Rig:
             self.svc.cycle()
             self.hw.poll()
             self.hw.advance()
+            if self.stamped:
+                self._spy()
         self._spy()
 
     def run_until(self, cond, limit: int = 5000) -> int:

@@ -36,23 +36,14 @@ def cia402_enc(shaft: str, node_id: int = 3) -> dict:
 
 
 class SpyRig(Rig):
-    """The shared rig, keeping every frame the spy sees with the service cycle it came in."""
+    """The shared rig, stamped: every frame the spy sees with the service cycle it came in (``bus_frames``)."""
 
     def __init__(self, *a, **kw):
-        self.bus_frames: list[tuple[int, bytes, int]] = []
-        super().__init__(*a, **kw)
+        super().__init__(*a, stamped=True, **kw)
 
-    def _spy(self) -> None:
-        while True:
-            msg = self.spy.recv(0)
-            if msg is None:
-                return
-            self.bus_frames.append((msg.arbitration_id, bytes(msg.data), self.svc.cycle_no))
-            self._keep(msg)
-
-    def step(self, n: int = 1) -> None:
-        for _ in range(n):
-            super().step(1)
+    @property
+    def bus_frames(self) -> list[tuple[int, bytes, int]]:
+        return self.seen
 
 
 def _rms(rig: Rig) -> float:

@@ -121,27 +121,36 @@ def test_a_cia402_listener_joining_a_running_drive_scales_torque_only_by_a_state
         rig.close()
 
 
-@pytest.mark.parametrize("name", ["paper-viscous-cia402", "paper-viscous-odrive"])
-def test_report_of_a_profile_runs_can_log_rebuilds_the_services_telemetry(tmp_path, name):
-    """Fact: the service's CAN log of a run with a CiA 402 / ODrive motor drive, replayed (`hil report`'s
-    telemetry_from_log with that config), gives per cycle the w_m, tau_m (the profile's feedback), w_f, w_o,
-    i_clutch and the sent torque of the service's own telemetry of that cycle, and motor_error 0; no frame
-    counted bad (the profile's frames are its own, not unknown)."""
+def _replayed(tmp_path, cfg, prepare=None):
+    """A 600-cycle lockstep run of ``cfg`` (``prepare(rig)`` first) logged to a CAN log, replayed by `hil report`'s
+    telemetry_from_log: (its telemetry, info, the service's own telemetry, the replay's rows a, the service's
+    rows b of the same cycles); no frame bad, the cycles the lockstep's, at least 550 of them matched."""
     path = str(tmp_path / "bus.blf")
-    rec = CanRecorder(path)
-    rig = Rig(config(name=name), scenario(RUN_30), can_log=rec)
+    rig = Rig(cfg, scenario(RUN_30), can_log=CanRecorder(path))
+    if prepare is not None:
+        prepare(rig)
     try:
         rig.step(600)
     finally:
         rig.close()
     ref = rig.tel.columns_dict()
     tel, info = telemetry_from_log(path, rig.cfg)
-    assert info["bad_frames"] == 0 and info["lockstep_cycles"] and "profile_ignored" in info
+    assert info["bad_frames"] == 0 and info["lockstep_cycles"]
     idx = {int(c): k for k, c in enumerate(ref["cycle"])}
     # (the last row left out: the exit's final frames, torque 0, close the log after the last telemetry row)
     rows = [(k, idx[int(c)]) for k, c in enumerate(tel["cycle"]) if int(c) in idx][:-1]
     assert len(rows) >= 550
-    a, b = np.array([k for k, _ in rows]), np.array([j for _, j in rows])
+    return tel, info, ref, np.array([k for k, _ in rows]), np.array([j for _, j in rows])
+
+
+@pytest.mark.parametrize("name", ["paper-viscous-cia402", "paper-viscous-odrive"])
+def test_report_of_a_profile_runs_can_log_rebuilds_the_services_telemetry(tmp_path, name):
+    """Fact: the service's CAN log of a run with a CiA 402 / ODrive motor drive, replayed (`hil report`'s
+    telemetry_from_log with that config), gives per cycle the w_m, tau_m (the profile's feedback), w_f, w_o,
+    i_clutch and the sent torque of the service's own telemetry of that cycle, and motor_error 0; no frame
+    counted bad (the profile's frames are its own, not unknown)."""
+    tel, info, ref, a, b = _replayed(tmp_path, config(name=name))
+    assert "profile_ignored" in info
     for col in ("w_m", "tau_m", "w_f", "w_o", "i_clutch"):
         assert np.allclose(tel[col][a], np.asarray(ref[col])[b], atol=1e-9), col
     assert np.abs(tel["w_m"][a]).max() > 1.0 and np.abs(tel["tau_m"][a]).max() > 0.0
@@ -354,20 +363,10 @@ def test_report_of_an_encoder_drive_runs_can_log_has_the_services_speeds(tmp_pat
     """Fact: the service's CAN log of a run with an encoder drive, the encoder node's own speed of that shaft sent
     as 0 rad/s, replayed (`hil report`'s telemetry_from_log with that config) gives per cycle the w_f and w_o of the
     service's own telemetry of that cycle (the drive's speed, never the node's 0), no frame bad."""
-    path = str(tmp_path / "bus.blf")
-    rig = Rig(_enc_config(kind), scenario(RUN_30), can_log=CanRecorder(path))
-    shaft = _zero_the_nodes_shaft(rig)
-    try:
-        rig.step(600)
-    finally:
-        rig.close()
-    ref = rig.tel.columns_dict()
-    tel, info = telemetry_from_log(path, rig.cfg)
-    assert info["bad_frames"] == 0 and info["lockstep_cycles"] and info["encoder_drive_ignored"] == {}
-    idx = {int(c): k for k, c in enumerate(ref["cycle"])}
-    rows = [(k, idx[int(c)]) for k, c in enumerate(tel["cycle"]) if int(c) in idx][:-1]  # (the exit's row left out)
-    assert len(rows) >= 550
-    a, b = np.array([k for k, _ in rows]), np.array([j for _, j in rows])
+    shafts = []
+    tel, info, ref, a, b = _replayed(tmp_path, _enc_config(kind), lambda rig: shafts.append(_zero_the_nodes_shaft(rig)))
+    shaft = shafts[0]
+    assert info["encoder_drive_ignored"] == {}
     for col in ("w_m", "w_f", "w_o"):
         assert np.allclose(tel[col][a], np.asarray(ref[col])[b], atol=1e-9), col
     assert np.abs(tel[shaft][a][-300:]).min() > 1.0

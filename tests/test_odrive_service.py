@@ -26,28 +26,20 @@ NAMES = {CS.ids[n]: n for n in CS.ids}
 
 
 class ODriveRig(Rig):
-    """The shared lockstep rig, keeping every CAN Simple frame the spy sees (name, values, the service cycle
-    it was sent in or answered after)."""
+    """The shared lockstep rig, stamped: every CAN Simple frame the spy saw (name, values, the service cycle it
+    was sent in or answered after) in ``frames``."""
 
     def __init__(self, *a, **kw):
-        self.frames: list[tuple[str, tuple, int]] = []
-        super().__init__(*a, **kw)
+        super().__init__(*a, stamped=True, **kw)
 
-    def _spy(self) -> None:
-        while True:
-            msg = self.spy.recv(0)
-            if msg is None:
-                return
-            name = NAMES.get(msg.arbitration_id)
-            if name is not None:
-                if len(msg.data) == CS.layout(name).length:
-                    self.frames.append((name, CS.layout(name).unpack(bytes(msg.data)), self.svc.cycle_no))
-                continue
-            self._keep(msg)  # drive.dbc's, as the shared rig keeps them
-
-    def step(self, n: int = 1) -> None:
-        for _ in range(n):  # the spy read every cycle: each frame stamped with its cycle
-            super().step(1)
+    @property
+    def frames(self) -> list[tuple[str, tuple, int]]:
+        out = []
+        for aid, data, c in self.seen:
+            name = NAMES.get(aid)
+            if name is not None and len(data) == CS.layout(name).length:
+                out.append((name, CS.layout(name).unpack(data), c))
+        return out
 
     def sent(self, name: str) -> list[tuple[tuple, int]]:
         return [(v, c) for n, v, c in self.frames if n == name]
