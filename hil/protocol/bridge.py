@@ -420,15 +420,15 @@ class RemoteBridge:
             client.from_client()
             sender.join(self.send_timeout + 1.0)
         finally:
-            with self._lock:
+            with self._lock:  # the count with the removal: clients and stats() never disagree in between
                 if client in self._clients:
                     self._clients.remove(client)
+                if client.why:
+                    self._dropped_clients += 1
             client.running = False
             client._close_socket()
             client.release()
             if client.why:
-                with self._lock:
-                    self._dropped_clients += 1
                 log.warning("bridge: client %s dropped (%s); its bus released", name, client.why)
             else:
                 log.info("bridge: client %s disconnected; its bus released", name)
