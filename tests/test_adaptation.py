@@ -432,6 +432,24 @@ def test_a_factor_swinging_for_less_than_the_settling_time_neither_warns_nor_is_
     assert ctrl.cmap.ys == pytest.approx(tuple(0.7 * y for y in ctrl.p.table_y))
 
 
+def test_an_undrifted_friction_plate_that_sticks_and_slips_by_turns_keeps_its_factor_within_2_percent():
+    """Fact: a friction plate's torque is its capacity times the sign of its slip, so near zero slip, where the
+    buffer strategy holds it on exp1 and it sticks and slips by turns, every turn is model error (the filter's
+    stick/slip decision a period off the plant's), not evidence on the capacity. The learner takes it up in
+    its own speeds (LEARNER_NOISE: they go nowhere) and its clutch factor learns only while the sign of its
+    slip is sure (SLIP_SIGMA standard deviations off 0), so on the undrifted plate the factor stays within 2 %
+    of 1 (0.9 %; 5.5 % before, 2.3 % with the learner's noise alone, 3.7 % with the sign gate alone), while the
+    clutch drift is still learnt
+    (test_the_clutch_factor_converges_to_a_hidden_truth_and_the_strategy_runs_on_it)."""
+    tel, info = run_can(config(name="friction-plate", service={"adaptation": "monitor"}), scenario("exp1"), "buffer")
+    assert info["fault"] == "NONE"
+    late = tel["t"] >= 1.0
+    k = tel["k_clutch"][late]
+    assert np.all(np.isfinite(k)) and np.max(np.abs(k - 1.0)) < 0.02, np.max(np.abs(k - 1.0))
+    moved = np.count_nonzero(np.diff(tel["k_clutch_sd"][late]))
+    assert moved > 20, moved  # the factor was excited (it learnt), not merely held at its prior
+
+
 def test_monitor_and_on_without_a_hand_over_are_adaptation_off_bit_for_bit():
     """Fact: the factors are learnt by a filter of their own (hil.service.learner); the control's filter carries
     none and predicts with the config's model until a factor is handed over, so on the drive the config

@@ -70,7 +70,8 @@ from hil.model.encoder import Pll
 from hil.model.integrator import IX, NX, choose_substeps, compile_function, period_expr
 from hil.codegen import BUILD_LOCK
 from hil.protocol.messages import ClutchMode, MotorMode
-from hil.service.learner import Learner, start_state
+from hil.service.learner import (ADAPTED, BOUNDS, CALM_SIGMA, NADAPT, NTHETA_ADAPT, PRIOR_SD, SLIP_SIGMA,  # noqa: F401
+                                 TURN_NOISE, Learner, start_state)
 
 log = logging.getLogger("hil.service")
 
@@ -83,16 +84,6 @@ TWO_PI = 2.0 * math.pi
 CHANNELS = ("w_m", "w_f", "w_o")  # MotorFb w_m, EncoderFb w_f and w_o
 # theta: model_noise, load_noise, slip floor, period; then per channel: variance, lag, PLL kp, ki, detector noise
 NTHETA = 4 + 5 * 3
-# the slow parameters the learner estimates: factors on the config's clutch law (its whole table), on the motor's
-# and the flywheel's friction (b and T_d alike); not the output's: the unknown load there takes it up
-ADAPTED = ("clutch", "friction_m", "friction_f")
-NADAPT = len(ADAPTED)
-# the learner's theta then: drift rates (clutch, friction), excitation thresholds (clutch torque at the config's
-# law, N m; shaft speed, rad/s), bounds (clutch lo, hi; friction lo, hi), CALM_SIGMA
-NTHETA_ADAPT = 9
-CALM_SIGMA = 3.0  # an innovation beyond this many standard deviations: the period teaches the factors nothing
-PRIOR_SD = (0.1, 0.2, 0.2)  # the factors' standard deviation before any data (a config from `hil identify`)
-BOUNDS = ((0.1, 3.0), (0.1, 5.0), (0.1, 5.0))  # physical: a clutch keeps 10 .. 300 % of its law, friction >= 0.1 x
 
 
 @dataclass(frozen=True)
@@ -222,8 +213,11 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
             T_unit = eq.clutch_capacity(view0, ops, i0) * s0
         elif p.clutch == "mr":
             T_unit = eq.clutch_capacity(view0, ops, i0) * ops.tanh(s0 / view0.s_eps)
-        else:  # a friction plate shows its capacity only while slipping
-            T_unit = eq.clutch_capacity(view0, ops, i0) * ops.fabs(mode)
+        else:  # a friction plate shows its capacity only while slipping; it tells it in a direction known for sure
+            cap0 = eq.clutch_capacity(view0, ops, i0)
+            T_unit = cap0 * ops.fabs(mode)
+            var_s = view0.a ** 2 * (Pm[0, 0] + Pm[1, 1] - 2 * Pm[0, 1])
+            sure = ops.if_else(s0 * s0 > th[NTHETA + 9] ** 2 * var_s, 1.0, 0.0)
         T_gate, w_gate = th[NTHETA + 2], th[NTHETA + 3]
         # a shaft's friction is told from the other's and the load's only while the clutch slips (a stiff clutch
         # makes one body) and carries no torque to speak of: in the one balance the load leaves,
@@ -233,14 +227,18 @@ def _build(p: Params, substeps: int, pll: tuple[bool, bool, bool], adapt: bool =
         F_m0 = view0.b * (view0.b_m * ops.fabs(w_m) + view0.T_dm)  # the shafts' shares by the config, N m
         F_f0 = view0.a * (view0.b_f * ops.fabs(w_f) + view0.T_df)
         free = ca.logic_and(ops.fabs(s0) > w_gate, ops.fabs(T_unit) <= T_gate)  # slipping, the clutch released
-        gates = [ops.if_else(ops.fabs(T_unit) > T_gate, 1.0, 0.0),
+        gates = [ops.if_else(ops.fabs(T_unit) > T_gate, 1.0, 0.0) * (sure if p.clutch == "friction" else 1.0),
                  ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_m) > w_gate, free), unsure2 < F_m0 ** 2), 1.0, 0.0),
                  ops.if_else(ca.logic_and(ca.logic_and(ops.fabs(w_f) > w_gate, free), unsure2 < F_f0 ** 2), 1.0, 0.0)]
     # each drive's PLL over the period, sampling the count at its end (hil.model.encoder.Pll, linear):
     # d = e + dtheta - dt v; e' = (1 - dt kp) d; v' = v + dt ki d; its detector's rounding enters d
     dth = (x1[IX["th_m"]], x1[IX["th_f"]], eq.output_speed(view, x1[IX["th_m"]], x1[IX["th_f"]]))
     rows = [x1[IX["w_m"]], x1[IX["w_f"]], T_L]  # the load: a random walk
-    qdiag = [q_w * q_w * dt, q_w * q_w * dt, q_L * q_L * dt]
+    q_ws = q_w * q_w * dt
+    if adapt and p.clutch == "friction":  # where the plate carries torque and its slip's sign is unsure, it sticks and
+        # slips by turns a period off the model's: that error is the learner's speeds' (x TURN_NOISE^2), not its factor's
+        q_ws = q_ws * ops.if_else(ca.logic_and(cap0 > T_gate, sure == 0.0), th[NTHETA + 10] ** 2, 1.0)
+    qdiag = [q_ws, q_ws, q_L * q_L * dt]
     if adapt:  # the factors: random walks while excited, held otherwise
         q_c, q_f = th[NTHETA], th[NTHETA + 1]
         rows += [x[3], x[4], x[5]]
@@ -392,7 +390,8 @@ class Kalman:
         self.learner: Learner | None = None
         if self.adapting:  # drift rates, excitation thresholds (2 % of the motor's torque, 2 speed quanta), bounds
             gate_w = 2.0 * TWO_PI / (cfg.motor.encoder_cpr * period)
-            extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1], CALM_SIGMA]
+            extra = [ec.clutch_drift, ec.friction_drift, 0.02 * p.tau_max, gate_w, *BOUNDS[0], *BOUNDS[1], CALM_SIGMA,
+                     SLIP_SIGMA, TURN_NOISE]
             self.learner = Learner(ekf_function(p, self.substeps, self.pll, compile, True), self.inp, self.pvec,
                                    np.concatenate((self.theta, extra)), n + NADAPT, NADAPT, PRIOR_SD)
         self.adapt_row = (NAN,) * 6  # (k, sd) of each factor as the service last read them (its telemetry columns)

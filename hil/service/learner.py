@@ -29,6 +29,24 @@ from typing import Any, Sequence
 
 import numpy as np
 
+# the slow parameters learnt: factors on the config's clutch law (its whole table), on the motor's and the
+# flywheel's friction (b and T_d alike); not the output's: the unknown load there takes it up
+ADAPTED = ("clutch", "friction_m", "friction_f")
+NADAPT = len(ADAPTED)
+# the learner's theta after the control filter's (hil.service.estimator's NTHETA): drift rates (clutch, friction),
+# excitation thresholds (clutch torque at the config's law, N m; shaft speed, rad/s), bounds (clutch lo, hi;
+# friction lo, hi), CALM_SIGMA, SLIP_SIGMA, TURN_NOISE
+NTHETA_ADAPT = 11
+CALM_SIGMA = 3.0  # an innovation beyond this many standard deviations: the period teaches the factors nothing
+# a friction plate's torque is its capacity times the sign of its slip: near zero slip it sticks and slips by turns,
+# each turn a period off the model's (model error, not evidence on the capacity; docs/estimator.md, the no-drift
+# runs). Its factor learns only while the learner's slip is SLIP_SIGMA standard deviations off 0 (its sign sure);
+# otherwise, while it can carry torque, the learner's speeds (which go nowhere) take TURN_NOISE x the model noise
+SLIP_SIGMA = 3.0
+TURN_NOISE = 5.0
+PRIOR_SD = (0.1, 0.2, 0.2)  # the factors' standard deviation before any data (a config from `hil identify`)
+BOUNDS = ((0.1, 3.0), (0.1, 5.0), (0.1, 5.0))  # physical: a clutch keeps 10 .. 300 % of its law, friction >= 0.1 x
+
 
 def start_state(x: np.ndarray, P: np.ndarray, n: int, factors: Sequence[float], prior_sd: Sequence[float],
                 chans: Sequence[Any], pll: Sequence[bool], load0_var: float, w: tuple[float, float, float],
