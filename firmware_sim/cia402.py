@@ -64,8 +64,10 @@ PDO_CODE = {(8, True): "b", (16, True): "h", (32, True): "i", (8, False): "B", (
 EMCY_PDO_LENGTH = 0x8210  # PDO not processed due to length error
 EMCY_HEARTBEAT = 0x8130
 EMCY_INHIBIT = 0.1  # s between two EMCYs of the same code
-_ENABLED = DriverState.ENABLED
+_ENABLED, _FAULT = DriverState.ENABLED, DriverState.FAULT
 _REQ_NONE = DriverRequest.NONE
+_TORQUE, _OFF, _RELEASE = MotorMode.TORQUE, MotorMode.OFF, ClutchMode.RELEASE  # (globals: the per-SYNC command)
+_NEG_INF = -math.inf
 
 
 def _statusword(st: int) -> int:
@@ -153,8 +155,11 @@ class Cia402Drive(DriveNode):
         """canopen's bus: what the LocalNode sends (SDO answers) is collected, handed back by receive/emit."""
         self._out.append(msg)
 
-    def _take_out(self) -> list[can.Message]:
-        out, self._out = self._out, []
+    def _take_out(self) -> Sequence[can.Message]:
+        out = self._out
+        if not out:  # (most frames are answered by nothing: no new list for them)
+            return ()
+        self._out = []
         return out
 
     def _power(self, t: float) -> bool:
@@ -407,8 +412,7 @@ class Cia402Drive(DriveNode):
         lim = self._tq_max
         tq = -lim if tq < -lim else lim if tq > lim else tq
         on = self.state == OE and self.mode == MODE_CST
-        self.core.on_command(DriveCmd(MotorMode.TORQUE if on else MotorMode.OFF, ClutchMode.RELEASE,
-                                      tq * self.rated_mnm / 1e6, 0.0), t)
+        self.core.on_command(DriveCmd(_TORQUE if on else _OFF, _RELEASE, tq * self.rated_mnm / 1e6, 0.0), t)
 
     def _fault(self, code: int, t: float, why: str) -> None:
         if self.state == F:
@@ -464,9 +468,9 @@ class Cia402Drive(DriveNode):
             return ()
         if self._live and core.last_request is _REQ_NONE:
             self._core_booted(t)
-        if core.state == DriverState.FAULT and self.state != F:  # a protection or an injected fault
+        if core.state == _FAULT and self.state != F:  # a protection or an injected fault
             self._fault(EMCY_OF_FAULT.get(core.fault, 0x6100), t, f"drive fault {core.fault.name}")
-        if self._hb_id >= 0 and self._hb_last > -math.inf and not self._hb_lost \
+        if self._hb_id >= 0 and self._hb_last > _NEG_INF and not self._hb_lost \
                 and t - self._hb_last >= self._hb_time > 0:
             self._hb_lost = True  # until the next heartbeat
             why = f"heartbeat of node {self._hb_id - 0x700} missing for {(t - self._hb_last) * 1e3:.0f} ms"

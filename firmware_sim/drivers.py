@@ -251,6 +251,7 @@ class MotorDriver(DriverCore):
         self.injected: tuple[int, ...] = ()
         self.encoder_lost = False
         self.w_trip = drv.overspeed * motor.speed_max
+        self._tau_max = motor.torque_max  # (torque_setpoint's clamp, every period)
         self.tau_trip = drv.overcurrent * motor.torque_max  # = overcurrent * (torque_max / K_t) A, times K_t
         self.band = drv.speed_limit_band * motor.speed_max
         self.w_range, self.tau_range = w_range, tau_range
@@ -278,7 +279,7 @@ class MotorDriver(DriverCore):
         tau = cmd.tau_m_cmd
         if tau != tau:  # nan
             return 0.0
-        tau_max = self.motor.torque_max
+        tau_max = self._tau_max
         tau = -tau_max if tau < -tau_max else tau_max if tau > tau_max else tau
         w = self.w
         if tau * w > 0.0:  # driving the rotor faster: fold back to 0 at speed_max
@@ -298,6 +299,16 @@ class MotorDriver(DriverCore):
         self.w = NAN if lost else w
         self.tau = tau
         self.injected = injected
+        state = self.state
+        if state == _FAULT:  # (check's first test: a latched fault is not checked again)
+            return
+        if not (injected or lost or self._bad or abs(w) > self.w_trip or abs(tau) > self.tau_trip):
+            # no cause _hw_causes would find, no bad frame: only check's watchdog is left (the hot path, inline)
+            if state != _ENABLED:
+                return
+            t_cmd, t_enabled = self.t_cmd, self.t_enabled
+            if not t - (t_cmd if t_cmd >= t_enabled else t_enabled) >= self.watchdog_timeout - EPS_T:
+                return
         self.check(t)
 
     def _hw_causes(self, t: float, clearing: bool) -> list[tuple[int, str]]:
@@ -351,6 +362,7 @@ class ClutchDriver(DriverCore):
         th = drv.thermal
         self._heat_w = 1.0 - math.exp(-period / th.time_constant)
         self.i_trip = drv.overcurrent * clutch.current_max
+        self._warm = th.limit - th.hysteresis  # (_hw_causes' first test, every period)
         self.i_range = i_range
         super().__init__(period, drv.watchdog_timeout, drv.e2e_errors, drv.e2e_window, listener)
 
@@ -366,7 +378,8 @@ class ClutchDriver(DriverCore):
         prev = self.cmd
         if cmd.clutch_mode == _HOLD and (prev is None or prev.clutch_mode != _HOLD):
             self.i_hold = self.i_meas
-        DriverCore.on_command(self, cmd, t)  # (not super(): a new object, every command)
+        self.cmd = cmd  # (DriverCore.on_command, inline: every command)
+        self.t_cmd = t
 
     def _trip(self, code: int, reason: str, t: float) -> None:
         self.i_hold = self.i_meas
@@ -407,6 +420,17 @@ class ClutchDriver(DriverCore):
             self._open_timer += self.period
         else:
             self._open_timer = 0.0
+        state = self.state
+        if state == _FAULT:  # (check's first test)
+            return
+        if not (injected or coil_open or self._open_timer > 0.0 or i_meas > self.i_trip
+                or self.temperature > self._warm or self._bad):
+            # no cause _hw_causes would find, no bad frame: only check's watchdog is left (the hot path, inline)
+            if state != _ENABLED:
+                return
+            t_cmd, t_enabled = self.t_cmd, self.t_enabled
+            if not t - (t_cmd if t_cmd >= t_enabled else t_enabled) >= self.watchdog_timeout - EPS_T:
+                return
         self.check(t)
 
     def _hw_causes(self, t: float, clearing: bool) -> list[tuple[int, str]]:
@@ -489,7 +513,8 @@ class EncoderNode:
             self._status(t, EncoderStatus.FAULT, "signal lost: " + ", ".join(lost))
             return
         self.w_f, self.w_o = w_f, w_o
-        if not (enc_f.valid and enc_o.valid):
+        # (Encoder.valid of both, inline: every period)
+        if not (len(enc_f._history) > enc_f.window and len(enc_o._history) > enc_o.window):
             self._status(t, EncoderStatus.INIT, "no speed history yet")
         elif self.status != _ENCODER_OK:
             self._status(t, _ENCODER_OK, "signals good")

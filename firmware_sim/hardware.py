@@ -53,6 +53,7 @@ from hil.protocol.errors import ProtocolError
 from hil.protocol.messages import CtrlHeartbeat, DriveCmd, StateRequest, Sync
 
 log = logging.getLogger("firmware_sim")
+_Message = can.Message  # (a global: the module attribute looked up per payload otherwise)
 
 SYNC_MODULO = 1 << 20
 COMMAND_MESSAGES = ("DriveCmd", "StateRequest")
@@ -138,6 +139,9 @@ class VirtualHardware:
                     self._direct_send[n] = bus.sender(self.codec.spec(n).payload)
                 except ProtocolError:  # a port that does not send it: refused by send when first sent
                     self._direct_send[n] = bus.send
+        # (the same, unpacked in the hot path without a lookup per message)
+        self._direct_senders = tuple(self._direct_send.get(n) for n in ("MotorFb", "EncoderFb", "ClutchFb", "Sync"))
+        self._clutch_every = self._every["ClutchFb"]
         self._clutch_sent = -(10**9)  # cycle of the last ClutchFb
         self._off: dict[str, FaultInjection] = {}  # nodes powered off by a silence/restart fault
         self.cycle = 0
@@ -193,11 +197,21 @@ class VirtualHardware:
             return 0
         if self.direct:  # the payloads as their frames would carry them, all at once
             payloads = self._drain()
-            take, t = self._take, self.plant.t
+            if not payloads:
+                return 0
+            take, t = self._take, self.plant._t
             for payload in payloads:
                 self.received += 1
-                if payload.__class__ is can.Message:  # a drive profile's frame (DirectPort.frame)
-                    self._node_frame(payload, t)
+                if payload.__class__ is _Message:  # a drive profile's frame (DirectPort.frame)
+                    aid = payload.arbitration_id
+                    if aid in self._drive_ids and self.motor.powered:  # (_node_frame, inline: each frame)
+                        out = self.drive.receive(payload, t)
+                        if out:
+                            self._drive_frames(out)
+                    if aid in self._enc_ids:
+                        out = self.enc_drive.receive(payload, t)
+                        if out:
+                            self._drive_frames(out)
                 else:
                     take(payload, t)
             return len(payloads)
@@ -225,17 +239,20 @@ class VirtualHardware:
             plant.coil_open = self.schedule.active("open_coil", self.t) is not None
         plant.step(tau_sp, i_sp)
         self.cycle = plant.cycle
-        t = plant.t
+        t = plant._t
         if faults:
             self._power_events(t)
             self._measure_with_faults(t)
         else:
-            motor.measure(t, plant.th_m, plant.tau_m)
-            clutch.measure(t, plant.i_clutch)
-            self.encoder.measure(t, plant.th_f, plant.th_o)
+            th_m, tau_m, i_clutch, th_f, th_o = plant.sensors()
+            motor.measure(t, th_m, tau_m)
+            clutch.measure(t, i_clutch)
+            self.encoder.measure(t, th_f, th_o)
             if self.enc_drive is not None:
                 self.enc_drive.measure(t, plant)
-        return self._emit_cycle() if emit else []
+        if not emit:
+            return []
+        return self._emit_direct() if self.direct else self._emit_cycle()
 
     def catch_up(self, periods: int) -> list[can.Message]:
         """Real time, woken late: step ``periods`` (>= 1) plant periods at once, the last one as ``advance``
@@ -428,20 +445,28 @@ class VirtualHardware:
             return out
         # without faults every node is powered and heard (as _emit_plain): the hot path of the bench
         c = self.cycle
+        send_motor, send_encoder, send_clutch, send_sync = self._direct_senders
         if self.drive is None:
-            out = [send["MotorFb"](self.motor.feedback()), send["EncoderFb"](self.encoder.feedback())]
+            out = [send_motor(self.motor.feedback()), send_encoder(self.encoder.feedback())]
             sent["MotorFb"] += 1
         else:
-            out = [*self._drive_frames(self.drive.emit(self.t)), send["EncoderFb"](self.encoder.feedback())]
+            t = self.plant._t
+            frames = self.drive.emit(t)
+            if frames:
+                out = [*self._drive_frames(frames), send_encoder(self.encoder.feedback())]
+            else:
+                out = [send_encoder(self.encoder.feedback())]
         sent["EncoderFb"] += 1
         if self.enc_drive is not None:
-            out += self._drive_frames(self.enc_drive.emit(self.t))
-        if c - self._clutch_sent >= self._every["ClutchFb"]:
+            frames = self.enc_drive.emit(self.plant._t)
+            if frames:
+                out += self._drive_frames(frames)
+        if c - self._clutch_sent >= self._clutch_every:
             self._clutch_sent = c
-            out.append(send["ClutchFb"](self.clutch.feedback()))
+            out.append(send_clutch(self.clutch.feedback()))
             sent["ClutchFb"] += 1
         if self.lockstep:
-            out.append(send["Sync"](Sync(c % SYNC_MODULO)))
+            out.append(send_sync(Sync(c % SYNC_MODULO)))
             sent["Sync"] += 1
         self.commands_since_sync = 0
         return out
@@ -483,6 +508,12 @@ class VirtualHardware:
     def _drive_frames(self, frames: Any) -> Any:
         """The motor drive node's frames, sent now (on a direct port handed over as they are); returns them."""
         bus = self.bus
+        if self.direct and self.tap is None and not self.record:  # the bench's hot path
+            hand = bus.frame
+            for msg in frames:
+                self.sent_drive += 1
+                hand(msg)
+            return frames
         for msg in frames:
             self.sent_drive += 1
             if self.record:

@@ -55,6 +55,7 @@ from hil.protocol.odrive import (
 NAN = math.nan
 _ENABLED, _FAULT, _DISABLED = DriverState.ENABLED, DriverState.FAULT, DriverState.DISABLED
 _RELEASE = ClutchMode.RELEASE
+_REQ_NONE = DriverRequest.NONE
 # the core's faults as ODrive error bits (a scenario's driver_fault injections on MotorDriver act through it)
 BITS = {MotorFault.CMD_TIMEOUT: AxisError.WATCHDOG_TIMER_EXPIRED, MotorFault.OVERSPEED:
         AxisError.VELOCITY_LIMIT_VIOLATION, MotorFault.OVERCURRENT: AxisError.CURRENT_LIMIT_VIOLATION,
@@ -215,7 +216,7 @@ class ODriveNode(DriveNode):
         core = self.core
         if not core.powered:
             return ()
-        if core.last_request == DriverRequest.NONE and core.state == _DISABLED:  # the core booted (a restart
+        if core.last_request == _REQ_NONE and core.state == _DISABLED:  # the core booted (a restart
             self._boot(t)  # fault's power off / on): the axis boots with it, IDLE, no error, its watchdog anew
         self._k += 1
         if t - self.t_fed >= self.watchdog_timeout - EPS_T and not self.disarm_reason & AxisError.WATCHDOG_TIMER_EXPIRED:

@@ -154,12 +154,20 @@ class VirtualPlant:
         """One period: motor torque and coil current setpoints held (zero-order hold, as a driver's
         command register), the load linear between the period's start and (just before) its end, so a
         load step on a period boundary acts from that boundary on (as hil simulate samples it)."""
-        T_L0, T_L1 = self._loads(self.cycle)
+        cycle = self.cycle
+        k = cycle - self._first
+        if 0 <= k < self.BLOCK:  # (_loads' held block, inline: every period)
+            T_L0, T_L1 = self._l0[k], self._l1[k]
+        else:
+            T_L0, T_L1 = self._loads(cycle)
         heat = self.heat
         if self.drifts or heat is not None:  # the law at the period's start, held over it
-            c, f = self.drift_scales(self._t) if self.drifts else (1.0, 1.0)
-            if heat is not None:
-                c *= heat.law_scale(self.T_clutch)
+            if not self.drifts:
+                c, f = heat.law_scale(self.T_clutch), 1.0  # (the heat alone: 1.0 * k is k)
+            else:
+                c, f = self.drift_scales(self._t)
+                if heat is not None:
+                    c *= heat.law_scale(self.T_clutch)
             a = self._applied
             if abs(c - a[0]) > 1e-6 * a[0] or f != a[1]:  # (a law moved by < 1e-6 by the heat: kept)
                 self.integ.set_scales(c, f)
@@ -219,6 +227,13 @@ class VirtualPlant:
     @property
     def i_clutch(self) -> float:
         return self._xl[_I]
+
+    def sensors(self) -> tuple[float, float, float, float, float]:
+        """(th_m, tau_m, i_clutch, th_f, th_o) now: what the drivers and the encoder node read after a period,
+        in one call (the properties above, five calls a period otherwise)."""
+        xl = self._xl
+        th_f = xl[_TF]
+        return xl[_TM], xl[_TAU], xl[_I], th_f, self._a * xl[_TM] + self._b * th_f
 
     def truth(self) -> Truth:
         x = self.x
