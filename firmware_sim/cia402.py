@@ -156,6 +156,7 @@ class Cia402Drive(DriveNode):
         self._out.append(msg)
 
     def _take_out(self) -> Sequence[can.Message]:
+        """The frames sent since the last call (receive's and emit's answer; inline there, every frame)."""
         out = self._out
         if not out:  # (most frames are answered by nothing: no new list for them)
             return ()
@@ -269,9 +270,10 @@ class Cia402Drive(DriveNode):
 
     # --- frames in -----------------------------------------------------------------------------------
     def receive(self, msg: can.Message, t: float) -> Sequence[can.Message]:
-        if not (self.core.powered and self._was_powered) and not self._power(t):
+        core = self.core
+        if not (core.powered and self._was_powered) and not self._power(t):
             return ()
-        if self._live and self.core.last_request is _REQ_NONE:  # (the hot path: one check per frame)
+        if self._live and core.last_request is _REQ_NONE:  # (the hot path: one check per frame)
             self._core_booted(t)
         cid = msg.arbitration_id
         op = self._operational
@@ -306,7 +308,11 @@ class Cia402Drive(DriveNode):
             else:
                 self.ignored += 1
             self._consumer()
-        return self._take_out()
+        out = self._out  # (_take_out, inline)
+        if not out:
+            return ()
+        self._out = []
+        return out
 
     def _consumer(self) -> None:
         """0x1016:1 (after an SDO): the producer watched and its time; 0x1005's SYNC id; the ids consumed."""
@@ -351,8 +357,12 @@ class Cia402Drive(DriveNode):
                 if (cw, self.state) != self._applied:  # the same command in the same state: no transition
                     self._controlword(cw, t)
                     self._applied = (cw, self.state)
-            if at_tq >= 0:
-                self._target(values[at_tq], t)
+            if at_tq >= 0:  # the target torque (per mille of the rated torque) to the core, in Operation
+                tq = values[at_tq]  # enabled and mode 10 (inline: every SYNC)
+                lim = self._tq_max
+                tq = -lim if tq < -lim else lim if tq > lim else tq
+                on = self.state == OE and self.mode == MODE_CST
+                self.core.on_command(DriveCmd(_TORQUE if on else _OFF, _RELEASE, tq * self.rated_mnm / 1e6, 0.0), t)
         self._syncs += 1
         tp = self._tpdo
         if tp is not None and 1 <= tp[1] <= 240 and self._syncs % tp[1] == 0:
@@ -406,13 +416,6 @@ class Cia402Drive(DriveNode):
                 self._set(SO, t, "controlword Enable operation (switch on)")
             if self.state == SO:
                 self._set(OE, t, "controlword Enable operation")
-
-    def _target(self, tq: int, t: float) -> None:
-        """The target torque (per mille of the rated torque) to the core, in Operation enabled and mode 10."""
-        lim = self._tq_max
-        tq = -lim if tq < -lim else lim if tq > lim else tq
-        on = self.state == OE and self.mode == MODE_CST
-        self.core.on_command(DriveCmd(_TORQUE if on else _OFF, _RELEASE, tq * self.rated_mnm / 1e6, 0.0), t)
 
     def _fault(self, code: int, t: float, why: str) -> None:
         if self.state == F:
@@ -482,15 +485,25 @@ class Cia402Drive(DriveNode):
                 self._emcy(EMCY_HEARTBEAT, t)
                 self._emcy(0, t)
                 self.transitions.append((t, STATE_NAMES[self.state], STATE_NAMES[self.state], why))
+        out = self._out
         if self._tpdo_due:
             self._tpdo_due = False
-            self._out.append(self._tpdo_frame())
+            tp = self._tpdo
+            if self._tx_plain:  # 0x6041, 0x606C, 0x6077 (the controller's mapping; _tpdo_frame, inline)
+                w = core.w
+                out.append(frame(tp[0], tp[3].pack(STATUSWORD[self.state], 0 if w != w else round(w * self._per_unit),
+                                                   round(core.tau * self._per_mille))))
+            else:
+                out.append(self._tpdo_frame())
         hb = self._hb_ms
         if hb and t - self._hb_sent >= hb / 1000.0 - 1e-9:
             self._hb_sent = t
-            self._out.append(can.Message(arbitration_id=0x700 + self.node_id, data=bytes((self.local.nmt._state,)),
-                                         is_extended_id=False))
-        return self._take_out()
+            out.append(can.Message(arbitration_id=0x700 + self.node_id, data=bytes((self.local.nmt._state,)),
+                                   is_extended_id=False))
+        if not out:  # (_take_out, inline)
+            return ()
+        self._out = []
+        return out
 
     def _velocity(self) -> int:
         w = self.core.w

@@ -21,6 +21,7 @@ from collections import deque
 from hil.model.encoder import Pll
 
 TWO_PI = 2.0 * math.pi
+_floor, _NAN = math.floor, math.nan  # (globals: three shafts a period)
 
 
 class Encoder:
@@ -81,14 +82,14 @@ class Encoder:
 
     def sample(self, theta: float) -> float:
         """Read the shaft at the end of a period; returns the speed estimate (nan until valid)."""
-        raw = math.floor(theta * self.cpr / TWO_PI + 0.5)  # raw_count, inline (three shafts a period)
+        raw = _floor(theta * self.cpr / TWO_PI + 0.5)  # raw_count, inline (three shafts a period)
         h = self._history
         if self.stuck and h:
             self._offset += raw - self._last_raw
         self._last_raw = raw
         h.append(raw - self._offset)
         if self.pll is None:  # _update_speed's M-method, inline
-            self.speed = speed = (h[-1] - h[0]) * self._scale if len(h) > self.window else math.nan
+            self.speed = speed = (h[-1] - h[0]) * self._scale if len(h) > self.window else _NAN
             return speed
         self._update_speed()
         return self.speed

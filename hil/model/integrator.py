@@ -464,7 +464,8 @@ class Integrator:
             k0, n = len(names), self._base.n_table
             self._index = ([(k, base[k]) for k in range(k0 + n, k0 + 2 * n)],
                            [(k, base[k]) for k in (names.index(m) for m in FRICTION_NAMES)])
-        pv = self._pvec  # in place: the period kernel's buffer holds this very array (a few scalar stores:
+            self._pview = memoryview(self._pvec)  # (a store through it: a third of numpy's item store)
+        pv = self._pview  # in place: the period kernel's buffer holds this very array (a few scalar stores:
         if clutch != self._scales[0]:  # cheaper than numpy's small-array operations at 1 kHz)
             for k, y in self._index[0]:
                 pv[k] = y * clutch
