@@ -156,6 +156,22 @@ def test_encoder_estimate_is_the_quantised_mean_speed():
     assert all(abs(r - 100.0) < enc.quantum for r in readings[20:])
 
 
+@pytest.mark.parametrize("rate", [1000, 800, 4000, 3000])
+def test_plant_time_is_the_rounded_period_boundary(rate):
+    """Fact: the plant's time after period k is round(k * period, 12), the float a scenario's time of that
+    boundary reads as, bit for bit: at a rate dividing 10^12 it is computed as k / rate (the same float up to
+    1000 s), past 1000 s and at any other rate (3000 Hz) with round() itself."""
+    cfg = load_config(config_path("paper-viscous"))
+    period = 1.0 / rate
+    plant = VirtualPlant(cfg, period, compile=False)
+    rng = np.random.default_rng(7)
+    ks = [0, 1, 2, 999, 1000 * rate - 1, 1000 * rate, 1000 * rate + 1] + rng.integers(0, 1100 * rate, 40).tolist()
+    for k in ks:
+        plant.cycle = k
+        plant.step(0.0, 0.0)
+        assert plant.t == round((k + 1) * period, 12), (rate, k)
+
+
 def test_plant_steps_exactly_like_the_integrator():
     """Fact: the plant adds no physics of its own: held setpoints give the integrator's states bit for bit (the
     clutch's own heat off: with it the plant's law is the config's scaled by its temperature,
