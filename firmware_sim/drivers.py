@@ -251,7 +251,7 @@ class MotorDriver(DriverCore):
         self.injected: tuple[int, ...] = ()
         self.encoder_lost = False
         self.w_trip = drv.overspeed * motor.speed_max
-        self._tau_max = motor.torque_max  # (torque_setpoint's clamp, every period)
+        self._tau_max, self._w_max = motor.torque_max, motor.speed_max  # (torque_setpoint's, every period)
         self.tau_trip = drv.overcurrent * motor.torque_max  # = overcurrent * (torque_max / K_t) A, times K_t
         self.band = drv.speed_limit_band * motor.speed_max
         self.w_range, self.tau_range = w_range, tau_range
@@ -283,8 +283,8 @@ class MotorDriver(DriverCore):
         tau = -tau_max if tau < -tau_max else tau_max if tau > tau_max else tau
         w = self.w
         if tau * w > 0.0:  # driving the rotor faster: fold back to 0 at speed_max
-            room = (self.motor.speed_max - abs(w)) / self.band
-            tau *= 0.0 if room <= 0.0 else min(1.0, room)
+            room = (self._w_max - abs(w)) / self.band
+            tau *= 0.0 if room <= 0.0 else room if room < 1.0 else 1.0  # (min(1.0, room), nan: 1.0)
         return tau
 
     def measure(self, t: float, theta: float, tau: float, *, stuck: bool = False, lost: bool = False,

@@ -199,7 +199,7 @@ class VirtualHardware:
             payloads = self._drain()
             if not payloads:
                 return 0
-            take, t = self._take, self.plant._t
+            t = self.plant._t
             for payload in payloads:
                 self.received += 1
                 if payload.__class__ is _Message:  # a drive profile's frame (DirectPort.frame)
@@ -213,7 +213,7 @@ class VirtualHardware:
                         if out:
                             self._drive_frames(out)
                 else:
-                    take(payload, t)
+                    self._take(payload, t)  # (a method call, not a bound method held: no object made)
             return len(payloads)
         n = 0
         take = self.receive
@@ -509,10 +509,9 @@ class VirtualHardware:
         """The motor drive node's frames, sent now (on a direct port handed over as they are); returns them."""
         bus = self.bus
         if self.direct and self.tap is None and not self.record:  # the bench's hot path
-            hand = bus.frame
             for msg in frames:
                 self.sent_drive += 1
-                hand(msg)
+                bus.frame(msg)
             return frames
         for msg in frames:
             self.sent_drive += 1

@@ -238,7 +238,8 @@ class ODriveNode(DriveNode):
         w = core.w
         if w == w:
             enc = core.encoder
-            out.append(frame(self._enc_id, self._pack_enc(enc.count / enc.cpr, w / TURN)))
+            h = enc._history  # (Encoder.count, inline: every period)
+            out.append(frame(self._enc_id, self._pack_enc((h[-1] if h else 0) / enc.cpr, w / TURN)))
         return out
 
     def heartbeat(self) -> can.Message:
