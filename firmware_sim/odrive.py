@@ -56,6 +56,7 @@ NAN = math.nan
 _ENABLED, _FAULT, _DISABLED = DriverState.ENABLED, DriverState.FAULT, DriverState.DISABLED
 _RELEASE = ClutchMode.RELEASE
 _REQ_NONE = DriverRequest.NONE
+_CLOSED_LOOP, _IDLE = int(AxisState.CLOSED_LOOP_CONTROL), int(AxisState.IDLE)  # (the Heartbeat's, every period)
 # the core's faults as ODrive error bits (a scenario's driver_fault injections on MotorDriver act through it)
 BITS = {MotorFault.CMD_TIMEOUT: AxisError.WATCHDOG_TIMER_EXPIRED, MotorFault.OVERSPEED:
         AxisError.VELOCITY_LIMIT_VIOLATION, MotorFault.OVERCURRENT: AxisError.CURRENT_LIMIT_VIOLATION,
@@ -243,4 +244,8 @@ class ODriveNode(DriveNode):
         return out
 
     def heartbeat(self) -> can.Message:
-        return frame(self._hb_id, self._pack_hb(self.axis_error, int(self.state), int(self.procedure_result), 0))
+        # axis_error and state, inline (the heartbeat goes out every period at heartbeat_rate 1 ms)
+        st = self.core.state
+        error = (self._core_bit if st == _FAULT else 0) | self.disarm_reason
+        return frame(self._hb_id, self._pack_hb(error, _CLOSED_LOOP if st == _ENABLED else _IDLE,
+                                                int(self.procedure_result), 0))
