@@ -55,6 +55,8 @@ from hil.protocol.odrive import (
 NAN = math.nan
 _ENABLED, _FAULT, _DISABLED = DriverState.ENABLED, DriverState.FAULT, DriverState.DISABLED
 _RELEASE = ClutchMode.RELEASE
+_REQ_NONE = DriverRequest.NONE
+_CLOSED_LOOP, _IDLE = int(AxisState.CLOSED_LOOP_CONTROL), int(AxisState.IDLE)  # (the Heartbeat's, every period)
 # the core's faults as ODrive error bits (a scenario's driver_fault injections on MotorDriver act through it)
 BITS = {MotorFault.CMD_TIMEOUT: AxisError.WATCHDOG_TIMER_EXPIRED, MotorFault.OVERSPEED:
         AxisError.VELOCITY_LIMIT_VIOLATION, MotorFault.OVERCURRENT: AxisError.CURRENT_LIMIT_VIOLATION,
@@ -215,7 +217,7 @@ class ODriveNode(DriveNode):
         core = self.core
         if not core.powered:
             return ()
-        if core.last_request == DriverRequest.NONE and core.state == _DISABLED:  # the core booted (a restart
+        if core.last_request == _REQ_NONE and core.state == _DISABLED:  # the core booted (a restart
             self._boot(t)  # fault's power off / on): the axis boots with it, IDLE, no error, its watchdog anew
         self._k += 1
         if t - self.t_fed >= self.watchdog_timeout - EPS_T and not self.disarm_reason & AxisError.WATCHDOG_TIMER_EXPIRED:
@@ -237,8 +239,13 @@ class ODriveNode(DriveNode):
         w = core.w
         if w == w:
             enc = core.encoder
-            out.append(frame(self._enc_id, self._pack_enc(enc.count / enc.cpr, w / TURN)))
+            h = enc._history  # (Encoder.count, inline: every period)
+            out.append(frame(self._enc_id, self._pack_enc((h[-1] if h else 0) / enc.cpr, w / TURN)))
         return out
 
     def heartbeat(self) -> can.Message:
-        return frame(self._hb_id, self._pack_hb(self.axis_error, int(self.state), int(self.procedure_result), 0))
+        # axis_error and state, inline (the heartbeat goes out every period at heartbeat_rate 1 ms)
+        st = self.core.state
+        error = (self._core_bit if st == _FAULT else 0) | self.disarm_reason
+        return frame(self._hb_id, self._pack_hb(error, _CLOSED_LOOP if st == _ENABLED else _IDLE,
+                                                int(self.procedure_result), 0))

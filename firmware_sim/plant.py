@@ -83,6 +83,15 @@ class VirtualPlant:
         self.load = load if load is not None else (lambda t: 0.0)
         self.cycle = 0
         self._t = 0.0
+        # the time of a period boundary is round(cycle * period, 12) (the form of a scenario's times); with
+        # period = 1 / rate, rate dividing 10^12, that is cycle / rate: the decimal cycle / rate has at most 12
+        # places and cycle * period is within 1e-12 * 0.22 of it up to 1000 s (so round() gives that decimal's
+        # float, which the division gives too). round() with digits costs about 1 us a period (a decimal
+        # conversion); past 1000 s, or another period, it is used as it is.
+        rate = round(1.0 / self.period)
+        exact = rate >= 1 and 1.0 / rate == self.period and 10**12 % rate == 0
+        self._rate = rate if exact else 1
+        self._exact_cycles = 1000 * rate if exact else -1
         self.coil_open = False
         self._first = -(10**9)  # the first period of the block of load samples held (none yet)
         self._l0: list = []
@@ -154,12 +163,20 @@ class VirtualPlant:
         """One period: motor torque and coil current setpoints held (zero-order hold, as a driver's
         command register), the load linear between the period's start and (just before) its end, so a
         load step on a period boundary acts from that boundary on (as hil simulate samples it)."""
-        T_L0, T_L1 = self._loads(self.cycle)
+        cycle = self.cycle
+        k = cycle - self._first
+        if 0 <= k < self.BLOCK:  # (_loads' held block, inline: every period)
+            T_L0, T_L1 = self._l0[k], self._l1[k]
+        else:
+            T_L0, T_L1 = self._loads(cycle)
         heat = self.heat
         if self.drifts or heat is not None:  # the law at the period's start, held over it
-            c, f = self.drift_scales(self._t) if self.drifts else (1.0, 1.0)
-            if heat is not None:
-                c *= heat.law_scale(self.T_clutch)
+            if not self.drifts:
+                c, f = heat.law_scale(self.T_clutch), 1.0  # (the heat alone: 1.0 * k is k)
+            else:
+                c, f = self.drift_scales(self._t)
+                if heat is not None:
+                    c *= heat.law_scale(self.T_clutch)
             a = self._applied
             if abs(c - a[0]) > 1e-6 * a[0] or f != a[1]:  # (a law moved by < 1e-6 by the heat: kept)
                 self.integ.set_scales(c, f)
@@ -181,8 +198,8 @@ class VirtualPlant:
         self._xl = xl
         if heat is not None:  # the period's slip heat, booked by the integrator, warms the clutch
             self.T_clutch = self._heat_step(self.T_clutch, (xl[_WC] - W0) / self.period)
-        self.cycle += 1
-        self._t = round(self.cycle * self.period, 12)
+        self.cycle = cycle = self.cycle + 1
+        self._t = cycle / self._rate if cycle <= self._exact_cycles else round(cycle * self.period, 12)
 
     # --- what the sensors see ---------------------------------------------------------------------
     @property
@@ -219,6 +236,13 @@ class VirtualPlant:
     @property
     def i_clutch(self) -> float:
         return self._xl[_I]
+
+    def sensors(self) -> tuple[float, float, float, float, float]:
+        """(th_m, tau_m, i_clutch, th_f, th_o) now: what the drivers and the encoder node read after a period,
+        in one call (the properties above, five calls a period otherwise)."""
+        xl = self._xl
+        th_f = xl[_TF]
+        return xl[_TM], xl[_TAU], xl[_I], th_f, self._a * xl[_TM] + self._b * th_f
 
     def truth(self) -> Truth:
         x = self.x
