@@ -38,6 +38,7 @@ predictive strategy chatter between its coupling bounds at twice the ClutchFb pe
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from typing import Callable
 
@@ -56,6 +57,7 @@ BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations 
 _TOL_SCALE = 1 + BOUND_TOL
 _add = np.add
 _torque_limit = eq.torque_limit
+_tanh = math.tanh
 FLOAT = eq.FLOAT
 MAX_AGE_CYCLES = 64  # the longest coil-current age carried forward (ClutchFb's 10 ms period: 10 at 1 kHz)
 
@@ -92,6 +94,10 @@ class Predictive(Strategy):
         # the solver's buffers (bound once to its function, never replaced) read and copied as memoryviews:
         # Python floats without numpy's scalar boxing
         self._U_new, self._U, self._kkt = (memoryview(v) for v in (self.solver.U_new, self.solver.U, self.solver.kkt))
+        # the QP's fixed parameters P[0:7] and its state x0 each written by one struct call (exact doubles: the
+        # bits numpy's item assignment stores, without a numpy call per item)
+        self._put_P, self._P_mv = struct.Struct("7d").pack_into, memoryview(self.solver.P)
+        self._put_x0, self._x0_mv = struct.Struct(f"{lay.nx}d").pack_into, memoryview(self.solver.x0)
         self.a, self.i_max = p.a, p.i_max
         self.reset()
 
@@ -179,14 +185,14 @@ class Predictive(Strategy):
         T_hat = est.T_hat  # applied() below changes only the torque acting: T_hat holds for the Command
         tau_prev = self.tau_prev
         c_lo, c_hi = self.c_lo, self.c_hi
-        P = sol.P
-        P[0] = T_hat
-        P[1] = est.feedforward(w_m, False)
-        P[2] = self.c_ref
-        P[3] = tau_prev
-        P[4] = self.c_prev
-        P[5] = c_lo
-        P[6] = c_hi
+        # T_hat, the quasi-stationary torque (est.feedforward(w_m, False) inlined), the reference coupling, the
+        # applied command of the last cycle, the coupling bounds
+        ep = est.p
+        tau_e = T_hat + est.F
+        loss, sg_m = 1.0 - ep.eta, _tanh(w_m / ep.w_eps)  # the mesh loss at w_m (est.applied's too, below)
+        k = loss * sg_m  # common.motor_torque_for
+        self._put_P(self._P_mv, 0, T_hat, tau_e / (1.0 - k) if tau_e >= 0.0 else tau_e / (1.0 + k), self.c_ref,
+                    tau_prev, self.c_prev, c_lo, c_hi)
         # integral action on the reference (offset-free despite model mismatch, e.g. a stuck friction
         # clutch): integrate e only near the reference and while the torque is not at its limit
         e = est.e
@@ -202,13 +208,11 @@ class Predictive(Strategy):
             else:
                 self._P_ref[:] = preview[self._stage_ends]
         elif dw is not None:
+            P = sol.P
             for k in range(self.N):
                 P[7 + k] = w + r_int + dw * self.stage * (k + 1)
         else:
-            P[7:] = w + r_int
-        x0 = sol.x0
-        x0[0] = w_m
-        x0[1] = w_f
+            sol.P[7:] = w + r_int
         lag = self.lag
         if lag:  # the coupling acting now, kept in the model's range (a near-stuck friction clutch
             # realises a huge T_cap / |s|, far stiffer than the prediction's stage integration allows)
@@ -219,7 +223,9 @@ class Predictive(Strategy):
             c_act = self.cmap.coupling_of(i, slip)
             if not c_act >= self.c_act_lo:  # also NaN (no valid current measurement): the applied one
                 c_act = self.c_act_lo if c_act < self.c_act_lo else self.c_prev
-            x0[2] = self.c_act_hi if c_act > self.c_act_hi else c_act
+            self._put_x0(self._x0_mv, 0, w_m, w_f, self.c_act_hi if c_act > self.c_act_hi else c_act)
+        else:
+            self._put_x0(self._x0_mv, 0, w_m, w_f)
         kkt = self._kkt
         kkt[0] = NAN
         clock = self.clock
@@ -256,7 +262,9 @@ class Predictive(Strategy):
             else:
                 self._warm_from(tau_fb, c_fb)
             tau, c = tau_fb, c_fb
-        est.applied(tau, w_m, lim)
+        # est.applied(tau, w_m, lim) inlined: the torque after mesh losses acting over the coming period
+        ta = lim if tau > lim else (-lim if tau < -lim else tau)
+        est.tau_e = ta - loss * abs(ta) * sg_m  # equations.effective_torque
         self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
         if lag:
             self._asked.append((c, slip))  # this cycle's current setpoint: computed when needed (_coil_now)

@@ -105,6 +105,7 @@ class Service:
         self.ctrl = Controller(cfg, self.p, period, reference, strategy=strategy,
                                clock=perf if self.mode == "wall" else None)
         self.open_loop = self.ctrl.open_loop
+        self._heat = self.ctrl.heat  # the clutch heat estimate (None: clutch_heat off), observed every cycle
         # SupervisorRef is obeyed only with the supervisor as the reference source (`hil run --supervisor`)
         self.supervisor_source = isinstance(reference, SupervisorReference)
         self.supervisor_mode = reference.mode if self.supervisor_source else None  # "watch" | "hold" | None
@@ -323,7 +324,8 @@ class Service:
         self.cycle_no = cycle
         self.t = t = round(cycle * self.period, 12)
         self.h, self.fb = self.mon.observe(cycle)
-        self.ctrl.observe(self.mon.estimator.meas or self.fb)  # the clutch heat from the frames' values, every cycle
+        if self._heat is not None:  # the clutch heat from the frames' values, every cycle (ctrl.observe inlined)
+            self._heat.observe(self.mon.estimator.meas or self.fb)
         t1 = perf()
         # monitor + update
         self._monitor(cycle, late, tick)
@@ -387,7 +389,7 @@ class Service:
             else:
                 trip = ready
         if trip is None:
-            trip = safety.drive_check(st, h, cycle, self.en, self.lim, self.ctrl.heat_cause())
+            trip = safety.drive_check(st, h, cycle, self.en, self.lim, self._heat.over if self._heat is not None else "")
         if trip is not None:
             self._trip(trip)
 
