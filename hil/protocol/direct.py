@@ -23,7 +23,7 @@ message, and a lockstep run through this pair against the same run through frame
 from __future__ import annotations
 
 from collections import deque
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from hil.protocol.codec import Codec, get_codec
 from hil.protocol.errors import ProtocolError
@@ -81,6 +81,13 @@ class DirectPort:
         a profile's frames are not drive.dbc's payloads, and their own codec (canopen's, ODrive's) decodes them."""
         self._out(msg)
         self.sent += 1
+
+    def frames(self, msgs: Sequence[Any]) -> None:
+        """``frame`` for each of ``msgs`` in order (a profile's frames of one cycle: one call)."""
+        out = self._out
+        for msg in msgs:
+            out(msg)
+        self.sent += len(msgs)
 
     def sender(self, cls: type) -> Callable[[Any], Any]:
         """``send`` bound to the message of payload class ``cls`` (ProtocolError now if this end does not send

@@ -67,6 +67,11 @@ from hil.protocol.profile import FrameUse, MotorProfile, frame
 
 log = logging.getLogger("hil.service")
 WATCHDOG = int(AxisError.WATCHDOG_TIMER_EXPIRED)
+# the members the per-cycle paths compare with, looked up once (an enum member's lookup is a Python call in 3.11)
+_IDLE, _CLOSED_LOOP = AxisState.IDLE, AxisState.CLOSED_LOOP_CONTROL
+_ENABLE, _TORQUE = DriverRequest.ENABLE, MotorMode.TORQUE
+_ENABLED, _READY, _DISABLED, _FAULT = DriverState.ENABLED, DriverState.READY, DriverState.DISABLED, DriverState.FAULT
+_NO_FAULT, _INTERNAL = MotorFault.NONE, MotorFault.INTERNAL
 
 NAN = math.nan
 RX = ("Heartbeat", "Get_Encoder_Estimates", "Get_Torques")  # what the service takes from the axis
@@ -214,8 +219,8 @@ class ODriveProfile(MotorProfile):
         self._runs_since_hb = 0
         # the axis watchdog runs in IDLE too (the native drive's command timeout only while ENABLED): expired
         # while the axis was idle and the service wants no torque, it is cleared here, not a fault
-        idle_wd = error == WATCHDOG and state == AxisState.IDLE and self._request != DriverRequest.ENABLE \
-            and self.axis_state == AxisState.IDLE and not (self.axis_error and not self.idle_watchdog)
+        idle_wd = error == WATCHDOG and state == _IDLE and self._request != _ENABLE \
+            and self.axis_state == _IDLE and not (self.axis_error and not self.idle_watchdog)
         if idle_wd and not self.idle_watchdog:
             log.info("ODrive node %d: the axis watchdog expired while idle (no frame of this controller reached it "
                      "for its watchdog_timeout): Clear_Errors", self.node_id)
@@ -244,18 +249,20 @@ class ODriveProfile(MotorProfile):
     def drive_state(self) -> tuple[DriverState, MotorFault]:
         """The latest heartbeat as the service's (DriverState, MotorFault)."""
         if self.axis_error and not self.idle_watchdog:
-            return DriverState.FAULT, fault_of(self.axis_error)
-        if self.axis_state == AxisState.CLOSED_LOOP_CONTROL and self.setup_lost:
-            return DriverState.FAULT, MotorFault.INTERNAL  # armed, not by this controller since it came back
-        if self.axis_state == AxisState.CLOSED_LOOP_CONTROL:
-            return DriverState.ENABLED, MotorFault.NONE
-        if self.axis_state == AxisState.IDLE and self.modes_sent:
-            return DriverState.READY, MotorFault.NONE
-        return DriverState.DISABLED, MotorFault.NONE
+            return _FAULT, fault_of(self.axis_error)
+        st = self.axis_state
+        if st == _CLOSED_LOOP:
+            if self.setup_lost:
+                return _FAULT, _INTERNAL  # armed, not by this controller since it came back
+            return _ENABLED, _NO_FAULT
+        if st == _IDLE and self.modes_sent:
+            return _READY, _NO_FAULT
+        return _DISABLED, _NO_FAULT
 
     # --- frames out --------------------------------------------------------------------------------
     def write(self, cycle: int, request: DriverRequest, mode: MotorMode, tau_m: float) -> Sequence[can.Message]:
-        self.tick(cycle)
+        self.cycle = cycle  # tick(cycle), inlined
+        self._runs_since_hb += 1
         out = []
         if self.idle_watchdog and cycle >= self._clear_due:
             out.append(self._clear)  # again after a heartbeat period, until a heartbeat shows it cleared
@@ -300,7 +307,7 @@ class ODriveProfile(MotorProfile):
                                 "ESTOP_REQUESTED, latched until the reset's Clear_Errors", self.node_id)
         else:
             self._estopped = False
-        tau = tau_m if mode == MotorMode.TORQUE and tau_m == tau_m else 0.0
+        tau = tau_m if mode == _TORQUE and tau_m == tau_m else 0.0
         torque = frame(self._torque_id, self._torque(tau))
         if not out:
             return (torque,)

@@ -76,14 +76,10 @@ class Learner:
                 buf.set_res(i, memoryview(a))
             self._calls.append((buf, trig))
         self._k = 0
+        self.act = self._sets[0][2]  # (delivered motor torque, coil current) now, as the learner carries them
         self.factors = [1.0] * na  # the last estimate: kept over a restart
         self.started = False
         self.resets = 0
-
-    @property
-    def act(self) -> np.ndarray:
-        """(delivered motor torque, coil current) now, as the learner carries them."""
-        return self._sets[self._k][2]
 
     def start(self, chans: Sequence[Any], pll: Sequence[bool], load0_var: float, w: tuple[float, float, float],
               reported: tuple[float, float, float], act: np.ndarray) -> None:
@@ -101,6 +97,7 @@ class Learner:
         k = self._k
         self._calls[k][1]()
         self._k = k ^ 1
+        self.act = self._sets[k ^ 1][2]  # an attribute, not a property: read every cycle
         n0, n1, n2 = self.nu.tolist()
         return abs(n0) > limit or abs(n1) > limit or abs(n2) > limit
 

@@ -208,13 +208,23 @@ class Link:
             route = self.route
             for payload in self._drain():
                 cls = payload.__class__
-                if cls is Sync:
-                    self._sync(payload, 0.0)
+                if cls is Sync:  # _sync(payload, 0.0) inline
+                    if self.lockstep:
+                        prev = self.sync_cycle
+                        if self.sync_new:
+                            self.syncs_skipped += 1
+                        self.sync_cycle = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
+                        self.sync_new = True
+                        self.sync_ts = 0.0
                 elif cls is can.Message:  # a profile's frame (DirectPort.frame)
                     if payload.arbitration_id in self._eids:
                         self._take_encoder_drive(payload)
-                    else:
-                        self._take_profile(payload)
+                    else:  # _take_profile() inline: its MotorFb, if it carries one, takes MotorFb's route
+                        fb = self.profile.take(payload)
+                        if fb is not None:
+                            handler = route.get(MotorFb)
+                            if handler is not None:
+                                handler(fb)
                 else:
                     handler = route.get(cls)
                     if handler is not None:
@@ -366,8 +376,12 @@ class Link:
                 send(frame)
         if self.profile is not None:  # the motor drive's frames of the cycle, before the DriveCmd that closes it
             self.profile.service_fault = fault
-            for msg in self.profile.write(cycle, requests[0], motor_mode, tau_m):
-                self.send_frame(msg)
+            msgs = self.profile.write(cycle, requests[0], motor_mode, tau_m)
+            if self.direct:  # send_frame() inline: handed over in one call
+                self.bus.frames(msgs)
+            else:
+                for msg in msgs:
+                    self.send_frame(msg)
         if self.encoder_drive is not None:  # its SYNC, if it sends one (never a command)
             for msg in self.encoder_drive.write(cycle):
                 self.send_frame(msg)

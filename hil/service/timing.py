@@ -6,11 +6,13 @@ computed outside the hot path, for the periodic log line, the telemetry and the 
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 
 PHASES = ("read", "update", "write", "late")
+_STRIDE = 8 * len(PHASES)  # bytes of one cycle's samples
 
 
 @dataclass(frozen=True)
@@ -27,17 +29,16 @@ class Summary:
 class CycleTimes:
     def __init__(self, capacity: int = 1 << 16):
         self.capacity = capacity
-        self.data = np.zeros((len(PHASES), capacity))
-        self._rows = tuple(memoryview(r) for r in self.data)  # each phase's row, written per cycle (no numpy call)
+        # a cycle's four samples side by side, written by one struct call (no numpy call); ``data`` is its
+        # transposed view: a row per phase
+        self._samples = np.zeros((capacity, len(PHASES)))
+        self.data = self._samples.T
+        self._put = struct.Struct(f"{len(PHASES)}d").pack_into
+        self._buf = memoryview(self._samples).cast("B")
         self.count = 0  # total cycles recorded (the arrays keep the last `capacity`)
 
     def record(self, read: float, update: float, write: float, late: float) -> None:
-        k = self.count % self.capacity
-        r0, r1, r2, r3 = self._rows
-        r0[k] = read
-        r1[k] = update
-        r2[k] = write
-        r3[k] = late
+        self._put(self._buf, (self.count % self.capacity) * _STRIDE, read, update, write, late)
         self.count += 1
 
     def _window(self, last: int | None) -> np.ndarray:
