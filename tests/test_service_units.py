@@ -21,7 +21,7 @@ from hil.service.notify import Notifier
 from hil.service.reference import ConstantReference, ScenarioReference
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import COLUMNS, CsvTelemetry, MemoryTelemetry
-from hil.service.timing import CycleTimes
+from hil.service.timing import CycleTimes, exact_time_divisor
 
 
 class FakeTime:
@@ -123,6 +123,19 @@ def test_cycle_times_summary_and_ring_buffer():
     assert s["cycle"].median == pytest.approx(np.median([1e-6 * (k % 100) + 5e-6 for k in range(500, 1500)]))
     assert ct.summary(last=10)["read"].n == 10
     assert "overruns 7" in ct.report(7)
+
+
+def test_service_time_by_division_is_round_12_bit_for_bit():
+    """Fact: the service's time of a cycle, cycle / R over the cycles exact_time_divisor gives, is the
+    round(cycle * period, 12) it replaces bit for bit (1 kHz: every 7th cycle up to the bound and the last
+    ones before it), and a period with no such R (1/3000 s: no 12-digit decimal) keeps round()."""
+    R, end = exact_time_divisor(0.001)
+    assert (R, end) == (1000, 2_048_000)
+    cycles = [*range(0, end, 7), *range(end - 2000, end)]
+    assert all((c / R).hex() == round(c * 0.001, 12).hex() for c in cycles)
+    R2, end2 = exact_time_divisor(0.0005)
+    assert all(c / R2 == round(c * 0.0005, 12) for c in range(0, end2, 997))
+    assert exact_time_divisor(1.0 / 3000) == (0, 0) and exact_time_divisor(0.0) == (0, 0)
 
 
 # --- state machine ------------------------------------------------------------------------------------

@@ -63,7 +63,7 @@ from hil.service.reset import ResetProcedure, drive_setup
 from hil.service.speeds import make_encoder_drive, open_drives, speed_routes
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import CycleRecorder, MeasuredTerms, NullTelemetry, TelemetrySink, command_columns
-from hil.service.timing import CycleTimes, RateWatch
+from hil.service.timing import CycleTimes, RateWatch, exact_time_divisor
 
 log = logging.getLogger("hil.service")
 
@@ -104,8 +104,7 @@ class Service:
         self.p = Params.from_config(cfg)
         self.ctrl = Controller(cfg, self.p, period, reference, strategy=strategy,
                                clock=perf if self.mode == "wall" else None)
-        self.open_loop = self.ctrl.open_loop
-        self._heat = self.ctrl.heat  # the clutch heat estimate (None: clutch_heat off), observed every cycle
+        self.open_loop, self._heat = self.ctrl.open_loop, self.ctrl.heat  # the heat (None: off): observed per cycle
         # SupervisorRef is obeyed only with the supervisor as the reference source (`hil run --supervisor`)
         self.supervisor_source = isinstance(reference, SupervisorReference)
         self.supervisor_mode = reference.mode if self.supervisor_source else None  # "watch" | "hold" | None
@@ -151,6 +150,7 @@ class Service:
         self.first_cycle: int | None = None  # cycle_no of the first cycle run (a duration counts from it)
         self.t = 0.0
         self.cycles_run = 0
+        self._t_div, self._t_end = exact_time_divisor(period)  # t = round(cycle * period, 12), exactly, cheaply
         self.overruns = 0
         self.late_wakeups = 0  # wall clock: wake-ups at least one period late (skipped ahead, not faults)
         self.tau_out = 0.0  # torque sent in the last DriveCmd
@@ -322,7 +322,7 @@ class Service:
         if self.first_cycle is None:
             self.first_cycle = cycle
         self.cycle_no = cycle
-        self.t = t = round(cycle * self.period, 12)
+        self.t = t = cycle / self._t_div if 0 <= cycle < self._t_end else round(cycle * self.period, 12)
         self.h, self.fb = self.mon.observe(cycle)
         if self._heat is not None:  # the clutch heat from the frames' values, every cycle (ctrl.observe inlined)
             self._heat.observe(self.mon.estimator.meas or self.fb)
