@@ -6,11 +6,13 @@ computed outside the hot path, for the periodic log line, the telemetry and the 
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 
 PHASES = ("read", "update", "write", "late")
+_STRIDE = 8 * len(PHASES)  # bytes of one cycle's samples
 
 
 @dataclass(frozen=True)
@@ -27,17 +29,16 @@ class Summary:
 class CycleTimes:
     def __init__(self, capacity: int = 1 << 16):
         self.capacity = capacity
-        self.data = np.zeros((len(PHASES), capacity))
-        self._rows = tuple(memoryview(r) for r in self.data)  # each phase's row, written per cycle (no numpy call)
+        # a cycle's four samples side by side, written by one struct call (no numpy call); ``data`` is its
+        # transposed view: a row per phase
+        self._samples = np.zeros((capacity, len(PHASES)))
+        self.data = self._samples.T
+        self._put = struct.Struct(f"{len(PHASES)}d").pack_into
+        self._buf = memoryview(self._samples).cast("B")
         self.count = 0  # total cycles recorded (the arrays keep the last `capacity`)
 
     def record(self, read: float, update: float, write: float, late: float) -> None:
-        k = self.count % self.capacity
-        r0, r1, r2, r3 = self._rows
-        r0[k] = read
-        r1[k] = update
-        r2[k] = write
-        r3[k] = late
+        self._put(self._buf, (self.count % self.capacity) * _STRIDE, read, update, write, late)
         self.count += 1
 
     def _window(self, last: int | None) -> np.ndarray:
@@ -136,3 +137,19 @@ class RateWatch:
         return (f"rate: degraded (over {self.fraction * 100:g} % of the periods skipped) in {self.degraded_windows} "
                 f"of {self.windows} windows of {self.window * period:g} s; worst window {self.worst * 100:.1f} % "
                 f"skipped, all windows {self.skipped / self.periods * 100:.1f} %")
+
+
+def exact_time_divisor(period: float) -> tuple[int, int]:
+    """(R, end): for 0 <= cycle < end, ``cycle / R`` is ``round(cycle * period, 12)`` bit for bit, without
+    round()'s decimal conversion (about 2 300 machine instructions a call); (0, 0) when no R does.
+
+    Why: with period the double nearest 1/R and R dividing 10**12, cycle / R is a decimal of at most 12
+    fraction digits, and cycle * period lies within half an ulp of the product plus cycle * ulp(period) / 2 of
+    it: under 3.5e-13 while the time is below 2048 s, less than the 5e-13 that round(x, 12) snaps to that
+    decimal; round() then returns the double nearest it, which the correctly rounded division gives too."""
+    if not period > 0.0:
+        return 0, 0
+    R = round(1.0 / period)
+    if R < 1 or 1.0 / R != period or 10 ** 12 % R:
+        return 0, 0
+    return R, 2048 * R
