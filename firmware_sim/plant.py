@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.clock import exact_time_divisor
 from hil.config import Config
 from hil.model import Integrator, Params
 from hil.model import equations as eq
@@ -83,15 +84,10 @@ class VirtualPlant:
         self.load = load if load is not None else (lambda t: 0.0)
         self.cycle = 0
         self._t = 0.0
-        # the time of a period boundary is round(cycle * period, 12) (the form of a scenario's times); with
-        # period = 1 / rate, rate dividing 10^12, that is cycle / rate: the decimal cycle / rate has at most 12
-        # places and cycle * period is within 1e-12 * 0.22 of it up to 1000 s (so round() gives that decimal's
-        # float, which the division gives too). round() with digits costs about 1 us a period (a decimal
-        # conversion); past 1000 s, or another period, it is used as it is.
-        rate = round(1.0 / self.period)
-        exact = rate >= 1 and 1.0 / rate == self.period and 10**12 % rate == 0
-        self._rate = rate if exact else 1
-        self._exact_cycles = 1000 * rate if exact else -1
+        # the time of a period boundary is round(cycle * period, 12) (the form of a scenario's times), for the
+        # periods 1 / rate (rate dividing 10^12) by one division (hil.clock.exact_time_divisor: round() with
+        # digits costs about 1 us a period, a decimal conversion); otherwise round() as it is
+        self._rate, self._exact_end = exact_time_divisor(self.period)
         self.coil_open = False
         self._first = -(10**9)  # the first period of the block of load samples held (none yet)
         self._l0: list = []
@@ -199,7 +195,7 @@ class VirtualPlant:
         if heat is not None:  # the period's slip heat, booked by the integrator, warms the clutch
             self.T_clutch = self._heat_step(self.T_clutch, (xl[_WC] - W0) / self.period)
         self.cycle = cycle = self.cycle + 1
-        self._t = cycle / self._rate if cycle <= self._exact_cycles else round(cycle * self.period, 12)
+        self._t = cycle / self._rate if cycle < self._exact_end else round(cycle * self.period, 12)
 
     # --- what the sensors see ---------------------------------------------------------------------
     @property

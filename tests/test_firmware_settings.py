@@ -159,13 +159,13 @@ def test_encoder_estimate_is_the_quantised_mean_speed():
 @pytest.mark.parametrize("rate", [1000, 800, 4000, 3000])
 def test_plant_time_is_the_rounded_period_boundary(rate):
     """Fact: the plant's time after period k is round(k * period, 12), the float a scenario's time of that
-    boundary reads as, bit for bit: at a rate dividing 10^12 it is computed as k / rate (the same float up to
-    1000 s), past 1000 s and at any other rate (3000 Hz) with round() itself."""
+    boundary reads as, bit for bit: at a rate dividing 10^12 it is computed as k / rate (the same float below
+    2048 s, hil.clock.exact_time_divisor), from there and at any other rate (3000 Hz) with round() itself."""
     cfg = load_config(config_path("paper-viscous"))
     period = 1.0 / rate
     plant = VirtualPlant(cfg, period, compile=False)
     rng = np.random.default_rng(7)
-    ks = [0, 1, 2, 999, 1000 * rate - 1, 1000 * rate, 1000 * rate + 1] + rng.integers(0, 1100 * rate, 40).tolist()
+    ks = [0, 1, 2, 999, 2048 * rate - 2, 2048 * rate - 1, 2048 * rate] + rng.integers(0, 2100 * rate, 40).tolist()
     for k in ks:
         plant.cycle = k
         plant.step(0.0, 0.0)

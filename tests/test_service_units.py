@@ -21,7 +21,8 @@ from hil.service.notify import Notifier
 from hil.service.reference import ConstantReference, ScenarioReference
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import COLUMNS, CsvTelemetry, MemoryTelemetry
-from hil.service.timing import CycleTimes, exact_time_divisor
+from hil.clock import exact_time_divisor
+from hil.service.timing import CycleTimes
 
 
 class FakeTime:

@@ -50,7 +50,7 @@ from hil.protocol.fit import reference_problems
 from hil.protocol.messages import ClutchMode, DriverState, MotorMode, SupervisorRef, SupervisorRequest
 from hil.protocol.profile import ProfileIO, make_profile, with_error_column
 from hil.service import loops, safety
-from hil.clock import Tick
+from hil.clock import Tick, exact_time_divisor
 from hil.service.controller import Controller
 from hil.service.link import Link
 from hil.service.loops import RunSummary, StopFlag
@@ -63,7 +63,7 @@ from hil.service.reset import ResetProcedure, drive_setup
 from hil.service.speeds import make_encoder_drive, open_drives, speed_routes
 from hil.service.state import Fault, State, StateMachine
 from hil.service.telemetry import CycleRecorder, MeasuredTerms, NullTelemetry, TelemetrySink, command_columns
-from hil.service.timing import CycleTimes, RateWatch, exact_time_divisor
+from hil.service.timing import CycleTimes, RateWatch
 
 log = logging.getLogger("hil.service")
 

@@ -137,19 +137,3 @@ class RateWatch:
         return (f"rate: degraded (over {self.fraction * 100:g} % of the periods skipped) in {self.degraded_windows} "
                 f"of {self.windows} windows of {self.window * period:g} s; worst window {self.worst * 100:.1f} % "
                 f"skipped, all windows {self.skipped / self.periods * 100:.1f} %")
-
-
-def exact_time_divisor(period: float) -> tuple[int, int]:
-    """(R, end): for 0 <= cycle < end, ``cycle / R`` is ``round(cycle * period, 12)`` bit for bit, without
-    round()'s decimal conversion (about 2 300 machine instructions a call); (0, 0) when no R does.
-
-    Why: with period the double nearest 1/R and R dividing 10**12, cycle / R is a decimal of at most 12
-    fraction digits, and cycle * period lies within half an ulp of the product plus cycle * ulp(period) / 2 of
-    it: under 3.5e-13 while the time is below 2048 s, less than the 5e-13 that round(x, 12) snaps to that
-    decimal; round() then returns the double nearest it, which the correctly rounded division gives too."""
-    if not period > 0.0:
-        return 0, 0
-    R = round(1.0 / period)
-    if R < 1 or 1.0 / R != period or 10 ** 12 % R:
-        return 0, 0
-    return R, 2048 * R
