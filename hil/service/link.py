@@ -208,14 +208,8 @@ class Link:
             route = self.route
             for payload in self._drain():
                 cls = payload.__class__
-                if cls is Sync:  # _sync(payload, 0.0) inline
-                    if self.lockstep:
-                        prev = self.sync_cycle
-                        if self.sync_new:
-                            self.syncs_skipped += 1
-                        self.sync_cycle = payload.cycle if prev is None else unwrap_cycle(prev, payload.cycle)
-                        self.sync_new = True
-                        self.sync_ts = 0.0
+                if cls is Sync:
+                    self._sync(payload, 0.0)
                 elif cls is can.Message:  # a profile's frame (DirectPort.frame)
                     if payload.arbitration_id in self._eids:
                         self._take_encoder_drive(payload)

@@ -164,21 +164,9 @@ class FeedbackMonitor:
     def observe(self, cycle: int) -> tuple[Health, Feedback]:
         """The cycle's freshness and Willis count, then its Health and the strategies' Feedback.
 
-        The 1 kHz path: refresh, willis_residual and health's case of every message heard, fresh and healthy
-        inlined (the same numbers, one call instead of six); any other case goes through health()."""
-        self.cycle = cycle  # refresh(cycle)
-        ws = self.w_supervisor
-        if ws is not None and ws.new:
-            ws.new = False
-            ws.fresh_cycle = cycle
-            ws.heard = True
-        for w in self.watches:
-            if w.new:
-                w.new = False
-                w.fresh_cycle = cycle
-                if not w.heard:
-                    w.heard = True
-                    self.heard_all = all(x.heard for x in self.watches)
+        The 1 kHz path: willis_residual and health's case of every message heard, fresh and healthy inlined
+        (the same numbers, two calls instead of six); any other case goes through health()."""
+        self.refresh(cycle)
         m, e, c = self.mfb, self.efb, self.cfb
         if m is None or e is None:
             residual = 0.0
