@@ -32,7 +32,7 @@ from hil.model import Params, equations as eq
 
 FLOAT = eq.FLOAT
 _tanh = math.tanh
-_torque_limit, _effective_torque = eq.torque_limit, eq.effective_torque
+_torque_limit, _effective_torque, _generalized_forces = eq.torque_limit, eq.effective_torque, eq.generalized_forces
 
 
 @dataclass(frozen=True)
@@ -141,16 +141,7 @@ class Estimator:
         self.w_m, self.w_f, self.w_o = w_m, w_f, w_o
         # F(w) = -(Q_m + Q_f + Q_o) with no motor, clutch or load torque: the modelled friction of the drive
         # referred to its total momentum
-        # equations.generalized_forces(p, FLOAT, w_m, w_f, 0, 0, 0) inlined, the same numbers: its zero torques'
-        # terms dropped where they change no bit (the speeds are finite here: the mesh term is +-0, x - 0 is x),
-        # kept where a zero's sign could (-T_L, + T_c)
-        p = self.p
-        w_eps = p.w_eps
-        w_o_model = p.a * w_m + p.b * w_f
-        sg_m = _tanh(w_m / w_eps)
-        q_m = 0.0 - p.b_m * w_m - p.T_dm * sg_m
-        q_f = -p.b_f * w_f - p.T_df * _tanh(w_f / w_eps)
-        q_o = -0.0 - p.b_o * w_o_model - p.T_do * _tanh(w_o_model / w_eps) + 0.0
+        q_m, q_f, q_o = _generalized_forces(self.p, FLOAT, w_m, w_f, 0.0, 0.0, 0.0)
         F = -(q_m + q_f + q_o)
         e = w_ref - w_o
         if not self.ready:

@@ -57,7 +57,6 @@ BOUND_TOL = 1e-5  # tolerance of the bound check (daqp accepts bound violations 
 _TOL_SCALE = 1 + BOUND_TOL
 _add = np.add
 _torque_limit = eq.torque_limit
-_tanh = math.tanh
 FLOAT = eq.FLOAT
 MAX_AGE_CYCLES = 64  # the longest coil-current age carried forward (ClutchFb's 10 ms period: 10 at 1 kHz)
 
@@ -185,14 +184,9 @@ class Predictive(Strategy):
         T_hat = est.T_hat  # applied() below changes only the torque acting: T_hat holds for the Command
         tau_prev = self.tau_prev
         c_lo, c_hi = self.c_lo, self.c_hi
-        # T_hat, the quasi-stationary torque (est.feedforward(w_m, False) inlined), the reference coupling, the
-        # applied command of the last cycle, the coupling bounds
-        ep = est.p
-        tau_e = T_hat + est.F
-        loss, sg_m = 1.0 - ep.eta, _tanh(w_m / ep.w_eps)  # the mesh loss at w_m (est.applied's too, below)
-        k = loss * sg_m  # common.motor_torque_for
-        self._put_P(self._P_mv, 0, T_hat, tau_e / (1.0 - k) if tau_e >= 0.0 else tau_e / (1.0 + k), self.c_ref,
-                    tau_prev, self.c_prev, c_lo, c_hi)
+        # T_hat, the quasi-stationary torque, the reference coupling, the applied command of the last cycle, the
+        # coupling bounds (one struct write)
+        self._put_P(self._P_mv, 0, T_hat, est.feedforward(w_m, False), self.c_ref, tau_prev, self.c_prev, c_lo, c_hi)
         # integral action on the reference (offset-free despite model mismatch, e.g. a stuck friction
         # clutch): integrate e only near the reference and while the torque is not at its limit
         e = est.e
@@ -262,9 +256,7 @@ class Predictive(Strategy):
             else:
                 self._warm_from(tau_fb, c_fb)
             tau, c = tau_fb, c_fb
-        # est.applied(tau, w_m, lim) inlined: the torque after mesh losses acting over the coming period
-        ta = lim if tau > lim else (-lim if tau < -lim else tau)
-        est.tau_e = ta - loss * abs(ta) * sg_m  # equations.effective_torque
+        est.applied(tau, w_m, lim)
         self.tau_prev, self.c_prev, self.lim_prev = tau, c, lim
         if lag:
             self._asked.append((c, slip))  # this cycle's current setpoint: computed when needed (_coil_now)

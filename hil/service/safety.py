@@ -105,12 +105,9 @@ def drive_check(st: State, h: Health, cycle: int, en: Enabling, lim: Limits, hea
         return Trip(Fault.STALE_FEEDBACK, h.stale)
     if h.supervisor and st == RUNNING:  # READY: a quiet supervisor stops nothing (nothing runs)
         return Trip(Fault.STALE_FEEDBACK, f"supervisor silent while running: {h.supervisor}")
-    if h.driver:
-        return Trip(Fault.DRIVER_FAULT, h.driver)
-    if not (st == RUNNING and not en.active and h.motor_state == ENABLED and h.clutch_state == ENABLED):
-        drv = driver_state_cause(st, h, cycle, en, lim)  # (running with both drivers ENABLED: none, no call)
-        if drv:
-            return Trip(Fault.DRIVER_FAULT, drv)
+    drv = h.driver or driver_state_cause(st, h, cycle, en, lim)
+    if drv:
+        return Trip(Fault.DRIVER_FAULT, drv)
     w_m = h.w_m
     if abs(w_m) > lim.w_trip:
         return Trip(Fault.OVERSPEED, f"|w_m| = {abs(w_m):.2f} rad/s > {lim.w_trip:.2f} rad/s "

@@ -93,28 +93,16 @@ class MeasuredTerms:
         self.dwf = 0.0
         self.wf_prev = NAN
         self.segments = eq.table_segments(p.table_x, p.table_y)  # the table's slopes formed once (1 kHz)
-        self.viscous = not self.friction and p.clutch == "viscous"
-        self._i, self._y = NAN, NAN  # the last current looked up and its table value (ClutchFb: every 10 cycles)
 
     def of(self, w_m: float, w_f: float, tau_m: float, i: float, s: float, T_L: float) -> tuple[float, ...]:
         """(T_c, E, P_motor, P_load, P_clutch, P_fw), nan where a measurement is missing."""
-        if self.viscous:  # clutch_torque's viscous law inlined, the table looked up again only for a new current
-            if i != i or s != s:
-                T_c = NAN
-            else:
-                if i != self._i:
-                    self._i = i
-                    self._y = eq.table_value(eq.FLOAT, self.p.table_x, self.p.table_y, i, self.segments)
-                T_c = self._y * s
-        else:
-            T_c = self.clutch_torque(i, s, w_m, w_f, tau_m, T_L)
+        T_c = self.clutch_torque(i, s, w_m, w_f, tau_m, T_L)
         if not (w_m == w_m and w_f == w_f):
             return T_c, NAN, NAN, NAN, NAN, NAN
         p = self.p
-        w_o = p.a * w_m + p.b * w_f  # Willis (equations.output_speed)
-        E = 0.5 * (p.J_m * w_m * w_m + p.J_f * w_f * w_f + p.J_o * w_o * w_o)  # equations.kinetic_energy
+        E = eq.kinetic_energy(p, w_m, w_f)
         P_motor = tau_m * w_m
-        P_load = T_L * w_o
+        P_load = T_L * eq.output_speed(p, w_m, w_f)
         P_clutch = (T_c if T_c == T_c else 0.0) * s
         wp = self.wf_prev
         if wp == wp:
