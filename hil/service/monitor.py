@@ -162,34 +162,11 @@ class FeedbackMonitor:
     # --- once per cycle -------------------------------------------------------------------------------
 
     def observe(self, cycle: int) -> tuple[Health, Feedback]:
-        """The cycle's freshness and Willis count, then its Health and the strategies' Feedback.
-
-        The 1 kHz path: willis_residual and health's case of every message heard, fresh and healthy inlined
-        (the same numbers, two calls instead of six); any other case goes through health()."""
+        """The cycle's freshness and Willis count, then its Health and the strategies' Feedback."""
         self.refresh(cycle)
-        m, e, c = self.mfb, self.efb, self.cfb
-        if m is None or e is None:
-            residual = 0.0
-        else:  # willis_residual()
-            r = e.w_o - (self.a * m.w_m + self.b * e.w_f)
-            residual = 0.0 if r != r or not abs(r) > self.willis_tolerance + 0.02 * abs(e.w_o) else r
-        self.willis_count = count = self.willis_count + 1 if residual else 0
-        wm, we, wc = self.w_motor, self.w_encoder, self.w_clutch
-        if (self.heard_all and c is not None and m is not None and e is not None
-                and cycle - wm.fresh_cycle < wm.limit and cycle - we.fresh_cycle < we.limit
-                and cycle - wc.fresh_cycle < wc.limit  # stale(): "" (every message heard)
-                and m.motor_state != FAULT and m.w_m == m.w_m and c.clutch_state != FAULT
-                and c.i_clutch == c.i_clutch and e.encoder_status == ENC_OK and e.w_f == e.w_f
-                and e.w_o == e.w_o  # driver_cause(): ""
-                and not self.e2e_recent and count < self.willis_cycles and not self.supervisor_watched):
-            ms, cs = m.motor_state, c.clutch_state
-            fm, fc = wm.fresh_cycle, wc.fresh_cycle
-            h = _tuple_new(Health, (cycle, "", "", "", "", bool(residual), "" if ms in UP and cs in UP
-                                    else self._not_ready("", ""), ms, cs, e.encoder_status, (), m.w_m, cycle - fm,
-                                    cycle - we.fresh_cycle, cycle - fc, fm, fc, self.e2e_failures, ""))
-        else:
-            h = self.health(cycle, residual)
-        return h, self.estimator.feedback(self, cycle)
+        residual = self.willis_residual()
+        self.willis_count = self.willis_count + 1 if residual else 0
+        return self.health(cycle, residual), self.estimator.feedback(self, cycle)
 
     def feedback(self, cycle: int) -> Feedback:
         """The strategies' Feedback at ``cycle`` from the latest frames (the estimator's)."""
