@@ -11,6 +11,16 @@ per process (removed at exit) with one warning line, so the process runs but com
 with no writable temp folder either, ``CompileError`` (the callers evaluate in process, or refuse in one
 line where compiling was required). ``hil build`` fills the cache ahead; ``builds()`` says what was built.
 
+Instruction set: on an x86-64 CPU with the x86-64-v3 features (AVX2, FMA, BMI1/2, ...: every x86-64 server
+and desktop CPU since about 2015) a function is compiled with ``-march=x86-64-v3 -ffp-contract=off``, else
+for the plain x86-64 baseline (``HIL_ISA=portable`` asks for the baseline everywhere). The level is part of
+the cache key, so a file built for v3 and copied to a CPU without it is never loaded there (no SIGILL: that
+CPU looks for the baseline file; ``HIL_ISA=portable hil build`` fills a cache to copy to other machines). A
+compiler that refuses the flags (gcc before 11) builds the baseline. ``-ffp-contract=off`` keeps a*b+c two
+roundings, as the baseline computes it, so both builds give the same numbers bit for bit (exp6 and the load
+pulses, 5 configs x 4 strategies: every telemetry column's hash the same; tests/test_deploy.py holds the
+model's substep to it); the gain is the wider instructions.
+
 Threads: a generated function that calls a function with memory of its own (such as a CasADi QP plugin;
 the predictive step calls daqp from its own C instead, hil/control/rti_ws.c, with no state between calls)
 keeps that memory in static arrays, checked out per call. It is generated with CasADi's
@@ -29,6 +39,7 @@ import atexit
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -39,6 +50,10 @@ from pathlib import Path
 from typing import Sequence
 
 DEFAULT_CFLAGS = ("-O3", "-fPIC", "-shared")
+# x86-64-v3 (the psABI level): the /proc/cpuinfo flags a CPU needs for code built with -march=x86-64-v3
+# (v2's cx16 lahf_lm popcnt sse4_1 sse4_2 ssse3; v3's avx avx2 bmi1 bmi2 f16c fma abm (lzcnt) movbe xsave)
+X86_64_V3 = frozenset("cx16 lahf_lm popcnt sse4_1 sse4_2 ssse3 avx avx2 bmi1 bmi2 f16c fma abm movbe xsave".split())
+V3_FLAGS = ("-march=x86-64-v3", "-ffp-contract=off")
 MAX_THREADS = 256  # memories of each nested function with memory: threads of one process inside it at once
 THREAD_FLAGS = ("-pthread", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
 BUILD_LOCK = threading.RLock()  # one build at a time per process (the callers' caches check under it too)
@@ -132,16 +147,54 @@ def compile_disabled() -> bool:
     return os.environ.get("HIL_NO_COMPILE", "") in ("1", "true", "yes")
 
 
+_isa: tuple[str, ...] | None = None
+
+
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags as Linux reports them (/proc/cpuinfo; empty where it cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            return frozenset(next((line.split(":", 1)[1].split() for line in fh if line.startswith("flags")), ()))
+    except OSError:
+        return frozenset()
+
+
+def isa_flags() -> tuple[str, ...]:
+    """The instruction-set flags this CPU takes (module docstring): V3_FLAGS or () for the baseline."""
+    global _isa
+    if _isa is None:
+        x86 = platform.machine().lower() in ("x86_64", "amd64")
+        portable = os.environ.get("HIL_ISA", "auto") == "portable"
+        _isa = V3_FLAGS if x86 and not portable and X86_64_V3 <= cpu_flags() else ()
+    return _isa
+
+
 def c_compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
 
 
+def _target(source: bytes, name: str, cflags: Sequence[str], extra: Sequence[str]) -> tuple[Path, bool]:
+    """(path, kept) of this source built with these flags: the cache's file when it is there (used even where
+    the cache is read-only), else where a new build goes (build_dir)."""
+    import casadi as ca
+
+    flags = " ".join((*cflags, *extra)).encode()
+    file = f"{name}_{hashlib.sha256(source + ca.__version__.encode() + flags).hexdigest()[:16]}.so"
+    out = cache_dir() / file
+    if _is_file(out):
+        return out, True
+    folder, kept = build_dir()
+    return folder / file, kept
+
+
 def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[str] = (), *, glue: bytes = b"",
-                   name: str | None = None):
+                   name: str | None = None, prelude: bytes = b""):
     """fun generated as C (thread safe, see the module docstring), compiled (or taken from the cache) and
     loaded as a CasADi external. extra: further compiler arguments after the source (include paths,
     libraries). fun may be a tuple of Functions generated into one file; glue: C source of ours appended to
-    it (part of the cache key), which may define the function loaded, name (default: fun's, the first's)."""
+    it (part of the cache key), which may define the function loaded, name (default: fun's, the first's);
+    prelude: C source of ours put ahead of it (part of the key), e.g. a macro the generated code then uses."""
+    global _compiles
     import casadi as ca
 
     cc = c_compiler()
@@ -158,23 +211,23 @@ def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "thread_safe": True})
         for f in funs:
             cg.add(f)
-        source = Path(cg.generate(tmp + os.sep)).read_bytes() + glue
-        flags = " ".join((*cflags, *extra)).encode()
-        key = hashlib.sha256(source + ca.__version__.encode() + flags).hexdigest()[:16]
-        file = f"{name}_{key}.so"
-        out, kept, compiled, t0 = cache_dir() / file, True, False, time.perf_counter()
-        if not _is_file(out):  # a file already in the cache is used even where the cache is read-only
-            folder, kept = build_dir()
-            out = folder / file
-        if not _is_file(out):
-            global _compiles
+        source = prelude + Path(cg.generate(tmp + os.sep)).read_bytes() + glue
+        isa = isa_flags()
+        compiled, t0 = False, time.perf_counter()
+        # the CPU's instruction set first; the baseline when the compiler refuses that (gcc < 11)
+        for fl in ((*cflags, *isa), cflags) if isa else (cflags,):
+            out, kept = _target(source, name, fl, extra)
+            if _is_file(out):
+                break
             _compiles += 1
             c_file = Path(tmp) / f"{name}.c"
             c_file.write_bytes(source)
             so_tmp = Path(tmp) / "out.so"
-            res = subprocess.run([cc, *cflags, str(c_file), *extra, "-o", str(so_tmp), "-lm"],
+            res = subprocess.run([cc, *fl, str(c_file), *extra, "-o", str(so_tmp), "-lm"],
                                  capture_output=True, text=True, check=False)
             if res.returncode != 0:
+                if fl != cflags:
+                    continue
                 raise CompileError(f"compiling {name} failed: {res.stderr.strip()[:300]}")
             tmp_target = out.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
             try:
@@ -185,6 +238,7 @@ def build_external(fun, cflags: Sequence[str] = DEFAULT_CFLAGS, extra: Sequence[
                 raise CompileError(f"writing {out} failed: {exc.strerror or exc}") from None
             compiled = True
             _log.info("compiled %s in %.1f s: %s", name, time.perf_counter() - t0, out)
+            break
         ext = ca.external(name, str(out))
         _BUILDS.append(Built(name, str(out), compiled, time.perf_counter() - t0, kept))
         return ext

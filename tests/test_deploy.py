@@ -4,7 +4,9 @@ without a home, and building ahead (`hil build`)."""
 from __future__ import annotations
 
 import logging
+import math
 import os
+import platform
 import re
 import shlex
 import shutil
@@ -13,9 +15,12 @@ import sys
 import tempfile
 import time
 
+import numpy as np
 import pytest
 
-from conftest import ROOT, edited
+from conftest import ROOT, config_path, edited
+from hil.config import load_config
+from hil.model import Params
 from rigs import notify_listener
 
 UNIT = os.path.join(ROOT, "systemd", "hil.service")
@@ -146,6 +151,73 @@ def test_a_file_already_in_a_read_only_cache_is_used(tmp_path, monkeypatch, capl
     assert float(again(2.0)) == float(first(2.0)) == 3.0
     assert not codegen.builds()[-1].compiled and codegen.builds()[-1].path == built.path
     assert not caplog.records
+
+
+def test_the_instruction_set_is_part_of_the_cache_key_and_a_refused_one_builds_the_baseline(tmp_path, monkeypatch):
+    """Fact: a function built for the CPU's instruction set (hil.codegen.isa_flags) is a file of its own in the
+    cache, so a CPU without that set (here: told it has none) never loads it (it would die of SIGILL) and
+    builds the baseline; a compiler that refuses the flags builds the baseline; both compute the same."""
+    import casadi as ca
+
+    from hil import codegen
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    x = ca.SX.sym("x")
+    fun = ca.Function(f"probe_isa_{os.getpid()}", [x], [ca.tanh(x) * 2 + x * x])
+    monkeypatch.setattr(codegen, "_isa", codegen.V3_FLAGS)
+    v3 = codegen.build_external(fun) if codegen.X86_64_V3 <= codegen.cpu_flags() else None
+    v3_built = codegen.builds()[-1] if v3 is not None else None
+    monkeypatch.setattr(codegen, "_isa", ())  # a CPU without x86-64-v3 (or HIL_ISA=portable)
+    base = codegen.build_external(fun)
+    base_built = codegen.builds()[-1]
+    assert base_built.compiled and float(base(0.5)) == math.tanh(0.5) * 2 + 0.25
+    if v3_built is not None:
+        assert v3_built.compiled and v3_built.path != base_built.path and float(v3(0.5)) == float(base(0.5))
+    monkeypatch.setattr(codegen, "_isa", ("-march=no-such-cpu",))  # refused by the compiler
+    again = codegen.build_external(fun)
+    assert not codegen.builds()[-1].compiled and codegen.builds()[-1].path == base_built.path
+    assert float(again(0.5)) == float(base(0.5))
+
+
+def test_the_model_built_for_x86_64_v3_gives_the_baselines_numbers_bit_for_bit(tmp_path, monkeypatch):
+    """Fact: the instruction set changes the speed, not the numbers: the model's RK4 substep (friction plate:
+    stick-slip, smooth signs, the table) built with -march=x86-64-v3 -ffp-contract=off returns the same
+    doubles as the baseline build on 200 random states and inputs (fused multiply-adds, one rounding for
+    a*b+c, would move the last bits: the flag keeps them apart)."""
+    from hil import codegen
+    from hil.model.integrator import NX, kernels
+
+    if not (platform.machine() == "x86_64" and codegen.X86_64_V3 <= codegen.cpu_flags()):
+        pytest.skip("not an x86-64-v3 CPU")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    cfg = load_config(config_path("friction-plate"))
+    p = Params.from_config(cfg)
+    sub = kernels(p, False)[0]  # CasADi's Function, in process
+    built = {}
+    for isa in (codegen.V3_FLAGS, ()):
+        monkeypatch.setattr(codegen, "_isa", isa)
+        built[isa] = codegen.build_external(sub)
+    rng = np.random.default_rng(7)
+    pv = np.array(p.vector())
+    for _ in range(200):
+        x = rng.normal(0.0, 30.0, NX)
+        x[6] = rng.choice((-1.0, 0.0, 1.0))  # the clutch's mode: slipping either way or stuck
+        u = np.abs(rng.normal(0.0, 2.0, 9))
+        a, b = (np.array(f(x, pv, u, 2.5e-4)) for f in built.values())
+        assert a.tobytes() == b.tobytes()
+
+
+def test_hil_isa_portable_asks_for_the_baseline(monkeypatch):
+    """Fact: HIL_ISA=portable gives no instruction-set flags (a cache to copy to other machines)."""
+    from hil import codegen
+
+    monkeypatch.setattr(codegen, "_isa", None)
+    monkeypatch.setenv("HIL_ISA", "portable")
+    assert codegen.isa_flags() == ()
+    monkeypatch.setattr(codegen, "_isa", None)
+    monkeypatch.delenv("HIL_ISA")
+    want = codegen.V3_FLAGS if (codegen.X86_64_V3 <= codegen.cpu_flags() and platform.machine() == "x86_64") else ()
+    assert codegen.isa_flags() == want
 
 
 def test_nowhere_to_write_means_in_process_evaluation_or_one_line(tmp_path, monkeypatch):
