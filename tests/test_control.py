@@ -553,6 +553,34 @@ def test_compiled_and_in_process_steps_agree():
     assert a.kkt[0] <= 1e-6 and b.kkt[0] <= 1e-6
 
 
+def test_the_compiled_steps_tanh_is_libms_to_a_few_units_in_the_last_place(tmp_path):
+    """The compiled step's tanh (hil.control.rti.FAST_TANH: one exp() instead of libm's expm1-based tanh) is
+    within 4.5e-16 of math.tanh over the smooth sign's whole range (the errors of (1 - e) / (1 + e) are
+    roundings of e, of the sum and of the quotient, each of at most half an ulp of 1), exact +-1 beyond
+    |x| = 22 and at +-inf, odd (the sign of -0.0 kept), NaN kept: built with the compiler as the step is."""
+    import ctypes
+    import shutil
+    import subprocess
+
+    from hil.codegen import c_compiler, isa_flags
+    from hil.control.rti import CFLAGS, FAST_TANH
+
+    cc = c_compiler()
+    if cc is None or shutil.which(cc) is None:
+        pytest.skip("no C compiler here")
+    src = tmp_path / "t.c"
+    src.write_bytes(FAST_TANH + b"double t(double x) { return tanh(x); }\n")
+    lib = tmp_path / "t.so"
+    subprocess.run([cc, *CFLAGS, *isa_flags(), str(src), "-o", str(lib), "-lm"], check=True)
+    t = ctypes.CDLL(str(lib)).t
+    t.restype, t.argtypes = ctypes.c_double, [ctypes.c_double]
+    x = np.concatenate((np.linspace(-25.0, 25.0, 20001), np.geomspace(1e-300, 30.0, 4001)))
+    err = max(abs(t(float(v)) - math.tanh(v)) for v in np.concatenate((x, -x)))
+    assert err <= 4.5e-16, err
+    assert t(22.5) == 1.0 and t(-22.5) == -1.0 and t(math.inf) == 1.0 and t(-math.inf) == -1.0
+    assert math.copysign(1.0, t(-0.0)) == -1.0 and t(0.0) == 0.0 and math.isnan(t(math.nan))
+
+
 def test_predictive_carries_the_coil_current_forward_with_the_setpoints_its_couplings_asked_for():
     """Fact: the setpoints the carry-forward uses are, per cycle since, ClutchMap.for_coupling(coupling, slip)
     of the command that cycle sent (the newest MAX_AGE_CYCLES of them), whether the current came fresh (age

@@ -107,8 +107,25 @@ NPAR_FIXED = 7  # T_hat, tau_bias, c_ref, tau_prev, c_prev, c_lo, c_hi; then w_r
 RK4_RATE = 2.5  # bound on rate * h of one RK4 substep (stability to 2.78 on the real axis)
 # build flags of the step (hil.codegen): -freciprocal-math lets the compiler multiply by a reciprocal taken
 # once instead of dividing again by the same model parameter (about 4 700 divisions a step, most by the
-# inertias, w_eps and coil_tau): 3-4 us less; the same on every x86-64 (no -march), NaN and inf kept
+# inertias, w_eps and coil_tau): 3-4 us less; NaN and inf kept. hil.codegen adds the CPU's instruction set
+# (x86-64-v3 without contraction: the same numbers as the baseline x86-64 build, bit for bit)
 CFLAGS = ("-O2", "-freciprocal-math", "-fPIC", "-shared")
+# the compiled step's tanh (the smooth sign of the friction and mesh terms: 480 calls a step with N = 20 and
+# 2 substeps): tanh(x) = (1 - e) / (1 + e) with e = exp(-2|x|), the sign of x's, one exp() in place of libm's
+# tanh, which goes through expm1 for relative accuracy near 0 (about 85 instructions a call; the step's
+# solve 2-3 us less). Its absolute error is under 4.5e-16 (a few units in the last place of 1; the smooth
+# sign itself is a modelling choice of width sign_smoothing); +-1 beyond |x| = 22, where tanh rounds to
+# +-1; NaN stays NaN; the sign of -0.0 kept. A macro ahead of the generated C (hil.codegen's prelude):
+# CasADi's generated code calls tanh() from math.h, which the prelude has included already.
+FAST_TANH = b"""#include <math.h>
+static inline double hil_tanh(double x) {
+  double ax = fabs(x), e;
+  if (ax > 22.0) return copysign(1.0, x);
+  e = exp(-2.0 * ax);
+  return copysign((1.0 - e) / (1.0 + e), x);
+}
+#define tanh(x) hil_tanh(x)
+"""
 # the options that enter the step as numbers (after the model's Params.scalar_names())
 OPTION_NAMES = ("stage", "shift", "tracking", "terminal", "torque", "coupling", "torque_rate", "coupling_rate",
                 "clutch_heat", "terminal_energy", "overspeed", "speed_limit", "load_margin", "regularization",
@@ -460,7 +477,7 @@ def compile_step(fun, mode: str = "auto", structure: tuple[int, int, bool] | Non
         else:
             lin, lay = build_linearisation(*structure, name)
             ext = build_external((lin, build_post(lay, name)), CFLAGS, [f"-I{inc}", *link],
-                                 glue=_warm_glue(name, lay), name=f"{name}_ws")
+                                 glue=_warm_glue(name, lay), name=f"{name}_ws", prelude=FAST_TANH)
     except CompileError as exc:
         if mode == "on":
             raise HilError(f"control.predictive.compile = on: {exc}") from None
