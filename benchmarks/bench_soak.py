@@ -403,8 +403,11 @@ def frozen_controller(cfg: str, out: str, load: bool, rt: bool, tag: str) -> dic
             burner.wait()
     trip = next((ln for ln in sim_err.splitlines() if "MotorDriver: ENABLED -> FAULT" in ln), "")
     # native | an ODrive axis' watchdog | CiA 402's heartbeat consumer
-    m = re.search(r"(?:no valid DriveCmd|no frame|heartbeat of node \d+ missing) for ([0-9.]+) ms", trip)
-    res["sim_stop"] = float(m.group(1)) * 1e-3 if m else None
+    m = re.search(r"(no valid DriveCmd|no frame|heartbeat of node \d+ missing) for ([0-9.]+) ms", trip)
+    res["sim_stop"] = float(m.group(2)) * 1e-3 if m else None
+    res["sim_stop_after"] = ("" if m is None else "the last DriveCmd" if m.group(1) == "no valid DriveCmd"
+                             else "the last command (ODrive: its watchdog)" if m.group(1) == "no frame"
+                             else "the controller's last heartbeat (CiA 402: its heartbeat consumer)")
     # on the wall: the frames' bus timestamps (stamped in the simulator's process as they crossed the channel)
     before = [(t, ts) for t, ts in spy.cmds if t < t_cont]
     if before and before[-1][0] >= t_stop - 0.05:
@@ -522,7 +525,7 @@ def report(r: dict, silent: dict, frozen: dict) -> None:
         print("  all feedback silent: no fault latched (!)")
     sim_stop = frozen.get("sim_stop")
     print("  hil run SIGSTOP 0.3 s: motor driver CMD_TIMEOUT "
-          + (f"{ms(sim_stop)} after the last DriveCmd (CiA 402: heartbeat) in its own time" if sim_stop is not None
+          + (f"{ms(sim_stop)} after {frozen.get('sim_stop_after')} in its own time" if sim_stop is not None
              else "not seen (!)")
           + (f", on the wall {ms(frozen['wall_fault'])} (torque 0 at {ms(frozen['wall_zero'])})"
              if frozen.get("wall_fault") is not None and frozen.get("wall_zero") is not None else "")
