@@ -349,8 +349,10 @@ def test_a_fault_the_encoder_drive_reports_shows_in_the_monitor_as_the_service_h
         assert f"Encoder FAULT (encoder drive {rig.svc.encoder_drive.protocol} node 3: {why})" in snap["controller"]["cause"]
         ed = snap["encoder_drive"]
         assert ed["fault"] == why
+        code = rig.svc.encoder_drive.profile.error_code  # the service's telemetry column of it (encoder_drive_error)
+        assert rig.col("encoder_drive_error")[-1] == float(code)
         if kind == "odrive-2axis":
-            assert ed["error_code"] == rig.svc.encoder_drive.profile.axis_error != 0
+            assert ed["error_code"] == rig.svc.encoder_drive.profile.axis_error == code != 0
         else:
             assert ed["restarted"] == rig.svc.encoder_drive.lost != ""
         assert f"  fault     {why}: its speed not used" in tui.render(snap)
@@ -367,7 +369,7 @@ def test_report_of_an_encoder_drive_runs_can_log_has_the_services_speeds(tmp_pat
     tel, info, ref, a, b = _replayed(tmp_path, _enc_config(kind), lambda rig: shafts.append(_zero_the_nodes_shaft(rig)))
     shaft = shafts[0]
     assert info["encoder_drive_ignored"] == {}
-    for col in ("w_m", "w_f", "w_o"):
+    for col in ("w_m", "w_f", "w_o", "motor_error", "encoder_drive_error"):
         assert np.allclose(tel[col][a], np.asarray(ref[col])[b], atol=1e-9), col
     assert np.abs(tel[shaft][a][-300:]).min() > 1.0
 

@@ -28,7 +28,7 @@ NMT, SDO; ODrive's commands) are neither bad nor feedback.
 An encoder drive (``drivers.encoder_drive``): its frames decoded by the service's own role as a listener and its
 speed joined into the EncoderFb by the service's own SpeedJoin (``hil.protocol.encoder_drive.EncoderListener``),
 so ``w_f`` or ``w_o`` is the drive's, as the service's telemetry has it; ``info["encoder_drive_ignored"]`` the
-frames of its ids it ignored. (The telemetry has no column of its error code: its log line carries it.)
+frames of its ids it ignored; the telemetry's ``encoder_drive_error`` its error code, as the service's has it.
 
 Rows before the first CtrlDiag and before the first complete feedback are left out (nothing to compare).
 Frames failing their check are skipped and counted (``info["bad_frames"]``).
@@ -56,7 +56,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     from hil.protocol.codec import get_codec
     from hil.protocol.encoder_drive import encoder_listener
     from hil.protocol.errors import ProtocolError
-    from hil.protocol.profile import make_listener
+    from hil.protocol.profile import error_columns, make_listener
     from hil.protocol.recording import decode_log
     from hil.service.telemetry import MeasuredTerms
 
@@ -67,6 +67,8 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
     rx = codec.receiver_for(cfg.can)
     profile = make_listener(cfg)  # None: drive.dbc's MotorFb
     encoder = encoder_listener(cfg, dbc_ids=set(codec.by_id))  # None: the encoder node's EncoderFb as it is
+    # the drives' error codes (motor_error, encoder_drive_error), as the service's telemetry has them
+    code_columns, codes = error_columns(profile, encoder.drive if encoder is not None else None, (), None)
     latest: dict[str, Any] = {}
     rows: list[tuple] = []
     bad = frames = 0
@@ -107,7 +109,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
                          float(hb.controller_state) if hb is not None else NAN,
                          float(hb.controller_fault) if hb is not None else NAN, float(m.motor_state),
                          float(c.clutch_state), float(k))
-                        + ((float(profile.error_code),) if profile is not None else ()))
+                        + (tuple(codes()) if codes is not None else ()))
     except ProtocolError as exc:
         raise HilError(str(exc)) from None
     if not rows:
@@ -118,7 +120,7 @@ def telemetry_from_log(path: str, cfg: Any) -> tuple[dict[str, np.ndarray], dict
         raise HilError(f"{path}: the CiA 402 drive's rated torque (0x6076) is not in this log (its start's SDO answer) "
                        "and drivers.motor.cia402.rated_torque is 0: its torque cannot be scaled; state it in the config")
     a = np.array(rows, dtype=float)
-    tel = {name: a[:, k] for k, name in enumerate(COLUMNS + (("motor_error",) if profile is not None else ()))}
+    tel = {name: a[:, k] for k, name in enumerate(COLUMNS + code_columns)}
     good = np.isfinite(tel["w_ref"]) & np.isfinite(tel["w_o"]) & np.isfinite(tel["w_m"])
     k0 = int(np.argmax(good)) if good.any() else len(good)
     tel = {n: v[k0:] for n, v in tel.items()}

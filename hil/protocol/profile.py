@@ -216,8 +216,24 @@ def make_listener(cfg: Any) -> MotorProfile | None:
     return None if cls is None else cls.listener(cfg, 1.0 / cfg.service.rate_hz)
 
 
-def with_error_column(profile: MotorProfile, extra: Callable[[], Sequence[float]] | None) -> Callable[[], Sequence[float]]:
-    """A telemetry recorder's extra-columns function with the profile's ``error_code`` first (``motor_error``)."""
-    if extra is None:
-        return lambda: (float(profile.error_code),)
-    return lambda: (float(profile.error_code), *extra())
+Extra = Callable[[], Sequence[float]]
+
+
+def error_columns(profile: MotorProfile | None, encoder_drive: Any, columns: Sequence[str],
+                  extra: Extra | None) -> tuple[tuple[str, ...], Extra | None]:
+    """A telemetry recorder's extra columns and their function with the drives' own error codes first:
+    ``motor_error`` (the motor drive's profile's ``error_code``: 0x603F, an ODrive axis error) with a profile,
+    ``encoder_drive_error`` (the encoder drive's, ``drivers.encoder_drive``) with one; as given with neither."""
+    ed = encoder_drive.profile if encoder_drive is not None else None
+    names = (("motor_error",) if profile is not None else ()) + (("encoder_drive_error",) if ed is not None else ())
+    if not names:
+        return tuple(columns), extra
+    codes = [d for d in (profile, ed) if d is not None]
+    if len(codes) == 1:  # one call a cycle: no loop on the 1 kHz path
+        (a,) = codes
+        of = (lambda: (float(a.error_code),)) if extra is None else (lambda: (float(a.error_code), *extra()))
+    else:
+        a, b = codes
+        of = ((lambda: (float(a.error_code), float(b.error_code))) if extra is None
+              else (lambda: (float(a.error_code), float(b.error_code), *extra())))
+    return (*names, *columns), of

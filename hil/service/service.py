@@ -48,7 +48,7 @@ from hil.model import Params
 from hil.protocol.codec import get_codec
 from hil.protocol.fit import reference_problems
 from hil.protocol.messages import ClutchMode, DriverState, MotorMode, SupervisorRef, SupervisorRequest
-from hil.protocol.profile import ProfileIO, make_profile, with_error_column
+from hil.protocol.profile import ProfileIO, error_columns, make_profile
 from hil.service import loops, safety
 from hil.clock import Tick, exact_time_divisor
 from hil.service.controller import Controller
@@ -132,8 +132,7 @@ class Service:
         self.safe_hold = cfg.clutch.safe_state == "hold"
         self.telemetry = telemetry if telemetry is not None else NullTelemetry()
         terms = MeasuredTerms(self.p, self.ctrl.cmap.kind, cfg.control.slip_floor, period, sc.derivative_tau)
-        if self.profile is not None:  # the drive's own error code (0x603F, an axis error) as a column of its own
-            extra_columns, extra = ("motor_error", *extra_columns), with_error_column(self.profile, extra)
+        extra_columns, extra = error_columns(self.profile, self.encoder_drive, extra_columns, extra)  # the drives' codes
         self.recorder = CycleRecorder(self.telemetry, terms, extra_columns, extra)
         self.columns = self.recorder.columns
         self.can_log = can_log
