@@ -13,7 +13,8 @@ line where compiling was required). ``hil build`` fills the cache ahead; ``build
 
 Instruction set: on an x86-64 CPU with the x86-64-v3 features (AVX2, FMA, BMI1/2, ...: every x86-64 server
 and desktop CPU since about 2015) a function is compiled with ``-march=x86-64-v3 -ffp-contract=off``, else
-for the plain x86-64 baseline (``HIL_ISA=portable`` asks for the baseline everywhere). The level is part of
+for the plain x86-64 baseline (``HIL_ISA=portable`` asks for the baseline everywhere; auto is the default,
+any other value a HilError). The level is part of
 the cache key, so a file built for v3 and copied to a CPU without it is never loaded there (no SIGILL: that
 CPU looks for the baseline file; ``HIL_ISA=portable hil build`` fills a cache to copy to other machines). A
 compiler that refuses the flags (gcc before 11) builds the baseline. ``-ffp-contract=off`` keeps a*b+c two
@@ -48,6 +49,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
+
+from hil.errors import HilError
 
 DEFAULT_CFLAGS = ("-O3", "-fPIC", "-shared")
 # x86-64-v3 (the psABI level): the /proc/cpuinfo flags a CPU needs for code built with -march=x86-64-v3
@@ -163,9 +166,11 @@ def isa_flags() -> tuple[str, ...]:
     """The instruction-set flags this CPU takes (module docstring): V3_FLAGS or () for the baseline."""
     global _isa
     if _isa is None:
+        asked = os.environ.get("HIL_ISA", "") or "auto"
+        if asked not in ("auto", "portable"):  # a typo must not pass for auto
+            raise HilError(f"HIL_ISA={asked!r}: must be auto (the CPU's instruction set) or portable (x86-64)")
         x86 = platform.machine().lower() in ("x86_64", "amd64")
-        portable = os.environ.get("HIL_ISA", "auto") == "portable"
-        _isa = V3_FLAGS if x86 and not portable and X86_64_V3 <= cpu_flags() else ()
+        _isa = V3_FLAGS if x86 and asked == "auto" and X86_64_V3 <= cpu_flags() else ()
     return _isa
 
 

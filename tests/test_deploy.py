@@ -208,13 +208,19 @@ def test_the_model_built_for_x86_64_v3_gives_the_baselines_numbers_bit_for_bit(t
 
 
 def test_hil_isa_portable_asks_for_the_baseline(monkeypatch):
-    """Fact: HIL_ISA=portable gives no instruction-set flags (a cache to copy to other machines)."""
+    """Fact: HIL_ISA=portable gives no instruction-set flags (a cache to copy to other machines); any other value
+    but auto is one line naming the variable and its values (a typo does not pass for auto)."""
     from hil import codegen
+    from hil.errors import HilError
 
     monkeypatch.setattr(codegen, "_isa", None)
     monkeypatch.setenv("HIL_ISA", "portable")
     assert codegen.isa_flags() == ()
     monkeypatch.setattr(codegen, "_isa", None)
+    monkeypatch.setenv("HIL_ISA", "portabel")
+    with pytest.raises(HilError, match="HIL_ISA='portabel': must be auto .* or portable") as err:
+        codegen.isa_flags()
+    assert "\n" not in str(err.value)
     monkeypatch.delenv("HIL_ISA")
     want = codegen.V3_FLAGS if (codegen.X86_64_V3 <= codegen.cpu_flags() and platform.machine() == "x86_64") else ()
     assert codegen.isa_flags() == want

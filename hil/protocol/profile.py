@@ -229,11 +229,6 @@ def error_columns(profile: MotorProfile | None, encoder_drive: Any, columns: Seq
     if not names:
         return tuple(columns), extra
     codes = [d for d in (profile, ed) if d is not None]
-    if len(codes) == 1:  # one call a cycle: no loop on the 1 kHz path
-        (a,) = codes
-        of = (lambda: (float(a.error_code),)) if extra is None else (lambda: (float(a.error_code), *extra()))
-    else:
-        a, b = codes
-        of = ((lambda: (float(a.error_code), float(b.error_code))) if extra is None
-              else (lambda: (float(a.error_code), float(b.error_code), *extra())))
-    return (*names, *columns), of
+    a, b = codes[0], codes[-1]  # one call a cycle, no loop on the 1 kHz path
+    own = (lambda: (float(a.error_code),)) if len(codes) == 1 else (lambda: (float(a.error_code), float(b.error_code)))
+    return (*names, *columns), own if extra is None else (lambda: (*own(), *extra()))
